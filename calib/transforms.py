@@ -1,0 +1,206 @@
+"""Rigid transforms as 4x4 ``src2dst`` arrays, and the conversions the project uses.
+
+Convention (see STYLE.md): a transform named ``a2b`` maps coordinates in frame
+``a`` to frame ``b``; it is also the pose of ``a`` in ``b``. Chains read left
+to right: ``cam2base = gripper2base @ cam2gripper``.
+
+Quaternions are scalar-last ``(x, y, z, w)``, SciPy's convention; this is the
+one module that converts them. Rotations go through
+``scipy.spatial.transform.Rotation``.
+
+UR pose vectors are ``(x, y, z, rx, ry, rz)``: translation in metres and a
+rotation vector (axis times angle, radians), as ``getActualTCPPose()`` returns
+and ``robot.csv`` stores.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "as_transform",
+    "make_transform",
+    "invert",
+    "pose_vector_to_matrix",
+    "matrix_to_pose_vector",
+    "matrix_to_quaternion_xyzw",
+    "quaternion_xyzw_to_matrix",
+    "motion",
+    "rotation_angle",
+    "rotation_axis",
+    "angle_between_axes",
+    "rotation_error_deg",
+    "translation_error",
+]
+
+_ORTHO_TOL = 1e-6
+
+
+def as_transform(T, name: str = "transform") -> np.ndarray:
+    """Validate and copy a rigid transform.
+
+    Parameters
+    ----------
+    T : array_like, (4, 4)
+        Homogeneous rigid transform.
+    name : str
+        Used in the error message.
+
+    Returns
+    -------
+    (4, 4) float64 ndarray, a new array.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, non-finite values, a last row other than ``[0, 0, 0, 1]``
+        or a rotation block that is not orthonormal with determinant +1.
+    """
+    a = np.array(T, dtype=float)
+    if a.shape != (4, 4):
+        raise ValueError(f"{name}: expected a 4x4 transform, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: transform has non-finite values")
+    if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise ValueError(f"{name}: last row must be [0, 0, 0, 1], got {a[3].tolist()}")
+    R = a[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=_ORTHO_TOL) or np.linalg.det(R) < 0:
+        raise ValueError(f"{name}: rotation block is not a proper rotation matrix")
+    return a
+
+
+def make_transform(rotation, translation) -> np.ndarray:
+    """Build a 4x4 transform from a (3, 3) rotation matrix and a (3,) translation (metres)."""
+    R = np.asarray(rotation, dtype=float)
+    t = np.asarray(translation, dtype=float).reshape(-1)
+    if R.shape != (3, 3):
+        raise ValueError(f"rotation: expected shape (3, 3), got {R.shape}")
+    if t.shape != (3,):
+        raise ValueError(f"translation: expected 3 values, got {t.shape}")
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def invert(T) -> np.ndarray:
+    """Inverse of a rigid transform: ``a2b`` -> ``b2a``. Works on (4, 4) or (n, 4, 4)."""
+    a = np.asarray(T, dtype=float)
+    if a.shape[-2:] != (4, 4):
+        raise ValueError(f"expected (..., 4, 4) transforms, got shape {a.shape}")
+    R = a[..., :3, :3]
+    t = a[..., :3, 3]
+    out = np.zeros_like(a)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def pose_vector_to_matrix(pose) -> np.ndarray:
+    """UR pose vector ``(x, y, z, rx, ry, rz)`` to a 4x4 transform; (6,) -> (4, 4), (n, 6) -> (n, 4, 4)."""
+    p = np.asarray(pose, dtype=float)
+    if p.shape[-1:] != (6,) or p.ndim > 2:
+        raise ValueError(f"pose vector: expected (6,) or (n, 6) values, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError("pose vector: non-finite values")
+    flat = p.reshape(-1, 6)
+    out = np.tile(np.eye(4), (flat.shape[0], 1, 1))
+    out[:, :3, :3] = Rotation.from_rotvec(flat[:, 3:]).as_matrix()
+    out[:, :3, 3] = flat[:, :3]
+    return out[0] if p.ndim == 1 else out
+
+
+def matrix_to_pose_vector(T) -> np.ndarray:
+    """4x4 transform to a UR pose vector ``(x, y, z, rx, ry, rz)``; rotation angle in [0, pi]."""
+    a = np.asarray(T, dtype=float)
+    if a.shape[-2:] != (4, 4) or a.ndim > 3:
+        raise ValueError(f"expected (4, 4) or (n, 4, 4) transforms, got shape {a.shape}")
+    flat = a.reshape(-1, 4, 4)
+    out = np.empty((flat.shape[0], 6))
+    out[:, :3] = flat[:, :3, 3]
+    out[:, 3:] = Rotation.from_matrix(flat[:, :3, :3]).as_rotvec()
+    return out[0] if a.ndim == 2 else out
+
+
+def matrix_to_quaternion_xyzw(T) -> np.ndarray:
+    """Rotation of a (4, 4) transform or a (3, 3) matrix as a unit quaternion ``(x, y, z, w)``, ``w >= 0``."""
+    a = np.asarray(T, dtype=float)
+    R = a[:3, :3] if a.shape == (4, 4) else a
+    if R.shape != (3, 3):
+        raise ValueError(f"expected a (4, 4) transform or (3, 3) rotation, got shape {a.shape}")
+    q = Rotation.from_matrix(R).as_quat()  # SciPy: scalar-last
+    return -q if q[3] < 0 else q
+
+
+def quaternion_xyzw_to_matrix(q) -> np.ndarray:
+    """Unit quaternion ``(x, y, z, w)`` to a (3, 3) rotation matrix."""
+    q = np.asarray(q, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-12:
+        raise ValueError(f"quaternion: expected 4 finite values (x, y, z, w), got {q.tolist()}")
+    return Rotation.from_quat(q).as_matrix()
+
+
+def motion(pose_i, pose_j) -> np.ndarray:
+    """Relative motion ``inv(pose_i) @ pose_j`` between two stations.
+
+    With ``pose = gripper2base`` (Q) this is the paper's gripper motion
+    A = Q_i^-1 Q_j; with ``pose = cam2marker`` (P) the camera motion
+    B = P_i^-1 P_j. Then A X = X B with X = ``cam2gripper``.
+    Accepts (4, 4) or broadcastable (n, 4, 4) stacks.
+    """
+    return invert(pose_i) @ np.asarray(pose_j, dtype=float)
+
+
+def rotation_angle(T) -> float | np.ndarray:
+    """Rotation angle in [0, pi] radians of a (..., 4, 4) transform or (..., 3, 3) rotation."""
+    a = np.asarray(T, dtype=float)
+    R = a[..., :3, :3]
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    # arccos is ill-conditioned near 0 and pi: use the rotation vector norm instead.
+    flat = R.reshape(-1, 3, 3)
+    ang = np.linalg.norm(Rotation.from_matrix(flat).as_rotvec(), axis=-1)
+    ang = ang.reshape(c.shape)
+    return float(ang) if ang.ndim == 0 else ang
+
+
+def rotation_axis(T) -> np.ndarray:
+    """Unit rotation axis k (right-handed, for an angle in [0, pi]) of a transform or rotation.
+
+    Returns zeros for the identity rotation, whose axis is undefined.
+    Accepts (..., 4, 4) or (..., 3, 3); returns (..., 3).
+    """
+    a = np.asarray(T, dtype=float)
+    R = a[..., :3, :3]
+    flat = R.reshape(-1, 3, 3)
+    rv = Rotation.from_matrix(flat).as_rotvec()
+    n = np.linalg.norm(rv, axis=-1, keepdims=True)
+    k = np.divide(rv, n, out=np.zeros_like(rv), where=n > 1e-15)
+    return k.reshape(R.shape[:-2] + (3,))
+
+
+def angle_between_axes(k1, k2) -> float:
+    """Angle in [0, pi] radians between two 3-vectors (rotation axes); 0 if either is zero."""
+    a = np.asarray(k1, dtype=float)
+    b = np.asarray(k2, dtype=float)
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-15 or nb < 1e-15:
+        return 0.0
+    # atan2 of |cross| and dot: accurate at every angle, unlike arccos.
+    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
+
+
+def rotation_error_deg(T_est, T_true) -> float:
+    """Angle in degrees of the rotation ``R_est^T R_true`` between two transforms or rotations."""
+    A = np.asarray(T_est, dtype=float)[:3, :3]
+    B = np.asarray(T_true, dtype=float)[:3, :3]
+    return float(np.degrees(rotation_angle(A.T @ B)))
+
+
+def translation_error(T_est, T_true) -> float:
+    """Euclidean distance in metres between the translations of two transforms."""
+    A = np.asarray(T_est, dtype=float)
+    B = np.asarray(T_true, dtype=float)
+    return float(np.linalg.norm(A[:3, 3] - B[:3, 3]))

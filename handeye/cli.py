@@ -1,0 +1,92 @@
+"""``handeye`` command line: one parser, one subcommand per module.
+
+Each subcommand lives in ``handeye/cmd_<name>.py`` and defines ``HELP`` (one
+line), ``add_arguments(parser)`` and ``run(args) -> int``. Command modules
+import only the standard library at module level; the pipeline stages are
+imported inside ``run`` so that ``handeye --help`` stays fast.
+
+Errors: a ``ValueError`` or ``OSError`` that reaches this level is a known
+error (bad input, a damaged session, an unreachable robot). It is printed as
+one line on stderr and the exit status is 2. Anything else is a bug: one line
+too (set ``HANDEYE_DEBUG=1`` for the traceback), exit status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+#: (subcommand, module) in the order ``handeye --help`` lists them.
+COMMANDS = (
+    ("track", "handeye.cmd_track"),
+    ("solve", "handeye.cmd_solve"),
+    ("replay", "handeye.cmd_replay"),
+    ("record", "handeye.cmd_record"),
+    ("calibrate", "handeye.cmd_calibrate"),
+    ("simulate", "handeye.cmd_simulate"),
+    ("render", "handeye.cmd_render"),
+    ("robot-sim", "handeye.cmd_robot_sim"),
+    ("report", "handeye.cmd_report"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the ``handeye`` parser with every available subcommand."""
+    from handeye import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="handeye",
+        description="Online hand-eye calibration of a stereo IR camera on a robot gripper.",
+    )
+    parser.add_argument("--version", action="version", version=f"handeye {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, module_name in COMMANDS:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``handeye`` with ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print(f"handeye {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:
+        if os.environ.get("HANDEYE_DEBUG"):
+            raise
+        print(f"handeye {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # a bug: still one line unless debugging
+        if os.environ.get("HANDEYE_DEBUG"):
+            raise
+        print(
+            f"handeye {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)}"
+            " (HANDEYE_DEBUG=1 shows the traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+        text = f"{exc.filename}: {text}"
+    return " ".join(text.split())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Robots and robot logs to timestamped ``gripper2base`` poses."""

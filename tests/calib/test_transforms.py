@@ -1,0 +1,80 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib import transforms as tf
+
+
+def random_transform(rng):
+    return tf.make_transform(Rotation.random(random_state=rng.integers(1 << 31)).as_matrix(),
+                             rng.uniform(-1, 1, 3))
+
+
+def test_invert_round_trip():
+    rng = np.random.default_rng(0)
+    T = random_transform(rng)
+    np.testing.assert_allclose(tf.invert(T) @ T, np.eye(4), atol=1e-12)
+    stack = np.stack([random_transform(rng) for _ in range(5)])
+    np.testing.assert_allclose(tf.invert(stack) @ stack, np.tile(np.eye(4), (5, 1, 1)), atol=1e-12)
+
+
+def test_pose_vector_convention_maps_tool_point_to_base():
+    # A TCP 0.5 m along base x, rotated 90 deg about base z: the tool's own x axis
+    # points along base y, so the tool point (0.1, 0, 0) sits at base (0.5, 0.1, 0).
+    gripper2base = tf.pose_vector_to_matrix([0.5, 0.0, 0.0, 0.0, 0.0, np.pi / 2])
+    p_base = gripper2base @ np.array([0.1, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(p_base[:3], [0.5, 0.1, 0.0], atol=1e-12)
+    # Swapping src and dst (using base2gripper) must not give the same point.
+    p_swapped = tf.invert(gripper2base) @ np.array([0.1, 0.0, 0.0, 1.0])
+    assert not np.allclose(p_swapped[:3], [0.5, 0.1, 0.0], atol=1e-3)
+
+
+def test_pose_vector_round_trip_and_batch():
+    rng = np.random.default_rng(1)
+    poses = np.column_stack([rng.uniform(-1, 1, (10, 3)),
+                             Rotation.random(10, random_state=2).as_rotvec()])
+    T = tf.pose_vector_to_matrix(poses)
+    assert T.shape == (10, 4, 4)
+    back = tf.matrix_to_pose_vector(T)
+    np.testing.assert_allclose(tf.pose_vector_to_matrix(back), T, atol=1e-12)
+
+
+def test_quaternion_is_scalar_last():
+    R = Rotation.from_rotvec([0.0, 0.0, np.pi / 2]).as_matrix()
+    q = tf.matrix_to_quaternion_xyzw(R)
+    np.testing.assert_allclose(q, [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)], atol=1e-12)
+    np.testing.assert_allclose(tf.quaternion_xyzw_to_matrix(q), R, atol=1e-12)
+
+
+def test_motion_satisfies_ax_equals_xb():
+    rng = np.random.default_rng(3)
+    cam2gripper = random_transform(rng)
+    marker2base = random_transform(rng)
+    g = [random_transform(rng) for _ in range(2)]
+    cam2marker = [tf.invert(marker2base) @ q @ cam2gripper for q in g]
+    A = tf.motion(g[0], g[1])
+    B = tf.motion(cam2marker[0], cam2marker[1])
+    np.testing.assert_allclose(A @ cam2gripper, cam2gripper @ B, atol=1e-12)
+    # The other direction of X does not solve it.
+    assert not np.allclose(A @ tf.invert(cam2gripper), tf.invert(cam2gripper) @ B, atol=1e-6)
+
+
+def test_angles():
+    R = Rotation.from_rotvec([0.3, 0.0, 0.0]).as_matrix()
+    assert tf.rotation_angle(R) == pytest.approx(0.3)
+    np.testing.assert_allclose(tf.rotation_axis(R), [1, 0, 0], atol=1e-12)
+    assert tf.angle_between_axes([1, 0, 0], [0, 1, 0]) == pytest.approx(np.pi / 2)
+    assert tf.angle_between_axes([1, 0, 0], [1, 1e-9, 0]) == pytest.approx(1e-9)
+    np.testing.assert_allclose(tf.rotation_axis(np.eye(3)), 0.0)
+
+
+def test_as_transform_rejects_bad_input():
+    with pytest.raises(ValueError, match="4x4"):
+        tf.as_transform(np.eye(3))
+    bad = np.eye(4)
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        tf.as_transform(bad)
+    refl = np.diag([1.0, 1.0, -1.0, 1.0])
+    with pytest.raises(ValueError, match="proper rotation"):
+        tf.as_transform(refl)

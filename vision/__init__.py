@@ -1,0 +1,1 @@
+"""Stereo infrared frames to ``cam2marker``: the camera pose in the marker frame."""
