@@ -1,0 +1,281 @@
+"""Crash-safe writer of a recorded session (``handeye-session/1``).
+
+A :class:`SessionRecorder` writes a session directory in the format of
+``session-format.md`` as the frames arrive, so that a recording stopped at any
+instant -- Ctrl-C, a crash, ``SIGKILL`` -- is a valid session that replays as
+it is and has lost at most the frame that was being written:
+
+1. At start, ``session.yaml``, ``rig.yaml`` and ``marker.yaml`` are written
+   (each to a temporary name, then ``os.replace``), and ``frames.csv`` and
+   ``robot.csv`` get their header lines.
+2. Per frame, both PNG images are encoded and written to temporary names and
+   renamed into place first; then the frame's robot rows are appended to
+   ``robot.csv``, and only then its row to ``frames.csv``. Each append is one
+   ``write`` system call of whole lines on a file opened with ``O_APPEND``,
+   so a killed process never leaves half a row; with ``durable=True`` each
+   file is also ``fsync``-ed before the next step, so the order holds even
+   across a power loss.
+
+A frame row therefore never names an image that is not complete on disk, and
+never precedes the robot rows that give its pose. A robot row without its
+frame, or an image without its row, is harmless: readers ignore both.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SessionRecorder", "SESSION_FORMAT"]
+
+SESSION_FORMAT = "handeye-session/1"
+_FRAMES_HEADER = "t,left,right\n"
+_ROBOT_HEADER = "t,x,y,z,rx,ry,rz\n"
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_atomic(path: Path, data: bytes, *, durable: bool) -> None:
+    """Write ``data`` to ``path`` through a temporary name in the same directory."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        _write_all(fd, data)
+        if durable:
+            os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+
+
+def _yaml_quote(text: str) -> str:
+    import json
+
+    return json.dumps(str(text))  # a JSON string is a valid YAML scalar
+
+
+def _check_image(img, name: str) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim != 2 or a.dtype not in (np.uint8, np.uint16):
+        raise ValueError(
+            f"{name} image: expected a single-channel uint8 or uint16 array, "
+            f"got dtype {a.dtype} and shape {a.shape}"
+        )
+    return a
+
+
+class SessionRecorder:
+    """Write a session directory frame by frame, safe against being killed.
+
+    Parameters
+    ----------
+    path : str or Path
+        Session directory to create. It may exist only if it is empty.
+    rig_path, marker_path : str or Path
+        ``rig.yaml`` and ``marker.yaml`` to copy into the session (byte for
+        byte; validate them before, e.g. with ``vision.rig.load_rig``).
+    description : str
+        Free text for ``session.yaml``.
+    rectified : bool
+        Whether the images written are already rectified (``frames_rectified``).
+    metadata : dict, optional
+        Extra ``session.yaml`` keys (scalars), e.g. ``{"mode": "stopgo"}``.
+    durable : bool
+        ``fsync`` every file before the next step (survives a power loss, not
+        only a killed process). Default True.
+
+    Raises
+    ------
+    ValueError
+        ``path`` exists and is not an empty directory.
+    OSError
+        A file cannot be read or written.
+    """
+
+    def __init__(
+        self,
+        path,
+        *,
+        rig_path,
+        marker_path,
+        description: str = "",
+        rectified: bool = False,
+        metadata: dict | None = None,
+        durable: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.durable = bool(durable)
+        if self.path.exists():
+            if not self.path.is_dir():
+                raise ValueError(f"{self.path}: exists and is not a directory")
+            if any(self.path.iterdir()):
+                raise ValueError(f"{self.path}: session directory exists and is not empty")
+        rig_bytes = Path(rig_path).read_bytes()
+        marker_bytes = Path(marker_path).read_bytes()
+        self.frames_dir = self.path / "frames"
+        self.frames_dir.mkdir(parents=True, exist_ok=True)
+
+        created = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        lines = [
+            f"format: {SESSION_FORMAT}",
+            f"frames_rectified: {'true' if rectified else 'false'}",
+            "setup: eye-in-hand",
+            f"description: {_yaml_quote(description)}",
+            f"created: {_yaml_quote(created)}",
+        ]
+        for key, value in (metadata or {}).items():
+            if isinstance(value, bool):
+                text = "true" if value else "false"
+            elif isinstance(value, (int, float)):
+                text = repr(value)
+            else:
+                text = _yaml_quote(value)
+            lines.append(f"{key}: {text}")
+        _write_atomic(self.path / "rig.yaml", rig_bytes, durable=self.durable)
+        _write_atomic(self.path / "marker.yaml", marker_bytes, durable=self.durable)
+        _write_atomic(self.path / "frames.csv", _FRAMES_HEADER.encode(), durable=self.durable)
+        _write_atomic(self.path / "robot.csv", _ROBOT_HEADER.encode(), durable=self.durable)
+        # session.yaml last: a directory without it is not a session yet.
+        _write_atomic(self.path / "session.yaml", ("\n".join(lines) + "\n").encode(),
+                      durable=self.durable)
+        if self.durable:
+            _fsync_dir(self.path)
+
+        self._frames_fd = os.open(self.path / "frames.csv", os.O_WRONLY | os.O_APPEND)
+        self._robot_fd = os.open(self.path / "robot.csv", os.O_WRONLY | os.O_APPEND)
+        self._pending_robot: list[str] = []
+        self._last_robot_t = -np.inf
+        self._last_frame_t = -np.inf
+        self.n_frames = 0
+        self.n_robot_rows = 0
+        self._closed = False
+
+    # -- robot rows -----------------------------------------------------
+    def add_robot(self, t: float, gripper2base) -> None:
+        """Queue one ``robot.csv`` row; it is written with the next frame (or at close).
+
+        Parameters
+        ----------
+        t : float
+            Sample time, seconds, in the same clock as the frames; non-decreasing.
+        gripper2base : (4, 4) array_like
+            Gripper (TCP) pose in the robot base frame, metres.
+        """
+        from calib.transforms import as_transform, matrix_to_pose_vector
+
+        self._check_open()
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"robot sample: t must be finite, got {t}")
+        if t < self._last_robot_t:
+            raise ValueError(
+                f"robot sample: t must be non-decreasing, got {t!r} after {self._last_robot_t!r}"
+            )
+        pose = matrix_to_pose_vector(as_transform(gripper2base, "gripper2base"))
+        self._pending_robot.append(",".join([repr(t)] + [repr(float(v)) for v in pose]) + "\n")
+        self._last_robot_t = t
+
+    def flush_robot(self) -> None:
+        """Write the queued robot rows now (one system call), fsync if durable."""
+        self._check_open()
+        if not self._pending_robot:
+            return
+        _write_all(self._robot_fd, "".join(self._pending_robot).encode())
+        if self.durable:
+            os.fsync(self._robot_fd)
+        self.n_robot_rows += len(self._pending_robot)
+        self._pending_robot.clear()
+
+    # -- frames -----------------------------------------------------------
+    def add_frame(self, t: float, left, right, *, robot=()) -> int:
+        """Write one stereo frame: images first, then its robot rows, then its row.
+
+        Parameters
+        ----------
+        t : float
+            Frame time, seconds, strictly increasing, in the robot's clock.
+        left, right : (h, w) uint8 or uint16 ndarray
+            The two single-channel images as the cameras gave them.
+        robot : iterable of (t, (4, 4) gripper2base), optional
+            Robot samples to append before the frame row (in stop-and-go, the
+            one sample taken while still, usually with the frame's ``t``).
+
+        Returns
+        -------
+        int
+            The index of the frame written (0, 1, ...).
+        """
+        import cv2
+
+        self._check_open()
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"frame: t must be finite, got {t}")
+        if t <= self._last_frame_t:
+            raise ValueError(f"frame: t must increase, got {t!r} after {self._last_frame_t!r}")
+        left = _check_image(left, "left")
+        right = _check_image(right, "right")
+        for t_r, pose in robot:
+            self.add_robot(t_r, pose)
+
+        index = self.n_frames
+        names = []
+        for side, img in (("left", left), ("right", right)):
+            ok, buf = cv2.imencode(".png", img)
+            if not ok:  # pragma: no cover - imencode fails only on bad input
+                raise OSError(f"{self.path}: cannot encode the {side} image of frame {index}")
+            name = f"{index:06d}_{side}.png"
+            _write_atomic(self.frames_dir / name, buf.tobytes(), durable=self.durable)
+            names.append(f"frames/{name}")
+        if self.durable:
+            _fsync_dir(self.frames_dir)
+        self.flush_robot()
+        _write_all(self._frames_fd, f"{t!r},{names[0]},{names[1]}\n".encode())
+        if self.durable:
+            os.fsync(self._frames_fd)
+        self._last_frame_t = t
+        self.n_frames += 1
+        return index
+
+    # -- life cycle -------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: recorder is closed")
+
+    def close(self) -> None:
+        """Write the queued robot rows and close the files (idempotent)."""
+        if self._closed:
+            return
+        try:
+            self.flush_robot()
+        finally:
+            self._closed = True
+            os.close(self._frames_fd)
+            os.close(self._robot_fd)
+
+    def __enter__(self) -> "SessionRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
