@@ -1,0 +1,158 @@
+"""Read a session's ``robot.csv`` into a :class:`~robot.track.PoseTrack`.
+
+Format (session format, "robot.csv"): header ``t,x,y,z,rx,ry,rz`` (further
+columns are allowed and ignored), then one row per robot sample: ``t`` in
+seconds, ``x, y, z`` the TCP position in the base frame in metres and
+``rx, ry, rz`` its rotation vector in radians (Universal Robots' pose vector,
+``gripper2base``).
+
+A row that is not seven finite numbers, has the wrong number of fields or
+goes back in time is skipped, counted and reported in one warning line; the
+rest of the file is used.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calib.transforms import pose_vector_to_matrix
+from robot.track import PoseTrack
+
+__all__ = ["ROBOT_COLUMNS", "RobotLog", "read_robot_csv", "write_robot_csv"]
+
+#: Required columns of robot.csv, in this order.
+ROBOT_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
+
+
+@dataclass(frozen=True)
+class RobotLog:
+    """What :func:`read_robot_csv` read.
+
+    Attributes
+    ----------
+    track : PoseTrack
+        The usable rows as a track of ``gripper2base`` poses.
+    rows_read : int
+        Data rows used (``== len(track)``).
+    rows_skipped : int
+        Data rows skipped as damaged (each one named in ``warnings``).
+    warnings : tuple of str
+        One line per skipped row.
+    """
+
+    track: PoseTrack
+    rows_read: int
+    rows_skipped: int
+    warnings: tuple[str, ...]
+
+
+def _default_warn(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
+def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: float = 0.5) -> RobotLog:
+    """Read ``robot.csv``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    warn : callable(str), optional
+        Receives one line per skipped row (default: print it to stderr).
+    max_gap : float, seconds
+        Passed to :class:`PoseTrack`.
+
+    Returns
+    -------
+    RobotLog
+
+    Raises
+    ------
+    ValueError
+        Missing or unreadable file, wrong header, fewer than 2 usable rows.
+    """
+    warn = _default_warn if warn is None else warn
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            lines = list(csv.reader(f))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: robot CSV not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read robot CSV: {exc}") from None
+
+    if not lines:
+        raise ValueError(f"{path}: expected header t,x,y,z,rx,ry,rz, got an empty file")
+    header = [h.strip() for h in lines[0]]
+    if tuple(header[:7]) != ROBOT_COLUMNS:
+        got = ",".join(header) if header else "an empty line"
+        raise ValueError(f"{path}: expected header t,x,y,z,rx,ry,rz, got {got[:80]}")
+    width = len(header)
+
+    t_list: list[float] = []
+    pose_list: list[list[float]] = []
+    warnings: list[str] = []
+
+    def skip(lineno: int, why: str) -> None:
+        msg = f"{path}: line {lineno}: skipped robot row: {why}"
+        warnings.append(msg)
+        warn(msg)
+
+    for lineno, fields in enumerate(lines[1:], start=2):
+        if not fields or all(not f.strip() for f in fields):
+            continue  # blank line
+        if len(fields) != width:
+            skip(lineno, f"expected {width} fields, got {len(fields)}")
+            continue
+        try:
+            values = [float(v) for v in fields[:7]]
+        except ValueError:
+            skip(lineno, f"expected 7 finite numbers t,x,y,z,rx,ry,rz, got {','.join(fields[:7])[:60]!r}")
+            continue
+        if not all(math.isfinite(v) for v in values):
+            skip(lineno, f"expected 7 finite numbers t,x,y,z,rx,ry,rz, got {','.join(fields[:7])[:60]!r}")
+            continue
+        if t_list and values[0] < t_list[-1]:
+            skip(lineno, f"t={values[0]!r} goes back in time (previous row t={t_list[-1]!r})")
+            continue
+        t_list.append(values[0])
+        pose_list.append(values[1:])
+
+    if len(t_list) < 2:
+        raise ValueError(f"{path}: expected at least 2 usable robot rows, got {len(t_list)}")
+    track = PoseTrack(np.array(t_list), pose_vector_to_matrix(np.array(pose_list)), max_gap=max_gap)
+    return RobotLog(track=track, rows_read=len(t_list), rows_skipped=len(warnings), warnings=tuple(warnings))
+
+
+def write_robot_csv(path, t, gripper2base) -> Path:
+    """Write poses as ``robot.csv`` (``t,x,y,z,rx,ry,rz``, full double precision).
+
+    Parameters
+    ----------
+    path : str or Path
+    t : (n,) float, seconds
+    gripper2base : (n, 4, 4) float
+
+    Returns
+    -------
+    Path of the file written.
+    """
+    from calib.transforms import matrix_to_pose_vector
+
+    t = np.asarray(t, dtype=float).reshape(-1)
+    poses = matrix_to_pose_vector(np.asarray(gripper2base, dtype=float).reshape(-1, 4, 4))
+    if poses.shape[0] != t.size:
+        raise ValueError(f"write_robot_csv: {t.size} times but {poses.shape[0]} poses")
+    path = Path(path)
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        f.write(",".join(ROBOT_COLUMNS) + "\n")
+        for ti, p in zip(t, poses):
+            f.write(",".join(repr(float(v)) for v in (ti, *p)) + "\n")
+    return path

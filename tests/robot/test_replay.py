@@ -1,0 +1,99 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from robot.replay import RobotLog, read_robot_csv, write_robot_csv
+from robot.track import PoseTrack
+
+
+def ur_to_matrix(row):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(row[3:]).as_matrix()
+    T[:3, 3] = row[:3]
+    return T
+
+
+def test_reads_rows_and_skips_damaged_ones(tmp_path):
+    rows = [
+        [0.0, 0.4, -0.1, 0.3, 0.1, 2.0, -0.5],
+        [0.008, 0.41, -0.1, 0.3, 0.1, 2.01, -0.5],
+        [0.016, 0.42, -0.11, 0.31, 0.12, 2.0, -0.49],
+    ]
+    text = (
+        "t,x,y,z,rx,ry,rz\n"
+        + ",".join(map(repr, rows[0])) + "\n"
+        + "0.004,0.4,abc,0.3,0.1,2.0,-0.5\n"       # not a number
+        + "0.005,0.4,0.1,0.3,0.1,2.0\n"            # wrong width
+        + ",".join(map(repr, rows[1])) + "\n"
+        + "0.010,0.4,nan,0.3,0.1,2.0,-0.5\n"       # not finite
+        + "0.001,0.4,0.1,0.3,0.1,2.0,-0.5\n"       # back in time
+        + "\n"                                      # blank: ignored
+        + ",".join(map(repr, rows[2])) + "\n"
+    )
+    path = tmp_path / "robot.csv"
+    path.write_text(text)
+    seen = []
+    log = read_robot_csv(path, warn=seen.append)
+    assert isinstance(log, RobotLog) and isinstance(log.track, PoseTrack)
+    assert log.rows_read == 3 and log.rows_skipped == 4
+    assert len(log.warnings) == 4 and list(log.warnings) == seen
+    assert [w.split(": ")[1] for w in seen] == ["line 3", "line 4", "line 6", "line 7"]
+    assert all(str(path) in w for w in seen)
+    np.testing.assert_array_equal(log.track.t, [r[0] for r in rows])
+    for k, r in enumerate(rows):
+        np.testing.assert_allclose(log.track.gripper2base[k], ur_to_matrix(np.array(r[1:])), atol=1e-15)
+
+
+def test_default_warning_goes_to_stderr(tmp_path, capsys):
+    path = tmp_path / "robot.csv"
+    path.write_text("t,x,y,z,rx,ry,rz\n0,0,0,0,0,0,0\n1,x,0,0,0,0,0\n2,0,0,0,0,0,0\n")
+    log = read_robot_csv(path)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "line 3" in err[0]
+    assert log.rows_skipped == 1 and len(log.track) == 2
+
+
+def test_extra_columns_are_allowed(tmp_path):
+    path = tmp_path / "robot.csv"
+    path.write_text("t,x,y,z,rx,ry,rz,robot_mode\n0,1,2,3,0,0,0,7\n1,1,2,4,0,0,0.5,7\n")
+    log = read_robot_csv(path, max_gap=2.0)
+    np.testing.assert_allclose(log.track.pose_at(0.5)[:3, 3], [1, 2, 3.5], atol=1e-15)
+    np.testing.assert_allclose(
+        log.track.pose_at(0.5)[:3, :3], Rotation.from_rotvec([0, 0, 0.25]).as_matrix(), atol=1e-15
+    )
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("time,x,y,z,rx,ry,rz\n0,0,0,0,0,0,0\n1,0,0,0,0,0,0\n", "expected header t,x,y,z,rx,ry,rz, got time,x"),
+        ("t,x,y,z,rz,ry,rx\n0,0,0,0,0,0,0\n1,0,0,0,0,0,0\n", "expected header"),
+        ("", "expected header.*empty"),
+        ("t,x,y,z,rx,ry,rz\n0,0,0,0,0,0,0\n", "at least 2 usable"),
+        ("t,x,y,z,rx,ry,rz\n0,0,0,0,0,0,0\n1,0,0,0,0,0\n", "at least 2 usable"),
+    ],
+)
+def test_damaged_files_raise_one_line(tmp_path, text, match):
+    path = tmp_path / "robot.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=match) as info:
+        read_robot_csv(path, warn=lambda line: None)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_missing_file_names_the_path(tmp_path):
+    path = tmp_path / "nope" / "robot.csv"
+    with pytest.raises((ValueError, OSError), match="robot.csv"):
+        read_robot_csv(path)
+
+
+def test_write_then_read_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0, 10, 50))
+    T = np.tile(np.eye(4), (50, 1, 1))
+    T[:, :3, :3] = Rotation.random(50, random_state=4).as_matrix()
+    T[:, :3, 3] = rng.uniform(-1, 1, (50, 3))
+    path = write_robot_csv(tmp_path / "robot.csv", t, T)
+    log = read_robot_csv(path)
+    np.testing.assert_array_equal(log.track.t, t)
+    np.testing.assert_allclose(log.track.gripper2base, T, atol=1e-14)
