@@ -1,0 +1,158 @@
+"""IR marker model: LED positions in the marker frame, read from ``marker.yaml``.
+
+```yaml
+name: any text
+points:            # n >= 4 LEDs, marker frame, metres
+  - [0.000, 0.000, 0.000]
+  - [0.050, 0.000, 0.000]
+```
+The pairwise distances must be distinct (by :data:`MIN_DISTANCE_GAP_M`), so
+that triangulated points can be matched to the model by distances alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["MarkerModel", "make_marker", "load_marker", "write_marker_yaml", "MIN_DISTANCE_GAP_M"]
+
+#: Smallest accepted difference between two pairwise LED distances, metres.
+#: The session format asks for "a few millimetres"; 1 mm is the hard floor
+#: below which triangulation noise at a metre (~0.5 mm) makes matches ambiguous.
+MIN_DISTANCE_GAP_M = 1e-3
+#: Smallest accepted distance between two LEDs, metres.
+MIN_SEPARATION_M = 5e-3
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerModel:
+    """LED layout of the IR marker.
+
+    Attributes
+    ----------
+    name : str
+    points : (n, 3) float, metres, marker frame; n >= 4, read-only.
+    """
+
+    name: str
+    points: np.ndarray
+
+    def __post_init__(self):
+        p = np.array(self.points, dtype=float)
+        p.setflags(write=False)
+        object.__setattr__(self, "points", p)
+
+    @property
+    def n(self) -> int:
+        """Number of LEDs."""
+        return len(self.points)
+
+    @property
+    def distances(self) -> np.ndarray:
+        """(n, n) pairwise distances, metres."""
+        d = self.points[:, None, :] - self.points[None, :, :]
+        return np.sqrt((d * d).sum(-1))
+
+    @property
+    def coplanar(self) -> bool:
+        """True when all LEDs lie in one plane (within 0.1 mm)."""
+        c = self.points - self.points.mean(0)
+        return bool(np.linalg.svd(c, compute_uv=False)[2] < 1e-4)
+
+
+def make_marker(points, name: str = "", source: str = "marker") -> MarkerModel:
+    """Validate an LED layout.
+
+    Parameters
+    ----------
+    points : (n, 3) array_like, metres.
+    name : str
+    source : str
+        File name used in error messages.
+
+    Raises
+    ------
+    ValueError
+        Fewer than 4 points, wrong shape, non-finite values, LEDs closer than
+        5 mm, collinear LEDs, or two pairwise distances closer than 1 mm.
+    """
+    try:
+        p = np.array(points, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source}: points must be a list of [x, y, z] in metres") from None
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"{source}: points must be a list of [x, y, z] in metres, got shape {p.shape}")
+    if len(p) < 4:
+        raise ValueError(f"{source}: points must hold at least 4 LEDs, got {len(p)}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{source}: points has non-finite values")
+    model = MarkerModel(name=str(name), points=p)
+    d = model.distances
+    iu = np.triu_indices(len(p), 1)
+    pd = d[iu]
+    if pd.min() < MIN_SEPARATION_M:
+        i = int(np.argmin(pd))
+        raise ValueError(
+            f"{source}: points {iu[0][i]} and {iu[1][i]} are {pd[i] * 1e3:.1f} mm apart, at least "
+            f"{MIN_SEPARATION_M * 1e3:.0f} mm expected (points are in metres)"
+        )
+    if pd.max() > 5.0:
+        raise ValueError(f"{source}: points span {pd.max():g} m; coordinates must be in metres")
+    c = p - p.mean(0)
+    if np.linalg.svd(c, compute_uv=False)[1] < 1e-3 * np.linalg.svd(c, compute_uv=False)[0]:
+        raise ValueError(f"{source}: points are collinear; a marker needs a 2-D or 3-D layout")
+    s = np.sort(pd)
+    gaps = np.diff(s)
+    if len(gaps) and gaps.min() < MIN_DISTANCE_GAP_M:
+        k = int(np.argmin(gaps))
+        raise ValueError(
+            f"{source}: pairwise distances must differ by at least {MIN_DISTANCE_GAP_M * 1e3:.0f} mm, "
+            f"got {s[k] * 1e3:.2f} mm and {s[k + 1] * 1e3:.2f} mm"
+        )
+    return model
+
+
+def load_marker(path) -> MarkerModel:
+    """Read ``marker.yaml`` (PyYAML) into a validated :class:`MarkerModel`.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file: missing, unparseable, no ``points`` or an
+        invalid layout (see :func:`make_marker`).
+    """
+    import yaml
+
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise ValueError(f"{src}: file not found")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{src}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{src}: expected a mapping with 'points', got {type(data).__name__}")
+    if "points" not in data:
+        raise ValueError(f"{src}: missing points")
+    return make_marker(data["points"], name=data.get("name") or "", source=src)
+
+
+def write_marker_yaml(path, model: MarkerModel) -> Path:
+    """Write ``marker.yaml`` for ``model`` (points in metres, written exactly)."""
+    path = Path(path)
+    make_marker(model.points, model.name, source=str(path))
+    lines = [f"name: {_yaml_str(model.name)}", "points:"]
+    for x, y, z in np.asarray(model.points, dtype=float):
+        lines.append(f"  - [{float(x)!r}, {float(y)!r}, {float(z)!r}]")  # repr: exact round trip
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _yaml_str(s: str) -> str:
+    import yaml
+
+    return yaml.safe_dump(str(s), default_flow_style=True, width=1000).strip().removesuffix("...").strip()

@@ -1,0 +1,253 @@
+"""Reader (and small writers) of the recorded session format, version 1.
+
+See ``session-format.md``: ``SESSION/`` holds ``session.yaml``, ``rig.yaml``,
+``marker.yaml``, ``robot.csv``, ``frames.csv``, the images and optionally
+``truth.yaml``. :func:`load_session` validates everything but the images and
+the robot rows (the frames are checked when they are read, the robot log by
+``robot.replay.read_robot_csv``): a damaged session raises ``ValueError`` with
+one line naming the file; a damaged ``frames.csv`` row is skipped, counted in
+``frame_rows_skipped`` and described in ``warnings``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vision.marker import MarkerModel, load_marker
+from vision.rig import StereoRig, load_rig
+
+__all__ = [
+    "FORMAT",
+    "FrameRef",
+    "Session",
+    "load_session",
+    "read_frames_csv",
+    "write_session_yaml",
+    "write_frames_csv",
+    "write_truth_yaml",
+]
+
+FORMAT = "handeye-session/1"
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """One stereo frame pair: time (s) and the absolute paths of both images."""
+
+    t: float
+    left: Path
+    right: Path
+
+
+@dataclass(frozen=True, eq=False)
+class Session:
+    """A loaded session directory.
+
+    Attributes
+    ----------
+    path : Path
+        The session directory.
+    description : str
+    rectified : bool
+        ``frames_rectified`` of ``session.yaml``.
+    rig : StereoRig
+    marker : MarkerModel
+    frames : tuple of FrameRef, increasing ``t``.
+    frame_rows_skipped : int
+        Rows of ``frames.csv`` that were damaged and left out.
+    robot_csv : Path
+    truth : dict or None
+        ``{"cam2gripper": (4, 4), "marker2base": (4, 4)}`` from ``truth.yaml``.
+    warnings : tuple of str
+        One line per skipped ``frames.csv`` row.
+    """
+
+    path: Path
+    description: str
+    rectified: bool
+    rig: StereoRig
+    marker: MarkerModel
+    frames: tuple
+    frame_rows_skipped: int
+    robot_csv: Path
+    truth: dict | None
+    warnings: tuple = ()
+
+
+def _read_yaml(path: Path):
+    import yaml
+
+    if not path.is_file():
+        raise ValueError(f"{path}: file not found")
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
+
+
+def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
+    """Read ``frames.csv``.
+
+    Parameters
+    ----------
+    path : str or Path
+    root : Path, optional
+        Directory the image paths are relative to (default: the file's directory).
+
+    Returns
+    -------
+    (frames, rows_skipped, warnings) : tuple of FrameRef, int, tuple of str.
+
+    Raises
+    ------
+    ValueError
+        Missing file or a header without ``t,left,right``.
+    """
+    path = Path(path)
+    root = Path(root) if root is not None else path.parent
+    if not path.is_file():
+        raise ValueError(f"{path}: file not found")
+    frames, warnings = [], []
+    skipped = 0
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        names = [h.strip() for h in header] if header else []
+        if names[:3] != ["t", "left", "right"]:
+            raise ValueError(f"{path}: expected header t,left,right, got {','.join(names) or 'an empty file'}")
+        last_t = -math.inf
+        for line_no, row in enumerate(reader, start=2):
+            if not row or (len(row) == 1 and not row[0].strip()):
+                continue
+            why = None
+            if len(row) != len(names):
+                why = f"{len(row)} columns, {len(names)} expected"
+            else:
+                try:
+                    t = float(row[0])
+                except ValueError:
+                    t = math.nan
+                if not math.isfinite(t):
+                    why = f"t is not a finite number ({row[0]!r})"
+                elif t <= last_t:
+                    why = f"t={t:g} does not increase (previous {last_t:g})"
+                elif not row[1].strip() or not row[2].strip():
+                    why = "empty image path"
+            if why:
+                skipped += 1
+                warnings.append(f"{path}:{line_no}: frame row skipped: {why}")
+                continue
+            last_t = t
+            frames.append(FrameRef(t=t, left=root / row[1].strip(), right=root / row[2].strip()))
+    return tuple(frames), skipped, tuple(warnings)
+
+
+def _truth(path: Path) -> dict | None:
+    if not path.exists():
+        return None
+    from calib.transforms import as_transform
+
+    data = _read_yaml(path)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping with cam2gripper and marker2base")
+    out = {}
+    for k in ("cam2gripper", "marker2base"):
+        if k not in data:
+            raise ValueError(f"{path}: missing {k}")
+        try:
+            out[k] = as_transform(data[k], name=f"{path}: {k}")
+        except (TypeError, ValueError) as exc:
+            raise ValueError(str(exc) if str(path) in str(exc) else f"{path}: {k}: {exc}") from None
+    for k, v in data.items():  # extra keys are kept when they are transforms
+        if k not in out and isinstance(v, list):
+            try:
+                out[k] = np.array(v, dtype=float)
+            except (TypeError, ValueError):
+                pass
+    return out
+
+
+def load_session(path) -> Session:
+    """Load and validate a session directory (or its ``session.yaml``).
+
+    Raises
+    ------
+    ValueError
+        One line naming the damaged file: a required file missing or
+        unparseable, a wrong ``format``, a marker with fewer than 4 points, a
+        rig without ``K1``, ...
+    """
+    path = Path(path)
+    if path.is_file() and path.name == "session.yaml":
+        path = path.parent
+    if not path.is_dir():
+        raise ValueError(f"{path}: session directory not found")
+    meta_path = path / "session.yaml"
+    meta = _read_yaml(meta_path)
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_path}: expected a mapping with format: {FORMAT}")
+    fmt = meta.get("format")
+    if fmt != FORMAT:
+        raise ValueError(f"{meta_path}: format must be {FORMAT!r}, got {fmt!r}")
+    rectified = meta.get("frames_rectified", False)
+    if not isinstance(rectified, bool):
+        raise ValueError(f"{meta_path}: frames_rectified must be true or false, got {rectified!r}")
+    setup = meta.get("setup", "eye-in-hand")
+    if setup != "eye-in-hand":
+        raise ValueError(f"{meta_path}: setup must be 'eye-in-hand' (the only setup of version 1), got {setup!r}")
+    description = meta.get("description") or ""
+    rig = load_rig(path / "rig.yaml", rectified=rectified)
+    marker = load_marker(path / "marker.yaml")
+    robot_csv = path / "robot.csv"
+    if not robot_csv.is_file():
+        raise ValueError(f"{robot_csv}: file not found")
+    frames, skipped, warnings = read_frames_csv(path / "frames.csv", root=path)
+    truth = _truth(path / "truth.yaml")
+    return Session(
+        path=path, description=str(description), rectified=rectified, rig=rig, marker=marker,
+        frames=frames, frame_rows_skipped=skipped, robot_csv=robot_csv, truth=truth, warnings=warnings,
+    )
+
+
+# ---------------------------------------------------------------------------
+# writers (used by the renderer and the recorder)
+# ---------------------------------------------------------------------------
+def write_session_yaml(path, *, rectified: bool = False, description: str = "") -> Path:
+    """Write ``session.yaml`` (``path`` is the file or the session directory)."""
+    import yaml
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "session.yaml"
+    data = {"format": FORMAT, "frames_rectified": bool(rectified), "setup": "eye-in-hand",
+            "description": str(description)}
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def write_frames_csv(path, rows) -> Path:
+    """Write ``frames.csv`` from ``(t, left, right)`` rows (paths relative to the session)."""
+    path = Path(path)
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["t", "left", "right"])
+        for t, left, right in rows:
+            w.writerow([repr(float(t)), str(left), str(right)])
+    return path
+
+
+def write_truth_yaml(path, *, cam2gripper, marker2base) -> Path:
+    """Write ``truth.yaml`` with the two transforms (exact float repr)."""
+    path = Path(path)
+    lines = []
+    for name, T in (("cam2gripper", cam2gripper), ("marker2base", marker2base)):
+        T = np.asarray(T, dtype=float).reshape(4, 4)
+        rows = ", ".join("[" + ", ".join(repr(float(v)) for v in r) + "]" for r in T)
+        lines.append(f"{name}: [{rows}]")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
