@@ -1,0 +1,127 @@
+"""``handeye calibrate --out RESULT.json --robot URL --left SRC --right SRC --rig RIG --marker MARKER``.
+
+``record`` with the online calibrator running on every frame: each stereo
+frame is tracked as it arrives, paired with the robot pose at its time and
+added to the calibrator. Every new calibration and every change of the fused
+estimate is printed on stdout; the run stops when the fused uncertainty is
+below both targets (``--target-rotation-deg`` and ``--target-translation-mm``)
+and the estimate has converged, when the cameras end, after ``--max-frames``,
+or on Ctrl-C. The result is written atomically (temporary file, then rename)
+after every fused update and once more at the end, so an interrupted run
+leaves the last good result. ``--session DIR`` records the session too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "calibrate live: record, track and calibrate each frame until the uncertainty target is met"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from handeye.cmd_record import add_capture_arguments
+    from handeye.cmd_replay import add_solve_arguments
+
+    parser.add_argument("--out", required=True, metavar="RESULT.json", help="result file to write")
+    parser.add_argument("--session", metavar="DIR", help="also record the session into DIR (new or empty)")
+    parser.add_argument("--description", default="", help="free text for session.yaml (with --session)")
+    parser.add_argument("--target-rotation-deg", type=float, default=0.05, metavar="DEG",
+                        help="stop when the fused rotation std is below this (default 0.05)")
+    parser.add_argument("--target-translation-mm", type=float, default=0.5, metavar="MM",
+                        help="stop when the fused translation std is below this (default 0.5)")
+    parser.add_argument("--min-calibrations", type=int, default=1, metavar="N",
+                        help="do not stop before N calibrations (default 1)")
+    add_solve_arguments(parser)
+    add_capture_arguments(parser)
+
+
+def _say(line: str) -> None:
+    print(f"calibrate: {line}", file=sys.stderr, flush=True)
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from calib.io import write_result_json
+    from calib.transforms import matrix_to_pose_vector
+    from handeye.cmd_record import (check_image_size, install_stop_handlers, loop_config,
+                                    open_inputs, restore_handlers)
+    from handeye.cmd_replay import StreamSolver, format_summary
+    from handeye.live import StopFlag, capture_frames
+    from handeye.recorder import SessionRecorder
+    from vision.pipeline import MarkerTracker
+
+    for name in ("target_rotation_deg", "target_translation_mm"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
+    solver = StreamSolver(args.policy, args.rms)
+    cfg = loop_config(args)
+    rig, marker, feed, cameras = open_inputs(args)
+    tracker = MarkerTracker(rig, marker)
+    stop = StopFlag()
+    old = install_stop_handlers(stop, "calibrate")
+    rec = None
+    used, skipped, n_frames = 0, {}, 0
+    written = False
+
+    def result():
+        return solver.result(frames_used=used, skipped=skipped,
+                             extra={"session": args.session, "robot": args.robot})
+
+    try:
+        if args.session:
+            rec = SessionRecorder(args.session, rig_path=args.rig, marker_path=args.marker,
+                                  description=args.description, rectified=args.rectified,
+                                  metadata={"mode": cfg.mode, "robot": args.robot},
+                                  durable=not args.no_fsync)
+        for frame in capture_frames(feed, cameras, cfg, stop, progress=_say):
+            n_frames += 1
+            check_image_size(frame, rig, frame.index)
+            if rec is not None:
+                rec.add_frame(frame.t, frame.left, frame.right, robot=frame.robot_rows)
+            fr = tracker.process(frame.left, frame.right)
+            if not fr.ok:
+                key = (fr.reason or "marker not found").split(":")[0].split("(")[0].strip()
+                skipped[key] = skipped.get(key, 0) + 1
+                _say(f"frame {frame.index + 1}: no marker ({fr.reason})")
+                continue
+            used += 1
+            cal, changed = solver.add(frame.t, fr.cam2marker, frame.gripper2base)
+            if cal is not None:
+                n_cal = len(solver.calibrator.calibrations)
+                p = matrix_to_pose_vector(getattr(cal, "cam2gripper", np.eye(4)))
+                print(f"calibration {n_cal} at frame {frame.index + 1}: t = "
+                      f"[{', '.join(f'{v * 1000:.2f}' for v in p[:3])}] mm, "
+                      f"rotvec [{', '.join(f'{v:.5f}' for v in p[3:])}]", flush=True)
+            fused = solver.calibrator.fused
+            if changed and fused is not None:
+                p = matrix_to_pose_vector(fused.cam2gripper)
+                print(f"fused after {used} stations: t = [{', '.join(f'{v * 1000:.2f}' for v in p[:3])}] mm, "
+                      f"std {fused.std_rotation_deg:.4f} deg {fused.std_translation_mm:.3f} mm"
+                      f"{' converged' if fused.converged else ''}", flush=True)
+                write_result_json(args.out, result())
+                written = True
+                if (fused.converged and fused.std_rotation_deg <= args.target_rotation_deg
+                        and fused.std_translation_mm <= args.target_translation_mm
+                        and len(solver.calibrator.calibrations) >= args.min_calibrations):
+                    stop.set("target uncertainty reached")
+    finally:
+        restore_handlers(old)
+        if rec is not None:
+            rec.close()
+        feed.close()
+        cameras.close()
+    why = stop.reason or ("max frames reached" if cfg.max_frames and n_frames >= cfg.max_frames
+                          else "cameras ended")
+    _say(f"stopped: {why} after {n_frames} frames")
+    try:
+        res = result()
+    except ValueError as exc:  # no calibration at all
+        if written:
+            raise
+        raise ValueError(f"{exc} (after {n_frames} frames; nothing written to {args.out})") from None
+    write_result_json(args.out, res)
+    print(format_summary(res))
+    print(f"result        {args.out}")
+    return 0

@@ -1,0 +1,236 @@
+"""``handeye replay SESSION --out RESULT.json [--policy NAME]``: track, then solve.
+
+Runs the vision pipeline over every stereo frame of a recorded session, joins
+each marker pose ``cam2marker`` with the gripper pose ``gripper2base`` of
+``robot.csv`` at the frame's time, streams the pairs through the online
+calibrator and writes the result JSON of the session format. Progress and
+warnings go to stderr; the summary to stdout.
+
+Frames not used are counted in ``frames_skipped`` with their reason in
+``frames_skipped_by_reason``: a damaged ``frames.csv`` row, an unreadable or
+wrong image, no marker found, no robot pose at the frame's time (outside the
+robot log, inside a gap, or -- in a stop-and-go session, where every frame has
+a robot row of its own ``t`` -- a frame whose robot row was damaged: its pose
+is never interpolated between two stations).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "track a recorded session and calibrate from it (track + solve)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", metavar="SESSION", help="session directory (handeye-session/1)")
+    parser.add_argument("--out", required=True, metavar="RESULT.json", help="result file to write")
+    add_solve_arguments(parser)
+    parser.add_argument("--poses", metavar="POSES.csv", help="also write the per-frame marker poses (track format)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr (warnings still)")
+
+
+def add_solve_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", default="adaptive", metavar="NAME",
+                        help="motion selection policy: shi, adaptive or an improved one "
+                             "(calib.online.POLICIES; default adaptive)")
+    parser.add_argument("--rms", default="residual", metavar="NAME",
+                        help="RMS signal driving the adaptive thresholds (default residual)")
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def make_calibrator(policy: str, rms: str):
+    """An ``OnlineCalibrator`` for ``policy``; unknown names are a one-line ValueError."""
+    from calib.online import POLICIES, OnlineCalibrator
+
+    if policy not in POLICIES:
+        raise ValueError(f"--policy: unknown policy {policy!r}, expected one of {', '.join(POLICIES)}")
+    return OnlineCalibrator(policy=policy, rms=rms)
+
+
+def fused_entry(station: int, fused) -> dict:
+    """One ``fused_history`` entry: the fused X after ``station`` stations."""
+    from calib.transforms import matrix_to_pose_vector, matrix_to_quaternion_xyzw
+
+    pose = matrix_to_pose_vector(fused.cam2gripper)
+    return {
+        "station": int(station),
+        "translation_m": [float(v) for v in pose[:3]],
+        "rotation_vector": [float(v) for v in pose[3:]],
+        "quaternion_xyzw": [float(v) for v in matrix_to_quaternion_xyzw(fused.cam2gripper)],
+        "std_rotation_deg": float(fused.std_rotation_deg),
+        "std_translation_mm": float(fused.std_translation_mm),
+        "stations_used": int(fused.stations_used),
+        "converged": bool(fused.converged),
+    }
+
+
+class StreamSolver:
+    """Feed (t, cam2marker, gripper2base) to an ``OnlineCalibrator`` and keep what the result needs.
+
+    Used by ``replay`` (offline) and ``calibrate`` (live); records
+    ``fused_history``, one entry per station at which the fused X changed.
+    """
+
+    def __init__(self, policy: str = "adaptive", rms: str = "residual") -> None:
+        self.policy = policy
+        self.calibrator = make_calibrator(policy, rms)
+        self.stations = 0
+        self.fused_history: list[dict] = []
+        self._last_fused = None
+
+    def add(self, t: float, cam2marker, gripper2base):
+        """Add one station; return ``(new_calibration_or_None, fused_changed: bool)``."""
+        cal = self.calibrator.add(t, cam2marker, gripper2base)
+        self.stations += 1
+        fused = self.calibrator.fused
+        changed = fused is not None and fused is not self._last_fused
+        if changed:
+            self.fused_history.append(fused_entry(self.stations, fused))
+            self._last_fused = fused
+        return cal, changed
+
+    def result(self, *, frames_used: int, skipped: dict, extra: dict | None = None) -> dict:
+        res = dict(self.calibrator.result())
+        res["frames_used"] = int(frames_used)
+        res["frames_skipped"] = int(sum(skipped.values()))
+        res["frames_skipped_by_reason"] = {k: int(v) for k, v in sorted(skipped.items())}
+        res["policy"] = self.policy
+        res["fused_history"] = self.fused_history
+        if extra:
+            res.update(extra)
+        return res
+
+
+def _reason_key(reason: str) -> str:
+    """Group reasons: the part before the first ':' or '(' (numbers vary per frame)."""
+    key = reason.split(":")[0].split("(")[0].strip()
+    return key or "unknown"
+
+
+def join_robot(rows, robot_track, *, stopgo: bool | None = None):
+    """Pair marker poses with gripper poses by time.
+
+    Parameters
+    ----------
+    rows : sequence of objects with ``t``, ``ok``, ``cam2marker``, ``reason``
+    robot_track : robot.track.PoseTrack
+    stopgo : bool, optional
+        Require an exact robot row at each frame's ``t`` (stop-and-go). None:
+        decide from the data (most frame times equal a robot row's time).
+
+    Returns
+    -------
+    (pairs, skipped) : list of (t, cam2marker, gripper2base) and dict reason -> count.
+    """
+    import numpy as np
+
+    from robot.track import OutOfSpanError
+
+    robot_t = np.asarray(robot_track.t)
+    frame_t = np.array([r.t for r in rows], dtype=float)
+
+    def exact(t):
+        k = np.searchsorted(robot_t, t)
+        return any(0 <= j < len(robot_t) and abs(robot_t[j] - t) <= 1e-9 for j in (k - 1, k))
+
+    if stopgo is None:
+        hits = sum(exact(t) for t in frame_t)
+        stopgo = len(frame_t) > 0 and hits >= 0.5 * len(frame_t)
+    pairs, skipped = [], {}
+    for r in rows:
+        if not r.ok:
+            key = "marker not found" if not r.reason else _reason_key(r.reason)
+            skipped[key] = skipped.get(key, 0) + 1
+            continue
+        if stopgo and not exact(r.t):
+            key = "no robot row at the frame time (stop-and-go)"
+            skipped[key] = skipped.get(key, 0) + 1
+            continue
+        try:
+            pose = robot_track.pose_at(r.t)
+        except OutOfSpanError:
+            key = "no robot pose at the frame time (outside the log or in a gap)"
+            skipped[key] = skipped.get(key, 0) + 1
+            continue
+        pairs.append((r.t, r.cam2marker, pose))
+    return pairs, skipped
+
+
+def format_summary(res: dict, *, truth=None, n_frames: int | None = None) -> str:
+    """The human summary printed on stdout."""
+    import numpy as np
+
+    from calib.transforms import matrix_to_pose_vector, rotation_error_deg, translation_error
+
+    X = np.asarray(res["cam2gripper"], dtype=float)
+    pose = matrix_to_pose_vector(X)
+    q = res.get("quaternion_xyzw")
+    lines = []
+    total = res["frames_used"] + res["frames_skipped"]
+    lines.append(f"frames        {res['frames_used']} used, {res['frames_skipped']} skipped"
+                 + (f" (of {total})" if total else ""))
+    for reason, n in res.get("frames_skipped_by_reason", {}).items():
+        lines.append(f"  skipped     {n:4d}  {reason}")
+    lines.append(f"policy        {res.get('policy', '?')}")
+    lines.append(f"calibrations  {res.get('calibrations', 0)}")
+    fused = res.get("fused") or {}
+    source = "fused estimate" if fused else "last calibration"
+    lines.append(f"cam2gripper   ({source})")
+    t_mm = pose[:3] * 1000.0
+    lines.append(f"  translation [{t_mm[0]:.3f}, {t_mm[1]:.3f}, {t_mm[2]:.3f}] mm")
+    lines.append(f"  rotvec      [{pose[3]:.6f}, {pose[4]:.6f}, {pose[5]:.6f}] rad "
+                 f"({np.degrees(np.linalg.norm(pose[3:])):.4f} deg)")
+    if q is not None:
+        lines.append(f"  quat xyzw   [{q[0]:.6f}, {q[1]:.6f}, {q[2]:.6f}, {q[3]:.6f}]")
+    if fused:
+        lines.append(f"  std         {fused.get('std_rotation_deg', float('nan')):.4f} deg, "
+                     f"{fused.get('std_translation_mm', float('nan')):.3f} mm "
+                     f"({fused.get('stations_used', '?')} stations)")
+        lines.append(f"  converged   {'yes' if fused.get('converged') else 'no'}")
+    if truth is not None:
+        true_X = np.asarray(truth["cam2gripper"], dtype=float)
+        lines.append(f"vs truth.yaml {rotation_error_deg(X, true_X):.4f} deg, "
+                     f"{translation_error(X, true_X) * 1000.0:.3f} mm")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from calib.io import write_result_json
+    from robot.replay import read_robot_csv
+    from vision.session import load_session
+    from vision.track import track_session, write_track_csv
+
+    make_calibrator(args.policy, args.rms)  # a bad policy fails before the long part
+    session = load_session(args.session)
+    for line in session.warnings:
+        _stderr(f"warning: {line}")
+    robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
+
+    n = len(session.frames)
+    step = max(1, n // 10)
+
+    def progress(i, *rest):
+        if not args.quiet and ((i + 1) % step == 0 or i + 1 == n):
+            _stderr(f"track: {i + 1}/{n} frames")
+
+    log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"))
+    if args.poses:
+        write_track_csv(args.poses, log.rows)
+
+    pairs, skipped = join_robot(log.rows, robot.track)
+    if session.frame_rows_skipped:
+        skipped["damaged frames.csv row"] = session.frame_rows_skipped
+    # rows the tracker could not read are ok=0 rows with their reason, already counted
+    solver = StreamSolver(args.policy, args.rms)
+    for t, cam2marker, gripper2base in pairs:
+        solver.add(t, cam2marker, gripper2base)
+    res = solver.result(frames_used=len(pairs), skipped=skipped,
+                        extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped})
+    write_result_json(args.out, res)
+    print(format_summary(res, truth=session.truth))
+    print(f"result        {args.out}")
+    return 0

@@ -1,0 +1,46 @@
+"""``handeye report RESULT.json --out report.png``: thresholds, RMS and fused X against station index."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "plot a result: thresholds, RMS per calibration and the fused estimate (needs matplotlib)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("result", metavar="RESULT.json", help="result of replay, solve or calibrate")
+    parser.add_argument("--out", required=True, metavar="REPORT.png", help="image to write (.png, .pdf, .svg)")
+    parser.add_argument("--title", default=None, help="figure title (default: the result file name)")
+
+
+def read_result(path) -> dict:
+    """Read and check a result JSON (one-line ValueError naming the file)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            res = json.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: file not found") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if not isinstance(res, dict) or res.get("format") != "handeye-result/1":
+        raise ValueError(f"{path}: expected a handeye-result/1 JSON object")
+    if not isinstance(res.get("history", []), list):
+        raise ValueError(f"{path}: history must be a list")
+    return res
+
+
+def run(args) -> int:
+    res = read_result(args.result)
+    try:
+        from handeye.plot import plot_result, import_pyplot
+
+        import_pyplot()
+    except ModuleNotFoundError:
+        print("handeye report: error: matplotlib is not installed "
+              "(pip install 'handeye[plot]' or pip install matplotlib)", file=sys.stderr)
+        return 2
+    plot_result(res, args.out, title=args.title or str(args.result))
+    print(f"report        {args.out}")
+    return 0

@@ -1,0 +1,162 @@
+"""Plots of a calibration result (needs the ``plot`` extra: matplotlib).
+
+:func:`plot_result` draws, against the station index, what the paper's Fig. 3
+shows for one run -- the RMS of each calibration -- together with the
+selection thresholds that produced them and the fused estimate with its
+uncertainty band. Everything comes from the result JSON: ``history`` (the
+calibrator's entries: ``station_k`` (or ``station_j``), ``sin_alpha0``,
+``beta0``, ``d0``, ``rms_rotation``, ``rms_translation``) and
+``fused_history`` (written by ``handeye replay`` / ``calibrate``).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["plot_result", "import_pyplot", "calibration_points", "threshold_points"]
+
+
+def import_pyplot():
+    """Import ``matplotlib.pyplot`` with the non-interactive Agg backend.
+
+    Raises
+    ------
+    ModuleNotFoundError
+        matplotlib is not installed.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _station(entry: dict):
+    for key in ("station_k", "station_j", "station", "station_i"):
+        v = entry.get(key)
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            return v
+    return None
+
+
+def _num(entry: dict, key: str):
+    v = entry.get(key)
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def calibration_points(history) -> dict:
+    """Station index and RMS of every history entry that carries both RMS values.
+
+    Returns
+    -------
+    dict with lists ``station``, ``rms_rotation``, ``rms_translation``.
+    """
+    out = {"station": [], "rms_rotation": [], "rms_translation": []}
+    for e in history or ():
+        if not isinstance(e, dict):
+            continue
+        s, rr, rt = _station(e), _num(e, "rms_rotation"), _num(e, "rms_translation")
+        if s is None or rr is None or rt is None:
+            continue
+        out["station"].append(s)
+        out["rms_rotation"].append(rr)
+        out["rms_translation"].append(rt)
+    return out
+
+
+def threshold_points(history) -> dict:
+    """Station index and thresholds (sin(alpha0), beta0 in rad, d0 in m) wherever an entry gives them."""
+    out = {"station": [], "sin_alpha0": [], "beta0": [], "d0": []}
+    for e in history or ():
+        if not isinstance(e, dict):
+            continue
+        s = _station(e)
+        vals = [_num(e, k) for k in ("sin_alpha0", "beta0", "d0")]
+        if s is None or any(v is None for v in vals):
+            continue
+        out["station"].append(s)
+        for k, v in zip(("sin_alpha0", "beta0", "d0"), vals):
+            out[k].append(v)
+    return out
+
+
+def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
+    """Draw thresholds, RMS per calibration and the fused estimate against station index.
+
+    Parameters
+    ----------
+    result : dict
+        A result JSON as ``handeye replay`` writes it.
+    out_path : str or Path
+        Image file (the format follows the suffix: .png, .pdf, .svg).
+    title : str, optional
+    """
+    import numpy as np
+
+    plt = import_pyplot()
+    history = result.get("history") or []
+    thr = threshold_points(history)
+    cal = calibration_points(history)
+    fused = [e for e in result.get("fused_history") or [] if isinstance(e, dict)]
+
+    fig, axes = plt.subplots(4, 1, figsize=(8, 11), sharex=True)
+    ax = axes[0]
+    if thr["station"]:
+        ax.step(thr["station"], thr["sin_alpha0"], where="post", label=r"sin $\alpha_0$")
+        ax.step(thr["station"], thr["beta0"], where="post", label=r"$\beta_0$ (rad)")
+        ax2 = ax.twinx()
+        ax2.step(thr["station"], thr["d0"], where="post", color="C2", label=r"$d_0$ (m)")
+        ax2.set_ylabel(r"$d_0$ (m)")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="best", fontsize="small")
+    else:
+        ax.text(0.5, 0.5, "no thresholds in history", ha="center", va="center", transform=ax.transAxes)
+    ax.set_ylabel("threshold")
+    ax.set_title("motion selection thresholds")
+
+    ax = axes[1]
+    if cal["station"]:
+        ax.plot(cal["station"], cal["rms_rotation"], "o-", label="rotation")
+        ax.plot(cal["station"], cal["rms_translation"], "s--", label="translation")
+        ax.set_yscale("log")
+        ax.legend(loc="best", fontsize="small")
+    else:
+        ax.text(0.5, 0.5, "no calibration", ha="center", va="center", transform=ax.transAxes)
+    ax.set_ylabel("RMS")
+    ax.set_title(f"RMS of each calibration ({len(cal['station'])} calibrations, Fig. 3)")
+
+    ax_t, ax_r = axes[2], axes[3]
+    if fused:
+        s = np.array([e["station"] for e in fused], dtype=float)
+        t = np.array([e["translation_m"] for e in fused], dtype=float) * 1000.0
+        std_t = np.array([e.get("std_translation_mm", np.nan) for e in fused], dtype=float)
+        std_r = np.array([e.get("std_rotation_deg", np.nan) for e in fused], dtype=float)
+        dt = t - t[-1]
+        for k, name in enumerate("xyz"):
+            ax_t.plot(s, dt[:, k], label=f"t{name} - final")
+        ax_t.fill_between(s, -std_t, std_t, color="0.8", label="±1 std")
+        ax_t.legend(loc="best", fontsize="small")
+        from scipy.spatial.transform import Rotation
+
+        rots = Rotation.from_rotvec(np.array([e["rotation_vector"] for e in fused], dtype=float))
+        dev = np.degrees((rots * rots[-1].inv()).magnitude())
+        ax_r.plot(s, dev, label="angle to final")
+        ax_r.plot(s, std_r, "--", label="std")
+        ax_r.legend(loc="best", fontsize="small")
+        final = fused[-1]
+        ax_t.set_title(f"fused X: final t = [{', '.join(f'{v:.1f}' for v in t[-1])}] mm, "
+                       f"std {final.get('std_translation_mm', float('nan')):.2f} mm")
+        ax_r.set_title(f"fused X rotation: std {final.get('std_rotation_deg', float('nan')):.4f} deg")
+    else:
+        for a in (ax_t, ax_r):
+            a.text(0.5, 0.5, "no fused estimate", ha="center", va="center", transform=a.transAxes)
+    ax_t.set_ylabel("mm")
+    ax_r.set_ylabel("deg")
+    ax_r.set_xlabel("station index")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=100)
+    plt.close(fig)
