@@ -1,0 +1,672 @@
+"""One fused online estimate of X = ``cam2gripper`` from every station, at the batch optimum.
+
+The per-pair calibrations of the adaptive motion selection (Zhang, Shi and Liu)
+use two motions each and are poor. With a static marker every station i gives
+
+    Q_i X = M P_i,        Q_i = gripper2base, P_i = cam2marker,
+                          X = cam2gripper,    M = marker2base (unknown),
+
+and all stations together determine X far better. :class:`FusedEstimator`
+minimises, over X and M,
+
+    cost = v * sum_i ||R_Qi R_X - R_M R_Pi||_F^2
+         + w * sum_i ||R_Qi t_X + t_Qi - R_M t_Pi - t_M||^2
+
+(chordal rotation residual, translation residual in the base frame, metres).
+Both residuals are *linear* in the feature vectors
+``phi_R = [vec R_X; vec R_M]`` (18) and ``phi_t = [t_X; 1; vec R_M; t_M]`` (16):
+``r_i = A_i phi``. The cost is therefore ``phi^T (sum_i A_i^T A_i) phi``, and the
+two sums (an 18x18 matrix with the structure ``[[n I, -C], [-C^T, n I]]``,
+``C = sum_i R_Pi^T kron R_Qi^T``, and a 16x16 matrix) are all the data the
+estimator needs: each station costs O(1), and Gauss-Newton on SO(3) x R^3 x
+SO(3) x R^3 over these sums reaches the exact minimum of the cost over all
+stations, whatever their number (no re-linearisation over the stations).
+
+* Linear start: the top singular vectors of C give vec R_X and vec R_M
+  (projected onto SO(3)); t_X, t_M then solve a 6x6 linear system.
+* Weights: v = 1 / (2 s_R^2), w = 1 / s_t^2 with s_R (radians per axis) and
+  s_t (metres per axis) estimated from the residual cost; the chordal norm of a
+  small rotation error w is sqrt(2) |w|, hence the 2.
+* Uncertainty: covariance = H^-1 with H the Gauss-Newton information at the
+  optimum (the weights already hold 1/s^2, so this is s^2 (J^T J)^-1). The
+  reported standard deviations are sqrt(trace) of the X blocks: the expected
+  RMS rotation error (degrees) and translation error (mm).
+* Observability: the information of both the rotation and the translation of
+  X is governed by ``I - S^T S`` with ``S`` the mean gripper rotation
+  ``(1/n) sum_i R_Qi``; its eigenvalues are, for small spreads, the variance
+  of the rotation angles about each axis (rad^2). Pure translations and a
+  robot that does not move give three eigenvalues at the noise level, rotations
+  about a single axis give one. Such data yield no estimate and
+  :meth:`FusedEstimator.why_not` says why.
+* Outliers: the stations are kept (memory O(n)); each new station is gated
+  against the last robust fit, and on a geometric schedule (n = 8, 16, 32,
+  ...) all stations are re-screened (MAD-based scales, a chi-square gate on the
+  normalised 6-dof residual) and the sums are rebuilt from the inliers. Each
+  re-screen is O(n) and they come at doubling n, so the cost per station stays
+  O(1) amortised.
+
+:func:`batch_optimum` is the independent reference: nonlinear least squares
+(``scipy.optimize.least_squares``) over all stations with geodesic rotation
+residuals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+__all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
+
+# Median of the chi distribution with 3 degrees of freedom: the median norm of
+# an isotropic 3-D Gaussian vector of unit standard deviation per axis.
+_CHI3_MEDIAN = 1.5381722544550522
+
+# vec([d]x) = _L @ d, column-major vec of the skew-symmetric matrix of d.
+_L = np.zeros((9, 3))
+_L[1, 2], _L[2, 1], _L[3, 2], _L[5, 0], _L[6, 1], _L[7, 0] = 1.0, -1.0, -1.0, 1.0, 1.0, -1.0
+
+# Index sets into phi_t = [t_X (0:3); 1 (3); vec R_M (4:13); t_M (13:16)].
+_TZ = np.r_[0:3, 13:16]
+_TF = np.r_[3:13]
+
+
+@dataclass(frozen=True)
+class FusedConfig:
+    """Settings of :class:`FusedEstimator` and :func:`batch_optimum`.
+
+    Attributes
+    ----------
+    min_rotation_spread_deg : float
+        Smallest RMS spread (degrees) of the gripper orientations about every
+        axis for X to count as determined. 1 degree: below it the small
+        rotation makes AX = XB ill-conditioned (Tsai and Lenz, Observation 2,
+        cited by the paper) and the spread is no longer far above a robot's
+        orientation noise.
+    min_spread_over_noise : float
+        The spread must also be this many times the per-axis rotation noise
+        estimated from the residuals (10: noise alone, as with a robot that
+        does not move, must never pass).
+    outlier_chi2 : float
+        A station whose normalised residual ``(theta/s_R)^2 + (|r_t|/s_t)^2``
+        (6 degrees of freedom) exceeds this is rejected. 40 is the chi-square
+        6-dof quantile at about 1 - 1e-6: a clean station is almost never
+        rejected.
+    rescreen_first : int
+        First station count of the geometric re-screening schedule (then
+        doubled).
+    target_std_rotation_deg, target_std_translation_mm : float
+        ``converged`` needs both standard deviations below these. 0.05 degrees
+        and 1 mm are the order of the batch optimum of the paper's Sec. 4.1
+        simulation (500 stations).
+    stable_sigmas : float
+        ``converged`` also needs the estimate to have moved by less than this
+        many standard deviations since the previous re-screen.
+    max_iterations : int
+        Gauss-Newton iterations per solve.
+    """
+
+    min_rotation_spread_deg: float = 1.0
+    min_spread_over_noise: float = 10.0
+    outlier_chi2: float = 40.0
+    rescreen_first: int = 8
+    target_std_rotation_deg: float = 0.05
+    target_std_translation_mm: float = 1.0
+    stable_sigmas: float = 3.0
+    max_iterations: int = 8
+
+    def __post_init__(self):
+        for name in ("min_rotation_spread_deg", "min_spread_over_noise", "outlier_chi2",
+                     "target_std_rotation_deg", "target_std_translation_mm", "stable_sigmas"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"FusedConfig.{name}: expected a positive number, got {value!r}")
+        if int(self.rescreen_first) < 3:
+            raise ValueError(f"FusedConfig.rescreen_first: expected an integer >= 3, got {self.rescreen_first!r}")
+        if int(self.max_iterations) < 1:
+            raise ValueError(f"FusedConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
+
+
+@dataclass(frozen=True)
+class FusedEstimate:
+    """A fused estimate of X and M with its uncertainty.
+
+    Attributes
+    ----------
+    cam2gripper : (4, 4) float ndarray
+        X, metres.
+    marker2base : (4, 4) float ndarray
+        M, the static marker's pose in the robot base frame, metres.
+    std_rotation_deg : float
+        Expected RMS rotation error of X (sqrt of the trace of its 3x3
+        rotation covariance), degrees.
+    std_translation_mm : float
+        Expected RMS translation error of X (sqrt of the trace of its
+        translation covariance), millimetres.
+    stations_used, stations_rejected : int
+        Stations in the fit and stations rejected as outliers.
+    converged : bool
+        Both standard deviations below the targets and the estimate stable.
+    residual_rotation_deg : float
+        RMS rotation residual per station, degrees.
+    residual_translation_mm : float
+        RMS norm of the translation residual per station, millimetres.
+    """
+
+    cam2gripper: np.ndarray
+    marker2base: np.ndarray
+    std_rotation_deg: float
+    std_translation_mm: float
+    stations_used: int
+    stations_rejected: int
+    converged: bool
+    residual_rotation_deg: float
+    residual_translation_mm: float
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _project_so3(A: np.ndarray) -> np.ndarray:
+    """Nearest rotation matrix (Frobenius) to a (3, 3) matrix."""
+    U, _, Vt = np.linalg.svd(A)
+    D = np.ones(3)
+    D[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    return (U * D) @ Vt
+
+
+def _exp(rotvec: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(rotvec).as_matrix()
+
+
+def _check_stack(a, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise ValueError(f"{name}: expected (n, 4, 4) transforms, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: non-finite values")
+    return arr
+
+
+def _check_pose(a, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.shape != (4, 4):
+        raise ValueError(f"{name}: expected a (4, 4) transform, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: non-finite values")
+    R = arr[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) <= 0:
+        raise ValueError(f"{name}: rotation block is not a proper rotation matrix")
+    return arr
+
+
+def _sums(Q: np.ndarray, P: np.ndarray):
+    """Normal-equation sums of a stack of stations: (n, C (9, 9), Gt (16, 16), S_Q (3, 3))."""
+    RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
+    RP, tP = P[:, :3, :3], P[:, :3, 3]
+    # kron(R_P^T, R_Q^T)[3a+b, 3c+d] = R_P[c, a] R_Q[d, b]
+    C = np.einsum("nca,ndb->abcd", RP, RQ).reshape(9, 9)
+    A = _station_rows(RQ, tQ, tP)
+    Gt = np.einsum("nki,nkj->ij", A, A)
+    return len(Q), C, Gt, RQ.sum(axis=0)
+
+
+def _station_rows(RQ, tQ, tP) -> np.ndarray:
+    """Translation residual rows A_i (n, 3, 16): r_i = A_i phi_t."""
+    n = len(RQ)
+    A = np.zeros((n, 3, 16))
+    A[:, :, 0:3] = RQ
+    A[:, :, 3] = tQ
+    eye = np.eye(3)
+    for k in range(3):  # -kron(t_P^T, I3): block k is -t_P[k] * I
+        A[:, :, 4 + 3 * k:7 + 3 * k] = -tP[:, k, None, None] * eye
+    A[:, :, 13:16] = -eye
+    return A
+
+
+def _station_residuals(Q, P, X, M):
+    """Per-station rotation angle (rad) and translation residual norm (m), (n,) each."""
+    RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
+    RP, tP = P[:, :3, :3], P[:, :3, 3]
+    RX, tX = X[:3, :3], X[:3, 3]
+    RM, tM = M[:3, :3], M[:3, 3]
+    D = RQ @ RX - RM @ RP
+    chord = np.sqrt(np.einsum("nij,nij->n", D, D))
+    theta = 2.0 * np.arcsin(np.clip(chord / (2.0 * np.sqrt(2.0)), 0.0, 1.0))
+    rt = RQ @ tX + tQ - tP @ RM.T - tM
+    return theta, np.linalg.norm(rt, axis=1)
+
+
+@dataclass(frozen=True)
+class _Solution:
+    X: np.ndarray
+    M: np.ndarray
+    cov: np.ndarray  # (12, 12) over (dX_rot, dX_t, dM_rot, dM_t)
+    s_rot: float  # per-axis rotation noise, rad
+    s_trans: float  # per-axis translation noise, m
+    cost_rot: float  # sum ||R_Q R_X - R_M R_P||_F^2 (unweighted)
+    cost_trans: float  # sum ||r_t||^2, m^2
+    n: int
+
+
+class _Sums:
+    """The fixed-size sufficient statistics of a set of stations."""
+
+    def __init__(self):
+        self.n = 0
+        self.C = np.zeros((9, 9))
+        self.Gt = np.zeros((16, 16))
+        self.SQ = np.zeros((3, 3))
+
+    def add_one(self, Q: np.ndarray, P: np.ndarray):
+        RQ, tQ = Q[:3, :3], Q[:3, 3]
+        RP, tP = P[:3, :3], P[:3, 3]
+        self.C += (RP.T[:, None, :, None] * RQ.T[None, :, None, :]).reshape(9, 9)
+        A = np.empty((3, 16))
+        A[:, 0:3] = RQ
+        A[:, 3] = tQ
+        A[:, 4:13] = np.kron(-tP, np.eye(3))
+        A[:, 13:16] = -np.eye(3)
+        self.Gt += A.T @ A
+        self.SQ += RQ
+        self.n += 1
+
+    def set_stack(self, Q: np.ndarray, P: np.ndarray):
+        if len(Q) == 0:
+            self.__init__()
+            return
+        self.n, self.C, self.Gt, self.SQ = _sums(Q, P)
+
+    # --- cost in terms of the sums -------------------------------------------------------------
+
+    def costs(self, X, M) -> tuple[float, float]:
+        x = X[:3, :3].reshape(-1, order="F")
+        m = M[:3, :3].reshape(-1, order="F")
+        cost_rot = 6.0 * self.n - 2.0 * x @ self.C @ m
+        phi = np.concatenate([X[:3, 3], [1.0], m, M[:3, 3]])
+        cost_trans = phi @ self.Gt @ phi
+        return max(float(cost_rot), 0.0), max(float(cost_trans), 0.0)
+
+    def spread(self) -> np.ndarray:
+        """Eigenvalues (ascending) of I - S^T S, S the mean gripper rotation: rad^2 per axis."""
+        S = self.SQ / max(self.n, 1)
+        return np.clip(np.linalg.eigvalsh(np.eye(3) - S.T @ S), 0.0, None)
+
+    def linear(self) -> tuple[np.ndarray, np.ndarray]:
+        """Closed-form start: rotations from the top singular pair of C, then translations."""
+        U, _, Vt = np.linalg.svd(self.C)
+        RXa = U[:, 0].reshape(3, 3, order="F")
+        RMa = Vt[0].reshape(3, 3, order="F")
+        if np.linalg.det(RXa) < 0:
+            RXa, RMa = -RXa, -RMa
+        X = np.eye(4)
+        M = np.eye(4)
+        X[:3, :3] = _project_so3(RXa)
+        M[:3, :3] = _project_so3(RMa)
+        self._solve_translation(X, M)
+        return X, M
+
+    def _solve_translation(self, X, M):
+        f = np.concatenate([[1.0], M[:3, :3].reshape(-1, order="F")])
+        Gzz = self.Gt[np.ix_(_TZ, _TZ)]
+        Gzf = self.Gt[np.ix_(_TZ, _TF)]
+        z = np.linalg.lstsq(Gzz, -Gzf @ f, rcond=None)[0]
+        X[:3, 3] = z[:3]
+        M[:3, 3] = z[3:]
+
+    def information(self, X, M, v: float, w: float):
+        """Gauss-Newton information H (12, 12) and gradient g (12,) of the weighted cost at (X, M)."""
+        RX, RM = X[:3, :3], M[:3, :3]
+        x = RX.reshape(-1, order="F")
+        m = RM.reshape(-1, order="F")
+        n = float(self.n)
+        # rotation part: phi_R = [x; m], G_R = [[n I, -C], [-C^T, n I]]
+        Dx = np.kron(np.eye(3), RX) @ _L  # d x / d dX_rot   (9, 3)
+        Dm = np.kron(RM.T, np.eye(3)) @ _L  # d m / d dM_rot (9, 3)
+        gx = n * x - self.C @ m  # G_R phi_R, top half
+        gm = n * m - self.C.T @ x
+        CDm = self.C @ Dm
+        H = np.zeros((12, 12))
+        H[0:3, 0:3] = v * n * (Dx.T @ Dx)
+        H[6:9, 6:9] = v * n * (Dm.T @ Dm)
+        H[0:3, 6:9] = -v * (Dx.T @ CDm)
+        H[6:9, 0:3] = H[0:3, 6:9].T
+        g = np.zeros(12)
+        g[0:3] = v * (Dx.T @ gx)
+        g[6:9] = v * (Dm.T @ gm)
+        # translation part: phi_t = [t_X; 1; m; t_M]
+        phi = np.concatenate([X[:3, 3], [1.0], m, M[:3, 3]])
+        Dt = np.zeros((16, 12))
+        Dt[0:3, 3:6] = np.eye(3)
+        Dt[4:13, 6:9] = Dm
+        Dt[13:16, 9:12] = np.eye(3)
+        GD = self.Gt @ Dt
+        H += w * (Dt.T @ GD)
+        g += w * (GD.T @ phi)
+        return H, g
+
+    def solve(self, start: tuple[np.ndarray, np.ndarray] | None, iterations: int) -> _Solution:
+        """Minimise the weighted cost by Gauss-Newton from ``start`` (or the linear solution)."""
+        if start is None:
+            X, M = self.linear()
+        else:
+            X, M = start[0].copy(), start[1].copy()
+        n = self.n
+        dof = max(3 * n - 6, 1)
+        cr, ct = self.costs(X, M)
+        for rnd in range(2):
+            s_rot = max(np.sqrt(cr / (2.0 * dof)), 1e-12)
+            s_trans = max(np.sqrt(ct / dof), 1e-12)
+            v, w = 1.0 / (2.0 * s_rot**2), 1.0 / s_trans**2
+            total = v * cr + w * ct
+            for _ in range(iterations):
+                H, g = self.information(X, M, v, w)
+                try:
+                    step = -np.linalg.solve(H, g)
+                except np.linalg.LinAlgError:
+                    step = -np.linalg.lstsq(H, g, rcond=None)[0]
+                accepted = False
+                for _half in range(6):
+                    X2, M2 = X.copy(), M.copy()
+                    X2[:3, :3] = X[:3, :3] @ _exp(step[0:3])
+                    X2[:3, 3] = X[:3, 3] + step[3:6]
+                    M2[:3, :3] = _exp(step[6:9]) @ M[:3, :3]
+                    M2[:3, 3] = M[:3, 3] + step[9:12]
+                    cr2, ct2 = self.costs(X2, M2)
+                    total2 = v * cr2 + w * ct2
+                    if total2 <= total * (1 + 1e-12):
+                        accepted = True
+                        break
+                    step = step / 2.0
+                if not accepted:
+                    break
+                X, M, cr, ct = X2, M2, cr2, ct2
+                decrease = total - total2
+                total = total2
+                if np.max(np.abs(step)) < 1e-12 or decrease < 1e-10 * max(total, 1.0):
+                    break
+        s_rot = max(np.sqrt(cr / (2.0 * dof)), 1e-12)
+        s_trans = max(np.sqrt(ct / dof), 1e-12)
+        v, w = 1.0 / (2.0 * s_rot**2), 1.0 / s_trans**2
+        H, _ = self.information(X, M, v, w)
+        cov = np.linalg.pinv(H)
+        return _Solution(X, M, cov, float(s_rot), float(s_trans), cr, ct, n)
+
+
+# --------------------------------------------------------------------------- estimator
+
+
+class FusedEstimator:
+    """Running fused estimate of X = ``cam2gripper`` from (cam2marker, gripper2base) stations.
+
+    Each :meth:`add` costs O(1) (amortised: the outlier re-screen at n = 8,
+    16, 32, ... is O(n)). :meth:`estimate` solves the exact minimum of the
+    static-marker cost over all inlier stations (see the module docstring).
+
+    Parameters
+    ----------
+    config : FusedConfig, optional
+    """
+
+    def __init__(self, config: FusedConfig | None = None):
+        if config is None:
+            config = FusedConfig()
+        if not isinstance(config, FusedConfig):
+            raise ValueError(f"config: expected a FusedConfig, got {type(config).__name__}")
+        self.config = config
+        self._Q: list[np.ndarray] = []
+        self._P: list[np.ndarray] = []
+        self._inlier: list[bool] = []
+        self._sums = _Sums()
+        self._next_rescreen = int(config.rescreen_first)
+        self._gate: _Solution | None = None  # fit of the last re-screen, with robust scales
+        self._gate_scales: tuple[float, float] | None = None
+        self._previous: _Solution | None = None  # fit before the last re-screen (stability)
+        self._cache: dict[bool, FusedEstimate | None] = {}
+        self._why = "too few stations: 0 (at least 3 needed)"
+        self._warm: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def n_stations(self) -> int:
+        """Stations added so far (inliers and rejected)."""
+        return len(self._Q)
+
+    @property
+    def stations_rejected(self) -> int:
+        return len(self._Q) - self._sums.n
+
+    def add(self, cam2marker, gripper2base) -> None:
+        """Add one station: P_i = ``cam2marker`` (4, 4) and Q_i = ``gripper2base`` (4, 4), metres."""
+        P = _check_pose(cam2marker, "cam2marker")
+        Q = _check_pose(gripper2base, "gripper2base")
+        self._Q.append(Q)
+        self._P.append(P)
+        self._cache.clear()
+        if self._gate is not None and not self._passes_gate(Q, P):
+            self._inlier.append(False)
+        else:
+            self._inlier.append(True)
+            self._sums.add_one(Q, P)
+        if len(self._Q) >= self._next_rescreen:
+            self._rescreen()
+            self._next_rescreen *= 2
+
+    def _passes_gate(self, Q, P) -> bool:
+        sol = self._gate
+        s_rot, s_trans = self._gate_scales
+        theta, rt = _station_residuals(Q[None], P[None], sol.X, sol.M)
+        d2 = (theta[0] / s_rot) ** 2 + (rt[0] / s_trans) ** 2
+        return bool(d2 <= self.config.outlier_chi2)
+
+    def _rescreen(self) -> None:
+        """Robust re-screen of every station (O(n), on the geometric schedule)."""
+        Q = np.stack(self._Q)
+        P = np.stack(self._P)
+        inl = np.ones(len(Q), dtype=bool)
+        sums = _Sums()
+        sol = None
+        scales = None
+        for _ in range(4):
+            sums.set_stack(Q[inl], P[inl])
+            if sums.n < 3:
+                break
+            sol = sums.solve(None, self.config.max_iterations)
+            theta, rt = _station_residuals(Q, P, sol.X, sol.M)
+            s_rot = max(np.median(theta[inl]) / _CHI3_MEDIAN, 1e-12)
+            s_trans = max(np.median(rt[inl]) / _CHI3_MEDIAN, 1e-12)
+            scales = (s_rot, s_trans)
+            new = (theta / s_rot) ** 2 + (rt / s_trans) ** 2 <= self.config.outlier_chi2
+            if new.sum() < 3 or np.array_equal(new, inl):
+                break
+            inl = new
+        if sol is None:
+            return
+        self._sums = sums
+        self._inlier = inl.tolist()
+        self._previous = self._gate
+        determined = self._determined(sums, sol) is None
+        self._gate = sol if determined else None
+        self._gate_scales = scales if determined else None
+        self._warm = (sol.X, sol.M) if determined else None
+
+    def _determined(self, sums: _Sums, sol: _Solution | None) -> str | None:
+        """None if the data determine X, else the reason."""
+        if sums.n < 3:
+            return f"too few stations: {sums.n} (at least 3 needed)"
+        lam = sums.spread()
+        floor = np.radians(self.config.min_rotation_spread_deg) ** 2
+        if sol is not None:
+            floor = max(floor, (self.config.min_spread_over_noise * sol.s_rot) ** 2)
+        if lam[1] < floor:
+            tQ = np.stack([q[:3, 3] for q, ok in zip(self._Q, self._inlier) if ok])
+            travel = float(np.sqrt(np.sum(np.var(tQ, axis=0))))
+            if travel < 1e-3 or travel < 10.0 * (sol.s_trans if sol is not None else 0.0):
+                return (f"the robot does not move (rotation spread {np.degrees(np.sqrt(lam[2])):.3g} deg, "
+                        f"translation spread {travel * 1e3:.3g} mm)")
+            return (f"no rotation: pure translations do not determine X (rotation spread "
+                    f"{np.degrees(np.sqrt(lam[2])):.3g} deg < {np.degrees(np.sqrt(floor)):.3g} deg)")
+        if lam[0] < floor:
+            return (f"rotations about a single axis: X is not determined about it (spread about it "
+                    f"{np.degrees(np.sqrt(lam[0])):.3g} deg < {np.degrees(np.sqrt(floor)):.3g} deg)")
+        return None
+
+    def why_not(self) -> str:
+        """Why :meth:`estimate` returned None (empty string if it did not)."""
+        return self._why
+
+    def estimate(self, refine: bool = True) -> FusedEstimate | None:
+        """Current fused estimate, or None when the data do not determine X (see :meth:`why_not`).
+
+        Parameters
+        ----------
+        refine : bool
+            True: the Gauss-Newton minimum of the cost (cheap: it works on the
+            fixed-size sums). False: the closed-form linear estimate only.
+        """
+        if refine in self._cache:
+            return self._cache[refine]
+        sums = self._sums
+        if sums.n < 3:
+            self._why = f"too few stations: {sums.n} (at least 3 needed)"
+            self._cache[refine] = None
+            return None
+        start = self._warm if refine else None
+        sol = sums.solve(start, self.config.max_iterations if refine else 0)
+        why = self._determined(sums, sol)
+        if why is not None:
+            self._why = why
+            self._cache[refine] = None
+            return None
+        self._why = ""
+        if refine:
+            self._warm = (sol.X, sol.M)
+        est = self._to_estimate(sol)
+        self._cache[refine] = est
+        return est
+
+    def _to_estimate(self, sol: _Solution) -> FusedEstimate:
+        cfg = self.config
+        std_rot = float(np.degrees(np.sqrt(max(np.trace(sol.cov[0:3, 0:3]), 0.0))))
+        std_t = float(1e3 * np.sqrt(max(np.trace(sol.cov[3:6, 3:6]), 0.0)))
+        converged = std_rot <= cfg.target_std_rotation_deg and std_t <= cfg.target_std_translation_mm
+        if converged:
+            ref = self._previous
+            if ref is None:
+                converged = False
+            else:
+                drot = np.degrees(np.linalg.norm(
+                    Rotation.from_matrix(ref.X[:3, :3].T @ sol.X[:3, :3]).as_rotvec()))
+                dt = 1e3 * np.linalg.norm(ref.X[:3, 3] - sol.X[:3, 3])
+                converged = bool(drot <= cfg.stable_sigmas * max(std_rot, 1e-9)
+                                 and dt <= cfg.stable_sigmas * max(std_t, 1e-9))
+        n = max(sol.n, 1)
+        return FusedEstimate(
+            cam2gripper=sol.X.copy(),
+            marker2base=sol.M.copy(),
+            std_rotation_deg=std_rot,
+            std_translation_mm=std_t,
+            stations_used=int(sol.n),
+            stations_rejected=int(self.stations_rejected),
+            converged=bool(converged),
+            residual_rotation_deg=float(np.degrees(np.sqrt(sol.cost_rot / (2.0 * n)))),
+            residual_translation_mm=float(1e3 * np.sqrt(sol.cost_trans / n)),
+        )
+
+
+# --------------------------------------------------------------------------- batch reference
+
+
+def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -> FusedEstimate:
+    """Nonlinear least squares over all stations: the best estimate these data allow.
+
+    Minimises ``sum_i |log(R_X^T R_Qi^T R_M R_Pi)|^2 / s_R^2 + |R_Qi t_X + t_Qi - R_M t_Pi - t_M|^2 / s_t^2``
+    over X and M with ``scipy.optimize.least_squares`` (geodesic rotation
+    residuals; the scales s_R, s_t re-estimated from the residuals), after
+    rejecting stations with the same chi-square gate as :class:`FusedEstimator`.
+
+    Parameters
+    ----------
+    cam2marker, gripper2base : (n, 4, 4) float arrays
+        P_i and Q_i, metres.
+
+    Returns
+    -------
+    FusedEstimate
+        ``converged`` is the solver's success flag.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, fewer than 3 stations, or data that do not determine X.
+    """
+    cfg = config or FusedConfig()
+    P = _check_stack(cam2marker, "cam2marker")
+    Q = _check_stack(gripper2base, "gripper2base")
+    if len(P) != len(Q):
+        raise ValueError(f"cam2marker and gripper2base: expected the same number of stations, "
+                         f"got {len(P)} and {len(Q)}")
+    if len(P) < 3:
+        raise ValueError(f"batch_optimum: expected at least 3 stations, got {len(P)}")
+    est = FusedEstimator(FusedConfig(**{**cfg.__dict__, "rescreen_first": max(len(P), 3)}))
+    for p, q in zip(P, Q):
+        est.add(p, q)
+    start = est.estimate(refine=False)
+    if start is None:
+        raise ValueError(f"batch_optimum: the data do not determine X: {est.why_not()}")
+    inl = np.asarray(est._inlier, dtype=bool)
+    Qi, Pi = Q[inl], P[inl]
+    X0, M0 = start.cam2gripper, start.marker2base
+    n = len(Qi)
+    RQ, tQ = Qi[:, :3, :3], Qi[:, :3, 3]
+    RP, tP = Pi[:, :3, :3], Pi[:, :3, 3]
+
+    def unpack(p):
+        X = np.eye(4)
+        M = np.eye(4)
+        X[:3, :3] = X0[:3, :3] @ _exp(p[0:3])
+        X[:3, 3] = X0[:3, 3] + p[3:6]
+        M[:3, :3] = _exp(p[6:9]) @ M0[:3, :3]
+        M[:3, 3] = M0[:3, 3] + p[9:12]
+        return X, M
+
+    def raw(p):
+        X, M = unpack(p)
+        E = np.swapaxes(RQ @ X[:3, :3], 1, 2) @ M[:3, :3] @ RP
+        rr = Rotation.from_matrix(E).as_rotvec()
+        rt = RQ @ X[:3, 3] + tQ - tP @ M[:3, :3].T - M[:3, 3]
+        return rr, rt
+
+    p = np.zeros(12)
+    rr, rt = raw(p)
+    dof = max(3 * n - 6, 1)
+    for _ in range(3):
+        s_r = max(np.sqrt(np.sum(rr**2) / dof), 1e-12)
+        s_t = max(np.sqrt(np.sum(rt**2) / dof), 1e-12)
+
+        def fun(q, s_r=s_r, s_t=s_t):
+            a, b = raw(q)
+            return np.concatenate([a.ravel() / s_r, b.ravel() / s_t])
+
+        sol = least_squares(fun, p, method="lm", x_scale="jac", xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        p = sol.x
+        rr, rt = raw(p)
+    s_r = max(np.sqrt(np.sum(rr**2) / dof), 1e-12)
+    s_t = max(np.sqrt(np.sum(rt**2) / dof), 1e-12)
+    J = sol.jac  # residuals scaled by the scales of the last solve: cov = (J^T J)^-1
+    cov = np.linalg.pinv(J.T @ J)
+    X, M = unpack(p)
+    std_rot = float(np.degrees(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))))
+    std_t = float(1e3 * np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0)))
+    return FusedEstimate(
+        cam2gripper=X,
+        marker2base=M,
+        std_rotation_deg=std_rot,
+        std_translation_mm=std_t,
+        stations_used=int(n),
+        stations_rejected=int(len(P) - n),
+        converged=bool(sol.success),
+        residual_rotation_deg=float(np.degrees(np.sqrt(np.sum(rr**2) / n))),
+        residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2) / n)),
+    )

@@ -1,0 +1,302 @@
+"""Synthetic station streams for the simulation of Sec. 4.1 and for tests.
+
+The paper's experiment: "a consecutive random motion series with 500 hand
+stations Q_i", uniformly distributed noise of relative amplitude 0.1% on the
+rotation matrices and 1% on the translation vectors, on both the robot poses
+Q_i = ``gripper2base`` and the camera poses P_i = ``cam2marker``.
+
+The paper gives no motion model. The camera must keep the static marker in
+view, so every model here moves the *camera* around the marker and derives the
+gripper pose from the hand-eye chain ``Q_i = M P_i X^-1`` (M = ``marker2base``,
+X = ``cam2gripper``).
+
+Motion models (``motion=``)
+---------------------------
+``"random-walk"`` (default, the Sec. 4.1 experiment)
+    A consecutive random walk of the camera on a shell 0.4-1.2 m around the
+    marker, in the half-space in front of it (elevation 20-85 degrees above
+    the marker plane), looking at the marker with a random roll and a small
+    random gaze offset (within 8 degrees, so the marker stays near the image
+    centre). Per station: direction step N(0, 3 deg), radius step N(0, 2 cm),
+    roll step N(0, 5 deg), gaze step N(0, 0.6 deg). Why: an unplanned but
+    continuous motion, as a robot doing its job between stations makes, where
+    consecutive motions are often small and often about similar axes - the
+    very case motion selection exists for. Rotations between consecutive
+    stations are a few degrees, between distant ones tens of degrees.
+``"bench-sweep"``
+    A planned calibration routine: the camera sweeps back and forth in
+    azimuth over a grid of elevations and radii, alternating its roll by
+    +-25 degrees, with large steps (about 15 degrees between stations).
+``"jumpy"``
+    Independent random poses on the shell at every station (large, unrelated
+    motions).
+
+Degenerate models, for tests (they must never yield a calibration)
+------------------------------------------------------------------
+``"pure-translation"``: constant orientation, the camera translates in a
+0.3 m box above the marker. ``"single-axis"``: the camera rolls about its
+optical axis (one fixed axis in the gripper frame) while translating.
+``"static"``: the robot does not move; the stations differ by noise only.
+
+Noise model
+-----------
+Rotation: ``R + rot_noise * U(-1, 1)^(3x3)`` (amplitude relative to the unit
+norm of a rotation matrix's columns), then re-orthonormalised to the nearest
+rotation (SVD). Translation: ``t + trans_noise * |t| * U(-1, 1)^3``. Applied
+independently to Q_i and P_i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "MOTIONS",
+    "DEGENERATE_MOTIONS",
+    "DEFAULT_CAM2GRIPPER",
+    "DEFAULT_MARKER2BASE",
+    "SyntheticStream",
+    "simulate_stream",
+    "add_pose_noise",
+    "random_cam2gripper",
+]
+
+MOTIONS = ("random-walk", "bench-sweep", "jumpy")
+DEGENERATE_MOTIONS = ("pure-translation", "single-axis", "static")
+
+
+def _transform(rotvec, translation) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, 3] = translation
+    return T
+
+
+#: A stereo rig mounted beside the flange: 12 cm forward, 6 cm aside, tilted 80 degrees.
+DEFAULT_CAM2GRIPPER = _transform([0.15, -0.25, 1.35], [0.06, -0.04, 0.12])
+#: A marker lying on the table 0.65 m in front of the robot, turned 30 degrees.
+DEFAULT_MARKER2BASE = _transform([0.0, 0.0, np.radians(30.0)], [0.65, 0.15, 0.02])
+
+
+@dataclass(frozen=True)
+class SyntheticStream:
+    """A synthetic stream of stations.
+
+    Attributes
+    ----------
+    t : (n,) float, seconds (one station per second)
+    cam2marker : (n, 4, 4) float
+        Noisy P_i, metres.
+    gripper2base : (n, 4, 4) float
+        Noisy Q_i, metres.
+    cam2marker_true, gripper2base_true : (n, 4, 4) float
+        The poses before noise; ``gripper2base_true @ cam2gripper == marker2base @ cam2marker_true``.
+    cam2gripper : (4, 4) float
+        The true X.
+    marker2base : (4, 4) float
+        The true M.
+    motion : str
+    """
+
+    t: np.ndarray
+    cam2marker: np.ndarray
+    gripper2base: np.ndarray
+    cam2marker_true: np.ndarray
+    gripper2base_true: np.ndarray
+    cam2gripper: np.ndarray
+    marker2base: np.ndarray
+    motion: str = "random-walk"
+
+
+def _rng(rng) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+        return np.random.default_rng(int(rng))
+    raise ValueError(f"rng: expected a numpy Generator or an integer seed, got {type(rng).__name__}")
+
+
+def add_pose_noise(rng, poses, rot_noise: float, trans_noise: float) -> np.ndarray:
+    """Sec. 4.1 noise on (n, 4, 4) poses: uniform, relative amplitude ``rot_noise`` on R, ``trans_noise`` on t.
+
+    Returns a new (n, 4, 4) array; rotations re-orthonormalised by SVD.
+    """
+    rng = _rng(rng)
+    T = np.array(poses, dtype=float)
+    n = len(T)
+    Rn = T[:, :3, :3] + rot_noise * rng.uniform(-1.0, 1.0, size=(n, 3, 3))
+    U, _, Vt = np.linalg.svd(Rn)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[:, :, 2] *= d[:, None]
+    T[:, :3, :3] = U @ Vt
+    tn = np.linalg.norm(T[:, :3, 3], axis=1, keepdims=True)
+    T[:, :3, 3] += trans_noise * tn * rng.uniform(-1.0, 1.0, size=(n, 3))
+    return T
+
+
+def random_cam2gripper(rng) -> np.ndarray:
+    """A random plausible X: any orientation, 5-20 cm from the flange."""
+    rng = _rng(rng)
+    R = Rotation.random(random_state=rng).as_matrix()
+    d = rng.normal(size=3)
+    t = d / np.linalg.norm(d) * rng.uniform(0.05, 0.20)
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = t
+    return X
+
+
+def _look_at(position: np.ndarray, roll: float, gaze: np.ndarray) -> np.ndarray:
+    """cam2marker rotation for a camera at ``position`` looking at the marker origin.
+
+    Camera optical frame: z forward, x right, y down. ``roll`` turns it about its
+    optical axis, ``gaze`` (2,) radians tilts the optical axis off the marker.
+    """
+    z = -position / np.linalg.norm(position)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.99 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(ref, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.column_stack([x, y, z])
+    return R @ Rotation.from_rotvec([gaze[0], gaze[1], roll]).as_matrix()
+
+
+def _direction(azimuth: float, elevation: float) -> np.ndarray:
+    return np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+
+
+_R_MIN, _R_MAX = 0.4, 1.2
+_EL_MIN, _EL_MAX = np.radians(20.0), np.radians(85.0)
+_GAZE_MAX = np.radians(8.0)
+
+
+def _reflect(x: float, lo: float, hi: float) -> float:
+    while x < lo or x > hi:
+        x = 2 * lo - x if x < lo else 2 * hi - x
+    return x
+
+
+def _camera_path(rng: np.random.Generator, n: int, motion: str) -> np.ndarray:
+    """True cam2marker poses (n, 4, 4) for a motion model."""
+    P = np.tile(np.eye(4), (n, 1, 1))
+    if motion == "random-walk":
+        az = rng.uniform(-np.pi, np.pi)
+        el = rng.uniform(np.radians(35.0), np.radians(70.0))
+        r = rng.uniform(0.6, 1.0)
+        roll = rng.uniform(-np.pi, np.pi)
+        gaze = np.zeros(2)
+        for i in range(n):
+            pos = r * _direction(az, el)
+            P[i, :3, :3] = _look_at(pos, roll, gaze)
+            P[i, :3, 3] = pos
+            step = rng.normal(0.0, np.radians(3.0), size=2)
+            az += step[0] / max(np.cos(el), 0.1)
+            el = _reflect(el + step[1], _EL_MIN, _EL_MAX)
+            r = _reflect(r + rng.normal(0.0, 0.02), _R_MIN, _R_MAX)
+            roll += rng.normal(0.0, np.radians(5.0))
+            gaze = np.clip(gaze + rng.normal(0.0, np.radians(0.6), size=2), -_GAZE_MAX, _GAZE_MAX)
+    elif motion == "bench-sweep":
+        elevations = np.radians([30.0, 45.0, 60.0, 75.0])
+        azimuths = np.radians(np.arange(-60.0, 61.0, 15.0))
+        radii = (0.5, 0.8, 1.1)
+        grid = []
+        for ri, rad in enumerate(radii):
+            for ei, e in enumerate(elevations):
+                row = azimuths if (ei + ri) % 2 == 0 else azimuths[::-1]
+                for ai, a in enumerate(row):
+                    grid.append((rad, e, a, np.radians(25.0) * (1 if (ai % 2) else -1)))
+        az0 = rng.uniform(-np.pi, np.pi)
+        for i in range(n):
+            rad, e, a, roll = grid[i % len(grid)]
+            pos = rad * _direction(az0 + a, e)
+            gaze = rng.uniform(-np.radians(2.0), np.radians(2.0), size=2)
+            P[i, :3, :3] = _look_at(pos, roll + rng.normal(0, np.radians(2.0)), gaze)
+            P[i, :3, 3] = pos
+    elif motion == "jumpy":
+        for i in range(n):
+            az = rng.uniform(-np.pi, np.pi)
+            el = rng.uniform(_EL_MIN, _EL_MAX)
+            rad = rng.uniform(_R_MIN, _R_MAX)
+            pos = rad * _direction(az, el)
+            P[i, :3, :3] = _look_at(pos, rng.uniform(-np.pi, np.pi), rng.uniform(-_GAZE_MAX, _GAZE_MAX, 2))
+            P[i, :3, 3] = pos
+    elif motion == "pure-translation":
+        R0 = _look_at(np.array([0.0, 0.0, 0.7]), rng.uniform(-np.pi, np.pi), np.zeros(2))
+        for i in range(n):
+            P[i, :3, :3] = R0
+            P[i, :3, 3] = [0.0, 0.0, 0.7] + rng.uniform(-0.15, 0.15, size=3)
+    elif motion == "single-axis":
+        R0 = _look_at(np.array([0.0, 0.0, 0.7]), 0.0, np.zeros(2))
+        for i in range(n):
+            P[i, :3, :3] = R0 @ Rotation.from_rotvec([0.0, 0.0, rng.uniform(-np.pi, np.pi)]).as_matrix()
+            P[i, :3, 3] = [0.0, 0.0, 0.7] + rng.uniform(-0.15, 0.15, size=3)
+    elif motion == "static":
+        P[:, :3, :3] = _look_at(np.array([0.1, 0.2, 0.7]), 0.3, np.zeros(2))
+        P[:, :3, 3] = [0.1, 0.2, 0.7]
+    else:
+        raise ValueError(f"motion: expected one of {', '.join(MOTIONS + DEGENERATE_MOTIONS)}, got {motion!r}")
+    return P
+
+
+def simulate_stream(
+    rng,
+    n_stations: int = 500,
+    *,
+    motion: str = "random-walk",
+    rot_noise: float = 0.001,
+    trans_noise: float = 0.01,
+    cam2gripper=None,
+    marker2base=None,
+) -> SyntheticStream:
+    """Simulate a stream of stations with a static marker (Sec. 4.1; see the module docstring).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator or int
+        Random source (an int is a seed).
+    n_stations : int
+        Number of stations (the paper: 500).
+    motion : str
+        One of :data:`MOTIONS` or :data:`DEGENERATE_MOTIONS`.
+    rot_noise : float
+        Relative amplitude of the uniform noise on rotation matrices (0.001 = 0.1%).
+    trans_noise : float
+        Relative amplitude of the uniform noise on translations (0.01 = 1%).
+    cam2gripper, marker2base : (4, 4) array_like, optional
+        True X and M (default :data:`DEFAULT_CAM2GRIPPER`, :data:`DEFAULT_MARKER2BASE`).
+
+    Returns
+    -------
+    SyntheticStream
+    """
+    rng = _rng(rng)
+    n = int(n_stations)
+    if n < 1 or n != n_stations:
+        raise ValueError(f"n_stations: expected a positive integer, got {n_stations!r}")
+    for name, value in (("rot_noise", rot_noise), ("trans_noise", trans_noise)):
+        if not np.isfinite(value) or value < 0:
+            raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+    X = DEFAULT_CAM2GRIPPER.copy() if cam2gripper is None else np.array(cam2gripper, dtype=float)
+    M = DEFAULT_MARKER2BASE.copy() if marker2base is None else np.array(marker2base, dtype=float)
+    for name, T in (("cam2gripper", X), ("marker2base", M)):
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"{name}: expected a finite (4, 4) transform, got shape {T.shape}")
+    P_true = _camera_path(rng, n, motion)
+    Xinv = np.linalg.inv(X)
+    Q_true = M @ P_true @ Xinv
+    Q_true[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    Q = add_pose_noise(rng, Q_true, rot_noise, trans_noise)
+    P = add_pose_noise(rng, P_true, rot_noise, trans_noise)
+    return SyntheticStream(
+        t=np.arange(n, dtype=float),
+        cam2marker=P,
+        gripper2base=Q,
+        cam2marker_true=P_true,
+        gripper2base_true=Q_true,
+        cam2gripper=X,
+        marker2base=M,
+        motion=motion,
+    )
