@@ -186,6 +186,7 @@ class RobotFeed:
         self.error: BaseException | None = None
         self.samples_seen = 0
         self.samples_not_ok = 0
+        self.last_read = -np.inf  #: time.monotonic() of the last successful read (new or not)
         self._thread = threading.Thread(target=self._run, name="robot-feed", daemon=True)
         self._thread.start()
 
@@ -194,6 +195,7 @@ class RobotFeed:
         try:
             while not self._stop:
                 s = self._source.read(timeout=self._timeout)
+                self.last_read = time.monotonic()
                 pose = np.asarray(s.gripper2base, dtype=float)
                 if last is not None and s.t == last.t and np.array_equal(pose, last.gripper2base):
                     time.sleep(self._poll)
@@ -323,8 +325,10 @@ def _pose_delta(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def _still_for(samples, cfg: LoopConfig, now: float) -> float:
     """How long (seconds) the robot has been still up to its newest sample.
 
-    The streak is measured both in the robot clock and by receipt times; the
-    larger is used (a replayed log may not advance its clock while holding).
+    The streak is measured both in the robot clock and by receipt times up to
+    ``now``, the last time the source answered (so a starved thread never
+    counts as stillness); the larger is used (a replayed log may not advance
+    its clock while holding a pose).
     """
     newest = samples[-1]
     if not newest.ok or newest.moving:
@@ -374,7 +378,7 @@ def _stopgo(feed, cameras, cfg, stop, say):
                 feed.wait(lambda s, n=newest: s[-1] is not n, 0.05)
                 continue  # still at the station already captured
             last_pose = None
-        still = _still_for(samples, cfg, time.monotonic())
+        still = _still_for(samples, cfg, feed.last_read)
         if still < cfg.still_time:
             if time.monotonic() - last_logged > 2.0:
                 say(f"waiting for the robot to stop (still {still:.2f} of {cfg.still_time} s)")
