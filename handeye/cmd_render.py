@@ -1,0 +1,106 @@
+"""``handeye render OUT``: render a synthetic session (IR stereo frames, robot poses and the truth)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "render a synthetic session: IR stereo frames of a static marker, robot poses and the truth"
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 752x582, got {text!r}") from None
+    if w < 64 or h < 48:
+        raise argparse.ArgumentTypeError(f"image size must be at least 64x48, got {text!r}")
+    return w, h
+
+
+def _prob(text: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        p = float("nan")
+    if not 0.0 <= p <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return p
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", metavar="OUT", help="session directory to write")
+    p.add_argument("--mode", choices=("stopgo", "continuous", "approach"), default="stopgo",
+                   help="stop-and-go stations, a continuous path, or the approach path (each station closer)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="stations or frames (default 50 stopgo, 60 continuous, 35 approach)")
+    p.add_argument("--size", type=_size, default=(752, 582), metavar="WxH", help="image size (default 752x582)")
+    p.add_argument("--rectified", action="store_true", help="render rectified views (frames_rectified: true)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: same seed, same bytes (default 0)")
+    p.add_argument("--marker", type=int, choices=(4, 5), default=4,
+                   help="4 coplanar LEDs or 5 with one raised off the plane (default 4)")
+    p.add_argument("--strays", type=int, default=0, metavar="K", help="stray reflectors near the marker (default 0)")
+    p.add_argument("--hidden-prob", type=_prob, default=0.0, metavar="P",
+                   help="probability per frame that one LED is hidden in one or both views (default 0)")
+    p.add_argument("--distortion", action="store_true", help="mild lens distortion (raw views)")
+    p.add_argument("--toe-in", type=float, default=4.0, metavar="DEG", help="convergence of the cameras (default 4)")
+    p.add_argument("--baseline", type=float, default=0.14, metavar="M", help="baseline in metres (default 0.14)")
+    p.add_argument("--bit-depth", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
+    p.add_argument("--read-noise", type=float, default=None, metavar="DN", help="read noise, 8-bit DN (default 0.2)")
+    p.add_argument("--robot-noise-mm", type=float, default=0.0, help="noise added to robot.csv positions, mm")
+    p.add_argument("--robot-noise-deg", type=float, default=0.0, help="noise added to robot.csv rotations, degrees")
+    p.add_argument("--fps", type=float, default=10.0, help="camera rate of the continuous mode (default 10 Hz)")
+    p.add_argument("--robot-rate", type=float, default=125.0, help="robot rate of the continuous mode (default 125 Hz)")
+    p.add_argument("--truth", choices=("random", "default"), default="random",
+                   help="X and the marker pose drawn from the seed (default) or the fixed defaults")
+    p.add_argument("--force", action="store_true", help="write into OUT even if it is not empty")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from vision import render, scene
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not args.force:
+        raise ValueError(f"{out}: directory is not empty (use --force to write into it)")
+    if args.frames is not None and args.frames < 2:
+        raise ValueError(f"--frames: at least 2 expected, got {args.frames}")
+    if args.strays < 0:
+        raise ValueError(f"--strays: expected an integer >= 0, got {args.strays}")
+    if min(args.robot_noise_mm, args.robot_noise_deg) < 0:
+        raise ValueError("--robot-noise-mm/--robot-noise-deg must be >= 0")
+
+    rig = render.default_rig(*args.size, baseline_m=args.baseline, toe_in_deg=args.toe_in,
+                             distortion=args.distortion)
+    marker = render.default_marker(args.marker)
+    if args.truth == "random":
+        truth_rng = np.random.default_rng([args.seed, 4])
+        X = scene.random_cam2gripper(truth_rng)
+        M = scene.random_marker2base(truth_rng)
+    else:
+        X, M = scene.default_cam2gripper(), scene.default_marker2base()
+    extra = {"frame_rate": args.fps, "robot_rate": args.robot_rate} if args.mode == "continuous" else {}
+    path = scene.make_path(args.mode, np.random.default_rng([args.seed, 0]), rig, marker.points, X, M,
+                           args.frames, rectified=args.rectified, **extra)
+    cfg = {"strays": args.strays, "hidden_prob": args.hidden_prob, "bit_depth": args.bit_depth}
+    if args.read_noise is not None:
+        cfg["read_noise"] = args.read_noise
+    config = render.RenderConfig(**cfg)
+    view = "rectified" if args.rectified else ("raw, distorted" if args.distortion else "raw")
+    description = (f"synthetic {args.mode} session rendered by handeye render (seed {args.seed}): "
+                   f"{len(path.frame_t)} frames, {args.size[0]}x{args.size[1]} {view}, "
+                   f"{args.marker}-LED marker, {args.strays} strays, hidden LED probability {args.hidden_prob:g}")
+    render.render_session(
+        out, rig=rig, marker=marker, cam2gripper=X, marker2base=M, gripper2base_path=path.gripper2base,
+        t=path.t, mode=args.mode, rectified=args.rectified, seed=args.seed, frame_t=path.frame_t,
+        frame_gripper2base=path.frame_gripper2base, config=config, robot_noise_mm=args.robot_noise_mm,
+        robot_noise_deg=args.robot_noise_deg, description=description,
+        progress=lambda line: print(f"handeye render: {line}", file=sys.stderr),
+    )
+    print(f"{out}: {description}")
+    return 0
