@@ -70,6 +70,9 @@ _L[1, 2], _L[2, 1], _L[3, 2], _L[5, 0], _L[6, 1], _L[7, 0] = 1.0, -1.0, -1.0, 1.
 
 # Index sets into phi_t = [t_X (0:3); 1 (3); vec R_M (4:13); t_M (13:16)].
 _TZ = np.r_[0:3, 13:16]
+_I3 = np.eye(3)
+_CHUNK = 32  # stations gated and summed together (vectorised)
+_I3_BLOCKS = np.eye(3)[:, None, :]  # (3, 1, 3): -t_P[None, :, None] * this = -kron(t_P^T, I3) as (3, 3, 3)
 _TF = np.r_[3:13]
 
 
@@ -194,10 +197,16 @@ def _check_pose(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != (4, 4):
         raise ValueError(f"{name}: expected a (4, 4) transform, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: non-finite values")
     R = arr[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) <= 0:
+    # one cheap test (the per-station hot path): finite, orthonormal and right-handed
+    err = np.abs(R.T @ R - _I3).max()
+    r = R.tolist()
+    det = (r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+           - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+           + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]))
+    if not (err < 1e-5 and det > 0.0 and np.isfinite(arr[:3, 3]).all()):
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: non-finite values")
         raise ValueError(f"{name}: rotation block is not a proper rotation matrix")
     return arr
 
@@ -260,24 +269,26 @@ class _Sums:
         self.Gt = np.zeros((16, 16))
         self.SQ = np.zeros((3, 3))
 
-    def add_one(self, Q: np.ndarray, P: np.ndarray):
-        RQ, tQ = Q[:3, :3], Q[:3, 3]
-        RP, tP = P[:3, :3], P[:3, 3]
-        self.C += (RP.T[:, None, :, None] * RQ.T[None, :, None, :]).reshape(9, 9)
-        A = np.empty((3, 16))
-        A[:, 0:3] = RQ
-        A[:, 3] = tQ
-        A[:, 4:13] = np.kron(-tP, np.eye(3))
-        A[:, 13:16] = -np.eye(3)
-        self.Gt += A.T @ A
-        self.SQ += RQ
-        self.n += 1
+    def add_stack(self, Q: np.ndarray, P: np.ndarray):
+        if len(Q):
+            n, C, Gt, SQ = _sums(Q, P)
+            self.n += n
+            self.C += C
+            self.Gt += Gt
+            self.SQ += SQ
 
     def set_stack(self, Q: np.ndarray, P: np.ndarray):
         if len(Q) == 0:
             self.__init__()
             return
         self.n, self.C, self.Gt, self.SQ = _sums(Q, P)
+
+    def translation_spread(self) -> float:
+        """RMS distance (m) of the gripper positions from their mean."""
+        if self.n == 0:
+            return 0.0
+        mean = -self.Gt[13:16, 3] / self.n  # Gt[13:16, 3] = -sum t_Q, Gt[3, 3] = sum |t_Q|^2
+        return float(np.sqrt(max(self.Gt[3, 3] / self.n - mean @ mean, 0.0)))
 
     # --- cost in terms of the sums -------------------------------------------------------------
 
@@ -419,6 +430,7 @@ class FusedEstimator:
         self._Q: list[np.ndarray] = []
         self._P: list[np.ndarray] = []
         self._inlier: list[bool] = []
+        self._flushed = 0  # stations gated and added to the sums so far
         self._sums = _Sums()
         self._next_rescreen = int(config.rescreen_first)
         self._gate: _Solution | None = None  # fit of the last re-screen, with robust scales
@@ -435,30 +447,45 @@ class FusedEstimator:
 
     @property
     def stations_rejected(self) -> int:
-        return len(self._Q) - self._sums.n
+        """Stations rejected as outliers (at the last flush or re-screen)."""
+        return self._flushed - self._sums.n
 
     def add(self, cam2marker, gripper2base) -> None:
-        """Add one station: P_i = ``cam2marker`` (4, 4) and Q_i = ``gripper2base`` (4, 4), metres."""
+        """Add one station: P_i = ``cam2marker`` (4, 4) and Q_i = ``gripper2base`` (4, 4), metres.
+
+        The station is validated at once; its contribution to the sums is made
+        in chunks of ``_CHUNK`` stations (vectorised, identical result) or at
+        the next :meth:`estimate`.
+        """
         P = _check_pose(cam2marker, "cam2marker")
         Q = _check_pose(gripper2base, "gripper2base")
         self._Q.append(Q)
         self._P.append(P)
-        self._cache.clear()
-        if self._gate is not None and not self._passes_gate(Q, P):
-            self._inlier.append(False)
-        else:
-            self._inlier.append(True)
-            self._sums.add_one(Q, P)
-        if len(self._Q) >= self._next_rescreen:
+        if self._cache:
+            self._cache.clear()
+        n = len(self._Q)
+        if n >= self._next_rescreen:
             self._rescreen()
             self._next_rescreen *= 2
+        elif n - self._flushed >= _CHUNK:
+            self._flush()
 
-    def _passes_gate(self, Q, P) -> bool:
-        sol = self._gate
-        s_rot, s_trans = self._gate_scales
-        theta, rt = _station_residuals(Q[None], P[None], sol.X, sol.M)
-        d2 = (theta[0] / s_rot) ** 2 + (rt[0] / s_trans) ** 2
-        return bool(d2 <= self.config.outlier_chi2)
+    def _flush(self) -> None:
+        """Gate the pending stations against the last robust fit and add the inliers to the sums."""
+        k = self._flushed
+        if k == len(self._Q):
+            return
+        Q = np.stack(self._Q[k:])
+        P = np.stack(self._P[k:])
+        if self._gate is not None:
+            s_rot, s_trans = self._gate_scales
+            theta, rt = _station_residuals(Q, P, self._gate.X, self._gate.M)
+            ok = (theta / s_rot) ** 2 + (rt / s_trans) ** 2 <= self.config.outlier_chi2
+        else:
+            ok = np.ones(len(Q), dtype=bool)
+        self._sums.add_stack(Q[ok], P[ok])
+        self._inlier.extend(ok.tolist())
+        self._flushed = len(self._Q)
 
     def _rescreen(self) -> None:
         """Robust re-screen of every station (O(n), on the geometric schedule)."""
@@ -482,9 +509,11 @@ class FusedEstimator:
                 break
             inl = new
         if sol is None:
+            self._flush()
             return
         self._sums = sums
         self._inlier = inl.tolist()
+        self._flushed = len(self._Q)
         self._previous = self._gate
         determined = self._determined(sums, sol) is None
         self._gate = sol if determined else None
@@ -500,8 +529,7 @@ class FusedEstimator:
         if sol is not None:
             floor = max(floor, (self.config.min_spread_over_noise * sol.s_rot) ** 2)
         if lam[1] < floor:
-            tQ = np.stack([q[:3, 3] for q, ok in zip(self._Q, self._inlier) if ok])
-            travel = float(np.sqrt(np.sum(np.var(tQ, axis=0))))
+            travel = sums.translation_spread()
             if travel < 1e-3 or travel < 10.0 * (sol.s_trans if sol is not None else 0.0):
                 return (f"the robot does not move (rotation spread {np.degrees(np.sqrt(lam[2])):.3g} deg, "
                         f"translation spread {travel * 1e3:.3g} mm)")
@@ -527,6 +555,7 @@ class FusedEstimator:
         """
         if refine in self._cache:
             return self._cache[refine]
+        self._flush()
         sums = self._sums
         if sums.n < 3:
             self._why = f"too few stations: {sums.n} (at least 3 needed)"
@@ -615,6 +644,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     start = est.estimate(refine=False)
     if start is None:
         raise ValueError(f"batch_optimum: the data do not determine X: {est.why_not()}")
+    est._flush()
     inl = np.asarray(est._inlier, dtype=bool)
     Qi, Pi = Q[inl], P[inl]
     X0, M0 = start.cam2gripper, start.marker2base
