@@ -69,7 +69,7 @@ class RenderConfig:
     """Radius of the emitting area of an LED, metres (sets the geometric spot size)."""
     psf_sigma_px: float = 0.7
     """Lens and sensor blur, Gaussian sigma in pixels, added in quadrature."""
-    led_flux: float = 2400.0
+    led_flux: float = 3000.0
     """Integrated spot energy, DN * px^2, of an LED seen on axis at 1 m."""
     led_flux_spread: float = 0.10
     """Relative spread of the LEDs' brightness (fixed per session)."""

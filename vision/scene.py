@@ -228,7 +228,7 @@ def _to_gripper(cam2marker, cam2gripper, marker2base) -> np.ndarray:
 
 
 def stopgo_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 50, *, dwell_s: float = 2.0,
-                rectified: bool = False, limits: ViewLimits = ViewLimits()) -> StationPath:
+                rectified: bool = False, limits: ViewLimits = ViewLimits(), max_tries: int = 20000) -> StationPath:
     """Stop-and-go stations: one robot row and one frame each, ``dwell_s`` apart.
 
     Parameters
@@ -241,11 +241,12 @@ def stopgo_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 50, 
     dwell_s : float - seconds between stations.
     rectified : bool - check visibility in the rectified views instead of the raw ones.
     limits : ViewLimits
+    max_tries : int - random draws per station before giving up (ValueError).
     """
     X, M = _check_truth(cam2gripper, marker2base)
     if n < 2:
         raise ValueError(f"stations: at least 2 expected, got {n}")
-    cams = np.stack(_Sampler(rng, rig, marker_points, limits, rectified).stations(n))
+    cams = np.stack(_Sampler(rng, rig, marker_points, limits, rectified).stations(n, max_tries=max_tries))
     t = 1.0 + dwell_s * np.arange(n)
     Q = _to_gripper(cams, X, M)
     return StationPath("stopgo", t, Q, t.copy(), Q.copy(), cams, X, M)
