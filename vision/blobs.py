@@ -1,0 +1,395 @@
+"""IR blob segmentation with sub-pixel centres.
+
+One frame, no full-image float work in Python:
+
+1. background level and noise from a 1/8 x 1/8 subsample (median and the
+   16-84 % spread), peak from ``cv2.minMaxLoc``; the detection threshold is
+   ``bg + max(k_detect * noise, detect_fraction * (peak - bg), min_step)``;
+2. ``cv2.threshold`` (``cv2.compare`` for 16 bit) and ``cv2.findNonZero``:
+   the bright pixels only;
+3. connected regions by ``cv2.connectedComponents`` on a 1/4-resolution
+   occupancy grid of those pixels, area/centroid/second moments by
+   ``np.bincount``; regions that look like two blobs (elongated or hollow) are
+   split by an exact connected-component pass on their full-resolution ROI;
+4. the centre is the thresholded intensity centroid on a small window,
+   weights ``max(I - T_c, 0)`` with ``T_c = bg + k_centroid * noise``: for a
+   blob symmetric about its true centre (saturated or not) these weights are
+   symmetric too, so the centroid is unbiased; the window holds every pixel
+   above ``T_c`` (checked on its outer ring, grown when needed).
+
+Filters: area, elongation, compactness, and regions touching the image border
+are rejected (their centre would be biased).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_statistics", "render_spots"]
+
+
+@dataclass(frozen=True)
+class BlobConfig:
+    """Segmentation settings (pixels, intensities in image units).
+
+    Attributes
+    ----------
+    k_detect : float
+        Detection threshold in noise sigmas above the background.
+    detect_fraction : float
+        ...or this fraction of (peak - background), whichever is higher; keeps
+        glowing neighbours apart in bright frames.
+    k_centroid : float
+        Centroid weight threshold in noise sigmas above the background
+        (capped at half the detection contrast).
+    min_area, max_area : int
+        Pixels above the detection threshold.
+    max_elongation : float
+        sqrt of the ratio of the principal second moments.
+    min_compactness : float
+        area / (4 pi sqrt(det second moments)); 1 for a filled ellipse.
+    grid : int
+        Cell size of the occupancy grid (power of two).
+    max_bright_pixels : int
+        Frames with more pixels above the threshold are refused (flooded).
+    window_cap : int
+        Largest centroid window half-size.
+    border : int
+        Regions closer than this to the image border are rejected.
+    """
+
+    k_detect: float = 8.0
+    detect_fraction: float = 0.12
+    k_centroid: float = 4.0
+    min_area: int = 3
+    max_area: int = 4000
+    max_elongation: float = 2.5
+    min_compactness: float = 0.55
+    grid: int = 4
+    max_bright_pixels: int = 60000
+    window_cap: int = 32
+    border: int = 1
+
+
+@dataclass(frozen=True, eq=False)
+class Blobs:
+    """Blobs of one image.
+
+    Attributes
+    ----------
+    centers : (n, 2) float64
+        Sub-pixel centres (x right, y down), pixels of the input image.
+    area : (n,) int
+        Pixels above the detection threshold.
+    peak : (n,) float
+        Highest pixel value.
+    background, noise, threshold : float
+        Frame statistics used.
+    rejected : int
+        Regions refused by the filters (area, shape, border).
+    flooded : bool
+        Too many bright pixels: nothing detected.
+    """
+
+    centers: np.ndarray
+    area: np.ndarray
+    peak: np.ndarray
+    background: float
+    noise: float
+    threshold: float
+    rejected: int = 0
+    flooded: bool = False
+
+    def __len__(self) -> int:
+        return len(self.centers)
+
+
+def _empty(bg, noise, thr, rejected=0, flooded=False) -> Blobs:
+    return Blobs(np.zeros((0, 2)), np.zeros(0, int), np.zeros(0), float(bg), float(noise), float(thr),
+                 rejected, flooded)
+
+
+def frame_statistics(image: np.ndarray) -> tuple[float, float, float]:
+    """Background level, noise sigma and peak of a dark IR frame.
+
+    From a subsample (every 8th pixel for 8 bit via a histogram, every 16th
+    for 16 bit): median, and half the 16-84 % spread (robust to the few blob
+    pixels); the peak is the full-image maximum (``cv2.minMaxLoc``).
+    """
+    import cv2
+
+    if image.dtype == np.uint8:
+        sub = image[::8, ::8].ravel()
+        cs = np.cumsum(np.bincount(sub, minlength=256))
+        n = cs[-1]
+        q16, q50, q84 = np.searchsorted(cs, (0.16 * n, 0.5 * n, 0.84 * n), side="right")
+        bg, noise = float(q50), 0.5 * float(q84 - q16)
+    else:
+        sub = image[::16, ::16].ravel()
+        n = sub.size
+        k16, k50, k84 = int(0.16 * n), n // 2, int(0.84 * n)
+        part = np.partition(sub, (k16, k50, k84))
+        bg = float(part[k50])
+        noise = 0.5 * float(int(part[k84]) - int(part[k16]))
+    _, peak, _, _ = cv2.minMaxLoc(image)
+    return bg, noise, float(peak)
+
+
+def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
+    """Find bright blobs and their sub-pixel centres.
+
+    Parameters
+    ----------
+    image : (h, w) uint8 or uint16 ndarray
+        A dark IR frame with bright blobs.
+    config : BlobConfig, optional
+
+    Returns
+    -------
+    Blobs
+        Centres in the pixel convention of OpenCV (pixel centres at integer
+        coordinates).
+    """
+    import cv2
+
+    cfg = config or BlobConfig()
+    img = image
+    if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
+    H, W = img.shape
+    bg, noise, peak = frame_statistics(img)
+    noise_f = max(noise, 0.5)
+    contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
+    thr = bg + contrast
+    if peak <= thr:
+        return _empty(bg, noise, thr)
+    if img.dtype == np.uint8:
+        _, mask = cv2.threshold(img, thr, 255, cv2.THRESH_BINARY)
+    else:
+        mask = cv2.compare(img, thr, cv2.CMP_GT)
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return _empty(bg, noise, thr)
+    if len(pts) > cfg.max_bright_pixels:
+        return _empty(bg, noise, thr, flooded=True)
+    tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
+
+    # -- regions on the occupancy grid ------------------------------------
+    sh = int(cfg.grid).bit_length() - 1
+    g = 1 << sh
+    pts = pts.reshape(-1, 2) >> sh
+    grid = np.zeros(((H >> sh) + 1, (W >> sh) + 1), np.uint8)
+    grid[pts[:, 1], pts[:, 0]] = 255
+    nlab, lab = cv2.connectedComponents(grid, connectivity=8, ltype=cv2.CV_32S)
+    cells = cv2.findNonZero(grid).reshape(-1, 2)
+    lbl = lab[cells[:, 1], cells[:, 0]] - 1
+    nc = nlab - 1
+    bx0 = np.full(nc, 1 << 30)
+    by0 = np.full(nc, 1 << 30)
+    bx1 = np.full(nc, -1)
+    by1 = np.full(nc, -1)
+    np.minimum.at(bx0, lbl, cells[:, 0])
+    np.minimum.at(by0, lbl, cells[:, 1])
+    np.maximum.at(bx1, lbl, cells[:, 0])
+    np.maximum.at(by1, lbl, cells[:, 1])
+    # pixel boxes (inclusive) of each region, and windows around them
+    x0 = bx0 * g
+    y0 = by0 * g
+    x1 = np.minimum(bx1 * g + g - 1, W - 1)
+    y1 = np.minimum(by1 * g + g - 1, H - 1)
+    ext = np.maximum(x1 - x0, y1 - y0) + 1
+    too_big = ext > 2 * cfg.window_cap - 6
+    keep = np.flatnonzero(~too_big)
+    rejected = int(np.count_nonzero(too_big))
+    if len(keep) == 0:
+        return _empty(bg, noise, thr, rejected)
+    boxes = np.stack([x0, y0, x1, y1], 1)
+    res = _measure(img, boxes[keep], boxes, thr, tc, cfg, W, H)
+    return _assemble(res, bg, noise, thr, rejected)
+
+
+def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
+    """Measure candidate regions on square windows around their boxes.
+
+    Returns a list of accepted (cx, cy, area, peak) and the number rejected.
+    """
+    x0, y0, x1, y1 = boxes.T
+    n = len(boxes)
+    ix = (x0 + x1) // 2
+    iy = (y0 + y1) // 2
+    half = np.minimum(np.maximum(ix - x0, iy - y0) + 1 + 4, cfg.window_cap)
+    hmax = int(half.max())
+    off = np.arange(-hmax, hmax + 1)
+    aoff = np.abs(off)
+    xx = ix[:, None] + off[None, :]  # (n, S)
+    yy = iy[:, None] + off[None, :]
+    inside = aoff[None, :] <= half[:, None]
+    inx = (xx >= 0) & (xx < W) & inside
+    iny = (yy >= 0) & (yy < H) & inside
+    patch = img[np.clip(yy, 0, H - 1)[:, :, None], np.clip(xx, 0, W - 1)[:, None, :]].astype(np.float32)
+    valid = iny[:, :, None] & inx[:, None, :]
+    w = np.maximum(patch - np.float32(tc), 0) * valid
+    det = (patch > np.float32(thr)) & valid
+    m0 = w.sum(axis=(1, 2), dtype=np.float64)
+    wx = w.sum(axis=1, dtype=np.float64)  # (n, S): profile along x
+    wy = w.sum(axis=2, dtype=np.float64)
+    offf = off.astype(np.float64)
+    dxp = det.sum(axis=1, dtype=np.float64)  # detection profile along x
+    dyp = det.sum(axis=2, dtype=np.float64)
+    area = dxp.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cx = (wx @ offf) / m0
+        cy = (wy @ offf) / m0
+        mx = (dxp @ offf) / area
+        my = (dyp @ offf) / area
+        cxx = (dxp @ (offf * offf)) / area - mx * mx + 1.0 / 12.0
+        cyy = (dyp @ (offf * offf)) / area - my * my + 1.0 / 12.0
+        cxy = np.einsum("kij,i,j->k", det, offf, offf, dtype=np.float64) / area - mx * my
+    tr = cxx + cyy
+    dt = np.maximum(cxx * cyy - cxy * cxy, 1e-12)
+    disc = np.sqrt(np.maximum(0.25 * tr * tr - dt, 0.0))
+    lam1 = 0.5 * tr + disc
+    lam2 = np.maximum(0.5 * tr - disc, 1e-12)
+    elong = np.sqrt(lam1 / lam2)
+    compact = area / (4.0 * np.pi * np.sqrt(dt))
+    peak = patch.reshape(n, -1).max(1)
+    b = cfg.border
+    ex = (xx < b) | (xx >= W - b)
+    ey = (yy < b) | (yy >= H - b)
+    touches = ((dxp * ex).sum(1) > 0) | ((dyp * ey).sum(1) > 0)
+    ring = ((wx + 0) * (aoff[None, :] == half[:, None])).sum(1) + (wy * (aoff[None, :] == half[:, None])).sum(1)
+    # other regions reaching into the window
+    wx0, wx1 = ix - half, ix + half
+    wy0, wy1 = iy - half, iy + half
+    ox0, oy0, ox1, oy1 = all_boxes.T
+    hit = (ox0[None, :] <= wx1[:, None]) & (ox1[None, :] >= wx0[:, None]) & \
+          (oy0[None, :] <= wy1[:, None]) & (oy1[None, :] >= wy0[:, None])
+    crowded = hit.sum(1) > 1
+    size_ok = (area >= cfg.min_area) & (area <= cfg.max_area)
+    shape_ok = (area < 8) | ((elong <= cfg.max_elongation) & (compact >= cfg.min_compactness))
+    clean = (ring <= 1e-3 * m0) & ~crowded & (m0 > 0)
+    good = size_ok & shape_ok & ~touches & clean
+    out = np.stack([ix + cx, iy + cy, area, peak], 1)[good]
+    rejected = 0
+    extra = []
+    for k in np.flatnonzero(~good & ~touches & (area >= cfg.min_area) & (area <= 2 * cfg.max_area)):
+        # merged, crowded or not fully inside its window: exact pass on its ROI
+        found, rej = _exact_regions(img, thr, tc, int(ix[k] - half[k]), int(iy[k] - half[k]),
+                                    int(ix[k] + half[k]), int(iy[k] + half[k]), cfg, W, H)
+        extra.extend(found)
+        rejected += rej
+    rejected += int(np.count_nonzero(~good)) - len(np.flatnonzero(~good & ~touches & (area >= cfg.min_area)
+                                                                   & (area <= 2 * cfg.max_area)))
+    return out, extra, rejected
+
+
+def _assemble(res, bg, noise, thr, rejected) -> Blobs:
+    out, extra, rej = res
+    if extra:
+        out = np.concatenate([out, np.array(extra, dtype=np.float64).reshape(-1, 4)])
+    # one blob found twice (from two windows): keep the first
+    if len(out) > 1:
+        d = np.abs(out[:, None, :2] - out[None, :, :2]).max(-1)
+        dup = np.triu(d < 0.5, 1).any(0)
+        out = out[~dup]
+    return Blobs(out[:, :2].copy(), out[:, 2].astype(int), out[:, 3].copy(), float(bg), float(noise), float(thr),
+                 int(rejected + rej))
+
+
+def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
+    """Exact connected regions above ``thr`` in a ROI, each centred on its own
+    region above ``tc`` (or above ``thr`` where neighbours merge at ``tc``)."""
+    import cv2
+
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, W - 1), min(y1, H - 1)
+    roi = img[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((roi > thr).astype(np.uint8), connectivity=8)
+    nlo, lablo = cv2.connectedComponents((roi > tc).astype(np.uint8), connectivity=8)
+    found, rejected = [], 0
+    h, w = roi.shape
+    for k in range(1, n):
+        a = int(stats[k, cv2.CC_STAT_AREA])
+        sx, sy, sw, shh = (int(v) for v in stats[k, :4])
+        ys, xs = np.nonzero(lab == k)
+        gx0, gy0 = x0 + sx, y0 + sy
+        touches = gx0 < cfg.border or gy0 < cfg.border or gx0 + sw > W - cfg.border or gy0 + shh > H - cfg.border
+        # region cut by the ROI (not the image): it belongs to another window
+        cut = (sx == 0 and x0 > 0) or (sy == 0 and y0 > 0) or (sx + sw == w and x1 < W - 1) or \
+              (sy + shh == h and y1 < H - 1)
+        if touches or cut or not (cfg.min_area <= a <= cfg.max_area):
+            rejected += 0 if cut else 1
+            continue
+        xf, yf = xs.astype(float), ys.astype(float)
+        cov = np.cov(np.stack([xf, yf]), bias=True) + np.eye(2) / 12.0 if a > 1 else np.eye(2) / 12.0
+        ev = np.linalg.eigvalsh(cov)
+        if a >= 8 and (np.sqrt(ev[1] / max(ev[0], 1e-12)) > cfg.max_elongation
+                       or a / (4 * np.pi * np.sqrt(max(np.linalg.det(cov), 1e-12))) < cfg.min_compactness):
+            rejected += 1
+            continue
+        lo = lablo[ys[0], xs[0]]
+        own_lo = lablo == lo
+        # the low-level region must hold this region only and not reach the ROI edge
+        others = np.unique(lab[own_lo])
+        lo_ok = len(others) <= 2 and not (own_lo[0].any() or own_lo[-1].any() or own_lo[:, 0].any()
+                                         or own_lo[:, -1].any())
+        if lo_ok:
+            yy, xx = np.nonzero(own_lo)
+            wts = roi[yy, xx] - tc
+        else:
+            yy, xx = ys, xs
+            wts = roi[yy, xx] - thr
+        s = wts.sum()
+        found.append((x0 + (wts @ xx) / s, y0 + (wts @ yy) / s, a, float(roi[ys, xs].max())))
+    return found, rejected
+
+
+def render_spots(shape, centers, sigma, amplitude, *, background=10.0, noise=0.0, dtype=np.uint8,
+                 rng=None, full_scale=None) -> np.ndarray:
+    """Analytic test image: pixel-integrated Gaussian spots on a flat background.
+
+    Pixel ``(i, j)`` covers ``[j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]``, so a
+    spot's true centre is exactly ``centers[k]`` in the convention of
+    :func:`detect_blobs` (pixel centres at integer coordinates). Values are
+    clipped to ``full_scale`` (saturation) and rounded.
+
+    Parameters
+    ----------
+    shape : (h, w)
+    centers : (n, 2) float, pixels.
+    sigma : float or (n,) float, pixels.
+    amplitude : float or (n,) float
+        Peak of the continuous Gaussian above the background (image units).
+    background, noise : float
+        Flat level and Gaussian noise sigma (image units).
+    dtype : numpy dtype, uint8 or uint16.
+    rng : numpy Generator, for the noise.
+    full_scale : float, default the dtype maximum.
+    """
+    from scipy.special import erf
+
+    h, w = shape
+    c = np.asarray(centers, dtype=float).reshape(-1, 2)
+    n = len(c)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))
+    amp = np.broadcast_to(np.asarray(amplitude, dtype=float), (n,))
+    img = np.full((h, w), float(background))
+    for (cx, cy), s, a in zip(c, sig, amp):
+        r = int(np.ceil(6 * s + 2))
+        x0, x1 = max(int(cx) - r, 0), min(int(cx) + r + 1, w)
+        y0, y1 = max(int(cy) - r, 0), min(int(cy) + r + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        xs = np.arange(x0, x1, dtype=float)
+        ys = np.arange(y0, y1, dtype=float)
+        k = np.sqrt(2.0) * s
+        gx = 0.5 * (erf((xs + 0.5 - cx) / k) - erf((xs - 0.5 - cx) / k))
+        gy = 0.5 * (erf((ys + 0.5 - cy) / k) - erf((ys - 0.5 - cy) / k))
+        img[y0:y1, x0:x1] += a * 2 * np.pi * s * s * np.outer(gy, gx)
+    if noise > 0:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        img += rng.normal(0.0, noise, img.shape)
+    top = float(np.iinfo(dtype).max) if full_scale is None else float(full_scale)
+    return np.clip(np.rint(img), 0, top).astype(dtype)

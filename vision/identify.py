@@ -1,0 +1,178 @@
+"""Identify the marker's LEDs among triangulated points by pairwise distances.
+
+An interpretation-tree search: every model LED gets one candidate point or
+none (at most ``max_missing`` hidden LEDs), so that every pair of assigned
+points is as far apart as the two LEDs, within a tolerance. Two candidates
+made from the same left or right blob exclude each other (a blob is one LED).
+Among the assignments with the most LEDs, those with a good rigid fit are
+kept; more than one that disagree about the pose is an *ambiguous* frame and
+is refused, and so is a layout that fits only as a mirror image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vision.marker import MarkerModel
+from vision.pose import kabsch
+
+__all__ = ["IdentifyConfig", "Identification", "identify"]
+
+
+@dataclass(frozen=True)
+class IdentifyConfig:
+    """Identification tolerances.
+
+    Attributes
+    ----------
+    tol_abs_m : float
+        Distance tolerance, metres: a few times the depth noise at 1-2 m
+        (f = 800 px, b = 0.1 m, 0.05 px disparity noise: ~1 mm at 2 m).
+    tol_rel : float
+        ... plus this fraction of the distance (calibration scale error).
+    min_points : int
+        Fewest identified LEDs for a pose (4: a triangle alone cannot tell a
+        stray from a hidden LED, nor a mirrored layout).
+    max_missing : int
+        Hidden LEDs tolerated.
+    fit_rms_m : float
+        Largest RMS residual of the rigid fit.
+    same_pose_m : float
+        Two fits whose model points differ by less than this (RMS) are the same pose.
+    max_candidates : int
+        More candidate points than this: the frame is refused (too cluttered).
+    """
+
+    tol_abs_m: float = 0.003
+    tol_rel: float = 0.01
+    min_points: int = 4
+    max_missing: int = 1
+    fit_rms_m: float = 0.002
+    same_pose_m: float = 0.002
+    max_candidates: int = 60
+
+
+@dataclass(frozen=True, eq=False)
+class Identification:
+    """Result of :func:`identify`.
+
+    Attributes
+    ----------
+    ok : bool
+    model_index : (k,) int, LED indices into ``marker.points``.
+    point_index : (k,) int, indices into the candidate points.
+    reason : str, why not when ``ok`` is False.
+    rms_m : float, RMS residual of the rigid fit, metres.
+    marker2cam : (4, 4) or None, the rigid fit.
+    """
+
+    ok: bool
+    model_index: np.ndarray
+    point_index: np.ndarray
+    reason: str = ""
+    rms_m: float = float("nan")
+    marker2cam: np.ndarray | None = None
+
+
+def _fail(reason: str) -> Identification:
+    e = np.zeros(0, int)
+    return Identification(False, e, e, reason)
+
+
+def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
+             config: IdentifyConfig | None = None) -> Identification:
+    """Match candidate 3-D points to the marker's LEDs.
+
+    Parameters
+    ----------
+    points : (m, 3) float, metres, camera frame.
+    marker : MarkerModel
+    left_index, right_index : (m,) int, optional
+        The blob each candidate was triangulated from; candidates sharing a
+        blob are never both used.
+    config : IdentifyConfig, optional
+
+    Returns
+    -------
+    Identification
+    """
+    cfg = config or IdentifyConfig()
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    finite = np.all(np.isfinite(P), axis=1)
+    m = len(P)
+    n = marker.n
+    need = max(cfg.min_points, n - cfg.max_missing, 3)
+    if m < need:
+        return _fail(f"{m} points, {need} LEDs needed")
+    if m > cfg.max_candidates:
+        return _fail(f"{m} candidate points, too cluttered (max {cfg.max_candidates})")
+    Dm = marker.distances
+    D = np.sqrt(((P[:, None, :] - P[None, :, :]) ** 2).sum(-1))
+    conflict = np.eye(m, dtype=bool) | ~finite[:, None] | ~finite[None, :]
+    if left_index is not None:
+        li = np.asarray(left_index)
+        conflict |= li[:, None] == li[None, :]
+    if right_index is not None:
+        ri = np.asarray(right_index)
+        conflict |= ri[:, None] == ri[None, :]
+    tol = cfg.tol_abs_m + cfg.tol_rel * Dm
+    # C[a, b, p, q]: LED a at point p and LED b at point q agree
+    C = (np.abs(D[None, None, :, :] - Dm[:, :, None, None]) <= tol[:, :, None, None]) & ~conflict[None, None]
+    eye = np.eye(n, dtype=bool)
+    C[eye] = False
+    support = C.any(axis=3).sum(axis=1)  # (n, m): LEDs b that some q supports for (a, p)
+    options = [np.flatnonzero(support[a] >= need - 1) for a in range(n)]
+    order = sorted(range(n), key=lambda a: len(options[a]))
+
+    best = [need - 1]
+    sols: list[tuple] = []
+    assign = [-1] * n
+
+    def dfs(i, count, missing):
+        if count + (n - i) < best[0]:
+            return
+        if i == n:
+            if count > best[0]:
+                best[0] = count
+                sols.clear()
+            if count == best[0]:
+                sols.append(tuple(assign))
+            return
+        a = order[i]
+        done = [(order[j], assign[order[j]]) for j in range(i) if assign[order[j]] >= 0]
+        for p in options[a]:
+            if p in assign:
+                continue
+            if all(C[a, b, p, q] for b, q in done):
+                assign[a] = int(p)
+                dfs(i + 1, count + 1, missing)
+                assign[a] = -1
+                if len(sols) > 256:
+                    return
+        if missing < cfg.max_missing:
+            dfs(i + 1, count, missing + 1)
+
+    dfs(0, 0, 0)
+    if not sols:
+        return _fail(f"no {need} points match the marker's distances")
+    fits = []
+    for sol in sols:
+        mi = np.array([a for a in range(n) if sol[a] >= 0])
+        pi = np.array([sol[a] for a in mi])
+        f = kabsch(marker.points[mi], P[pi])
+        fits.append((f, mi, pi))
+    good = [x for x in fits if x[0].rms <= cfg.fit_rms_m]
+    if not good:
+        f0 = min(fits, key=lambda x: x[0].rms)[0]
+        if f0.rms_improper <= cfg.fit_rms_m and not marker.coplanar:
+            return _fail(f"mirrored layout (fits only as a reflection, rms {f0.rms * 1e3:.1f} mm)")
+        return _fail(f"no rigid fit (rms {f0.rms * 1e3:.1f} mm)")
+    good.sort(key=lambda x: x[0].rms)
+    f, mi, pi = good[0]
+    for g, _, _ in good[1:]:
+        d = (marker.points @ g.R.T + g.t) - (marker.points @ f.R.T + f.t)
+        if np.sqrt((d * d).sum(1).mean()) > cfg.same_pose_m:
+            return _fail(f"ambiguous: {len(good)} different fits of {len(mi)} LEDs")
+    return Identification(True, mi, pi, "", f.rms, f.transform)

@@ -1,0 +1,192 @@
+"""Per-frame pipeline: a stereo IR frame pair in, ``cam2marker`` out.
+
+1. blobs on each raw image (``vision.blobs``), centres rectified point-wise
+   with ``cv2.undistortPoints(..., R=R1, P=P1)`` (exact, and no image remap);
+   for rectified sessions the blobs are already in rectified coordinates;
+2. stereo pairs on rectified rows (``vision.stereo``);
+3. triangulation back into the left camera frame (``vision.triangulation``);
+4. LED identification by pairwise distances (``vision.identify``);
+5. Kabsch, then Gauss-Newton on the reprojection error in both images
+   (``vision.pose``); LEDs that reproject badly are dropped and the pose
+   refitted while enough remain.
+
+A frame without a sure fit gives ``ok=False`` and a reason, never a pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vision.blobs import BlobConfig, detect_blobs
+from vision.identify import IdentifyConfig, identify
+from vision.marker import MarkerModel
+from vision.pose import kabsch, refine_pose
+from vision.rig import StereoRig
+from vision.stereo import StereoConfig, match_stereo
+from vision.triangulation import triangulate_rectified
+
+__all__ = ["PipelineConfig", "FrameResult", "MarkerTracker"]
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of every stage.
+
+    Attributes
+    ----------
+    blobs, stereo, identify : stage configurations.
+    max_reprojection_px : float
+        Largest reprojection residual of an LED after refinement (blob centres
+        are good to ~0.05 px; a partly hidden LED is off by far more).
+    max_rms_px : float
+        Largest RMS reprojection residual of the accepted pose.
+    """
+
+    blobs: BlobConfig = field(default_factory=BlobConfig)
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    max_reprojection_px: float = 1.0
+    max_rms_px: float = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class FrameResult:
+    """Result of one frame pair.
+
+    Attributes
+    ----------
+    ok : bool
+    cam2marker : (4, 4) or None
+        Pose of the (left) camera in the marker frame.
+    residual_m : float
+        RMS distance between the triangulated LEDs and the fitted model, metres.
+    reason : str
+        Why not, when ``ok`` is False.
+    n_left, n_right : int
+        Blobs found in each image.
+    n_leds : int
+        LEDs used in the pose.
+    reprojection_rms_px : float
+    """
+
+    ok: bool
+    cam2marker: np.ndarray | None
+    residual_m: float
+    reason: str
+    n_left: int
+    n_right: int
+    n_leds: int = 0
+    reprojection_rms_px: float = float("nan")
+
+
+class MarkerTracker:
+    """Find the marker in stereo frame pairs of one rig.
+
+    Parameters
+    ----------
+    rig : StereoRig
+        With ``rig.rectified`` the images are taken as rectified already.
+    marker : MarkerModel
+    config : PipelineConfig, optional
+    """
+
+    def __init__(self, rig: StereoRig, marker: MarkerModel, config: PipelineConfig | None = None):
+        self.rig = rig
+        self.marker = marker
+        self.config = config or PipelineConfig()
+        self._P1 = np.array(rig.P1, dtype=float)
+        self._P2 = np.array(rig.P2, dtype=float)
+        self._R1 = np.array(rig.R1, dtype=float)
+        self._baseline_px = float(self._P1[0, 3] - self._P2[0, 3])
+        self._disp_offset = float(self._P1[0, 2] - self._P2[0, 2])
+
+    def _fail(self, reason, nl, nr) -> FrameResult:
+        return FrameResult(False, None, float("nan"), reason, nl, nr)
+
+    def check_image(self, image, name: str = "image") -> None:
+        """Raise ValueError unless ``image`` is a 2-D uint8/uint16 array of the rig's size."""
+        if not isinstance(image, np.ndarray):
+            raise ValueError(f"{name}: not an image")
+        if image.ndim != 2:
+            raise ValueError(f"{name}: expected a single-channel image, got shape {image.shape}")
+        if image.dtype not in (np.uint8, np.uint16):
+            raise ValueError(f"{name}: expected 8-bit or 16-bit pixels, got {image.dtype}")
+        w, h = self.rig.image_size
+        if image.shape != (h, w):
+            raise ValueError(f"{name}: expected {w}x{h} pixels, got {image.shape[1]}x{image.shape[0]}")
+
+    def process(self, left, right) -> FrameResult:
+        """Estimate ``cam2marker`` from one stereo pair.
+
+        Parameters
+        ----------
+        left, right : (h, w) uint8 or uint16 ndarray
+            Raw images (or rectified ones for a rectified rig).
+
+        Returns
+        -------
+        FrameResult
+
+        Raises
+        ------
+        ValueError
+            An image of the wrong size, depth or number of channels.
+        """
+        self.check_image(left, "left image")
+        self.check_image(right, "right image")
+        cfg = self.config
+        bl = detect_blobs(left, cfg.blobs)
+        br = detect_blobs(right, cfg.blobs)
+        nl, nr = len(bl), len(br)
+        if bl.flooded or br.flooded:
+            return self._fail("image flooded with bright pixels", nl, nr)
+        if nl < 3 or nr < 3:
+            return self._fail(f"too few blobs (left {nl}, right {nr})", nl, nr)
+        rig = self.rig
+        L = rig.rectify_points(bl.centers, "left")
+        R = rig.rectify_points(br.centers, "right")
+        sm = match_stereo(L, R, baseline_px=self._baseline_px, disparity_offset=self._disp_offset, config=cfg.stereo)
+        if len(sm) < 3:
+            return self._fail(f"{len(sm)} stereo pairs", nl, nr)
+        Lm = L[sm.left]
+        Rm = R[sm.right]
+        Xr = triangulate_rectified(Lm, Rm, self._P1, self._P2)
+        Xc = Xr @ self._R1  # x_cam = R1^T x_rect
+        ident = identify(Xc, self.marker, left_index=sm.left, right_index=sm.right, config=cfg.identify)
+        if not ident.ok:
+            return self._fail(ident.reason, nl, nr)
+        mi, pi = ident.model_index, ident.point_index
+        need = max(cfg.identify.min_points, self.marker.n - cfg.identify.max_missing, 3)
+        while True:
+            obs = np.hstack([Lm[pi], Rm[pi]])
+            model = self.marker.points[mi]
+            fit = kabsch(model, Xr[pi])
+            ref = refine_pose(fit.transform, model, obs, self._P1, self._P2)
+            e = np.maximum(np.hypot(ref.residuals_px[:, 0], ref.residuals_px[:, 1]),
+                           np.hypot(ref.residuals_px[:, 2], ref.residuals_px[:, 3]))
+            worst = int(np.argmax(e))
+            if e[worst] <= cfg.max_reprojection_px:
+                break
+            if len(mi) - 1 < need:
+                return self._fail(f"LED {mi[worst]} reprojects {e[worst]:.2f} px off", nl, nr)
+            keep = np.arange(len(mi)) != worst
+            mi, pi = mi[keep], pi[keep]
+        if not np.isfinite(ref.rms_px) or ref.rms_px > cfg.max_rms_px:
+            return self._fail(f"reprojection rms {ref.rms_px:.2f} px", nl, nr)
+        marker2rect = ref.marker2rect
+        marker2cam = np.eye(4)
+        marker2cam[:3, :3] = self._R1.T @ marker2rect[:3, :3]
+        marker2cam[:3, 3] = self._R1.T @ marker2rect[:3, 3]
+        # residual: triangulated LEDs vs the fitted model, camera frame
+        pred = self.marker.points[mi] @ marker2cam[:3, :3].T + marker2cam[:3, 3]
+        d = Xc[pi] - pred
+        residual = float(np.sqrt((d * d).sum(1).mean()))
+        if residual > cfg.identify.fit_rms_m:
+            return self._fail(f"3-D residual {residual * 1e3:.1f} mm", nl, nr)
+        cam2marker = np.eye(4)
+        Rm_ = marker2cam[:3, :3].T
+        cam2marker[:3, :3] = Rm_
+        cam2marker[:3, 3] = -Rm_ @ marker2cam[:3, 3]
+        return FrameResult(True, cam2marker, residual, "", nl, nr, len(mi), ref.rms_px)
