@@ -1,0 +1,42 @@
+"""``handeye track SESSION --out POSES.csv``: the vision pipeline alone."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+HELP = "find the marker in every stereo frame of a session and write the camera poses (track CSV)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("session", metavar="SESSION", help="session directory (handeye-session/1)")
+    parser.add_argument("--out", required=True, metavar="POSES.csv",
+                        help="output CSV: t,ok,x,y,z,rx,ry,rz,residual_m (cam2marker per frame)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def run(args) -> int:
+    from vision.session import load_session
+    from vision.track import track_session, write_track_csv
+
+    session = load_session(args.session)
+    total = len(session.frames)
+    step = max(1, total // 10)
+    t0 = time.monotonic()
+    ok = [0]
+
+    def progress(done, n, row):
+        if row is not None and row.ok:
+            ok[0] += 1
+        if not args.quiet and (done % step == 0 or done == n):
+            print(f"track: {done}/{n} frames, {ok[0]} with the marker", file=sys.stderr)
+
+    log = track_session(session, progress=progress)
+    write_track_csv(args.out, log.rows)
+    dt = time.monotonic() - t0
+    print(
+        f"track: {log.frames_ok} of {len(log.rows)} frames with the marker, {log.frames_skipped} skipped, "
+        f"{dt:.1f} s -> {args.out}",
+        file=sys.stderr,
+    )
+    return 0
