@@ -92,6 +92,11 @@ class FusedConfig:
         The spread must also be this many times the per-axis rotation noise
         estimated from the residuals (10: noise alone, as with a robot that
         does not move, must never pass).
+    min_translation_spread_m : float
+        Only for the message of degenerate data: gripper positions that spread
+        (RMS) less than this, with no rotation, are "a robot that does not
+        move", otherwise "pure translations" (20 mm: twice the 1 % noise of a
+        position 1 m from the base, the Sec. 4.1 noise).
     outlier_chi2 : float
         A station whose normalised residual ``(theta/s_R)^2 + (|r_t|/s_t)^2``
         (6 degrees of freedom) exceeds this is rejected. 40 is the chi-square
@@ -113,6 +118,7 @@ class FusedConfig:
 
     min_rotation_spread_deg: float = 1.0
     min_spread_over_noise: float = 10.0
+    min_translation_spread_m: float = 0.02
     outlier_chi2: float = 40.0
     rescreen_first: int = 8
     target_std_rotation_deg: float = 0.05
@@ -121,7 +127,7 @@ class FusedConfig:
     max_iterations: int = 8
 
     def __post_init__(self):
-        for name in ("min_rotation_spread_deg", "min_spread_over_noise", "outlier_chi2",
+        for name in ("min_rotation_spread_deg", "min_spread_over_noise", "min_translation_spread_m", "outlier_chi2",
                      "target_std_rotation_deg", "target_std_translation_mm", "stable_sigmas"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
@@ -530,7 +536,7 @@ class FusedEstimator:
             floor = max(floor, (self.config.min_spread_over_noise * sol.s_rot) ** 2)
         if lam[1] < floor:
             travel = sums.translation_spread()
-            if travel < 1e-3 or travel < 10.0 * (sol.s_trans if sol is not None else 0.0):
+            if travel < self.config.min_translation_spread_m:
                 return (f"the robot does not move (rotation spread {np.degrees(np.sqrt(lam[2])):.3g} deg, "
                         f"translation spread {travel * 1e3:.3g} mm)")
             return (f"no rotation: pure translations do not determine X (rotation spread "

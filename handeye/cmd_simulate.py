@@ -1,0 +1,317 @@
+"""``handeye simulate``: the simulation of Sec. 4.1 of the adaptive motion selection paper.
+
+Per seeded trial, one synthetic stream (``calib.synthetic.simulate_stream``:
+500 stations of a consecutive random motion, 0.1 % / 1 % uniform noise on
+rotations / translations of both robot and camera poses) is fed to the
+streaming calibrator (``calib.online.OnlineCalibrator``) once per selection
+policy. Reported per method, over the trials:
+
+* ``mean_calibrations`` and ``trials_without_calibration`` (the paper: 36.43
+  calibrations per trial for adaptive, 3.12 for Shi, and no calibration at
+  all for Shi in 29 of 100 trials);
+* ``median_rotation_deg`` / ``median_translation_mm``: the median over the
+  trials of the median error (against the true X) of the estimates the
+  method issued during the trial: every per-pair calibration, or, for
+  ``adaptive-fused``, the fused estimate taken at each of adaptive's
+  calibrations;
+* ``final_rotation_deg`` / ``final_translation_mm``: the median over the
+  trials of the error of the method's estimate at the end of the stream (the
+  fused estimate for ``adaptive-fused``, the last calibration otherwise;
+  trials without one are left out).
+
+Anchors: ``batch-optimum`` (``calib.fused.batch_optimum``, every trial) and
+``cv2.calibrateHandEye`` on all stations of a trial with each of its five
+methods (``opencv-tsai`` ... ``opencv-daniilidis``), on the first
+``--anchor-trials`` trials only: OpenCV forms all n(n-1)/2 station pairs and
+takes 1-9 s per call at 500 stations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+HELP = "simulate the paper's Sec. 4.1 experiment: selection policies, the fused estimate and OpenCV anchors"
+
+PAPER = {"adaptive": 36.43, "shi": 3.12, "shi_trials_without": 29}
+OPENCV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
+MOTIONS = ("random-walk", "bench-sweep", "jumpy")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--trials", type=int, default=100, help="number of seeded trials (default 100)")
+    parser.add_argument("--stations", type=int, default=500, help="stations per trial (default 500)")
+    parser.add_argument("--seed", type=int, default=1, help="base seed (default 1)")
+    parser.add_argument("--json", metavar="FILE", help="write the summary JSON here")
+    parser.add_argument("--plot", metavar="FILE.png", help="draw Fig. 2 and Fig. 3 of the paper (needs matplotlib)")
+    parser.add_argument("--anchor-trials", type=int, default=10,
+                        help="trials on which the OpenCV anchors run (default 10; 0 = none)")
+    parser.add_argument("--policy", action="append", metavar="NAME",
+                        help="selection policy to run (repeatable; default: every policy of calib.online.POLICIES)")
+    parser.add_argument("--motion", default="random-walk", choices=MOTIONS,
+                        help="motion model of calib.synthetic (default random-walk, the Sec. 4.1 experiment)")
+    parser.add_argument("--rot-noise", type=float, default=0.001, help="relative rotation noise (default 0.001)")
+    parser.add_argument("--trans-noise", type=float, default=0.01, help="relative translation noise (default 0.01)")
+    parser.add_argument("--random-x", action="store_true", help="draw a random true X per trial")
+    parser.add_argument("--rms", default="truth", choices=("truth", "paper", "residual"),
+                        help="RMS signal of the adaptive algorithms (default truth, as in the paper's simulation)")
+    parser.add_argument("--jobs", type=int, default=0,
+                        help="worker processes over trials (default: the number of CPUs, at most 2)")
+
+
+# --------------------------------------------------------------------------- one trial
+
+
+def _errors(X_est, X_true):
+    import numpy as np
+
+    from calib.transforms import rotation_error_deg, translation_error
+
+    return rotation_error_deg(X_est, X_true), 1e3 * translation_error(X_est, X_true), float(
+        np.sqrt(np.mean((np.asarray(X_est)[:3, :3] - np.asarray(X_true)[:3, :3]) ** 2)))
+
+
+def opencv_anchor(method: str, cam2marker, gripper2base):
+    """X from ``cv2.calibrateHandEye`` on all stations (method passed by keyword)."""
+    import cv2
+    import numpy as np
+
+    from calib.transforms import invert
+
+    target2cam = invert(cam2marker)
+    flag = getattr(cv2, f"CALIB_HAND_EYE_{method.upper()}")
+    R, t = cv2.calibrateHandEye(
+        list(gripper2base[:, :3, :3]), list(gripper2base[:, :3, 3]),
+        list(target2cam[:, :3, :3]), list(target2cam[:, :3, 3]), method=flag)
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = np.ravel(t)
+    return X
+
+
+def run_trial(task: dict) -> dict:
+    """Run every method on one seeded trial; returns plain numbers (picklable)."""
+    import numpy as np
+
+    from calib.fused import batch_optimum
+    from calib.online import OnlineCalibrator
+    from calib.synthetic import random_cam2gripper, simulate_stream
+
+    trial = task["trial"]
+    rng = np.random.default_rng(np.random.SeedSequence([task["seed"], trial]))
+    X = random_cam2gripper(rng) if task["random_x"] else None
+    stream = simulate_stream(rng, task["stations"], motion=task["motion"], rot_noise=task["rot_noise"],
+                             trans_noise=task["trans_noise"], cam2gripper=X)
+    X_true = stream.cam2gripper
+    out = {"trial": trial, "methods": {}, "anchors": {}, "fig3": {}}
+    t_norm = float(np.linalg.norm(X_true[:3, 3]))
+    for policy in task["policies"]:
+        fuse = policy == "adaptive"
+        cal = OnlineCalibrator(policy, rms=task["rms"], cam2gripper_true=X_true, fuse=fuse)
+        fused_err = []
+        for t, P, Q in zip(stream.t, stream.cam2marker, stream.gripper2base):
+            c = cal.add(t, P, Q)
+            if c is not None and fuse:
+                f = cal.fused
+                if f is not None:
+                    fused_err.append(_errors(f.cam2gripper, X_true)[:2])
+        errs = [_errors(c.cam2gripper, X_true) for c in cal.calibrations]
+        out["methods"][policy] = {
+            "n": len(errs),
+            "median": (float(np.median([e[0] for e in errs])), float(np.median([e[1] for e in errs])))
+            if errs else None,
+            "final": errs[-1][:2] if errs else None,
+        }
+        if trial == task["fig3_trial"]:
+            out["fig3"][policy] = [(e[2], e[1] / 1e3 / t_norm) for e in errs]
+        if fuse:
+            f = cal.fused
+            out["methods"]["adaptive-fused"] = {
+                "n": len(errs),
+                "median": (float(np.median([e[0] for e in fused_err])), float(np.median([e[1] for e in fused_err])))
+                if fused_err else None,
+                "final": _errors(f.cam2gripper, X_true)[:2] if f is not None else None,
+            }
+    try:
+        b = batch_optimum(stream.cam2marker, stream.gripper2base)
+        out["anchors"]["batch-optimum"] = _errors(b.cam2gripper, X_true)[:2]
+    except ValueError:
+        out["anchors"]["batch-optimum"] = None
+    if task["anchors"]:
+        import cv2
+
+        cv2.setNumThreads(1)
+        for m in OPENCV_METHODS:
+            try:
+                Xa = opencv_anchor(m, stream.cam2marker, stream.gripper2base)
+                out["anchors"][f"opencv-{m}"] = _errors(Xa, X_true)[:2]
+            except cv2.error:
+                out["anchors"][f"opencv-{m}"] = None
+    return out
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def summarise(results: list[dict], method_names: list[str], anchor_names: list[str], seconds: float) -> dict:
+    """The JSON summary (medians over trials) of per-trial results."""
+    import numpy as np
+
+    def med(values):
+        v = [x for x in values if x is not None]
+        return float(np.median(v)) if v else None
+
+    methods = {}
+    for name in method_names:
+        rows = [r["methods"][name] for r in results if name in r["methods"]]
+        methods[name] = {
+            "mean_calibrations": float(np.mean([r["n"] for r in rows])) if rows else 0.0,
+            "trials_without_calibration": int(sum(r["n"] == 0 for r in rows)),
+            "median_rotation_deg": med([r["median"][0] if r["median"] else None for r in rows]),
+            "median_translation_mm": med([r["median"][1] if r["median"] else None for r in rows]),
+            "final_rotation_deg": med([r["final"][0] if r["final"] else None for r in rows]),
+            "final_translation_mm": med([r["final"][1] if r["final"] else None for r in rows]),
+        }
+    anchors = {}
+    for name in anchor_names:
+        vals = [r["anchors"][name] for r in results if r["anchors"].get(name) is not None]
+        anchors[name] = {"rotation_deg": med([v[0] for v in vals]), "translation_mm": med([v[1] for v in vals])}
+    return {"methods": methods, "anchors": anchors, "seconds": round(seconds, 2)}
+
+
+def _fmt(v, spec):
+    return "-" if v is None else format(v, spec)
+
+
+def _print_table(summary: dict, n_trials: int, n_anchor: int, n_batch: int, out=sys.stdout) -> None:
+    m = summary["methods"]
+    print(f"{'method':<16}{'calib/trial':>12}{'no calib':>10}{'median rot':>12}{'median mm':>11}"
+          f"{'final rot':>11}{'final mm':>10}", file=out)
+    for name, r in m.items():
+        print(f"{name:<16}{r['mean_calibrations']:>12.2f}{r['trials_without_calibration']:>10d}"
+              f"{_fmt(r['median_rotation_deg'], '>12.4f')}{_fmt(r['median_translation_mm'], '>11.3f')}"
+              f"{_fmt(r['final_rotation_deg'], '>11.4f')}{_fmt(r['final_translation_mm'], '>10.3f')}", file=out)
+    print(f"anchors (median over trials; batch-optimum on {n_batch} trials, OpenCV on the first {n_anchor}):",
+          file=out)
+    for name, a in summary["anchors"].items():
+        print(f"  {name:<18}{_fmt(a['rotation_deg'], '>10.4f')} deg {_fmt(a['translation_mm'], '>9.3f')} mm", file=out)
+    paper = [f"paper, 100 trials: adaptive {PAPER['adaptive']} calibrations/trial, shi {PAPER['shi']}, "
+             f"shi none in {PAPER['shi_trials_without']}/100"]
+    ours = []
+    for name in ("adaptive", "shi"):
+        if name in m:
+            ours.append(f"{name} {m[name]['mean_calibrations']:.2f}")
+    if "shi" in m:
+        ours.append(f"shi none in {m['shi']['trials_without_calibration']}/{n_trials}")
+    print(paper[0], file=out)
+    print(f"here, {n_trials} trials:  " + ", ".join(ours), file=out)
+
+
+def _plot(path: str, results: list[dict], policies: list[str], fig3_trial: int) -> None:
+    try:
+        import matplotlib
+    except ImportError as exc:
+        raise ValueError(f"--plot {path}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    trials = [r["trial"] + 1 for r in results]
+    styles = {"adaptive": ("o-", "adaptive (paper's method)"), "shi": ("*:", "Shi [11]")}
+    for name in policies:
+        marker, label = styles.get(name, ("s--", name))
+        axes[0].plot(trials, [r["methods"][name]["n"] for r in results], marker, ms=3, lw=0.8, label=label)
+    axes[0].set_xlabel("trial")
+    axes[0].set_ylabel("calibrations")
+    axes[0].set_title("Fig. 2: calibrations per trial")
+    axes[0].legend()
+    fig3 = next((r["fig3"] for r in results if r["trial"] == fig3_trial), {})
+    for name in policies:
+        rows = fig3.get(name, [])
+        if not rows:
+            continue
+        marker, label = styles.get(name, ("s--", name))
+        k = list(range(1, len(rows) + 1))
+        axes[1].plot(k, [a for a, _ in rows], marker, ms=3, lw=0.8, label=label)
+        axes[2].plot(k, [b for _, b in rows], marker, ms=3, lw=0.8, label=label)
+    axes[1].set_title(f"Fig. 3: RMS rotation-matrix error, trial {fig3_trial + 1}")
+    axes[1].set_xlabel("calibration")
+    axes[1].set_yscale("log")
+    axes[1].legend()
+    axes[2].set_title("Fig. 3: relative translation error |t - t^|/|t|")
+    axes[2].set_xlabel("calibration")
+    axes[2].set_yscale("log")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    from calib.online import POLICIES
+
+    if args.trials < 1:
+        raise ValueError(f"--trials: expected a positive integer, got {args.trials}")
+    if args.stations < 10:
+        raise ValueError(f"--stations: expected at least 10, got {args.stations}")
+    if args.anchor_trials < 0:
+        raise ValueError(f"--anchor-trials: expected an integer >= 0, got {args.anchor_trials}")
+    policies = list(dict.fromkeys(args.policy)) if args.policy else list(POLICIES)
+    for p in policies:
+        if p not in POLICIES:
+            raise ValueError(f"--policy: expected one of {', '.join(POLICIES)}, got {p!r}")
+    for name in ("rot_noise", "trans_noise"):
+        v = getattr(args, name)
+        if not (v >= 0 and v < 1):
+            raise ValueError(f"--{name.replace('_', '-')}: expected a number in [0, 1), got {v}")
+    jobs = args.jobs if args.jobs > 0 else min(2, os.cpu_count() or 1)
+    n_anchor = min(args.anchor_trials, args.trials)
+    tasks = [{"trial": k, "seed": args.seed, "stations": args.stations, "motion": args.motion,
+              "rot_noise": args.rot_noise, "trans_noise": args.trans_noise, "random_x": args.random_x,
+              "rms": args.rms, "policies": policies, "anchors": k < n_anchor, "fig3_trial": 0}
+             for k in range(args.trials)]
+    t0 = time.perf_counter()
+    results = []
+
+    def progress(r):
+        results.append(r)
+        k = len(results)
+        if k == len(tasks) or k % max(1, len(tasks) // 20) == 0:
+            print(f"simulate: {k}/{len(tasks)} trials ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+
+    print(f"simulate: {args.trials} trials x {args.stations} stations, motion {args.motion}, "
+          f"policies {', '.join(policies)}, OpenCV anchors on {n_anchor} trials, {jobs} process(es)",
+          file=sys.stderr)
+    if jobs == 1:
+        for task in tasks:
+            progress(run_trial(task))
+    else:
+        import multiprocessing as mp
+
+        # heavy (anchor) trials first so that the two processes finish together
+        order = sorted(tasks, key=lambda t: not t["anchors"])
+        with mp.get_context("spawn" if sys.platform == "darwin" else "fork").Pool(jobs) as pool:
+            for r in pool.imap_unordered(run_trial, order, chunksize=1):
+                progress(r)
+    results.sort(key=lambda r: r["trial"])
+    seconds = time.perf_counter() - t0
+    method_names = []
+    for p in policies:
+        method_names.append(p)
+        if p == "adaptive":
+            method_names.append("adaptive-fused")
+    anchor_names = ["batch-optimum"] + ([f"opencv-{m}" for m in OPENCV_METHODS] if n_anchor else [])
+    summary = summarise(results, method_names, anchor_names, seconds)
+    n_batch = sum(r["anchors"].get("batch-optimum") is not None for r in results)
+    _print_table(summary, args.trials, n_anchor, n_batch)
+    print(f"time: {seconds:.1f} s", file=sys.stdout)
+    if args.json:
+        tmp = f"{args.json}.tmp{os.getpid()}"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(summary, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, args.json)
+    if args.plot:
+        _plot(args.plot, results, policies, 0)
+    return 0

@@ -1,0 +1,108 @@
+"""Tests of calib.synthetic: the Sec. 4.1 stream generator."""
+
+import numpy as np
+import pytest
+
+from calib.synthetic import (DEGENERATE_MOTIONS, MOTIONS, add_pose_noise, random_cam2gripper,
+                             simulate_stream)
+from calib.transforms import invert, motion, rotation_angle, rotation_axis
+
+
+@pytest.mark.parametrize("model", MOTIONS + DEGENERATE_MOTIONS)
+def test_true_poses_close_the_hand_eye_chain(model):
+    rng = np.random.default_rng(1)
+    X = random_cam2gripper(rng)
+    s = simulate_stream(rng, 60, motion=model, cam2gripper=X)
+    # gripper2base @ cam2gripper = cam2base = marker2base @ cam2marker
+    np.testing.assert_allclose(s.gripper2base_true @ s.cam2gripper, s.marker2base @ s.cam2marker_true, atol=1e-12)
+    # the same with src and dst of X swapped would not hold
+    assert not np.allclose(s.gripper2base_true @ invert(s.cam2gripper), s.marker2base @ s.cam2marker_true,
+                           atol=1e-3)
+    np.testing.assert_array_equal(s.cam2gripper, X)
+    assert s.t.shape == (60,) and np.all(np.diff(s.t) > 0)
+    for T in (s.cam2marker, s.gripper2base, s.cam2marker_true, s.gripper2base_true):
+        assert T.shape == (60, 4, 4)
+        R = T[:, :3, :3]
+        np.testing.assert_allclose(np.swapaxes(R, 1, 2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+        np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", MOTIONS + DEGENERATE_MOTIONS)
+def test_camera_keeps_the_marker_in_view(model):
+    s = simulate_stream(np.random.default_rng(2), 300, motion=model)
+    P = s.cam2marker_true
+    to_marker = -P[:, :3, 3] / np.linalg.norm(P[:, :3, 3], axis=1, keepdims=True)
+    optical_axis = P[:, :3, 2]  # camera z in the marker frame
+    off = np.degrees(np.arccos(np.clip(np.sum(to_marker * optical_axis, axis=1), -1, 1)))
+    # gaze offset up to 8 deg per axis for the motion models; the degenerate ones translate at a
+    # fixed orientation, the marker drifting off-centre: within 20 deg (a 50-deg field of view)
+    assert off.max() < (12.0 if model in MOTIONS else 20.0)
+    dist = np.linalg.norm(P[:, :3, 3], axis=1)
+    assert dist.min() >= 0.4 - 1e-9 and dist.max() <= 1.3
+    assert np.all(P[:, 2, 3] > 0)  # in front of the marker plane
+
+
+def test_random_walk_has_small_consecutive_motions_and_jumpy_large_ones():
+    walk = simulate_stream(np.random.default_rng(3), 300, motion="random-walk")
+    jumpy = simulate_stream(np.random.default_rng(3), 300, motion="jumpy")
+    a_walk = np.degrees(rotation_angle(motion(walk.gripper2base_true[:-1], walk.gripper2base_true[1:])))
+    a_jump = np.degrees(rotation_angle(motion(jumpy.gripper2base_true[:-1], jumpy.gripper2base_true[1:])))
+    assert 2.0 < np.median(a_walk) < 12.0
+    assert np.median(a_jump) > 60.0
+    # a random walk still wanders: the first and last stations are far apart in orientation
+    span = np.degrees(rotation_angle(motion(walk.gripper2base_true[:1], walk.gripper2base_true[150:])))
+    assert np.median(span) > 20.0
+
+
+def test_degenerate_models_are_degenerate():
+    pt = simulate_stream(np.random.default_rng(4), 50, motion="pure-translation")
+    A = motion(pt.gripper2base_true[:-1], pt.gripper2base_true[1:])
+    assert rotation_angle(A).max() < 1e-9
+    assert np.linalg.norm(A[:, :3, 3], axis=1).min() > 1e-3
+    sa = simulate_stream(np.random.default_rng(4), 50, motion="single-axis")
+    A = motion(sa.gripper2base_true[:-1], sa.gripper2base_true[1:])
+    k = rotation_axis(A)
+    # every motion rotates about the same gripper axis (up to sign)
+    assert np.abs(np.abs(k @ k[0]) - 1.0).max() < 1e-9
+    assert rotation_angle(A).min() > 1e-3
+    st = simulate_stream(np.random.default_rng(4), 50, motion="static")
+    np.testing.assert_allclose(st.gripper2base_true, np.broadcast_to(st.gripper2base_true[0], (50, 4, 4)))
+    assert not np.allclose(st.gripper2base, st.gripper2base_true)  # noise only
+
+
+def test_noise_has_the_papers_uniform_relative_amplitude():
+    rng = np.random.default_rng(5)
+    T = simulate_stream(rng, 2000, motion="jumpy", rot_noise=0.0, trans_noise=0.0).gripper2base_true
+    noisy = add_pose_noise(np.random.default_rng(6), T, 0.001, 0.01)
+    dt = (noisy[:, :3, 3] - T[:, :3, 3]) / np.linalg.norm(T[:, :3, 3], axis=1, keepdims=True)
+    assert np.abs(dt).max() <= 0.01
+    assert np.abs(dt).max() > 0.0099  # uniform: reaches the bound
+    assert np.std(dt) == pytest.approx(0.01 / np.sqrt(3), rel=0.05)  # std of U(-a, a) is a / sqrt(3)
+    # rotation: entrywise perturbation of 0.1 %, projected back onto SO(3)
+    dR = noisy[:, :3, :3] - T[:, :3, :3]
+    assert np.abs(dR).max() < 0.002
+    ang = np.degrees(rotation_angle(np.swapaxes(T[:, :3, :3], 1, 2) @ noisy[:, :3, :3]))
+    assert 0.01 < np.median(ang) < 0.1
+    np.testing.assert_array_equal(add_pose_noise(np.random.default_rng(6), T, 0.0, 0.0)[:, :3, 3], T[:, :3, 3])
+
+
+def test_seeded_and_reproducible():
+    a = simulate_stream(np.random.default_rng(7), 30)
+    b = simulate_stream(7, 30)
+    c = simulate_stream(np.random.default_rng(8), 30)
+    np.testing.assert_array_equal(a.cam2marker, b.cam2marker)
+    np.testing.assert_array_equal(a.gripper2base, b.gripper2base)
+    assert not np.allclose(a.cam2marker, c.cam2marker)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="motion: expected one of"):
+        simulate_stream(0, 10, motion="circle")
+    with pytest.raises(ValueError, match="n_stations"):
+        simulate_stream(0, 0)
+    with pytest.raises(ValueError, match="rot_noise"):
+        simulate_stream(0, 10, rot_noise=-1.0)
+    with pytest.raises(ValueError, match="rng"):
+        simulate_stream("seed", 10)
+    with pytest.raises(ValueError, match="cam2gripper"):
+        simulate_stream(0, 10, cam2gripper=np.eye(3))
