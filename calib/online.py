@@ -1,0 +1,543 @@
+"""The streaming hand-eye calibrator: stations in, selected calibrations and one fused X out.
+
+``OnlineCalibrator(policy=...)`` takes one station at a time,
+``add(t, cam2marker, gripper2base)``, with P_i = ``cam2marker`` and
+Q_i = ``gripper2base``. Per station it
+
+1. checks the station (finite, rigid, and the rotation angle of the motion
+   from the previous station the same for gripper and camera, an invariant of
+   A X = X B): a station that fails is not used, and the history says why;
+2. feeds it to the fused estimator (``calib.fused.FusedEstimator``, when
+   ``fuse=True``), which keeps one running X for all stations;
+3. gives it to the policy's selector (``calib.selection``); when the selector
+   proposes motion pairs, solves them with Andreff's method, rejects them if
+   the motions do not determine X (the *guard*: no rotation, one rotation
+   axis, rotation not above the noise), computes the RMS signal
+   (``calib.residuals``) and reports back to the selector.
+
+Every threshold change, selected motion, calibration and rejection goes to
+``history`` (entries with the session format's keys ``station_i``,
+``station_j``, ``station_k``, ``sin_alpha0``, ``beta0``, ``d0``,
+``rms_rotation``, ``rms_translation``, plus ``event``, ``why``, ``t``).
+Repeated rejections for the same reason are folded into one entry with a
+``count``. The cost of ``add`` is bounded: no state grows with the number of
+stations except the history (one entry per event).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.andreff import andreff_solution
+from calib.residuals import RMS_SIGNALS, heldout_motions, rms_ax_xb, rms_truth
+from calib.selection import _inv_mul, make_selector, motion_features
+from calib.thresholds import Thresholds
+
+__all__ = ["POLICIES", "GuardConfig", "Calibration", "OnlineCalibrator"]
+
+#: Selection policies: Shi's fixed thresholds, the paper's adaptive Main Algorithm, and ours.
+POLICIES = ("shi", "adaptive", "adaptive+")
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Checks that keep degenerate or damaged data out of every calibration, whatever the policy.
+
+    Attributes
+    ----------
+    min_rotation_rad : float
+        Every motion of a calibration must rotate at least this much (1 deg:
+        17 times a 0.1 % rotation noise); below it the axis is noise.
+    min_sin_alpha : float
+        Some two motions of a calibration must have rotation axes at least
+        this far apart (sin 2 deg); Rule 1's degenerate case, one axis.
+    min_rotation_snr : float
+        Andreff's rotation must stand above the noise:
+        ``sqrt(lambda_2 / lambda_1)`` of its normal matrix (see
+        ``AndreffSolution.rotation_snr``) at least this.
+    max_angle_mismatch_rad : float
+        Station check: the gripper and camera motions from the previous
+        accepted station must rotate by the same angle within this (2 deg).
+    mismatch_reset : int
+        After this many consecutive mismatching stations the reference station
+        is assumed to be the bad one and the current station is accepted.
+    heldout_window : int
+        Recent stations kept for the held-out residual (``rms="residual"``).
+    min_move_m : float
+        Below this translation (and below ``min_rotation_rad``) a motion is
+        reported as "the robot does not move" rather than "pure translation"
+        (10 mm: above the 1 % pose noise of the paper's simulation at 0.5 m).
+    diagnose_every : int
+        Stations between two checks of the stream diagnosis (see ``diagnosis``).
+    """
+
+    min_rotation_rad: float = math.radians(1.0)
+    min_sin_alpha: float = math.sin(math.radians(2.0))
+    min_rotation_snr: float = 5.0
+    max_angle_mismatch_rad: float = math.radians(2.0)
+    mismatch_reset: int = 3
+    heldout_window: int = 8
+    min_move_m: float = 0.010
+    diagnose_every: int = 25
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """One calibration from selected motion pairs (Andreff's method).
+
+    Attributes
+    ----------
+    number : int
+        1 for the first calibration of the stream.
+    t : float
+        Time of the station that completed it, seconds.
+    station_i, station_j, station_k : int
+        Station labels: A' = i -> j, A'' = j -> k (the newest two motions used).
+    motions : tuple of (int, int)
+        Every motion used, as (start, end) station labels.
+    cam2gripper : (4, 4) ndarray
+        X, metres.
+    rms_rotation, rms_translation : float
+        The RMS signal (see ``calib.residuals``); rotation no unit, translation metres.
+    thresholds : Thresholds
+        The thresholds in force when the motions were selected.
+    rotation_error_deg, translation_error_mm : float or None
+        Error against the true X, when the calibrator was given it.
+    """
+
+    number: int
+    t: float
+    station_i: int
+    station_j: int
+    station_k: int
+    motions: tuple
+    cam2gripper: np.ndarray
+    rms_rotation: float
+    rms_translation: float
+    thresholds: Thresholds
+    rotation_error_deg: float | None = None
+    translation_error_mm: float | None = None
+
+
+def _finite_or_none(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _check_rigid(rows) -> str | None:
+    """Why a (4, 4) transform given as nested lists is not rigid, or None (pure Python: a few microseconds)."""
+    for r in rows:
+        for v in r:
+            if not math.isfinite(v):
+                return "non-finite values"
+    r3 = rows[3]
+    if abs(r3[0]) + abs(r3[1]) + abs(r3[2]) + abs(r3[3] - 1.0) > 1e-9:
+        return "last row is not [0, 0, 0, 1]"
+    (a, b, c, _), (d, e, f, _), (g, h, i, _) = rows[0], rows[1], rows[2]
+    # columns orthonormal: R^T R = I
+    if (abs(a * a + d * d + g * g - 1.0) > 1e-6 or abs(b * b + e * e + h * h - 1.0) > 1e-6
+            or abs(c * c + f * f + i * i - 1.0) > 1e-6 or abs(a * b + d * e + g * h) > 1e-6
+            or abs(a * c + d * f + g * i) > 1e-6 or abs(b * c + e * f + h * i) > 1e-6):
+        return "rotation block is not a proper rotation"
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
+        return "rotation block is not a proper rotation"
+    return None
+
+
+def _relative_angle(r1, r2) -> float:
+    """Rotation angle (radians) of ``R1^T R2`` for rotations given as nested lists: trace = <R1, R2>_F."""
+    tr = (r1[0][0] * r2[0][0] + r1[0][1] * r2[0][1] + r1[0][2] * r2[0][2]
+          + r1[1][0] * r2[1][0] + r1[1][1] * r2[1][1] + r1[1][2] * r2[1][2]
+          + r1[2][0] * r2[2][0] + r1[2][1] * r2[2][1] + r1[2][2] * r2[2][2])
+    return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
+
+
+class OnlineCalibrator:
+    """Streaming hand-eye calibration with motion selection and a fused estimate.
+
+    Parameters
+    ----------
+    policy : str
+        ``"shi"`` (fixed thresholds from the first five motions, Shi's Rules
+        1-3), ``"adaptive"`` (the paper's Main Algorithm with Algorithms
+        I-III) or ``"adaptive+"`` (ours: stream-relative score, calibrations
+        from the newest six selected motions). See ``calib.selection``.
+    config : ThresholdConfig or AdaptivePlusConfig, optional
+        The policy's parameters.
+    rms : str
+        RMS signal fed back to the selector: ``"truth"`` (needs
+        ``cam2gripper_true``), ``"paper"`` or ``"residual"`` (default; see
+        ``calib.residuals``).
+    cam2gripper_true : (4, 4), optional
+        The true X (simulation): enables ``rms="truth"`` and per-calibration errors.
+    fuse : bool
+        Keep the fused estimate of ``calib.fused`` (default True).
+    guard : GuardConfig, optional
+    fused_config : FusedConfig, optional
+        Passed to ``FusedEstimator``.
+    """
+
+    def __init__(self, policy: str = "adaptive", *, config=None, rms: str = "residual",
+                 cam2gripper_true=None, fuse: bool = True, guard: GuardConfig | None = None,
+                 fused_config=None):
+        if policy not in POLICIES:
+            raise ValueError(f"policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
+        if rms not in RMS_SIGNALS:
+            raise ValueError(f"rms: expected one of {', '.join(RMS_SIGNALS)}, got {rms!r}")
+        self.policy = policy
+        self.rms = rms
+        self.guard = guard or GuardConfig()
+        self._X_true = None
+        if cam2gripper_true is not None:
+            from calib.transforms import as_transform
+            self._X_true = as_transform(cam2gripper_true, "cam2gripper_true")
+        if rms == "truth" and self._X_true is None:
+            raise ValueError("rms='truth' needs cam2gripper_true")
+        self._selector = make_selector(policy, config)
+        self._fused_est = None
+        if fuse:
+            from calib.fused import FusedEstimator
+            self._fused_est = FusedEstimator(fused_config)
+        self._fused_cache = (-1, None)
+        self._history: list[dict] = []
+        self._calibrations: list[Calibration] = []
+        self._n_added = 0
+        self._n_accepted = 0
+        self._n_rejected = 0
+        self._ref = None                      # (Q, P) of the last accepted station, as nested lists
+        self._mismatches = 0
+        self._ring = deque(maxlen=self.guard.heldout_window)   # (label, Q, P)
+        self._last_fold = None                # (event, reason) of the last history entry, for folding
+        self._last_reason = None
+        # Stream diagnosis, O(1): rotation vectors r_i of inv(Q_0) Q_i relative to the first station.
+        self._anchor = None
+        self._scatter = np.zeros((3, 3))      # sum r r^T
+        self._max_rot = 0.0
+        self._max_move = 0.0
+        self._diagnosis = None
+
+    # -- public state ------------------------------------------------------------------------
+    @property
+    def calibrations(self) -> list[Calibration]:
+        """All calibrations so far, oldest first."""
+        return list(self._calibrations)
+
+    @property
+    def history(self) -> list[dict]:
+        """History entries (threshold changes, selections, calibrations, rejections), oldest first."""
+        return list(self._history)
+
+    @property
+    def n_stations(self) -> int:
+        """Stations accepted so far."""
+        return self._n_accepted
+
+    @property
+    def n_rejected(self) -> int:
+        """Stations rejected by the station check."""
+        return self._n_rejected
+
+    @property
+    def fused(self):
+        """The current fused estimate (``calib.fused.FusedEstimate``) or None."""
+        if self._fused_est is None:
+            return None
+        n = self._fused_est.n_stations
+        if self._fused_cache[0] != n:
+            self._fused_cache = (n, self._fused_est.estimate())
+        return self._fused_cache[1]
+
+    def diagnosis(self) -> str | None:
+        """Why the stream so far cannot determine X, or None when its rotations can (see ``_diagnose``)."""
+        return self._diagnose()[1]
+
+    def _diagnose(self) -> tuple[str | None, str | None]:
+        """Why the stream so far cannot determine X, or None when its rotations can.
+
+        From the rotation vectors r_i of the gripper relative to the first
+        station: none beyond ``min_rotation_rad`` is "pure translations" (or
+        "the robot does not move" when the gripper also stays within
+        ``min_move_m``); a scatter ``sum r r^T`` whose second eigenvalue is
+        below ``sin^2(min_sin_alpha)`` times the first is "rotations about a
+        single axis".
+        """
+        g = self.guard
+        if self._n_accepted < 2:
+            return None, None
+        if self._max_rot < g.min_rotation_rad:
+            if self._max_move < g.min_move_m:
+                return "no-motion", (f"the robot does not move (gripper within {math.degrees(self._max_rot):.3g} deg and "
+                        f"{1000 * self._max_move:.3g} mm of its first pose)")
+            return "pure-translation", (f"pure translations: the gripper does not rotate (at most "
+                    f"{math.degrees(self._max_rot):.3g} deg from its first pose)")
+        w = np.linalg.eigvalsh(self._scatter)
+        if w[1] <= (g.min_sin_alpha ** 2) * w[2]:
+            return "single-axis", (f"rotations about a single axis (spread {math.degrees(math.asin(min(1.0, math.sqrt(max(w[1], 0) / w[2])))):.3g} "
+                    f"deg about it)")
+        return None, None
+
+    def _update_diagnosis(self, t) -> None:
+        code, d = self._diagnose()
+        if code != self._diagnosis:
+            self._diagnosis = code
+            self._append(self._entry("stream", d if d else "the stream's rotations now determine X", t,
+                                     station=self._n_added - 1, degenerate=d is not None, reason=code))
+
+    def why_not(self) -> str:
+        """Why there is no calibration (yet)."""
+        if self._n_accepted == 0:
+            return "no usable stations"
+        d = self.diagnosis()
+        if d:
+            return d
+        if self._last_reason:
+            return self._last_reason
+        th = getattr(self._selector, "thresholds", None)
+        if th is None:
+            return f"only {self._n_accepted} stations: not enough motions to set the thresholds"
+        return "no motion pair passed the selection thresholds"
+
+    # -- the stream --------------------------------------------------------------------------
+    def add(self, t, cam2marker, gripper2base) -> Calibration | None:
+        """Take one station; return the new calibration it completed, or None.
+
+        Parameters
+        ----------
+        t : float
+            Time of the station, seconds.
+        cam2marker : (4, 4) array_like
+            P_i, the camera pose in the marker frame, metres.
+        gripper2base : (4, 4) array_like
+            Q_i, the gripper pose in the robot base frame, metres.
+
+        Raises
+        ------
+        ValueError
+            Wrong shapes. (Non-finite or non-rigid poses are not errors: the
+            station is rejected and the history says why.)
+        """
+        P = np.asarray(cam2marker, dtype=float)
+        Q = np.asarray(gripper2base, dtype=float)
+        if P.shape != (4, 4) or Q.shape != (4, 4):
+            raise ValueError(f"add: expected (4, 4) cam2marker and gripper2base, got {P.shape} and {Q.shape}")
+        t = float(t)
+        label = self._n_added
+        self._n_added += 1
+        Pl = P.tolist()
+        Ql = Q.tolist()
+        why = _check_rigid(Pl)
+        if why is not None:
+            return self._reject_station(t, label, f"cam2marker: {why}", "bad-pose")
+        why = _check_rigid(Ql)
+        if why is not None:
+            return self._reject_station(t, label, f"gripper2base: {why}", "bad-pose")
+        if self._ref is not None:
+            Qr, Pr = self._ref
+            ta = _relative_angle(Qr, Ql)
+            tb = _relative_angle(Pr, Pl)
+            if abs(ta - tb) > self.guard.max_angle_mismatch_rad:
+                self._mismatches += 1
+                if self._mismatches < self.guard.mismatch_reset:
+                    return self._reject_station(
+                        t, label, f"gripper and camera rotate by different angles ({math.degrees(ta):.3g} vs "
+                        f"{math.degrees(tb):.3g} deg): an outlier pose", "angle-mismatch")
+        self._mismatches = 0
+        P = P.copy()
+        Q = Q.copy()
+        self._ref = (Ql, Pl)
+        self._n_accepted += 1
+        self._ring.append((label, Q, P))
+        if self._anchor is None:
+            self._anchor = Q
+        else:
+            f = motion_features(_inv_mul(self._anchor, Q))
+            r = f.axis * f.theta
+            self._scatter += np.outer(r, r)
+            self._max_rot = max(self._max_rot, f.theta)
+            self._max_move = max(self._max_move, f.d)
+        if self._n_accepted % self.guard.diagnose_every == 0:
+            self._update_diagnosis(t)
+        if self._fused_est is not None:
+            self._fused_est.add(P, Q)
+        cand = self._selector.push(label, Q, P)
+        self._drain_events(t)
+        if cand is None:
+            return None
+        return self._calibrate(t, cand)
+
+    # -- internals ---------------------------------------------------------------------------
+    def _entry(self, event, why, t, *, station_i=None, station_j=None, station_k=None, th=None,
+               rms_rotation=None, rms_translation=None, **extra) -> dict:
+        e = {"event": event, "why": why, "t": t, "station_i": station_i, "station_j": station_j,
+             "station_k": station_k,
+             "sin_alpha0": _finite_or_none(th.sin_alpha0) if th else None,
+             "beta0": _finite_or_none(th.beta0) if th else None,
+             "d0": _finite_or_none(th.d0) if th else None,
+             "rms_rotation": _finite_or_none(rms_rotation), "rms_translation": _finite_or_none(rms_translation)}
+        e.update(extra)
+        return e
+
+    def _append(self, entry: dict, fold_key=None) -> None:
+        """Append to the history; consecutive entries with the same fold key are counted in one."""
+        if fold_key is not None and self._last_fold == fold_key and self._history:
+            last = self._history[-1]
+            last["count"] = last.get("count", 1) + 1
+            last["last_station"] = entry.get("station", entry.get("station_k"))
+            last["t_last"] = entry["t"]
+            return
+        self._history.append(entry)
+        self._last_fold = fold_key
+
+    def _reject_station(self, t, label, why, reason) -> None:
+        self._n_rejected += 1
+        self._append(self._entry("station_rejected", why, t, station=label), ("station_rejected", reason))
+        return None
+
+    def _drain_events(self, t) -> None:
+        ev = self._selector.events
+        if not ev:
+            return
+        for e in ev:
+            th = Thresholds(e["sin_alpha0"], e["beta0"], e["d0"])
+            extra = {k: v for k, v in e.items() if k not in ("event", "why", "sin_alpha0", "beta0", "d0",
+                                                             "station_i", "station_j")}
+            self._append(self._entry(e["event"], e["why"], t, station_i=e.get("station_i"),
+                                     station_j=e.get("station_j"), th=th, **extra))
+        ev.clear()
+
+    def _guard_reason(self, cand, sol) -> tuple[str, str] | None:
+        """(why, reason code) when the candidate's motions do not determine X, else None."""
+        g = self.guard
+        thetas = np.asarray(cand.thetas)
+        A = cand.gripper_motions
+        if np.min(thetas) < g.min_rotation_rad:
+            d = np.linalg.norm(A[:, :3, 3], axis=1)
+            if np.max(thetas) < g.min_rotation_rad and np.max(d) < g.min_move_m:
+                return (f"the robot does not move (rotations <= {math.degrees(np.max(thetas)):.3g} deg, "
+                        f"translations <= {1000 * np.max(d):.3g} mm)", "no-motion")
+            if np.max(thetas) < g.min_rotation_rad:
+                return (f"pure translations: no rotation (<= {math.degrees(np.max(thetas)):.3g} deg) "
+                        f"in the motions", "pure-translation")
+            return (f"a motion rotates only {math.degrees(np.min(thetas)):.3g} deg "
+                    f"(< {math.degrees(g.min_rotation_rad):.3g} deg): its axis is noise", "small-rotation")
+        R = A[:, :3, :3]
+        axes = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+        axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-300)
+        G = axes @ axes.T                                   # cosines between the unit axes
+        max_sin = math.sqrt(max(0.0, 1.0 - float(np.min(G * G))))
+        if max_sin < g.min_sin_alpha:
+            return (f"rotations about a single axis (axes within {math.degrees(math.asin(min(max_sin, 1))):.3g} "
+                    f"deg)", "single-axis")
+        why = sol.degenerate_reason()
+        if why is not None:
+            return why, "degenerate"
+        snr = sol.rotation_snr
+        if snr < g.min_rotation_snr:
+            return (f"rotation not determined above the noise (snr {snr:.3g} < {g.min_rotation_snr:.3g}): "
+                    f"axes nearly parallel or rotations too small", "low-snr")
+        return None
+
+    def _calibrate(self, t, cand) -> Calibration | None:
+        sol = andreff_solution(cand.gripper_motions, cand.cam_motions)
+        i, j, k = cand.stations
+        bad = self._guard_reason(cand, sol)
+        if bad is not None:
+            why, code = bad
+            self._selector.feedback(False)
+            self._last_reason = why
+            self._append(self._entry("rejected", why, t, station_i=i, station_j=j, station_k=k,
+                                     th=cand.thresholds, reason=code), ("rejected", code))
+            self._drain_events(t)
+            return None
+        X = sol.cam2gripper
+        if self.rms == "truth":
+            rr, rt = rms_truth(X, self._X_true)
+        elif self.rms == "paper":
+            rr, rt = rms_ax_xb(X, cand.gripper_motions, cand.cam_motions)
+        else:
+            labels = [s[0] for s in self._ring]
+            Aq, Bp = heldout_motions(labels, np.stack([s[1] for s in self._ring]),
+                                     np.stack([s[2] for s in self._ring]), cand.motions)
+            if len(Aq) == 0:
+                rr, rt = rms_ax_xb(X, cand.gripper_motions, cand.cam_motions)
+            else:
+                rr, rt = rms_ax_xb(X, Aq, Bp)
+        self._selector.feedback(True, rr, rt)
+        err_r = err_t = None
+        if self._X_true is not None:
+            from calib.transforms import rotation_error_deg, translation_error
+            err_r = rotation_error_deg(X, self._X_true)
+            err_t = 1000.0 * translation_error(X, self._X_true)
+        cal = Calibration(number=len(self._calibrations) + 1, t=t, station_i=i, station_j=j, station_k=k,
+                          motions=tuple(cand.motions), cam2gripper=X, rms_rotation=rr, rms_translation=rt,
+                          thresholds=cand.thresholds, rotation_error_deg=err_r, translation_error_mm=err_t)
+        self._calibrations.append(cal)
+        self._last_reason = None
+        extra = {"number": cal.number, "motions": [list(m) for m in cal.motions],
+                 "sin_alpha": cand.sin_alpha, "rotation_snr": _finite_or_none(sol.rotation_snr),
+                 "cam2gripper": X.tolist()}
+        if err_r is not None:
+            extra["rotation_error_deg"] = err_r
+            extra["translation_error_mm"] = err_t
+        self._append(self._entry("calibration", f"Andreff on {len(cal.motions)} motion pairs", t,
+                                 station_i=i, station_j=j, station_k=k, th=cand.thresholds,
+                                 rms_rotation=rr, rms_translation=rt, **extra))
+        self._drain_events(t)
+        return cal
+
+    # -- result ------------------------------------------------------------------------------
+    def result(self) -> dict:
+        """The result-JSON fields the calibrator knows (session format, "Calibration result").
+
+        ``cam2gripper`` is the fused X when there is one, else the last
+        calibration's. The caller adds ``frames_used`` and ``frames_skipped``.
+
+        Raises
+        ------
+        ValueError
+            "no calibration: <why>" when neither exists.
+        """
+        from calib.transforms import matrix_to_quaternion_xyzw
+
+        self._update_diagnosis(self._history[-1]["t"] if self._history else 0.0)
+        fused = self.fused
+        if fused is not None:
+            X = np.asarray(fused.cam2gripper, dtype=float)
+            source = "fused"
+        elif self._calibrations:
+            X = self._calibrations[-1].cam2gripper
+            source = "last calibration"
+        else:
+            why = self.why_not()
+            if self._fused_est is not None:
+                why_f = self._fused_est.why_not()
+                if why_f and why_f not in why:
+                    why = f"{why}; fused estimate: {why_f}"
+            raise ValueError(f"no calibration: {why}")
+        fused_block = {"std_rotation_deg": None, "std_translation_mm": None, "converged": None,
+                       "stations_used": None}
+        if fused is not None:
+            fused_block = {"std_rotation_deg": _finite_or_none(fused.std_rotation_deg),
+                           "std_translation_mm": _finite_or_none(fused.std_translation_mm),
+                           "converged": bool(fused.converged), "stations_used": int(fused.stations_used)}
+        elif self._fused_est is not None:
+            fused_block["why_not"] = self._fused_est.why_not()
+        return {
+            "format": "handeye-result/1",
+            "cam2gripper": X.tolist(),
+            "translation_m": X[:3, 3].tolist(),
+            "quaternion_xyzw": matrix_to_quaternion_xyzw(X).tolist(),
+            "cam2gripper_source": source,
+            "policy": self.policy,
+            "rms": self.rms,
+            "calibrations": len(self._calibrations),
+            "stations_rejected": self._n_rejected,
+            "history": self.history,
+            "fused": fused_block,
+        }

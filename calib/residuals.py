@@ -1,0 +1,99 @@
+"""The RMS signal of a calibration, which drives Algorithms I-III (``rms=`` of the calibrator).
+
+Three signals, each a pair ``(rms_rotation, rms_translation)``:
+
+``"truth"``
+    Error against the true X (simulation only): RMS of the entries of
+    ``R_est - R_true`` and RMS of the entries of ``t_est - t_true`` (metres).
+    The paper's Fig. 3 plots the relative ``||t_est - t|| / ||t||``; the factor
+    ``1 / ||t||`` is a constant that the normalisation of Sec. 3.2 (division by
+    the maximum of five values) removes, so metres are kept.
+``"paper"``
+    Sec. 4.2: ``A X - X B = [[dR, dT], [0, 0]]`` over the motions the
+    calibration used; RMS of the entries of dR and of dT (metres).
+``"residual"``
+    The same residual over recent motions that the calibration did *not* use
+    (held out): pairs of recent stations, excluding the calibration's own
+    motions. A calibration that only fits its own two motions (which
+    Andreff's solution does nearly exactly, whatever the noise) is not judged
+    on them; held-out motions show its real error. The default for real data.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["RMS_SIGNALS", "rms_truth", "rms_ax_xb", "heldout_motions"]
+
+RMS_SIGNALS = ("truth", "paper", "residual")
+
+
+def rms_truth(cam2gripper, cam2gripper_true) -> tuple[float, float]:
+    """RMS of the rotation-matrix entries' error and of the translation error (metres) against the true X."""
+    X = np.asarray(cam2gripper, dtype=float)
+    T = np.asarray(cam2gripper_true, dtype=float)
+    dR = X[:3, :3] - T[:3, :3]
+    dt = X[:3, 3] - T[:3, 3]
+    return float(np.sqrt(np.mean(dR * dR))), float(np.sqrt(np.mean(dt * dt)))
+
+
+def rms_ax_xb(cam2gripper, gripper_motions, cam_motions) -> tuple[float, float]:
+    """RMS of the entries of dR and dT in ``A_k X - X B_k`` over the motions (Sec. 4.2).
+
+    Parameters
+    ----------
+    cam2gripper : (4, 4)
+    gripper_motions, cam_motions : (m, 4, 4), m >= 1
+
+    Returns
+    -------
+    (rms_rotation, rms_translation) : float (no unit), float (metres); NaN if m = 0.
+    """
+    A = np.asarray(gripper_motions, dtype=float).reshape(-1, 4, 4)
+    B = np.asarray(cam_motions, dtype=float).reshape(-1, 4, 4)
+    if A.shape[0] == 0:
+        return float("nan"), float("nan")
+    X = np.asarray(cam2gripper, dtype=float)
+    D = A @ X - X @ B
+    dR = D[:, :3, :3]
+    dT = D[:, :3, 3]
+    return float(np.sqrt(np.mean(dR * dR))), float(np.sqrt(np.mean(dT * dT)))
+
+
+def heldout_motions(labels, gripper2base, cam2marker, used) -> tuple[np.ndarray, np.ndarray]:
+    """Motions between all pairs of the given recent stations except the ``used`` ones.
+
+    Parameters
+    ----------
+    labels : (w,) int
+        Station labels, in stream order.
+    gripper2base, cam2marker : (w, 4, 4)
+    used : iterable of (int, int)
+        (start, end) labels of the motions the calibration used (either order).
+
+    Returns
+    -------
+    A, B : (m, 4, 4) ndarrays of the held-out motions inv(Q_a) Q_b, inv(P_a) P_b.
+    """
+    labels = np.asarray(labels)
+    Q = np.asarray(gripper2base, dtype=float)
+    P = np.asarray(cam2marker, dtype=float)
+    w = labels.size
+    ia, ib = np.triu_indices(w, 1)
+    keep = np.ones(ia.size, dtype=bool)
+    la, lb = labels[ia], labels[ib]
+    for a, b in used:
+        keep &= ~(((la == a) & (lb == b)) | ((la == b) & (lb == a)))
+    ia, ib = ia[keep], ib[keep]
+    if ia.size == 0:
+        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
+    RQ = np.swapaxes(Q[ia, :3, :3], 1, 2)
+    RP = np.swapaxes(P[ia, :3, :3], 1, 2)
+    A = np.zeros((ia.size, 4, 4))
+    B = np.zeros((ia.size, 4, 4))
+    A[:, :3, :3] = RQ @ Q[ib, :3, :3]
+    A[:, :3, 3] = np.einsum("mij,mj->mi", RQ, Q[ib, :3, 3] - Q[ia, :3, 3])
+    B[:, :3, :3] = RP @ P[ib, :3, :3]
+    B[:, :3, 3] = np.einsum("mij,mj->mi", RP, P[ib, :3, 3] - P[ia, :3, 3])
+    A[:, 3, 3] = B[:, 3, 3] = 1.0
+    return A, B
