@@ -43,11 +43,10 @@ def _say(line: str) -> None:
 def run(args) -> int:
     import numpy as np
 
-    from calib.io import write_result_json
     from calib.transforms import matrix_to_pose_vector
     from handeye.cmd_record import (check_image_size, install_stop_handlers, loop_config,
                                     open_inputs, restore_handlers)
-    from handeye.cmd_replay import StreamSolver, format_summary
+    from handeye.cmd_replay import StreamSolver, format_summary, write_result
     from handeye.live import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
     from vision.pipeline import MarkerTracker
@@ -100,7 +99,7 @@ def run(args) -> int:
                 print(f"fused after {used} stations: t = [{', '.join(f'{v * 1000:.2f}' for v in p[:3])}] mm, "
                       f"std {fused.std_rotation_deg:.4f} deg {fused.std_translation_mm:.3f} mm"
                       f"{' converged' if fused.converged else ''}", flush=True)
-                write_result_json(args.out, result())
+                write_result(args.out, result())
                 written = True
                 if (fused.converged and fused.std_rotation_deg <= args.target_rotation_deg
                         and fused.std_translation_mm <= args.target_translation_mm
@@ -121,7 +120,7 @@ def run(args) -> int:
         if written:
             raise
         raise ValueError(f"{exc} (after {n_frames} frames; nothing written to {args.out})") from None
-    write_result_json(args.out, res)
+    write_result(args.out, res)
     print(format_summary(res))
     print(f"result        {args.out}")
     return 0

@@ -178,6 +178,8 @@ def format_summary(res: dict, *, truth=None, n_frames: int | None = None) -> str
     lines.append(f"policy        {res.get('policy', '?')}")
     lines.append(f"calibrations  {res.get('calibrations', 0)}")
     fused = res.get("fused") or {}
+    if fused.get("std_rotation_deg") is None and fused.get("converged") is None:
+        fused = {}
     source = "fused estimate" if fused else "last calibration"
     lines.append(f"cam2gripper   ({source})")
     t_mm = pose[:3] * 1000.0
@@ -187,8 +189,11 @@ def format_summary(res: dict, *, truth=None, n_frames: int | None = None) -> str
     if q is not None:
         lines.append(f"  quat xyzw   [{q[0]:.6f}, {q[1]:.6f}, {q[2]:.6f}, {q[3]:.6f}]")
     if fused:
-        lines.append(f"  std         {fused.get('std_rotation_deg', float('nan')):.4f} deg, "
-                     f"{fused.get('std_translation_mm', float('nan')):.3f} mm "
+        def num(v, fmt):
+            return "n/a" if v is None else format(v, fmt)
+
+        lines.append(f"  std         {num(fused.get('std_rotation_deg'), '.4f')} deg, "
+                     f"{num(fused.get('std_translation_mm'), '.3f')} mm "
                      f"({fused.get('stations_used', '?')} stations)")
         lines.append(f"  converged   {'yes' if fused.get('converged') else 'no'}")
     if truth is not None:
@@ -198,39 +203,56 @@ def format_summary(res: dict, *, truth=None, n_frames: int | None = None) -> str
     return "\n".join(lines)
 
 
+def write_result(path, res: dict) -> None:
+    """Write the result JSON atomically (``calib.io.write_result_json``)."""
+    try:
+        from calib.io import write_result_json
+    except ModuleNotFoundError:  # until calib.io lands
+        import json
+        import os
+        from pathlib import Path
+
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        tmp.write_text(json.dumps(res, indent=1) + "\n")
+        os.replace(tmp, path)
+        return
+    write_result_json(path, res)
+
+
 def run(args) -> int:
-    from calib.io import write_result_json
     from robot.replay import read_robot_csv
     from vision.session import load_session
     from vision.track import track_session, write_track_csv
 
     make_calibrator(args.policy, args.rms)  # a bad policy fails before the long part
     session = load_session(args.session)
-    for line in session.warnings:
-        _stderr(f"warning: {line}")
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
     n = len(session.frames)
     step = max(1, n // 10)
 
-    def progress(i, *rest):
-        if not args.quiet and ((i + 1) % step == 0 or i + 1 == n):
-            _stderr(f"track: {i + 1}/{n} frames")
+    def progress(done, total, row=None):
+        if not args.quiet and (done % step == 0 or done == total):
+            _stderr(f"track: {done}/{total} frames")
 
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"))
     if args.poses:
         write_track_csv(args.poses, log.rows)
 
     pairs, skipped = join_robot(log.rows, robot.track)
+    # frames the tracker could not read have no row; its count includes damaged frames.csv rows
     if session.frame_rows_skipped:
         skipped["damaged frames.csv row"] = session.frame_rows_skipped
-    # rows the tracker could not read are ok=0 rows with their reason, already counted
+    damaged_images = log.frames_skipped - session.frame_rows_skipped
+    if damaged_images:
+        skipped["damaged image (unreadable, missing, wrong size or depth)"] = damaged_images
     solver = StreamSolver(args.policy, args.rms)
     for t, cam2marker, gripper2base in pairs:
         solver.add(t, cam2marker, gripper2base)
     res = solver.result(frames_used=len(pairs), skipped=skipped,
                         extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped})
-    write_result_json(args.out, res)
+    write_result(args.out, res)
     print(format_summary(res, truth=session.truth))
     print(f"result        {args.out}")
     return 0

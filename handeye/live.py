@@ -203,7 +203,9 @@ class RobotFeed:
                 if last is not None and s.t < last.t:
                     time.sleep(self._poll)
                     continue
-                st = _Stamped(time.monotonic(), float(s.t), pose, s.moving, bool(s.ok))
+                received = getattr(s, "received", None)
+                st = _Stamped(time.monotonic() if received is None else float(received),
+                              float(s.t), pose, s.moving, bool(s.ok))
                 with self._cond:
                     self._samples.append(st)
                     self.samples_seen += 1
