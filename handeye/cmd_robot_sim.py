@@ -1,0 +1,86 @@
+"""``handeye robot-sim --trajectory ROBOT.csv [--host 127.0.0.1] [--rate 125] [--loop]``.
+
+Serves a recorded robot trajectory over RTDE (protocol version 2, port
+30004) the way a Universal Robots controller does, so that ``ur://HOST``
+sources (``handeye record``/``calibrate``) and any ``ur_rtde`` client can be
+dry-run without a robot. Runs until interrupted (Ctrl-C) or ``--duration``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "serve a robot.csv trajectory over RTDE like a UR controller (dry runs without a robot)"
+
+
+def _segment(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T_START:T_END in seconds, got {text!r}") from None
+    if not b > a:
+        raise argparse.ArgumentTypeError(f"expected T_START < T_END, got {text!r}")
+    return a, b
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--trajectory", metavar="ROBOT.csv",
+                     help="robot.csv to serve (header t,x,y,z,rx,ry,rz)")
+    src.add_argument("--generate", type=float, metavar="SECONDS",
+                     help="serve a generated smooth trajectory of this duration instead")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to listen on (default 127.0.0.1; any 127.0.0.x works locally)")
+    parser.add_argument("--port", type=int, default=30004, help="TCP port (default 30004, the one ur_rtde uses)")
+    parser.add_argument("--rate", type=float, default=125.0,
+                        help="controller rate in Hz: 125 (CB3) or 500 (e-Series) (default 125)")
+    parser.add_argument("--loop", action="store_true",
+                        help="start the trajectory again at its end (default: hold the last pose)")
+    parser.add_argument("--resample", action="store_true",
+                        help="interpolate the CSV on a grid at --rate instead of serving one row per tick")
+    parser.add_argument("--protective-stop", type=_segment, action="append", default=[], metavar="T0:T1",
+                        help="report safety_mode 3 (protective stop) for T0 <= t < T1 (repeatable)")
+    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                        help="stop serving after this many seconds (default: until Ctrl-C)")
+    parser.add_argument("--quiet", action="store_true", help="do not log connections on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    import threading
+
+    from robot.rtde_server import RTDEServer, ServedTrajectory, ServerConfig
+
+    if not (args.rate > 0):
+        raise ValueError(f"--rate: expected a positive number of Hz, got {args.rate}")
+    config = ServerConfig(host=args.host, port=args.port, rate=args.rate, loop=args.loop)
+    stops = tuple(args.protective_stop)
+    if args.trajectory is not None:
+        trajectory = ServedTrajectory.from_csv(args.trajectory, rate=args.rate if args.resample else None,
+                                               protective_stops=stops)
+        what = f"{len(trajectory)} poses from {args.trajectory}"
+    else:
+        if not args.generate > 0:
+            raise ValueError(f"--generate: expected a positive duration in seconds, got {args.generate}")
+        trajectory = ServedTrajectory.generated(args.generate, args.rate, protective_stops=stops)
+        what = f"a generated {args.generate:g} s trajectory ({len(trajectory)} poses)"
+
+    def log(line: str) -> None:
+        if not args.quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    server = RTDEServer(trajectory, config, log=log)
+    server.bind()
+    span = f"t={trajectory.t[0]:.3f}..{trajectory.t[-1]:.3f} s"
+    print(f"robot-sim: serving {what} ({span}) at {args.rate:g} Hz on {args.host}:{args.port}"
+          f"{' in a loop' if args.loop else ''} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    if args.duration is not None:
+        timer = threading.Timer(max(0.0, args.duration), server.stop)
+        timer.daemon = True
+        timer.start()
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        server.stop()
+        print("robot-sim: stopped", file=sys.stderr)
+    return 0
