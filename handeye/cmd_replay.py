@@ -52,7 +52,7 @@ def make_calibrator(policy: str, rms: str):
 
 
 def fused_entry(station: int, fused) -> dict:
-    """One ``fused_history`` entry: the fused X after ``station`` stations."""
+    """One ``fused_history`` entry: the fused X once station ``station`` (0-based) was added."""
     from calib.transforms import matrix_to_pose_vector, matrix_to_quaternion_xyzw
 
     pose = matrix_to_pose_vector(fused.cam2gripper)
@@ -89,7 +89,7 @@ class StreamSolver:
         fused = self.calibrator.fused
         changed = fused is not None and fused is not self._last_fused
         if changed:
-            self.fused_history.append(fused_entry(self.stations, fused))
+            self.fused_history.append(fused_entry(self.stations - 1, fused))
             self._last_fused = fused
         return cal, changed
 

@@ -1,0 +1,67 @@
+"""handeye replay on the bundled fixtures: X against truth.yaml, the result file and the summary."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+from handeye.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+FIXTURES = ["stopgo-raw", "continuous-rectified", "approach-35"]
+
+
+def _truth(session: Path) -> np.ndarray:
+    return np.array(yaml.safe_load((session / "truth.yaml").read_text())["cam2gripper"], dtype=float)
+
+
+def _errors(X, X_true):
+    dR = Rotation.from_matrix(X[:3, :3]) * Rotation.from_matrix(X_true[:3, :3]).inv()
+    return np.degrees(dR.magnitude()), 1000.0 * np.linalg.norm(X[:3, 3] - X_true[:3, 3])
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_replay_gives_the_true_X(tmp_path, capsys, name):
+    session = ROOT / "fixtures" / name
+    if not (session / "session.yaml").is_file():
+        pytest.skip(f"fixture {name} not present")
+    out = tmp_path / "result.json"
+    assert main(["replay", str(session), "--out", str(out), "--quiet"]) == 0
+    cap = capsys.readouterr()
+    res = json.loads(out.read_text())
+    X = np.array(res["cam2gripper"])
+    rot_deg, trans_mm = _errors(X, _truth(session))
+    print(f"{name}: {rot_deg:.4f} deg, {trans_mm:.3f} mm")
+    assert rot_deg < 0.1 and trans_mm < 1.5
+
+    # the file is self-consistent, per the session format
+    assert res["format"] == "handeye-result/1"
+    np.testing.assert_allclose(res["translation_m"], X[:3, 3], atol=1e-12)
+    q = Rotation.from_quat(res["quaternion_xyzw"]).as_matrix()  # SciPy: scalar last
+    np.testing.assert_allclose(q, X[:3, :3], atol=1e-9)
+    n_frames = len((session / "frames.csv").read_text().strip().splitlines()) - 1
+    assert res["frames_used"] + res["frames_skipped"] == n_frames
+    assert sum(res["frames_skipped_by_reason"].values()) == res["frames_skipped"]
+    assert res["calibrations"] == sum(1 for e in res["history"] if e.get("event") == "calibration")
+    fh = res["fused_history"]
+    assert fh and fh[-1]["translation_m"] == pytest.approx(X[:3, 3].tolist(), abs=1e-12)
+    assert all(b["station"] > a["station"] for a, b in zip(fh, fh[1:]))
+
+    # the summary on stdout shows the same X in mm, and the error against truth
+    t_mm = X[:3, 3] * 1000.0
+    assert f"[{t_mm[0]:.3f}, {t_mm[1]:.3f}, {t_mm[2]:.3f}] mm" in cap.out
+    assert f"{rot_deg:.4f} deg" in cap.out
+    assert "Traceback" not in cap.err
+
+
+def test_unknown_policy_is_one_line(tmp_path, capsys):
+    session = ROOT / "fixtures" / "approach-35"
+    assert main(["replay", str(session), "--out", str(tmp_path / "r.json"), "--policy", "nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0] and "adaptive" in err[0]
+    assert not (tmp_path / "r.json").exists()
