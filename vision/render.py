@@ -325,13 +325,16 @@ def _sensor(signal: np.ndarray, rng, config: RenderConfig) -> np.ndarray:
     if config.shot_gain > 0:
         lit = img > 1e-3
         img[lit] += np.sqrt(img[lit] * config.shot_gain) * rng.standard_normal(int(lit.sum()))
+    img = img.astype(np.float32)  # the whole-image stages in single precision: twice as fast
     if config.read_noise > 0:
-        img += config.read_noise * rng.standard_normal(img.shape)
-    img += config.dark_level
+        img += np.float32(config.read_noise) * rng.standard_normal(img.shape, dtype=np.float32)
+    img += np.float32(config.dark_level)
     full = FULL_SCALE[config.bit_depth]
-    scale = full / 255.0
-    out = np.clip(np.rint(img * scale), 0, full)
-    return out.astype(np.uint8 if config.bit_depth == 8 else np.uint16)
+    if full != 255:
+        img *= np.float32(full / 255.0)
+    np.rint(img, out=img)
+    np.clip(img, 0, full, out=img)
+    return img.astype(np.uint8 if config.bit_depth == 8 else np.uint16)
 
 
 @dataclass(frozen=True)

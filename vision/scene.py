@@ -253,7 +253,7 @@ def stopgo_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 50, 
 
 
 def approach_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 35, *, dwell_s: float = 2.0,
-                  distance=(1.15, 0.55), gripper_step=(0.06, 0.30), rectified: bool = False,
+                  distance=(1.15, 0.55), gripper_step=(0.04, 0.12), rectified: bool = False,
                   limits: ViewLimits = ViewLimits()) -> StationPath:
     """The paper's real experiment (Sec. 4.2): ``n`` stations, each closer to the marker than the last.
 

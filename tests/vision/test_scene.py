@@ -80,7 +80,7 @@ def test_approach_path_gets_closer_with_growing_moves(setup):
     ang, A = rel_angles_deg(p.gripper2base)
     assert ang.min() >= 10.0 - 1e-9 and ang.max() <= 40.0 + 1e-9
     moves = np.linalg.norm(A[:, :3, 3], axis=1)
-    assert moves[-5:].mean() > 2.5 * moves[:5].mean()
+    assert moves[-5:].mean() > 2.0 * moves[:5].mean()
 
 
 def test_continuous_path_is_smooth_and_sampled_at_both_rates(setup):
