@@ -244,3 +244,27 @@ def test_robot_noise_only_touches_robot_csv(tmp_path):
     assert 1e-5 < d.mean() < 3e-3
     assert (a / "truth_frames.csv").read_bytes() == (b / "truth_frames.csv").read_bytes()
     assert (a / "frames/000001_left.png").read_bytes() == (b / "frames/000001_left.png").read_bytes()
+
+
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
+
+
+@pytest.mark.parametrize("name", ["stopgo-raw", "continuous-rectified", "approach-35"])
+def test_committed_fixtures_load_and_match_their_checksums(name):
+    root = FIXTURES / name
+    sums = {}
+    for line in (FIXTURES / "SHA256SUMS").read_text().splitlines():
+        digest_hex, rel = line.split(maxsplit=1)
+        sums[rel] = digest_hex
+    files = [p for p in sorted(root.rglob("*")) if p.is_file()]
+    assert files and all(hashlib.sha256(p.read_bytes()).hexdigest() == sums[p.relative_to(FIXTURES).as_posix()]
+                         for p in files)
+    assert sum(1 for rel in sums if rel.startswith(name + "/")) == len(files)
+    s = load_session(root)
+    assert s.rectified == (name == "continuous-rectified")
+    t, P = render.read_truth_frames(root / "truth_frames.csv")
+    assert len(t) == len(s.frames)
+    d = np.linalg.norm(P[:, :3, 3] - s.marker.points.mean(0), axis=1)
+    assert d.min() > 0.49 and d.max() < 1.21
+    if name == "approach-35":
+        assert len(t) == 35 and np.all(np.diff(d) < 0)
