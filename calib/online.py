@@ -275,7 +275,8 @@ class OnlineCalibrator:
                 return "no-motion", (f"the robot does not move (gripper within {math.degrees(self._max_rot):.3g} deg and "
                         f"{1000 * self._max_move:.3g} mm of its first pose)")
             return "pure-translation", (f"pure translations: the gripper does not rotate (at most "
-                    f"{math.degrees(self._max_rot):.3g} deg from its first pose)")
+                    f"{math.degrees(self._max_rot):.3g} deg from its first pose; it translates up to "
+                    f"{1000 * self._max_move:.3g} mm: if that is noise, the robot does not move)")
         w = np.linalg.eigvalsh(self._scatter)
         if w[1] <= (g.min_sin_alpha ** 2) * w[2]:
             return "single-axis", (f"rotations about a single axis (spread {math.degrees(math.asin(min(1.0, math.sqrt(max(w[1], 0) / w[2])))):.3g} "

@@ -344,22 +344,38 @@ class AdaptivePlusConfig:
         Weight of the newest consecutive motion in the running mean of the
         stream's rotation angle and translation length.
     quality : float
-        A motion is selected when its score ``theta * min(1, d_ref / d)``
-        reaches ``quality`` times the running mean rotation of single steps.
+        A motion is selected when its score reaches ``quality`` times the
+        running mean rotation of single steps.
+    d_scale : float
+        0 (default): the score is the rotation angle theta. > 0: theta times
+        ``min(1, d_scale * d_ref / d)``, penalising translations longer than
+        ``d_scale`` times the mean single step (Tsai-Lenz Observation 4).
 
-    Defaults: chosen on seeded random-walk streams (8 trials of 500 stations,
-    0.1 % / 1 % noise): quality 1.0 / 1.5 / 2.0 gave 156 / 90 / 51
-    calibrations per trial with median errors 0.032 / 0.027 / 0.021 deg and
-    9.0 / 6.7 / 5.0 mm (10 motions per calibration), against 12 calibrations
-    and 0.065 deg, 12.4 mm for ``adaptive``: 1.5 keeps many calibrations with
-    half the error.
+    Defaults were chosen on ``calib.synthetic`` streams (5 seeded trials of
+    500 stations each, 0.1 % / 1 % noise, median error of the calibrations
+    against the true X, ``rms="residual"``):
+
+    ===========  =======================  =====================  =======================
+    motion       adaptive (paper)         adaptive+ q=1.5, 10    adaptive+ q=1.5, 20
+    ===========  =======================  =====================  =======================
+    random-walk  12.0 cal, 0.223°, 41.5mm  165 cal, 0.148°, 28.3  165 cal, 0.104°, 19.7
+    bench-sweep  10.8 cal, 0.102°, 26.3mm  112 cal, 0.036°, 7.8   112 cal, 0.027°, 5.5
+    jumpy        10.0 cal, 0.062°, 12.4mm  124 cal, 0.018°, 4.6   124 cal, 0.012°, 3.2
+    ===========  =======================  =====================  =======================
+
+    ``quality=2`` fails on "jumpy" (2.4 calibrations: single steps are
+    already large), and the translation penalty (``d_scale=1``) raised the
+    translation error on random-walk from 33 to 56 mm (10 motions): a camera
+    orbiting the marker translates in proportion to its rotation, so long
+    motions are the informative ones.
     """
 
-    n_motions: int = 10
+    n_motions: int = 20
     min_motions: int = 3
     window: int = 8
     ema: float = 0.1
     quality: float = 1.5
+    d_scale: float = 0.0
 
     def __post_init__(self):
         if self.min_motions < 2 or self.n_motions < self.min_motions:
@@ -379,9 +395,8 @@ class AdaptivePlusSelector:
       still rejects degenerate data).
     * At each station, every motion from one of the last ``window`` stations
       since the previous selected motion ended is a candidate; its score is
-      ``theta * min(1, d_ref / d)`` (large rotation, by Tsai-Lenz Observation 2,
-      penalised when the translation is longer than usual, Observation 4).
-      The best candidate is selected when its score reaches ``quality`` times
+      its rotation angle (Tsai-Lenz Observation 2; optionally penalised for
+      long translations, ``d_scale``). The best candidate is selected when its score reaches ``quality`` times
       the mean single-step rotation.
     * Each selected motion is kept (the newest ``n_motions``), and every new
       one gives a calibration from all kept motions, not from the last two.
@@ -446,7 +461,7 @@ class AdaptivePlusSelector:
         theta = np.arctan2(np.linalg.norm(v, axis=1), tr - 1.0)
         d = np.linalg.norm(ta, axis=1)
         d_ref = max(self._d_ref, 1e-9)
-        score = theta * np.minimum(1.0, d_ref / np.maximum(d, 1e-12))
+        score = theta if cfg.d_scale <= 0 else theta * np.minimum(1.0, cfg.d_scale * d_ref / np.maximum(d, 1e-12))
         best = int(np.argmax(score))
         w = best if idx is None else int(idx[best])
         self.thresholds = Thresholds(float("nan"), cfg.quality * self._theta_ref, float("nan"))

@@ -1,0 +1,164 @@
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib import transforms as tf
+from calib.online import POLICIES, OnlineCalibrator
+from calib.synthetic import simulate_stream
+
+from .conftest import make_stream
+
+SPEC_KEYS = ("station_i", "station_j", "station_k", "sin_alpha0", "beta0", "d0",
+             "rms_rotation", "rms_translation", "event", "why")
+
+
+def run(cal, P, Q, t=None):
+    for k in range(len(P)):
+        cal.add(k * 0.1 if t is None else t[k], P[k], Q[k])
+    return cal
+
+
+def test_policies_are_exported():
+    assert POLICIES[:2] == ("shi", "adaptive") and "adaptive+" in POLICIES
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_noise_free_calibrations_are_exact(policy):
+    s = make_stream(np.random.default_rng(4), 200)
+    cal = run(OnlineCalibrator(policy, rms="paper", fuse=False), s["P"], s["Q"])
+    if policy != "shi":
+        assert len(cal.calibrations) >= 1
+    for c in cal.calibrations:
+        np.testing.assert_allclose(c.cam2gripper, s["X"], atol=1e-8)
+
+
+def test_convention_swapped_poses_give_the_inverse():
+    s = make_stream(np.random.default_rng(5), 120)
+    cal = run(OnlineCalibrator("adaptive+", rms="paper", fuse=False), s["Q"], s["P"])  # swapped
+    assert cal.calibrations
+    X = cal.calibrations[-1].cam2gripper
+    np.testing.assert_allclose(X, tf.invert(s["X"]), atol=1e-8)
+    assert tf.rotation_error_deg(X, s["X"]) > 1.0
+
+
+def test_seeded_trials_adaptive_always_calibrates_shi_sometimes_not_and_adaptive_plus_wins():
+    counts = {p: [] for p in POLICIES}
+    errs = {p: ([], []) for p in POLICIES}
+    for seed in range(4):
+        s = simulate_stream(np.random.default_rng(seed), 500)
+        for p in POLICIES:
+            cal = run(OnlineCalibrator(p, rms="residual", cam2gripper_true=s.cam2gripper, fuse=False),
+                      s.cam2marker, s.gripper2base, s.t)
+            counts[p].append(len(cal.calibrations))
+            errs[p][0].extend(c.rotation_error_deg for c in cal.calibrations)
+            errs[p][1].extend(c.translation_error_mm for c in cal.calibrations)
+    assert min(counts["adaptive"]) >= 1
+    assert min(counts["shi"]) == 0
+    assert np.mean(counts["adaptive+"]) > 2 * np.mean(counts["adaptive"])
+    assert np.median(errs["adaptive+"][0]) <= np.median(errs["adaptive"][0])
+    assert np.median(errs["adaptive+"][1]) <= np.median(errs["adaptive"][1])
+
+
+def degenerate_streams():
+    out = []
+    # A still robot with 1 % noise on 1 m poses "moves" by centimetres: told apart from pure
+    # translations only by the size of that motion, so both readings are accepted there.
+    for motion, code in (("pure-translation", "pure-translation"), ("single-axis", "single-axis"),
+                         ("static", "no-motion|pure-translation")):
+        out.append(pytest.param("synthetic", motion, code, id=f"{motion}-noisy"))
+    for motion, code in (("translation", "pure-translation"), ("one-axis", "single-axis"), ("still", "no-motion")):
+        out.append(pytest.param("local", motion, code, id=f"{motion}-noise-free"))
+    return out
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("source,motion,code", degenerate_streams())
+def test_degenerate_streams_never_calibrate_and_say_why(policy, source, motion, code):
+    if source == "synthetic":
+        s = simulate_stream(np.random.default_rng(3), 150, motion=motion)
+        P, Q = s.cam2marker, s.gripper2base
+    else:
+        s = make_stream(np.random.default_rng(3), 150, motion=motion)
+        P, Q = s["P"], s["Q"]
+    cal = run(OnlineCalibrator(policy, rms="paper", fuse=True), P, Q)
+    assert cal.calibrations == []
+    assert cal.fused is None
+    stream = [h for h in cal.history if h["event"] == "stream"]
+    assert stream and stream[0]["reason"] in code.split("|") and stream[0]["degenerate"] is True
+    words = {"pure-translation": "pure translations", "single-axis": "single axis",
+             "no-motion": "does not move"}[code.split("|")[0]]
+    assert words in stream[0]["why"]
+    with pytest.raises(ValueError, match="no calibration: .*" + words):
+        cal.result()
+    for h in cal.history:
+        if h["event"] == "rejected":      # candidates the guard refused, with the reason
+            assert h["reason"] in ("pure-translation", "single-axis", "no-motion", "small-rotation",
+                                   "low-snr", "degenerate")
+
+
+def test_history_entries_have_the_spec_keys_and_record_changes():
+    s = simulate_stream(np.random.default_rng(8), 400)
+    cal = run(OnlineCalibrator("adaptive", rms="residual", fuse=False), s.cam2marker, s.gripper2base, s.t)
+    h = cal.history
+    assert all(all(k in e for k in SPEC_KEYS) for e in h)
+    cals = [e for e in h if e["event"] == "calibration"]
+    assert len(cals) == len(cal.calibrations) >= 1
+    for e, c in zip(cals, cal.calibrations):
+        assert (e["station_i"], e["station_j"], e["station_k"]) == (c.station_i, c.station_j, c.station_k)
+        assert e["station_i"] < e["station_j"] < e["station_k"]
+        assert e["rms_rotation"] > 0 and e["rms_translation"] > 0
+        assert e["sin_alpha0"] == pytest.approx(c.thresholds.sin_alpha0)
+    th = [e for e in h if e["event"] == "thresholds"]
+    assert "Eq. 1" in th[0]["why"]
+    assert len(th) > len(cals)          # initial thresholds + one update per calibration at least
+
+
+def test_outlier_and_non_finite_stations_are_rejected_and_counted():
+    s = make_stream(np.random.default_rng(9), 150, rot_noise=1e-4, trans_noise=1e-4)
+    P = s["P"].copy()
+    P[40, :3, :3] = P[40, :3, :3] @ Rotation.from_rotvec([0.0, 0.5, 0.0]).as_matrix()   # 29 deg off
+    P[41, 0, 3] = np.nan
+    cal = OnlineCalibrator("adaptive+", rms="paper", cam2gripper_true=s["X"], fuse=False)
+    run(cal, P, s["Q"])
+    assert cal.n_rejected == 2 and cal.n_stations == 148
+    why = [e["why"] for e in cal.history if e["event"] == "station_rejected"]
+    assert any("different angles" in w for w in why) and any("non-finite" in w for w in why)
+    assert cal.calibrations and max(c.rotation_error_deg for c in cal.calibrations) < 0.5
+
+
+def test_result_uses_the_fused_estimate_when_there_is_one():
+    s = simulate_stream(np.random.default_rng(10), 300)
+    cal = run(OnlineCalibrator("adaptive", fuse=True), s.cam2marker, s.gripper2base, s.t)
+    r = cal.result()
+    assert r["format"] == "handeye-result/1" and r["cam2gripper_source"] == "fused"
+    X = np.array(r["cam2gripper"])
+    np.testing.assert_allclose(X, cal.fused.cam2gripper)
+    np.testing.assert_allclose(r["translation_m"], X[:3, 3])
+    np.testing.assert_allclose(tf.quaternion_xyzw_to_matrix(r["quaternion_xyzw"]), X[:3, :3], atol=1e-12)
+    assert r["calibrations"] == len(cal.calibrations)
+    assert r["fused"]["std_rotation_deg"] > 0 and r["fused"]["stations_used"] > 100
+    assert tf.rotation_error_deg(X, s.cam2gripper) < 0.1
+
+
+def test_result_falls_back_to_the_last_calibration_without_fusion():
+    s = make_stream(np.random.default_rng(11), 300)
+    cal = run(OnlineCalibrator("adaptive", rms="paper", fuse=False), s["P"], s["Q"])
+    r = cal.result()
+    assert r["cam2gripper_source"] == "last calibration"
+    np.testing.assert_allclose(r["cam2gripper"], cal.calibrations[-1].cam2gripper)
+    assert r["fused"]["converged"] is None
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="policy"):
+        OnlineCalibrator("greedy", fuse=False)
+    with pytest.raises(ValueError, match="rms"):
+        OnlineCalibrator("adaptive", rms="median", fuse=False)
+    with pytest.raises(ValueError, match="cam2gripper_true"):
+        OnlineCalibrator("adaptive", rms="truth", fuse=False)
+    with pytest.raises(ValueError, match="4, 4"):
+        OnlineCalibrator("adaptive", fuse=False).add(0.0, np.eye(3), np.eye(4))
+    with pytest.raises(ValueError, match="no calibration: no usable stations"):
+        OnlineCalibrator("adaptive", fuse=False).result()

@@ -1,0 +1,65 @@
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib import transforms as tf
+from calib.residuals import heldout_motions, rms_ax_xb, rms_truth
+
+from .conftest import make_stream
+
+
+def test_rms_truth_on_hand_worked_numbers():
+    X = tf.make_transform(Rotation.random(random_state=1).as_matrix(), [0.1, 0.0, 0.05])
+    eps = 0.01
+    X_est = X.copy()
+    X_est[:3, :3] = X[:3, :3] @ Rotation.from_rotvec([0, 0, eps]).as_matrix()
+    X_est[:3, 3] += [0.003, 0.004, 0.0]
+    rr, rt = rms_truth(X_est, X)
+    # R (Rz(eps) - I): Frobenius norm^2 = 4 (1 - cos eps), over 9 entries; |dt| = 5 mm over 3 entries.
+    assert rr == pytest.approx(math.sqrt(4 * (1 - math.cos(eps)) / 9), rel=1e-9)
+    assert rt == pytest.approx(0.005 / math.sqrt(3), rel=1e-12)
+
+
+def test_ax_xb_residual_zero_for_true_x_and_hand_worked_for_a_translation_offset():
+    s = make_stream(np.random.default_rng(2), 6)
+    A = tf.motion(s["Q"][:-1], s["Q"][1:])
+    B = tf.motion(s["P"][:-1], s["P"][1:])
+    rr, rt = rms_ax_xb(s["X"], A, B)
+    assert rr < 1e-14 and rt < 1e-14
+    delta = np.array([0.002, -0.001, 0.003])
+    X2 = s["X"].copy()
+    X2[:3, 3] += delta
+    rr, rt = rms_ax_xb(X2, A, B)
+    # A X' - X' B = [[0, (R_a - I) delta]]: rotation part untouched.
+    expected = np.sqrt(np.mean([np.sum(((a[:3, :3] - np.eye(3)) @ delta) ** 2) / 3 for a in A]))
+    assert rr < 1e-14
+    assert rt == pytest.approx(expected, rel=1e-9)
+
+
+def test_heldout_motions_exclude_the_used_ones():
+    s = make_stream(np.random.default_rng(3), 5)
+    labels = [10, 11, 12, 13, 14]
+    A, B = heldout_motions(labels, s["Q"], s["P"], [(10, 11), (13, 11)])
+    assert A.shape == (8, 4, 4)        # 10 pairs minus the two used
+    expected = [tf.motion(s["Q"][a], s["Q"][b]) for a in range(5) for b in range(a + 1, 5)
+                if (labels[a], labels[b]) not in ((10, 11), (11, 13))]
+    np.testing.assert_allclose(A, np.stack(expected), atol=1e-12)
+    np.testing.assert_allclose(B[0], tf.motion(s["P"][0], s["P"][2]), atol=1e-12)
+
+
+def test_heldout_residual_exposes_an_overfit_calibration():
+    # Two noisy motions: Andreff fits them closely whatever the noise; held-out motions do not agree.
+    from calib.andreff import solve_andreff
+    s = make_stream(np.random.default_rng(4), 10, rot_step=0.3, rot_noise=2e-3, trans_noise=2e-2)
+    Q, P = s["Q"], s["P"]
+    A = np.stack([tf.motion(Q[0], Q[1]), tf.motion(Q[1], Q[2])])
+    B = np.stack([tf.motion(P[0], P[1]), tf.motion(P[1], P[2])])
+    X = solve_andreff(A, B)
+    own = rms_ax_xb(X, A, B)
+    Ah, Bh = heldout_motions(list(range(10)), Q, P, [(0, 1), (1, 2)])
+    held = rms_ax_xb(X, Ah, Bh)
+    truth_held = rms_ax_xb(s["X"], Ah, Bh)
+    assert held[0] > own[0] and held[1] > own[1]
+    assert held[0] > truth_held[0]     # the true X fits the held-out motions better than the estimate
