@@ -203,6 +203,13 @@ def format_summary(res: dict, *, truth=None, n_frames: int | None = None) -> str
     return "\n".join(lines)
 
 
+def quiet_opencv() -> None:
+    """Silence OpenCV's own log lines (a damaged PNG is reported once, by us)."""
+    import cv2
+
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+
 def write_result(path, res: dict) -> None:
     """Write the result JSON atomically (``calib.io.write_result_json``)."""
     try:
@@ -226,6 +233,7 @@ def run(args) -> int:
     from vision.track import track_session, write_track_csv
 
     make_calibrator(args.policy, args.rms)  # a bad policy fails before the long part
+    quiet_opencv()
     session = load_session(args.session)
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
