@@ -17,7 +17,7 @@ import csv
 import math
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,12 +45,15 @@ class RobotLog:
         Data rows skipped as damaged (each one named in ``warnings``).
     warnings : tuple of str
         One line per skipped row.
+    pose_vectors : (n, 6) float or None
+        The used rows' ``x, y, z, rx, ry, rz`` exactly as written in the file.
     """
 
     track: PoseTrack
     rows_read: int
     rows_skipped: int
     warnings: tuple[str, ...]
+    pose_vectors: np.ndarray | None = field(default=None, repr=False)
 
 
 def _default_warn(line: str) -> None:
@@ -127,8 +130,10 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
 
     if len(t_list) < 2:
         raise ValueError(f"{path}: expected at least 2 usable robot rows, got {len(t_list)}")
-    track = PoseTrack(np.array(t_list), pose_vector_to_matrix(np.array(pose_list)), max_gap=max_gap)
-    return RobotLog(track=track, rows_read=len(t_list), rows_skipped=len(warnings), warnings=tuple(warnings))
+    vectors = np.array(pose_list)
+    track = PoseTrack(np.array(t_list), pose_vector_to_matrix(vectors), max_gap=max_gap)
+    return RobotLog(track=track, rows_read=len(t_list), rows_skipped=len(warnings), warnings=tuple(warnings),
+                    pose_vectors=vectors)
 
 
 def write_robot_csv(path, t, gripper2base) -> Path:

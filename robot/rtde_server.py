@@ -69,6 +69,7 @@ __all__ = [
     "SAFETY_MODE_NORMAL",
     "SAFETY_MODE_PROTECTIVE_STOP",
     "ROBOT_MODE_RUNNING",
+    "free_loopback_host",
     "smooth_path",
 ]
 
@@ -227,8 +228,7 @@ class ServedTrajectory:
         track = log.track
         if rate is None:
             extra = _extra_columns(path, len(track))
-            return cls.from_arrays(track.t, matrix_to_pose_vector(track.gripper2base),
-                                   protective_stops=protective_stops, **extra)
+            return cls.from_arrays(track.t, log.pose_vectors, protective_stops=protective_stops, **extra)
         t0, t1 = track.span
         grid = t0 + np.arange(int(math.floor((t1 - t0) * rate + 1e-9)) + 1) / float(rate)
         poses, ok = track.poses_at(grid)
@@ -624,6 +624,27 @@ class RTDEServer:
                 k += 1
         except OSError:
             return
+
+
+def free_loopback_host(port: int = RTDE_PORT, *, seed: int | None = None) -> str:
+    """A loopback address 127.a.b.c (Linux routes all of 127/8 locally) where ``port`` is free now.
+
+    Lets servers and tests run side by side, each on its own address.
+    """
+    import random
+
+    rng = random.Random(seed)
+    for _ in range(200):
+        host = f"127.{rng.randint(100, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.bind((host, port))
+            return host
+        except OSError:
+            continue
+        finally:
+            s.close()
+    raise OSError(f"no free loopback address for port {port}")
 
 
 # ---------------------------------------------------------------------------
