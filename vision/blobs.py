@@ -210,78 +210,91 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     return _assemble(res, bg, noise, thr, rejected)
 
 
-def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
-    """Measure candidate regions on square windows around their boxes.
+_BASES: dict = {}
 
-    Returns a list of accepted (cx, cy, area, peak) and the number rejected.
+
+def _bases(h: int, W: int):
+    """Flat offsets and moment bases of a (2h+1)^2 window in an image of width W."""
+    key = (h, W)
+    b = _BASES.get(key)
+    if b is None:
+        off = np.arange(-h, h + 1)
+        dy, dx = np.meshgrid(off, off, indexing="ij")
+        dx = dx.ravel().astype(np.float64)
+        dy = dy.ravel().astype(np.float64)
+        flat = (dy * W + dx).astype(np.int64)
+        ring = ((np.abs(dx) == h) | (np.abs(dy) == h)).astype(np.float32)
+        Bw = np.stack([np.ones_like(dx), dx, dy, ring], 1).astype(np.float32)
+        Bd = np.stack([np.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy], 1).astype(np.float32)
+        b = (flat, Bw, Bd)
+        if len(_BASES) > 64:
+            _BASES.clear()
+        _BASES[key] = b
+    return b
+
+
+def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
+    """Measure candidate regions on square windows around their boxes (one gather for all).
+
+    Regions whose window leaves the image, holds another region, or does not
+    hold the whole blob (weight on its outer ring) go to the exact per-ROI path.
+    Returns (accepted rows (cx, cy, area, peak), extra rows from the exact path, rejected count).
     """
     x0, y0, x1, y1 = boxes.T
-    n = len(boxes)
     ix = (x0 + x1) // 2
     iy = (y0 + y1) // 2
-    half = np.minimum(np.maximum(ix - x0, iy - y0) + 1 + 4, cfg.window_cap)
-    hmax = int(half.max())
-    off = np.arange(-hmax, hmax + 1)
-    aoff = np.abs(off)
-    xx = ix[:, None] + off[None, :]  # (n, S)
-    yy = iy[:, None] + off[None, :]
-    inside = aoff[None, :] <= half[:, None]
-    inx = (xx >= 0) & (xx < W) & inside
-    iny = (yy >= 0) & (yy < H) & inside
-    patch = img[np.clip(yy, 0, H - 1)[:, :, None], np.clip(xx, 0, W - 1)[:, None, :]].astype(np.float32)
-    valid = iny[:, :, None] & inx[:, None, :]
-    w = np.maximum(patch - np.float32(tc), 0) * valid
-    det = (patch > np.float32(thr)) & valid
-    m0 = w.sum(axis=(1, 2), dtype=np.float64)
-    wx = w.sum(axis=1, dtype=np.float64)  # (n, S): profile along x
-    wy = w.sum(axis=2, dtype=np.float64)
-    offf = off.astype(np.float64)
-    dxp = det.sum(axis=1, dtype=np.float64)  # detection profile along x
-    dyp = det.sum(axis=2, dtype=np.float64)
-    area = dxp.sum(1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cx = (wx @ offf) / m0
-        cy = (wy @ offf) / m0
-        mx = (dxp @ offf) / area
-        my = (dyp @ offf) / area
-        cxx = (dxp @ (offf * offf)) / area - mx * mx + 1.0 / 12.0
-        cyy = (dyp @ (offf * offf)) / area - my * my + 1.0 / 12.0
-        cxy = np.einsum("kij,i,j->k", det, offf, offf, dtype=np.float64) / area - mx * my
-    tr = cxx + cyy
-    dt = np.maximum(cxx * cyy - cxy * cxy, 1e-12)
-    disc = np.sqrt(np.maximum(0.25 * tr * tr - dt, 0.0))
-    lam1 = 0.5 * tr + disc
-    lam2 = np.maximum(0.5 * tr - disc, 1e-12)
-    elong = np.sqrt(lam1 / lam2)
-    compact = area / (4.0 * np.pi * np.sqrt(dt))
-    peak = patch.reshape(n, -1).max(1)
+    hreg = np.maximum(x1 - ix, y1 - iy)
+    h = int(min(hreg.max() + 5, cfg.window_cap))
+    flat, Bw, Bd = _bases(h, W)
     b = cfg.border
-    ex = (xx < b) | (xx >= W - b)
-    ey = (yy < b) | (yy >= H - b)
-    touches = ((dxp * ex).sum(1) > 0) | ((dyp * ey).sum(1) > 0)
-    ring = ((wx + 0) * (aoff[None, :] == half[:, None])).sum(1) + (wy * (aoff[None, :] == half[:, None])).sum(1)
-    # other regions reaching into the window
-    wx0, wx1 = ix - half, ix + half
-    wy0, wy1 = iy - half, iy + half
+    inside = (ix - h >= b) & (iy - h >= b) & (ix + h < W - b) & (iy + h < H - b)
+    # other regions whose box reaches into this window
     ox0, oy0, ox1, oy1 = all_boxes.T
-    hit = (ox0[None, :] <= wx1[:, None]) & (ox1[None, :] >= wx0[:, None]) & \
-          (oy0[None, :] <= wy1[:, None]) & (oy1[None, :] >= wy0[:, None])
-    crowded = hit.sum(1) > 1
-    size_ok = (area >= cfg.min_area) & (area <= cfg.max_area)
-    shape_ok = (area < 8) | ((elong <= cfg.max_elongation) & (compact >= cfg.min_compactness))
-    clean = (ring <= 1e-3 * m0) & ~crowded & (m0 > 0)
-    good = size_ok & shape_ok & ~touches & clean
-    out = np.stack([ix + cx, iy + cy, area, peak], 1)[good]
+    hit = (ox0[None, :] <= (ix + h)[:, None]) & (ox1[None, :] >= (ix - h)[:, None]) & \
+          (oy0[None, :] <= (iy + h)[:, None]) & (oy1[None, :] >= (iy - h)[:, None])
+    lone = hit.sum(1) == 1
+    fast = np.flatnonzero(inside & lone)
+    slow = np.flatnonzero(~(inside & lone))
+    out = np.zeros((0, 4))
     rejected = 0
+    if len(fast):
+        ci = iy[fast] * W + ix[fast]
+        patch = img.ravel()[ci[:, None] + flat[None, :]].astype(np.float32)
+        w = patch - np.float32(tc)
+        np.maximum(w, 0, out=w)
+        mw = (w @ Bw).astype(np.float64)  # m0, sum dx w, sum dy w, ring weight
+        md = ((patch > np.float32(thr)).astype(np.float32) @ Bd).astype(np.float64)
+        peak = patch.max(1)
+        area = md[:, 0]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cx = ix[fast] + mw[:, 1] / mw[:, 0]
+            cy = iy[fast] + mw[:, 2] / mw[:, 0]
+            mx = md[:, 1] / area
+            my = md[:, 2] / area
+            cxx = md[:, 3] / area - mx * mx + 1.0 / 12.0
+            cyy = md[:, 4] / area - my * my + 1.0 / 12.0
+            cxy = md[:, 5] / area - mx * my
+        tr = cxx + cyy
+        dt = np.maximum(cxx * cyy - cxy * cxy, 1e-12)
+        disc = np.sqrt(np.maximum(0.25 * tr * tr - dt, 0.0))
+        elong = np.sqrt((0.5 * tr + disc) / np.maximum(0.5 * tr - disc, 1e-12))
+        compact = area / (4.0 * np.pi * np.sqrt(dt))
+        size_ok = (area >= cfg.min_area) & (area <= cfg.max_area)
+        shape_ok = (area < 8) | ((elong <= cfg.max_elongation) & (compact >= cfg.min_compactness))
+        whole = (mw[:, 3] <= 1e-3 * mw[:, 0]) & (mw[:, 0] > 0)
+        good = size_ok & shape_ok & whole
+        out = np.stack([cx, cy, area, peak], 1)[good]
+        # merged pairs and blobs larger than their window: exact path
+        retry = ~good & (area >= cfg.min_area) & (area <= 2 * cfg.max_area)
+        rejected += int(np.count_nonzero(~good & ~retry))
+        slow = np.concatenate([slow, fast[retry]])
     extra = []
-    for k in np.flatnonzero(~good & ~touches & (area >= cfg.min_area) & (area <= 2 * cfg.max_area)):
-        # merged, crowded or not fully inside its window: exact pass on its ROI
-        found, rej = _exact_regions(img, thr, tc, int(ix[k] - half[k]), int(iy[k] - half[k]),
-                                    int(ix[k] + half[k]), int(iy[k] + half[k]), cfg, W, H)
+    for k in slow:
+        hk = int(min(max(hreg[k] + 5, 2 * hreg[k] + 2), cfg.window_cap))
+        found, rej = _exact_regions(img, thr, tc, int(ix[k] - hk), int(iy[k] - hk),
+                                    int(ix[k] + hk), int(iy[k] + hk), cfg, W, H)
         extra.extend(found)
         rejected += rej
-    rejected += int(np.count_nonzero(~good)) - len(np.flatnonzero(~good & ~touches & (area >= cfg.min_area)
-                                                                   & (area <= 2 * cfg.max_area)))
     return out, extra, rejected
 
 

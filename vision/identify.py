@@ -109,22 +109,35 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     if m > cfg.max_candidates:
         return _fail(f"{m} candidate points, too cluttered (max {cfg.max_candidates})")
     Dm = marker.distances
-    D = np.sqrt(((P[:, None, :] - P[None, :, :]) ** 2).sum(-1))
-    conflict = np.eye(m, dtype=bool) | ~finite[:, None] | ~finite[None, :]
+    diff = P[:, None, :] - P[None, :, :]
+    D = np.sqrt((diff * diff).sum(-1))
+    conflict = ~(finite[:, None] & finite[None, :])
     if left_index is not None:
         li = np.asarray(left_index)
         conflict |= li[:, None] == li[None, :]
+    else:
+        conflict |= np.eye(m, dtype=bool)
     if right_index is not None:
         ri = np.asarray(right_index)
         conflict |= ri[:, None] == ri[None, :]
     tol = cfg.tol_abs_m + cfg.tol_rel * Dm
-    # C[a, b, p, q]: LED a at point p and LED b at point q agree
-    C = (np.abs(D[None, None, :, :] - Dm[:, :, None, None]) <= tol[:, :, None, None]) & ~conflict[None, None]
-    eye = np.eye(n, dtype=bool)
-    C[eye] = False
+    # C[a, b, p, q]: LED a at point p and LED b at point q agree (a != b: Dm > 0 > tol test fails on
+    # the diagonal only if D is 0 there, which the conflict mask removes)
+    C = np.abs(D[None, None, :, :] - Dm[:, :, None, None]) <= tol[:, :, None, None]
+    C &= ~conflict
+    C[np.arange(n), np.arange(n)] = False
     support = C.any(axis=3).sum(axis=1)  # (n, m): LEDs b that some q supports for (a, p)
-    options = [np.flatnonzero(support[a] >= need - 1) for a in range(n)]
+    aa, pp = np.nonzero(support >= need - 1)
+    options = [[] for _ in range(n)]
+    for a_, p_ in zip(aa.tolist(), pp.tolist()):
+        options[a_].append(p_)
+    if sum(1 for o in options if o) < need:
+        return _fail(f"no {need} points match the marker's distances")
     order = sorted(range(n), key=lambda a: len(options[a]))
+    Dl = D.tolist()
+    Dml = Dm.tolist()
+    tl = tol.tolist()
+    cf = conflict.tolist()
 
     best = [need - 1]
     sols: list[tuple] = []
@@ -141,12 +154,19 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
                 sols.append(tuple(assign))
             return
         a = order[i]
-        done = [(order[j], assign[order[j]]) for j in range(i) if assign[order[j]] >= 0]
+        done = [(b, assign[b]) for b in order[:i] if assign[b] >= 0]
+        Dma, ta, Dp = Dml[a], tl[a], None
         for p in options[a]:
             if p in assign:
                 continue
-            if all(C[a, b, p, q] for b, q in done):
-                assign[a] = int(p)
+            ok = True
+            Dp, cp = Dl[p], cf[p]
+            for b, q in done:
+                if cp[q] or abs(Dp[q] - Dma[b]) > ta[b]:
+                    ok = False
+                    break
+            if ok:
+                assign[a] = p
                 dfs(i + 1, count + 1, missing)
                 assign[a] = -1
                 if len(sols) > 256:

@@ -44,6 +44,10 @@ class MarkerModel:
         p = np.array(self.points, dtype=float)
         p.setflags(write=False)
         object.__setattr__(self, "points", p)
+        d = p[:, None, :] - p[None, :, :]
+        d = np.sqrt((d * d).sum(-1))
+        d.setflags(write=False)
+        object.__setattr__(self, "_distances", d)
 
     @property
     def n(self) -> int:
@@ -52,9 +56,8 @@ class MarkerModel:
 
     @property
     def distances(self) -> np.ndarray:
-        """(n, n) pairwise distances, metres."""
-        d = self.points[:, None, :] - self.points[None, :, :]
-        return np.sqrt((d * d).sum(-1))
+        """(n, n) pairwise distances, metres (read-only)."""
+        return self._distances
 
     @property
     def coplanar(self) -> bool:

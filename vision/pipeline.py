@@ -159,11 +159,15 @@ class MarkerTracker:
             return self._fail(ident.reason, nl, nr)
         mi, pi = ident.model_index, ident.point_index
         need = max(cfg.identify.min_points, self.marker.n - cfg.identify.max_missing, 3)
+        start = ident.marker2cam.copy()
+        start[:3] = self._R1 @ start[:3]  # marker -> rectified left frame
         while True:
             obs = np.hstack([Lm[pi], Rm[pi]])
             model = self.marker.points[mi]
-            fit = kabsch(model, Xr[pi])
-            ref = refine_pose(fit.transform, model, obs, self._P1, self._P2)
+            if start is None:
+                start = kabsch(model, Xr[pi]).transform
+            ref = refine_pose(start, model, obs, self._P1, self._P2)
+            start = None
             e = np.maximum(np.hypot(ref.residuals_px[:, 0], ref.residuals_px[:, 1]),
                            np.hypot(ref.residuals_px[:, 2], ref.residuals_px[:, 3]))
             worst = int(np.argmax(e))
