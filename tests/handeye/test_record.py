@@ -154,3 +154,146 @@ def test_stop_flag_ends_the_loop(tmp_path):
         feed.close()
         cams.close()
     assert len(frames) == 1 and stop.reason == "test stop"
+
+
+# ---------------------------------------------------------------------------
+# end to end: the RTDE emulator + VideoCapture over a fixture -> record -> replay
+# ---------------------------------------------------------------------------
+import json  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import yaml  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+RATE = 125.0
+
+
+def _hold_trajectory(robot_csv: Path, *, first_hold=1.0, hold=0.3, move=0.06):
+    """A served trajectory that stops at each stop-and-go station of ``robot_csv`` and moves between them.
+
+    Returns (t (n,), pose vectors (n, 6)) at RATE Hz: station k is held exactly
+    (its pose vector unchanged) for ``hold`` seconds, then the arm moves
+    (linear translation, slerp rotation) to station k + 1 in ``move`` seconds.
+    """
+    from scipy.spatial.transform import Slerp
+
+    vec = np.loadtxt(robot_csv, delimiter=",", skiprows=1)[:, 1:7]
+    rows = []
+    for k, v in enumerate(vec):
+        rows += [v] * int(round((first_hold if k == 0 else hold) * RATE))
+        if k + 1 < len(vec):
+            n_move = int(round(move * RATE))
+            rots = Rotation.from_rotvec(np.stack([v[3:], vec[k + 1][3:]]))
+            w = (np.arange(1, n_move + 1) / (n_move + 1))
+            rv = Slerp([0.0, 1.0], rots)(w).as_rotvec()
+            for j in range(n_move):
+                rows.append(np.concatenate([(1 - w[j]) * v[:3] + w[j] * vec[k + 1][:3], rv[j]]))
+    rows = np.array(rows)
+    return 100.0 + np.arange(len(rows)) / RATE, rows
+
+
+def _record_argv(session: Path, fixture: Path, host: str, max_frames: int):
+    return [sys.executable, "-m", "handeye", "record", str(session), "--robot", f"ur://{host}",
+            "--left", str(fixture / "frames" / "%06d_left.png"),
+            "--right", str(fixture / "frames" / "%06d_right.png"),
+            "--rig", str(fixture / "rig.yaml"), "--marker", str(fixture / "marker.yaml"),
+            "--mode", "stopgo", "--still-time", "0.05", "--max-frames", str(max_frames)]
+
+
+def _x_errors(result: Path, fixture: Path):
+    X = np.array(json.loads(result.read_text())["cam2gripper"])
+    X_true = np.array(yaml.safe_load((fixture / "truth.yaml").read_text())["cam2gripper"])
+    dR = Rotation.from_matrix(X[:3, :3]) * Rotation.from_matrix(X_true[:3, :3]).inv()
+    return float(np.degrees(dR.magnitude())), float(1000.0 * np.linalg.norm(X[:3, 3] - X_true[:3, 3]))
+
+
+def _check_recorded(session: Path, fixture: Path, n: int):
+    """The recorded frames are the fixture's images in order, with the fixture's robot poses."""
+    rec_frames = (session / "frames.csv").read_text().strip().splitlines()[1:]
+    assert len(rec_frames) == n
+    fix_rows = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)[:, 1:7]
+    rec_rows = np.loadtxt(session / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert len(rec_rows) == n
+    for k, line in enumerate(rec_frames):
+        t, left, right = line.split(",")
+        assert float(t) == rec_rows[k, 0]  # stop-and-go: the frame's own robot row
+        np.testing.assert_allclose(rec_rows[k, 1:4], fix_rows[k, :3], atol=1e-12)
+        R_rec = Rotation.from_rotvec(rec_rows[k, 4:7]).as_matrix()
+        np.testing.assert_allclose(R_rec, Rotation.from_rotvec(fix_rows[k, 3:]).as_matrix(), atol=1e-12)
+        got = cv2.imread(str(session / left), cv2.IMREAD_UNCHANGED)
+        want = cv2.imread(str(fixture / "frames" / f"{k:06d}_left.png"), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    from robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig
+
+    started = []
+
+    def start(fixture: Path, host: str):
+        t, vec = _hold_trajectory(fixture / "robot.csv")
+        srv = RTDEServerProcess(ServedTrajectory.from_arrays(t, vec), ServerConfig(host=host, rate=RATE))
+        srv.start()
+        started.append(srv)
+        return srv
+
+    yield start
+    for srv in started:
+        srv.stop()
+
+
+def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emulator):
+    fixture = ROOT / "fixtures" / "approach-35"
+    n = 35
+    emulator(fixture, "127.0.0.31")
+    session = tmp_path / "rec"
+    p = subprocess.run(_record_argv(session, fixture, "127.0.0.31", n), capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert f"recorded {n} frames" in p.stdout
+    _check_recorded(session, fixture, n)
+    out = tmp_path / "result.json"
+    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(session), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    rot, trans = _x_errors(out, fixture)
+    print(f"record -> replay: {rot:.4f} deg, {trans:.3f} mm")
+    assert rot < 0.1 and trans < 1.5
+
+
+def test_record_killed_mid_run_replays(tmp_path, emulator):
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    emulator(fixture, "127.0.0.32")
+    session = tmp_path / "rec"
+    proc = subprocess.Popen(_record_argv(session, fixture, "127.0.0.32", 50), stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, text=True, cwd=tmp_path)
+    done = 0
+    try:
+        deadline = time.monotonic() + 90
+        while done < 15 and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            if line.startswith("record: frame "):
+                done = int(line.split()[2])
+        time.sleep(0.2)  # somewhere inside the next station
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert done >= 15
+    n = len((session / "frames.csv").read_text().strip().splitlines()) - 1
+    assert done <= n <= done + 1  # at most the frame in flight is lost
+    _check_recorded(session, fixture, n)
+    out = tmp_path / "result.json"
+    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(session), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    rot, trans = _x_errors(out, fixture)
+    print(f"killed after {n} frames -> replay: {rot:.4f} deg, {trans:.3f} mm")
+    assert rot < 0.1 and trans < 1.5
