@@ -52,8 +52,11 @@ FULL_SCALE = {8: 255, 16: 65535}
 #: the layout whose sorted pairwise distances differ the most (by >= 15.9 mm),
 #: so that triangulated points match the model by distances alone.
 _MARKER4 = ((0.0, 0.0, 0.0), (0.100, 0.055, 0.0), (0.005, 0.080, 0.0), (0.135, 0.105, 0.0))
-#: Fifth LED raised 30 mm off the plane (non-coplanar variant; distances differ by >= 7.9 mm).
-_MARKER5_EXTRA = (0.025, 0.020, 0.030)
+#: Fifth LED raised 30 mm off the plane (non-coplanar variant). Placed at least 64 mm
+#: (in the plane) from every other LED, so that seen from up to 45 degrees off axis its spot
+#: stays >= 34 mm from the others' (a raised LED near another one merges with it in the
+#: image); pairwise distances differ by >= 6.3 mm.
+_MARKER5_EXTRA = (0.140, 0.005, 0.030)
 
 
 @dataclass(frozen=True)

@@ -118,3 +118,17 @@ def test_unplaceable_marker_is_a_clear_error(setup):
     with pytest.raises(ValueError, match="cannot place"):
         scene.stopgo_path(np.random.default_rng(0), tiny, marker.points, X, M, 3,
                           limits=scene.ViewLimits(margin_px=20.0), max_tries=300)
+
+
+def test_five_led_marker_spots_stay_apart_from_every_station(setup):
+    # The raised LED must not merge with another LED's spot from any allowed viewing direction.
+    rig, _, X, M = setup
+    marker5 = render.default_marker(5)
+    p = scene.stopgo_path(np.random.default_rng(6), rig, marker5.points, X, M, 40)
+    gaps = []
+    for c in p.cam2marker:
+        uv, _ = project_both(rig, marker5.points, c)
+        for view in uv:
+            d = np.linalg.norm(view[:, None] - view[None], axis=2) + 1e9 * np.eye(len(view))
+            gaps.append(d.min())
+    assert min(gaps) > 15.0
