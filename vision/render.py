@@ -498,8 +498,8 @@ def _robot_noise(rng, poses: np.ndarray, noise_mm: float, noise_deg: float) -> n
 def render_session(
     out_dir,
     *,
-    rig,
-    marker,
+    rig=None,
+    marker=None,
     cam2gripper,
     marker2base,
     gripper2base_path,
@@ -521,8 +521,10 @@ def render_session(
     ----------
     out_dir : str or Path
         Session directory (created; existing files of the same names are overwritten).
-    rig : vision.rig.StereoRig
-    marker : vision.marker.MarkerModel
+    rig : vision.rig.StereoRig, optional
+        Default :func:`default_rig` (752x582, no distortion).
+    marker : vision.marker.MarkerModel, optional
+        Default :func:`default_marker` (4 LEDs).
     cam2gripper : (4, 4) float
         The true X (camera pose in the gripper frame).
     marker2base : (4, 4) float
@@ -562,6 +564,8 @@ def render_session(
     from vision.session import write_frames_csv, write_session_yaml, write_truth_yaml
 
     config = config or RenderConfig()
+    rig = default_rig() if rig is None else rig
+    marker = default_marker() if marker is None else marker
     if mode not in ("stopgo", "continuous", "approach"):
         raise ValueError(f"mode must be stopgo, continuous or approach, got {mode!r}")
     X = as_transform(cam2gripper, "cam2gripper")
