@@ -43,6 +43,11 @@ class IdentifyConfig:
         Two fits whose model points differ by less than this (RMS) are the same pose.
     max_candidates : int
         More candidate points than this: the frame is refused (too cluttered).
+    led_axis : {"+z", "-z", None}
+        Direction the LEDs emit in the marker frame (the renderer's and the
+        usual convention: +z). A coplanar set of LEDs fits its own mirror image
+        as well as itself, seen from behind; the fit whose camera lies behind
+        the LEDs is refused. None switches the check off.
     """
 
     tol_abs_m: float = 0.003
@@ -52,6 +57,7 @@ class IdentifyConfig:
     fit_rms_m: float = 0.002
     same_pose_m: float = 0.002
     max_candidates: int = 60
+    led_axis: str | None = "+z"
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,4 +201,13 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
         d = (marker.points @ g.R.T + g.t) - (marker.points @ f.R.T + f.t)
         if np.sqrt((d * d).sum(1).mean()) > cfg.same_pose_m:
             return _fail(f"ambiguous: {len(good)} different fits of {len(mi)} LEDs")
+    if cfg.led_axis is not None and _coplanar(marker.points[mi]):
+        cam_z = -(f.R[:, 2] @ f.t)  # z of the camera centre in the marker frame
+        if (cam_z <= 0) if cfg.led_axis == "+z" else (cam_z >= 0):
+            return _fail(f"camera behind the LEDs (a mirrored layout?): LEDs emit along {cfg.led_axis}")
     return Identification(True, mi, pi, "", f.rms, f.transform)
+
+
+def _coplanar(points, tol_m: float = 1e-3) -> bool:
+    c = points - points.mean(0)
+    return bool(np.linalg.svd(c, compute_uv=False)[-1] < tol_m * np.sqrt(len(points)))
