@@ -52,10 +52,11 @@ residuals.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, nnls
 from scipy.spatial.transform import Rotation
 
 __all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
@@ -67,6 +68,9 @@ _CHI3_MEDIAN = 1.5381722544550522
 # vec([d]x) = _L @ d, column-major vec of the skew-symmetric matrix of d.
 _L = np.zeros((9, 3))
 _L[1, 2], _L[2, 1], _L[3, 2], _L[5, 0], _L[6, 1], _L[7, 0] = 1.0, -1.0, -1.0, 1.0, 1.0, -1.0
+
+# The generators [e_k]x, (3, 3, 3).
+_GEN = np.array([_L[:, k].reshape(3, 3, order="F") for k in range(3)])
 
 # Index sets into phi_t = [t_X (0:3); 1 (3); vec R_M (4:13); t_M (13:16)].
 _TZ = np.r_[0:3, 13:16]
@@ -114,6 +118,13 @@ class FusedConfig:
         many standard deviations since the previous re-screen.
     max_iterations : int
         Gauss-Newton iterations per solve.
+    translation_weighting : str
+        ``"fitted"`` (default): at each re-screen the translation noise is
+        modelled from the residuals as variance ``a + c (|t_Q|^2 + |t_P|^2)``
+        (constant plus growing with the distances from the base and from the
+        marker, as robot-arm and stereo-depth errors do; a, c >= 0 by
+        non-negative least squares) and stations are weighted by its inverse
+        (feasible generalised least squares). ``"uniform"``: equal weights.
     """
 
     min_rotation_spread_deg: float = 1.0
@@ -125,6 +136,7 @@ class FusedConfig:
     target_std_translation_mm: float = 1.0
     stable_sigmas: float = 3.0
     max_iterations: int = 8
+    translation_weighting: str = "fitted"
 
     def __post_init__(self):
         for name in ("min_rotation_spread_deg", "min_spread_over_noise", "min_translation_spread_m", "outlier_chi2",
@@ -134,6 +146,9 @@ class FusedConfig:
                 raise ValueError(f"FusedConfig.{name}: expected a positive number, got {value!r}")
         if int(self.rescreen_first) < 3:
             raise ValueError(f"FusedConfig.rescreen_first: expected an integer >= 3, got {self.rescreen_first!r}")
+        if self.translation_weighting not in ("fitted", "uniform"):
+            raise ValueError(f"FusedConfig.translation_weighting: expected 'fitted' or 'uniform', "
+                             f"got {self.translation_weighting!r}")
         if int(self.max_iterations) < 1:
             raise ValueError(f"FusedConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
 
@@ -203,29 +218,35 @@ def _check_pose(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != (4, 4):
         raise ValueError(f"{name}: expected a (4, 4) transform, got shape {arr.shape}")
-    R = arr[:3, :3]
-    # one cheap test (the per-station hot path): finite, orthonormal and right-handed
-    err = np.abs(R.T @ R - _I3).max()
-    r = R.tolist()
-    det = (r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
-           - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
-           + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]))
-    if not (err < 1e-5 and det > 0.0 and np.isfinite(arr[:3, 3]).all()):
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name}: non-finite values")
+    # the per-station hot path: plain floats are faster than numpy on 3x3
+    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = arr.tolist()
+    if not all(map(math.isfinite, (r00, r01, r02, t0, r10, r11, r12, t1, r20, r21, r22, t2))):
+        raise ValueError(f"{name}: non-finite values")
+    err = max(abs(r00 * r00 + r10 * r10 + r20 * r20 - 1.0), abs(r01 * r01 + r11 * r11 + r21 * r21 - 1.0),
+              abs(r02 * r02 + r12 * r12 + r22 * r22 - 1.0), abs(r00 * r01 + r10 * r11 + r20 * r21),
+              abs(r00 * r02 + r10 * r12 + r20 * r22), abs(r01 * r02 + r11 * r12 + r21 * r22))
+    det = r00 * (r11 * r22 - r12 * r21) - r01 * (r10 * r22 - r12 * r20) + r02 * (r10 * r21 - r11 * r20)
+    if not (err < 1e-5 and det > 0.0):
         raise ValueError(f"{name}: rotation block is not a proper rotation matrix")
     return arr
 
 
-def _sums(Q: np.ndarray, P: np.ndarray):
-    """Normal-equation sums of a stack of stations: (n, C (9, 9), Gt (16, 16), S_Q (3, 3))."""
+def _sums(Q: np.ndarray, P: np.ndarray, b: np.ndarray):
+    """Normal-equation sums of a stack of stations with translation weights b (n,).
+
+    Returns (n, C (9, 9), Gt (16, 16), S_Q (3, 3), sum b).
+    """
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     RP, tP = P[:, :3, :3], P[:, :3, 3]
-    # kron(R_P^T, R_Q^T)[3a+b, 3c+d] = R_P[c, a] R_Q[d, b]
-    C = np.einsum("nca,ndb->abcd", RP, RQ).reshape(9, 9)
-    A = _station_rows(RQ, tQ, tP)
-    Gt = np.einsum("nki,nkj->ij", A, A)
-    return len(Q), C, Gt, RQ.sum(axis=0)
+    n = len(Q)
+    # kron(R_P^T, R_Q^T)[3a+b, 3c+d] = sum_n R_P[n, c, a] R_Q[n, d, b], as one matrix product
+    U = np.swapaxes(RP, 1, 2).reshape(n, 9)  # column 3a+c holds R_P[c, a]
+    V = np.swapaxes(RQ, 1, 2).reshape(n, 9)  # column 3b+d holds R_Q[d, b]
+    C = (U.T @ V).reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
+    A = _station_rows(RQ, tQ, tP) * np.sqrt(b)[:, None, None]
+    A2 = A.reshape(3 * n, 16)
+    Gt = A2.T @ A2
+    return len(Q), C, Gt, RQ.sum(axis=0), float(b.sum())
 
 
 def _station_rows(RQ, tQ, tP) -> np.ndarray:
@@ -262,8 +283,9 @@ class _Solution:
     s_rot: float  # per-axis rotation noise, rad
     s_trans: float  # per-axis translation noise, m
     cost_rot: float  # sum ||R_Q R_X - R_M R_P||_F^2 (unweighted)
-    cost_trans: float  # sum ||r_t||^2, m^2
+    cost_trans: float  # sum b_i ||r_t||^2, m^2
     n: int
+    wsum: float  # sum of the translation weights b_i
 
 
 class _Sums:
@@ -274,27 +296,29 @@ class _Sums:
         self.C = np.zeros((9, 9))
         self.Gt = np.zeros((16, 16))
         self.SQ = np.zeros((3, 3))
+        self.wsum = 0.0  # sum of the translation weights
 
-    def add_stack(self, Q: np.ndarray, P: np.ndarray):
+    def add_stack(self, Q: np.ndarray, P: np.ndarray, b: np.ndarray):
         if len(Q):
-            n, C, Gt, SQ = _sums(Q, P)
+            n, C, Gt, SQ, wsum = _sums(Q, P, b)
             self.n += n
             self.C += C
             self.Gt += Gt
             self.SQ += SQ
+            self.wsum += wsum
 
-    def set_stack(self, Q: np.ndarray, P: np.ndarray):
+    def set_stack(self, Q: np.ndarray, P: np.ndarray, b: np.ndarray):
         if len(Q) == 0:
             self.__init__()
             return
-        self.n, self.C, self.Gt, self.SQ = _sums(Q, P)
+        self.n, self.C, self.Gt, self.SQ, self.wsum = _sums(Q, P, b)
 
     def translation_spread(self) -> float:
-        """RMS distance (m) of the gripper positions from their mean."""
-        if self.n == 0:
+        """Weighted RMS distance (m) of the gripper positions from their mean."""
+        if self.n == 0 or self.wsum <= 0:
             return 0.0
-        mean = -self.Gt[13:16, 3] / self.n  # Gt[13:16, 3] = -sum t_Q, Gt[3, 3] = sum |t_Q|^2
-        return float(np.sqrt(max(self.Gt[3, 3] / self.n - mean @ mean, 0.0)))
+        mean = -self.Gt[13:16, 3] / self.wsum  # Gt[13:16, 3] = -sum b t_Q, Gt[3, 3] = sum b |t_Q|^2
+        return float(np.sqrt(max(self.Gt[3, 3] / self.wsum - mean @ mean, 0.0)))
 
     # --- cost in terms of the sums -------------------------------------------------------------
 
@@ -340,8 +364,10 @@ class _Sums:
         m = RM.reshape(-1, order="F")
         n = float(self.n)
         # rotation part: phi_R = [x; m], G_R = [[n I, -C], [-C^T, n I]]
-        Dx = np.kron(np.eye(3), RX) @ _L  # d x / d dX_rot   (9, 3)
-        Dm = np.kron(RM.T, np.eye(3)) @ _L  # d m / d dM_rot (9, 3)
+        # columns k: vec(R_X [e_k]x) and vec([e_k]x R_M) (column-major vec), i.e.
+        # kron(I, R_X) L and kron(R_M^T, I) L
+        Dx = np.swapaxes(RX @ _GEN, 1, 2).reshape(3, 9).T  # d x / d dX_rot   (9, 3)
+        Dm = np.swapaxes(_GEN @ RM, 1, 2).reshape(3, 9).T  # d m / d dM_rot (9, 3)
         gx = n * x - self.C @ m  # G_R phi_R, top half
         gm = n * m - self.C.T @ x
         CDm = self.C @ Dm
@@ -409,7 +435,7 @@ class _Sums:
         v, w = 1.0 / (2.0 * s_rot**2), 1.0 / s_trans**2
         H, _ = self.information(X, M, v, w)
         cov = np.linalg.pinv(H)
-        return _Solution(X, M, cov, float(s_rot), float(s_trans), cr, ct, n)
+        return _Solution(X, M, cov, float(s_rot), float(s_trans), cr, ct, n, float(self.wsum))
 
 
 # --------------------------------------------------------------------------- estimator
@@ -436,6 +462,8 @@ class FusedEstimator:
         self._Q: list[np.ndarray] = []
         self._P: list[np.ndarray] = []
         self._inlier: list[bool] = []
+        self._b: list[float] = []  # translation weight of each station
+        self._noise_model = (1.0, 0.0)  # translation variance a + c * (|t_Q|^2 + |t_P|^2), relative
         self._flushed = 0  # stations gated and added to the sums so far
         self._sums = _Sums()
         self._next_rescreen = int(config.rescreen_first)
@@ -483,15 +511,37 @@ class FusedEstimator:
             return
         Q = np.stack(self._Q[k:])
         P = np.stack(self._P[k:])
+        b = self._weights(Q, P)
         if self._gate is not None:
             s_rot, s_trans = self._gate_scales
             theta, rt = _station_residuals(Q, P, self._gate.X, self._gate.M)
-            ok = (theta / s_rot) ** 2 + (rt / s_trans) ** 2 <= self.config.outlier_chi2
+            ok = (theta / s_rot) ** 2 + rt**2 * b / s_trans**2 <= self.config.outlier_chi2
         else:
             ok = np.ones(len(Q), dtype=bool)
-        self._sums.add_stack(Q[ok], P[ok])
+        self._sums.add_stack(Q[ok], P[ok], b[ok])
         self._inlier.extend(ok.tolist())
+        self._b.extend(b.tolist())
         self._flushed = len(self._Q)
+
+    def _weights(self, Q: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """Translation weights (n,) of stations under the current noise model (1 = uniform)."""
+        a, c = self._noise_model
+        if c == 0.0:
+            return np.ones(len(Q))
+        u = np.einsum("ni,ni->n", Q[:, :3, 3], Q[:, :3, 3]) + np.einsum("ni,ni->n", P[:, :3, 3], P[:, :3, 3])
+        return (a + c) / (a + c * u)
+
+    def _fit_noise_model(self, Q: np.ndarray, P: np.ndarray, rt: np.ndarray) -> None:
+        """Fit |r_t|^2 ~ a + c (|t_Q|^2 + |t_P|^2) over inliers (non-negative least squares)."""
+        u = np.einsum("ni,ni->n", Q[:, :3, 3], Q[:, :3, 3]) + np.einsum("ni,ni->n", P[:, :3, 3], P[:, :3, 3])
+        coef, _ = nnls(np.column_stack([np.ones_like(u), u]), rt**2)
+        a, c = float(coef[0]), float(coef[1])
+        if not (a + c * u.mean() > 0) or c <= 0.0:
+            self._noise_model = (1.0, 0.0)
+            return
+        # a floor on a keeps every weight finite (at most 1000 times the mean weight)
+        a = max(a, 1e-3 * c * float(u.mean()))
+        self._noise_model = (a, c)
 
     def _rescreen(self) -> None:
         """Robust re-screen of every station (O(n), on the geometric schedule)."""
@@ -501,24 +551,33 @@ class FusedEstimator:
         sums = _Sums()
         sol = None
         scales = None
-        for _ in range(4):
-            sums.set_stack(Q[inl], P[inl])
+        b = self._weights(Q, P)
+        used, b_used = inl, b
+        for rnd in range(5):
+            used, b_used = inl, b
+            sums.set_stack(Q[inl], P[inl], b[inl])
             if sums.n < 3:
                 break
-            sol = sums.solve(None, self.config.max_iterations)
+            # first round from the closed-form start (robust to a stale estimate), then warm
+            sol = sums.solve(None if sol is None else (sol.X, sol.M), self.config.max_iterations)
             theta, rt = _station_residuals(Q, P, sol.X, sol.M)
             s_rot = max(np.median(theta[inl]) / _CHI3_MEDIAN, 1e-12)
-            s_trans = max(np.median(rt[inl]) / _CHI3_MEDIAN, 1e-12)
+            s_trans = max(np.median(rt[inl] * np.sqrt(b[inl])) / _CHI3_MEDIAN, 1e-12)
             scales = (s_rot, s_trans)
-            new = (theta / s_rot) ** 2 + (rt / s_trans) ** 2 <= self.config.outlier_chi2
-            if new.sum() < 3 or np.array_equal(new, inl):
+            new = (theta / s_rot) ** 2 + rt**2 * b / s_trans**2 <= self.config.outlier_chi2
+            refit = rnd == 0 and self.config.translation_weighting == "fitted" and new.sum() >= 8
+            if refit:
+                self._fit_noise_model(Q[new], P[new], rt[new])
+                b = self._weights(Q, P)
+            if new.sum() < 3 or (np.array_equal(new, inl) and not refit):
                 break
             inl = new
         if sol is None:
             self._flush()
             return
         self._sums = sums
-        self._inlier = inl.tolist()
+        self._b = b_used.tolist()
+        self._inlier = used.tolist()
         self._flushed = len(self._Q)
         self._previous = self._gate
         determined = self._determined(sums, sol) is None
@@ -606,7 +665,7 @@ class FusedEstimator:
             stations_rejected=int(self.stations_rejected),
             converged=bool(converged),
             residual_rotation_deg=float(np.degrees(np.sqrt(sol.cost_rot / (2.0 * n)))),
-            residual_translation_mm=float(1e3 * np.sqrt(sol.cost_trans / n)),
+            residual_translation_mm=float(1e3 * np.sqrt(sol.cost_trans / max(sol.wsum, 1e-300))),
         )
 
 
@@ -652,6 +711,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         raise ValueError(f"batch_optimum: the data do not determine X: {est.why_not()}")
     est._flush()
     inl = np.asarray(est._inlier, dtype=bool)
+    sqrt_b = np.sqrt(np.asarray(est._b)[inl])[:, None]
     Qi, Pi = Q[inl], P[inl]
     X0, M0 = start.cam2gripper, start.marker2base
     n = len(Qi)
@@ -671,7 +731,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         X, M = unpack(p)
         E = np.swapaxes(RQ @ X[:3, :3], 1, 2) @ M[:3, :3] @ RP
         rr = Rotation.from_matrix(E).as_rotvec()
-        rt = RQ @ X[:3, 3] + tQ - tP @ M[:3, :3].T - M[:3, 3]
+        rt = (RQ @ X[:3, 3] + tQ - tP @ M[:3, :3].T - M[:3, 3]) * sqrt_b
         return rr, rt
 
     p = np.zeros(12)
@@ -704,5 +764,5 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         stations_rejected=int(len(P) - n),
         converged=bool(sol.success),
         residual_rotation_deg=float(np.degrees(np.sqrt(np.sum(rr**2) / n))),
-        residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2) / n)),
+        residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2) / np.sum(sqrt_b**2))),
     )

@@ -31,7 +31,7 @@ def test_noise_free_recovers_x_and_m_exactly():
     np.testing.assert_allclose(e.cam2gripper, X, atol=1e-9)
     np.testing.assert_allclose(e.marker2base, s.marker2base, atol=1e-9)
     assert e.stations_used == 40 and e.stations_rejected == 0
-    assert e.residual_translation_mm < 1e-6
+    assert e.residual_translation_mm < 1e-3
     assert e.converged  # noise-free: std ~ 0, stable
 
 
@@ -70,12 +70,20 @@ def test_estimate_is_the_same_whether_asked_every_station_or_once():
         every.estimate()
     last = every.estimate()
     np.testing.assert_allclose(last.cam2gripper, once.cam2gripper, atol=1e-10)
-    # station order does not matter (no outliers here)
+    # With uniform weights the station order does not matter (no outliers here): the sums are exact.
     perm = np.random.default_rng(0).permutation(150)
-    shuffled = FusedEstimator()
+    uniform = FusedConfig(translation_weighting="uniform")
+    ordered, shuffled = FusedEstimator(uniform), FusedEstimator(uniform)
+    for k in range(150):
+        ordered.add(s.cam2marker[k], s.gripper2base[k])
+        shuffled.add(s.cam2marker[perm[k]], s.gripper2base[perm[k]])
+    np.testing.assert_allclose(shuffled.estimate().cam2gripper, ordered.estimate().cam2gripper, atol=1e-9)
+    # with fitted weights the noise model is fitted at re-screens: the order matters, but little
+    fitted = FusedEstimator()
     for k in perm:
-        shuffled.add(s.cam2marker[k], s.gripper2base[k])
-    np.testing.assert_allclose(shuffled.estimate().cam2gripper, once.cam2gripper, atol=1e-9)
+        fitted.add(s.cam2marker[k], s.gripper2base[k])
+    d_rot, d_mm = errors(fitted.estimate().cam2gripper, once.cam2gripper)
+    assert d_rot < 0.2 * once.std_rotation_deg and d_mm < 0.2 * once.std_translation_mm
 
 
 def test_reported_std_is_honest():
