@@ -1,0 +1,104 @@
+"""Blob segmentation and sub-pixel centres against analytic spots."""
+
+import numpy as np
+import pytest
+
+from vision.blobs import BlobConfig, detect_blobs, render_spots
+
+SHAPE = (582, 752)
+
+
+def _match(true, found):
+    d = np.linalg.norm(true[:, None, :] - found[None, :, :], axis=2)
+    return d.min(axis=1)
+
+
+def _spread_centres(rng, n, margin=40, min_sep=40):
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform([margin, margin], [SHAPE[1] - margin, SHAPE[0] - margin])
+        if all(np.hypot(*(p - q)) > min_sep for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+@pytest.mark.parametrize(
+    "sigma, amplitude, dtype, noise, background",
+    [
+        (0.9, 180.0, np.uint8, 1.0, 4.0),  # small, unsaturated
+        (1.6, 220.0, np.uint8, 1.5, 10.0),
+        (1.4, 900.0, np.uint8, 1.0, 4.0),  # saturated flat tops
+        (2.0, 50000.0, np.uint16, 200.0, 1000.0),
+        (1.2, 300000.0, np.uint16, 100.0, 500.0),  # saturated 16 bit
+    ],
+)
+def test_centres_are_unbiased_on_analytic_spots(sigma, amplitude, dtype, noise, background):
+    rng = np.random.default_rng(7)
+    errs = []
+    for _ in range(6):
+        c = _spread_centres(rng, 6)
+        img = render_spots(SHAPE, c, sigma, amplitude, background=background, noise=noise, dtype=dtype, rng=rng)
+        b = detect_blobs(img)
+        assert len(b) == 6
+        errs.extend(_match(c, b.centers))
+    errs = np.array(errs)
+    assert np.median(errs) < 0.03, np.median(errs)
+    assert errs.max() < 0.12
+
+
+def test_plain_centroid_of_thresholded_pixels_is_worse():
+    """The threshold-subtracted weights matter: a plain mean of the bright pixels is biased."""
+    rng = np.random.default_rng(1)
+    c = _spread_centres(rng, 6)
+    img = render_spots(SHAPE, c, 1.3, 200.0, background=4.0, noise=0.5, rng=rng)
+    b = detect_blobs(img)
+    ours = np.median(_match(c, b.centers))
+    ys, xs = np.nonzero(img > b.threshold)
+    plain = []
+    for p in c:
+        sel = np.hypot(xs - p[0], ys - p[1]) < 8
+        plain.append(np.hypot(xs[sel].mean() - p[0], ys[sel].mean() - p[1]))
+    assert ours < 0.5 * np.median(plain)
+
+
+def test_border_blobs_are_rejected_and_empty_frames_give_nothing():
+    c = np.array([[1.0, 300.0], [400.0, 580.5], [300.0, 200.0]])
+    img = render_spots(SHAPE, c, 1.5, 200.0, background=4.0)
+    b = detect_blobs(img)
+    assert len(b) == 1
+    np.testing.assert_allclose(b.centers[0], c[2], atol=0.03)
+    assert b.rejected >= 2
+    rng = np.random.default_rng(0)
+    assert len(detect_blobs(render_spots(SHAPE, np.zeros((0, 2)), 1.0, 0.0, noise=1.0, rng=rng))) == 0
+    assert len(detect_blobs(np.zeros(SHAPE, np.uint16))) == 0
+
+
+def test_neighbours_closer_than_the_grid_are_split():
+    # 6 px apart: one region on the coarse grid, two blobs after the exact pass
+    c = np.array([[200.3, 100.6], [206.4, 100.9], [500.0, 400.0]])
+    img = render_spots(SHAPE, c, 0.9, 200.0, background=2.0)
+    b = detect_blobs(img)
+    assert len(b) == 3
+    assert _match(c, b.centers).max() < 0.15
+
+
+def test_elongated_streak_is_rejected():
+    c = np.column_stack([np.linspace(300, 330, 31), np.full(31, 250.0)])
+    img = render_spots(SHAPE, c, 1.0, 120.0, background=2.0)
+    spot = render_spots(SHAPE, [[100.0, 100.0]], 1.2, 200.0, background=0.0)
+    b = detect_blobs(np.maximum(img, spot))
+    assert len(b) == 1 and np.allclose(b.centers[0], [100, 100], atol=0.05)
+
+
+def test_flooded_frame_is_flagged():
+    img = np.full(SHAPE, 5, np.uint8)
+    img[100:300, 100:300] = 250
+    b = detect_blobs(img, BlobConfig(max_bright_pixels=10000))
+    assert b.flooded and len(b) == 0
+
+
+def test_rejects_colour_and_float_images():
+    with pytest.raises(ValueError, match="uint8 or uint16"):
+        detect_blobs(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match="uint8 or uint16"):
+        detect_blobs(np.zeros((10, 10), np.float32))

@@ -1,0 +1,78 @@
+"""Kabsch fit and the two-view reprojection refinement against SciPy's least_squares."""
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from vision.pose import kabsch, project_rectified_frame, refine_pose
+
+P1 = np.array([[900.0, 0, 380, 0], [0, 900, 290, 0], [0, 0, 1, 0]])
+P2 = P1.copy()
+P2[0, 3] = -900 * 0.14
+M5 = np.array([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0], [0.025, 0.02, 0.03]])
+
+
+def test_kabsch_recovers_the_transform_and_fixes_reflections():
+    rng = np.random.default_rng(0)
+    R = Rotation.random(random_state=2).as_matrix()
+    t = np.array([0.1, -0.2, 0.9])
+    B = M5 @ R.T + t
+    f = kabsch(M5, B)
+    np.testing.assert_allclose(f.R, R, atol=1e-12)
+    np.testing.assert_allclose(f.t, t, atol=1e-12)
+    assert f.rms < 1e-7 and f.rms_improper > 1e-3  # rms from the SVD: sqrt of a rounding-level difference
+    # a mirrored copy: the best rotation is proper (det +1) with a large residual
+    g = kabsch(M5 * [1, 1, -1], B + rng.normal(0, 1e-5, B.shape))
+    assert np.linalg.det(g.R) > 0.999
+    assert g.rms > 1e-3 and g.rms_improper < 1e-4
+    # against SciPy's own alignment
+    r, _ = Rotation.align_vectors(B - B.mean(0), M5 - M5.mean(0))
+    np.testing.assert_allclose(f.R, r.as_matrix(), atol=1e-9)
+
+
+def test_refinement_reaches_the_least_squares_optimum():
+    rng = np.random.default_rng(1)
+    for seed in range(5):
+        R = Rotation.from_euler("xyz", [180 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 360)],
+                                degrees=True).as_matrix()
+        t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.2)])
+        Y = M5 @ R.T + t
+        obs = project_rectified_frame(Y, P1, P2) + rng.normal(0, 0.05, (5, 4))
+        start = np.eye(4)
+        start[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix() @ R
+        start[:3, 3] = t + rng.normal(0, 0.003, 3)
+        ref = refine_pose(start, M5, obs, P1, P2, iterations=5)
+
+        def fun(p):
+            Yp = M5 @ Rotation.from_rotvec(p[:3]).as_matrix().T + p[3:]
+            return (project_rectified_frame(Yp, P1, P2) - obs).ravel()
+
+        ls = least_squares(fun, np.r_[Rotation.from_matrix(start[:3, :3]).as_rotvec(), start[:3, 3]],
+                           xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        np.testing.assert_allclose(ref.marker2rect[:3, :3], Rotation.from_rotvec(ls.x[:3]).as_matrix(), atol=1e-8)
+        np.testing.assert_allclose(ref.marker2rect[:3, 3], ls.x[3:], atol=1e-9)
+        np.testing.assert_allclose(ref.rms_px, np.sqrt(np.mean(ls.fun ** 2)), rtol=1e-6)
+        # the default two steps are as good for any practical purpose
+        two = refine_pose(start, M5, obs, P1, P2)
+        assert np.abs(two.marker2rect[:3, 3] - ls.x[3:]).max() < 1e-6
+
+
+def test_refinement_beats_the_3d_fit():
+    """Depth noise dominates the triangulated points; the 2-view refinement removes most of its effect."""
+    rng = np.random.default_rng(3)
+    err_k, err_r = [], []
+    from vision.triangulation import triangulate_rectified
+
+    for _ in range(30):
+        R = Rotation.from_euler("xyz", [180 + rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(0, 360)],
+                                degrees=True).as_matrix()
+        t = np.array([0.0, 0.0, 1.2])
+        obs = project_rectified_frame(M5 @ R.T + t, P1, P2) + rng.normal(0, 0.05, (5, 4))
+        X = triangulate_rectified(obs[:, :2], obs[:, 2:], P1, P2)
+        f = kabsch(M5, X)
+        ref = refine_pose(f.transform, M5, obs, P1, P2)
+        # camera position in the marker frame
+        true_c = -R.T @ t
+        err_k.append(np.linalg.norm(-f.R.T @ f.t - true_c))
+        err_r.append(np.linalg.norm(-ref.marker2rect[:3, :3].T @ ref.marker2rect[:3, 3] - true_c))
+    assert np.median(err_r) < 0.7 * np.median(err_k)
