@@ -268,3 +268,27 @@ def test_committed_fixtures_load_and_match_their_checksums(name):
     assert d.min() > 0.49 and d.max() < 1.21
     if name == "approach-35":
         assert len(t) == 35 and np.all(np.diff(d) < 0)
+
+
+def test_written_images_agree_with_truth_blobs(tmp_path):
+    # The centroid of each visible, isolated LED spot in the 8-bit PNGs (noise, halo and all)
+    # lands on the centre that truth_blobs.csv gives for it.
+    rig = render.default_rig(distortion=True)
+    marker = render.default_marker()
+    X, M = scene.default_cam2gripper(), scene.default_marker2base()
+    path = scene.stopgo_path(np.random.default_rng(4), rig, marker.points, X, M, 4)
+    out = render.render_session(tmp_path / "s", rig=rig, marker=marker, cam2gripper=X, marker2base=M,
+                                gripper2base_path=path.gripper2base, t=path.t, seed=4)
+    rows = np.genfromtxt(out / "truth_blobs.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
+    times = np.unique(rows["t"])
+    errors = []
+    for r in rows:
+        k = int(np.flatnonzero(times == r["t"])[0])
+        img = cv2.imread(str(out / f"frames/{k:06d}_{r['cam']}.png"), cv2.IMREAD_UNCHANGED).astype(float)
+        u, v = r["u"], r["v"]
+        win = img[int(round(v)) - 12:int(round(v)) + 13, int(round(u)) - 12:int(round(u)) + 13]
+        assert r["visible"] == 1 and win.max() > 30
+        if win.max() < 255:
+            errors.append(np.linalg.norm(centroid(img - 2.0, u, v, r=12) - [u, v]))
+    assert len(errors) >= 12
+    assert np.median(errors) < 0.05
