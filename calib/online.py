@@ -217,7 +217,7 @@ class OnlineCalibrator:
         self._last_reason = None
         # Stream diagnosis, O(1): rotation vectors r_i of inv(Q_0) Q_i relative to the first station.
         self._anchor = None
-        self._scatter = np.zeros((3, 3))      # sum r r^T
+        self._scatter = [0.0] * 6             # sum r r^T: xx, yy, zz, xy, xz, yz
         self._max_rot = 0.0
         self._max_move = 0.0
         self._diagnosis = None
@@ -277,7 +277,8 @@ class OnlineCalibrator:
             return "pure-translation", (f"pure translations: the gripper does not rotate (at most "
                     f"{math.degrees(self._max_rot):.3g} deg from its first pose; it translates up to "
                     f"{1000 * self._max_move:.3g} mm: if that is noise, the robot does not move)")
-        w = np.linalg.eigvalsh(self._scatter)
+        xx, yy, zz, xy, xz, yz = self._scatter
+        w = np.linalg.eigvalsh(np.array(((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))))
         if w[1] <= (g.min_sin_alpha ** 2) * w[2]:
             return "single-axis", (f"rotations about a single axis (spread {math.degrees(math.asin(min(1.0, math.sqrt(max(w[1], 0) / w[2])))):.3g} "
                     f"deg about it)")
@@ -358,8 +359,15 @@ class OnlineCalibrator:
             self._anchor = Q
         else:
             f = motion_features(_inv_mul(self._anchor, Q))
-            r = f.axis * f.theta
-            self._scatter += np.outer(r, r)
+            th = f.theta
+            x, y, z = f.axis[0] * th, f.axis[1] * th, f.axis[2] * th
+            sc = self._scatter
+            sc[0] += x * x
+            sc[1] += y * y
+            sc[2] += z * z
+            sc[3] += x * y
+            sc[4] += x * z
+            sc[5] += y * z
             self._max_rot = max(self._max_rot, f.theta)
             self._max_move = max(self._max_move, f.d)
         if self._n_accepted % self.guard.diagnose_every == 0:

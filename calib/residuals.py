@@ -75,16 +75,16 @@ def heldout_motions(labels, gripper2base, cam2marker, used) -> tuple[np.ndarray,
     -------
     A, B : (m, 4, 4) ndarrays of the held-out motions inv(Q_a) Q_b, inv(P_a) P_b.
     """
-    labels = np.asarray(labels)
+    labels = [int(v) for v in labels]
     Q = np.asarray(gripper2base, dtype=float)
     P = np.asarray(cam2marker, dtype=float)
-    w = labels.size
-    ia, ib = np.triu_indices(w, 1)
-    keep = np.ones(ia.size, dtype=bool)
-    la, lb = labels[ia], labels[ib]
-    for a, b in used:
-        keep &= ~(((la == a) & (lb == b)) | ((la == b) & (lb == a)))
-    ia, ib = ia[keep], ib[keep]
+    used_set = {(min(a, b), max(a, b)) for a, b in used}
+    w = len(labels)
+    pairs = [(a, b) for a in range(w) for b in range(a + 1, w)
+             if (min(labels[a], labels[b]), max(labels[a], labels[b])) not in used_set]
+    if not pairs:
+        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
+    ia, ib = np.array(pairs).T
     if ia.size == 0:
         return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
     RQ = np.swapaxes(Q[ia, :3, :3], 1, 2)

@@ -70,10 +70,10 @@ __all__ = [
 
 @dataclass(frozen=True)
 class MotionFeatures:
-    """Rotation angle theta (radians, [0, pi]), unit axis k (zeros if theta ~ 0), translation length d (metres)."""
+    """Rotation angle theta (radians, [0, pi]), unit axis k as a 3-tuple (zeros if theta ~ 0), translation length d (metres)."""
 
     theta: float
-    axis: np.ndarray
+    axis: tuple
     d: float
 
 
@@ -95,29 +95,36 @@ def motion_features(T) -> MotionFeatures:
     c = 0.5 * (r00 + r11 + r22 - 1.0)                    # cos(theta)
     theta = math.atan2(0.5 * s2, c)
     if theta < 1e-12:
-        axis = np.zeros(3)
-    elif theta < 2.5:                                    # away from pi: the skew part is accurate
-        axis = np.array((vx / s2, vy / s2, vz / s2))
-    else:                                                # near pi: k k^T = (sym(R) - cos I) / (1 - cos)
+        axis = (0.0, 0.0, 0.0)
+    elif s2 > 1e-6:                                      # sin(theta) > 5e-7: the skew part is accurate
+        axis = (vx / s2, vy / s2, vz / s2)
+    else:                                                # at pi: k k^T = (sym(R) - cos I) / (1 - cos)
         S = (np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
              + np.array(((r00, r10, r20), (r01, r11, r21), (r02, r12, r22)))) * 0.5 - c * np.eye(3)
         col = S[:, int(np.argmax(np.diag(S)))]
-        axis = col / np.linalg.norm(col)
-        if axis[0] * vx + axis[1] * vy + axis[2] * vz < 0:
-            axis = -axis
+        col = col / np.linalg.norm(col)
+        if col[0] * vx + col[1] * vy + col[2] * vz < 0:
+            col = -col
+        axis = (float(col[0]), float(col[1]), float(col[2]))
     return MotionFeatures(theta, axis, math.sqrt(tx * tx + ty * ty + tz * tz))
+
+
+def _cross_dot(k1, k2) -> tuple[float, float]:
+    a0, a1, a2 = k1
+    b0, b1, b2 = k2
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2
 
 
 def _sin_between(k1, k2) -> float:
     """Sine of the angle between two unit axes (0 if either is zero): ``||k1 x k2||``."""
-    c = np.cross(k1, k2)
-    return math.sqrt(float(c @ c))
+    return _cross_dot(k1, k2)[0]
 
 
 def _angle_between(k1, k2) -> float:
     """Angle in [0, pi] between two axes (0 if either is zero)."""
-    c = np.cross(k1, k2)
-    return math.atan2(math.sqrt(float(c @ c)), float(k1 @ k2))
+    s, c = _cross_dot(k1, k2)
+    return math.atan2(s, c)
 
 
 @dataclass(frozen=True)
