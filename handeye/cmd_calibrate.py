@@ -30,8 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop when the fused rotation std is below this (default 0.05)")
     parser.add_argument("--target-translation-mm", type=float, default=0.5, metavar="MM",
                         help="stop when the fused translation std is below this (default 0.5)")
-    parser.add_argument("--min-calibrations", type=int, default=1, metavar="N",
-                        help="do not stop before N calibrations (default 1)")
+    parser.add_argument("--min-calibrations", type=int, default=0, metavar="N",
+                        help="do not stop before N per-pair calibrations (default 0: the fused "
+                             "estimate alone decides)")
     add_solve_arguments(parser)
     add_capture_arguments(parser)
 

@@ -222,6 +222,12 @@ class RobotFeed:
         if self.error is not None:
             raise self.error
 
+    def ended(self) -> bool:
+        """True when a replayed log has no more samples (a normal end, not an error)."""
+        from robot.sources import EndOfStream
+
+        return isinstance(self.error, EndOfStream)
+
     def snapshot(self) -> list[_Stamped]:
         with self._cond:
             return list(self._samples)
@@ -350,22 +356,38 @@ def capture_frames(feed: RobotFeed, cameras: StereoCameras, cfg: LoopConfig, sto
                    *, progress=None):
     """Yield :class:`CapturedFrame` until ``stop``, ``max_frames`` or the cameras end.
 
-    Raises whatever stopped the robot feed (an ``OSError`` such as
-    ``TimeoutError`` for a silent robot). ``progress(str)`` gets status lines.
+    The end of a replayed robot log (``sim://``) is a normal end (``stop`` is
+    set to "robot log ended"); any other error of the robot feed is raised (an
+    ``OSError`` such as ``TimeoutError`` for a silent robot). ``progress(str)``
+    gets status lines.
     """
     say = progress or (lambda line: None)
+    if cfg.mode == "stopgo":
+        frames = _stopgo(feed, cameras, cfg, stop, say)
+    else:
+        frames = _continuous(feed, cameras, cfg, stop, say)
+    try:
+        yield from frames
+    except Exception:
+        if feed.ended():
+            say("robot log ended")
+            stop.set("robot log ended")
+            return
+        raise
+
+
+def _first_sample(feed, cfg, stop) -> bool:
     if not feed.wait(lambda s: True, cfg.robot_wait):
         feed.check()
         if stop:
-            return
+            return False
         raise TimeoutError(f"robot: no sample within {cfg.robot_wait} s")
-    if cfg.mode == "stopgo":
-        yield from _stopgo(feed, cameras, cfg, stop, say)
-    else:
-        yield from _continuous(feed, cameras, cfg, stop, say)
+    return True
 
 
 def _stopgo(feed, cameras, cfg, stop, say):
+    if not _first_sample(feed, cfg, stop):
+        return
     index = 0
     last_t = -np.inf
     last_pose = None
@@ -410,6 +432,8 @@ def _stopgo(feed, cameras, cfg, stop, say):
 def _continuous(feed, cameras, cfg, stop, say):
     from robot.track import PoseTrack
 
+    if not _first_sample(feed, cfg, stop):
+        return
     index = 0
     last_t = -np.inf
     logged_t = -np.inf
