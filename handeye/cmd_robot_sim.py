@@ -44,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                         help="stop serving after this many seconds (default: until Ctrl-C)")
     parser.add_argument("--quiet", action="store_true", help="do not log connections on stderr")
+    faults = parser.add_argument_group("fault injection (to test a client's error handling)")
+    faults.add_argument("--drop-after", type=int, default=None, metavar="K",
+                        help="close the first connection after K data packages")
+    faults.add_argument("--stall-after", type=int, default=None, metavar="K",
+                        help="stop sending on the first connection after K data packages, keeping it open")
+    faults.add_argument("--silent", action="store_true", help="accept connections and never answer")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +59,12 @@ def run(args: argparse.Namespace) -> int:
 
     if not (args.rate > 0):
         raise ValueError(f"--rate: expected a positive number of Hz, got {args.rate}")
-    config = ServerConfig(host=args.host, port=args.port, rate=args.rate, loop=args.loop)
+    for name in ("drop_after", "stall_after"):
+        value = getattr(args, name)
+        if value is not None and value < 0:
+            raise ValueError(f"--{name.replace('_', '-')}: expected a number of packages >= 0, got {value}")
+    config = ServerConfig(host=args.host, port=args.port, rate=args.rate, loop=args.loop,
+                          drop_after=args.drop_after, stall_after=args.stall_after, silent=args.silent)
     stops = tuple(args.protective_stop)
     if args.trajectory is not None:
         trajectory = ServedTrajectory.from_csv(args.trajectory, rate=args.rate if args.resample else None,

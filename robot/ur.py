@@ -120,13 +120,17 @@ class URSource(RobotSource):
 
         # A fresh interpreter (not multiprocessing's spawn, which re-imports
         # the caller's main module) that only imports the stdlib and ur_rtde.
+        # The child imports robot._ur_client from where this package lives.
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         r, w = os.pipe()
         args = json.dumps([self.host, RTDE_PORT, self.frequency, list(UR_VARIABLES), w, self.timeout])
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "robot._ur_client", args],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                pass_fds=(w,), close_fds=True,
+                pass_fds=(w,), close_fds=True, env=env,
             )
         except OSError:
             os.close(r)
