@@ -239,3 +239,18 @@ def test_bad_serial_options(pty, query, match):
 def test_missing_port_is_one_clear_line():
     with pytest.raises(OSError, match="serial:///dev/ttyNOPE0: cannot open serial port /dev/ttyNOPE0"):
         open_source("serial:///dev/ttyNOPE0")
+
+
+def test_controller_that_falls_silent_mid_stream(pty):
+    master, name = pty
+    ctl = Controller(master, [line(p) for p in POSES[:3]], period=0.01)
+    with open_source(f"serial://{name}?rotation=euler:ZYX", timeout=0.5) as src:
+        ctl.start()
+        first = src.read()
+        while not np.allclose(first.gripper2base, kuka_matrix(*POSES[2]), atol=1e-9):
+            first = src.read()
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError, match="no pose line within 0.5 s"):
+            src.read()
+        assert time.monotonic() - t0 <= 0.5 + MARGIN
+    assert src.lines_read == 3 and src.lines_skipped == 0
