@@ -211,19 +211,9 @@ def quiet_opencv() -> None:
 
 
 def write_result(path, res: dict) -> None:
-    """Write the result JSON atomically (``calib.io.write_result_json``)."""
-    try:
-        from calib.io import write_result_json
-    except ModuleNotFoundError:  # until calib.io lands
-        import json
-        import os
-        from pathlib import Path
+    """Write the result JSON atomically (``calib.io.write_result_json``: temporary file, then rename)."""
+    from calib.io import write_result_json
 
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        os.replace(tmp, path)
-        return
     write_result_json(path, res)
 
 

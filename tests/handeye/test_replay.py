@@ -65,3 +65,18 @@ def test_unknown_policy_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope" in err[0] and "adaptive" in err[0]
     assert not (tmp_path / "r.json").exists()
+
+
+def test_replay_is_track_then_solve(tmp_path, capsys):
+    """The same X as running the two stages by hand (the pose CSV rounds to 9 digits)."""
+    session = ROOT / "fixtures" / "stopgo-raw"
+    poses, r1, r2 = tmp_path / "poses.csv", tmp_path / "r1.json", tmp_path / "r2.json"
+    for policy in ("adaptive", "adaptive+"):
+        assert main(["replay", str(session), "--out", str(r1), "--quiet", "--policy", policy,
+                     "--poses", str(poses)]) == 0
+        assert main(["solve", str(poses), str(session / "robot.csv"), "--out", str(r2), "--policy", policy]) == 0
+        a, b = json.loads(r1.read_text()), json.loads(r2.read_text())
+        rot, trans = _errors(np.array(a["cam2gripper"]), np.array(b["cam2gripper"]))
+        assert rot < 1e-4 and trans < 1e-3
+        assert a["calibrations"] == b["calibrations"]
+        assert a["frames_used"] == b["frames_used"]
