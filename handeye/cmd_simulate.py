@@ -116,7 +116,7 @@ def run_trial(task: dict) -> dict:
             if c is not None and fuse:
                 f = cal.fused
                 if f is not None:
-                    fused_err.append(_errors(f.cam2gripper, X_true)[:2])
+                    fused_err.append(_errors(f.cam2gripper, X_true))
         errs = [_errors(c.cam2gripper, X_true) for c in cal.calibrations]
         out["methods"][policy] = {
             "n": len(errs),
@@ -126,6 +126,8 @@ def run_trial(task: dict) -> dict:
         }
         if trial == task["fig3_trial"]:
             out["fig3"][policy] = [(e[2], e[1] / 1e3 / t_norm) for e in errs]
+            if fuse:
+                out["fig3"]["adaptive-fused"] = [(e[2], e[1] / 1e3 / t_norm) for e in fused_err]
         if fuse:
             f = cal.fused
             out["methods"]["adaptive-fused"] = {
@@ -133,6 +135,7 @@ def run_trial(task: dict) -> dict:
                 "median": (float(np.median([e[0] for e in fused_err])), float(np.median([e[1] for e in fused_err])))
                 if fused_err else None,
                 "final": _errors(f.cam2gripper, X_true)[:2] if f is not None else None,
+                "std": (f.std_rotation_deg, f.std_translation_mm) if f is not None else None,
             }
     try:
         b = batch_optimum(stream.cam2marker, stream.gripper2base)
@@ -182,10 +185,46 @@ def summarise(results: list[dict], method_names: list[str], anchor_names: list[s
 
 
 def _fmt(v, spec):
-    return "-" if v is None else format(v, spec)
+    if v is None:
+        width = "".join(ch for ch in spec.split(".")[0] if ch.isdigit())
+        return format("-", f">{width}" if width else "")
+    return format(v, spec)
 
 
-def _print_table(summary: dict, n_trials: int, n_anchor: int, n_batch: int, out=sys.stdout) -> None:
+def paired_comparison(results: list[dict]) -> list[str]:
+    """Lines comparing adaptive-fused with every anchor on the same trials (medians and RMS)."""
+    import numpy as np
+
+    lines = []
+    fused = {r["trial"]: r["methods"].get("adaptive-fused", {}).get("final") for r in results}
+    names = sorted({k for r in results for k in r["anchors"]}, key=lambda k: (k != "batch-optimum", k))
+    for name in names:
+        pairs = [(fused[r["trial"]], r["anchors"][name]) for r in results
+                 if r["anchors"].get(name) is not None and fused.get(r["trial"]) is not None]
+        if not pairs:
+            continue
+        f = np.array([p[0] for p in pairs])
+        a = np.array([p[1] for p in pairs])
+        wins = int(np.sum(f[:, 1] <= a[:, 1]))
+        lines.append(
+            f"  vs {name:<18} {len(pairs):>3} trials: median {np.median(f[:, 0]):.4f} / {np.median(a[:, 0]):.4f} deg, "
+            f"{np.median(f[:, 1]):.3f} / {np.median(a[:, 1]):.3f} mm; RMS {np.sqrt(np.mean(f[:, 0] ** 2)):.4f} / "
+            f"{np.sqrt(np.mean(a[:, 0] ** 2)):.4f} deg, {np.sqrt(np.mean(f[:, 1] ** 2)):.3f} / "
+            f"{np.sqrt(np.mean(a[:, 1] ** 2)):.3f} mm; fused translation better in {wins}/{len(pairs)}")
+    stds = [(r["methods"]["adaptive-fused"]["std"], r["methods"]["adaptive-fused"]["final"]) for r in results
+            if r["methods"].get("adaptive-fused", {}).get("std") is not None]
+    if stds:
+        s = np.array([x[0] for x in stds])
+        e = np.array([x[1] for x in stds])
+        lines.append(f"  fused uncertainty: reported std RMS {np.sqrt(np.mean(s[:, 0] ** 2)):.4f} deg, "
+                     f"{np.sqrt(np.mean(s[:, 1] ** 2)):.3f} mm; actual error RMS {np.sqrt(np.mean(e[:, 0] ** 2)):.4f} deg, "
+                     f"{np.sqrt(np.mean(e[:, 1] ** 2)):.3f} mm ({len(stds)} trials)")
+    return lines
+
+
+def _print_table(summary: dict, n_trials: int, n_anchor: int, n_batch: int, out=None,
+                 paired: list[str] | None = None) -> None:
+    out = out or sys.stdout
     m = summary["methods"]
     print(f"{'method':<16}{'calib/trial':>12}{'no calib':>10}{'median rot':>12}{'median mm':>11}"
           f"{'final rot':>11}{'final mm':>10}", file=out)
@@ -197,6 +236,10 @@ def _print_table(summary: dict, n_trials: int, n_anchor: int, n_batch: int, out=
           file=out)
     for name, a in summary["anchors"].items():
         print(f"  {name:<18}{_fmt(a['rotation_deg'], '>10.4f')} deg {_fmt(a['translation_mm'], '>9.3f')} mm", file=out)
+    if paired:
+        print("adaptive-fused final X against each anchor on the same trials (fused / anchor):", file=out)
+        for line in paired:
+            print(line, file=out)
     paper = [f"paper, 100 trials: adaptive {PAPER['adaptive']} calibrations/trial, shi {PAPER['shi']}, "
              f"shi none in {PAPER['shi_trials_without']}/100"]
     ours = []
@@ -219,7 +262,8 @@ def _plot(path: str, results: list[dict], policies: list[str], fig3_trial: int) 
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     trials = [r["trial"] + 1 for r in results]
-    styles = {"adaptive": ("o-", "adaptive (paper's method)"), "shi": ("*:", "Shi [11]")}
+    styles = {"adaptive": ("o-", "adaptive (paper's method)"), "shi": ("*:", "Shi [11]"),
+              "adaptive-fused": ("d-", "fused X (at adaptive's calibrations)")}
     for name in policies:
         marker, label = styles.get(name, ("s--", name))
         axes[0].plot(trials, [r["methods"][name]["n"] for r in results], marker, ms=3, lw=0.8, label=label)
@@ -228,7 +272,7 @@ def _plot(path: str, results: list[dict], policies: list[str], fig3_trial: int) 
     axes[0].set_title("Fig. 2: calibrations per trial")
     axes[0].legend()
     fig3 = next((r["fig3"] for r in results if r["trial"] == fig3_trial), {})
-    for name in policies:
+    for name in policies + ["adaptive-fused"]:
         rows = fig3.get(name, [])
         if not rows:
             continue
@@ -304,7 +348,7 @@ def run(args) -> int:
     anchor_names = ["batch-optimum"] + ([f"opencv-{m}" for m in OPENCV_METHODS] if n_anchor else [])
     summary = summarise(results, method_names, anchor_names, seconds)
     n_batch = sum(r["anchors"].get("batch-optimum") is not None for r in results)
-    _print_table(summary, args.trials, n_anchor, n_batch)
+    _print_table(summary, args.trials, n_anchor, n_batch, paired=paired_comparison(results))
     print(f"time: {seconds:.1f} s", file=sys.stdout)
     if args.json:
         tmp = f"{args.json}.tmp{os.getpid()}"
