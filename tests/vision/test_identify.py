@@ -52,7 +52,7 @@ def test_one_hidden_led_of_five_is_tolerated_two_are_not():
 def test_four_led_marker_needs_all_four():
     X, R, t, rng = _view(M4, 2)
     res = identify(np.vstack([X[:3], _strays(rng, 3, t)]), M4)
-    assert not res.ok and "LED" in res.reason or "match" in res.reason
+    assert not res.ok
 
 
 def test_only_strays_give_no_fit():

@@ -1,0 +1,163 @@
+"""Per-frame pipeline on analytic frames and on rendered sessions (fresh seeds)."""
+
+import csv
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib.transforms import invert, rotation_error_deg
+from vision.blobs import render_spots
+from vision.marker import make_marker
+from vision.pipeline import MarkerTracker
+from vision.rig import make_rig
+
+M5 = make_marker([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0], [0.025, 0.02, 0.03]])
+M4 = make_marker(M5.points[:4])
+SIZE = (1280, 1024)
+
+
+def _rig(rectified=False):
+    K1 = np.array([[1580.0, 0, 645.0], [0, 1640.0, 508.0], [0, 0, 1]])
+    K2 = np.array([[1592.0, 0, 633.0], [0, 1650.0, 515.0], [0, 0, 1]])
+    R = Rotation.from_euler("YXZ", [-6.0, 0.3, -0.2], degrees=True).as_matrix().T
+    T = -R @ np.array([0.14, 0.002, -0.001])
+    D1 = np.array([-0.12, 0.06, 4e-4, -3e-4, 0.0])
+    D2 = np.array([-0.10, 0.04, -2e-4, 5e-4, 0.0])
+    rig = make_rig(image_size=SIZE, K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T)
+    if rectified:
+        rig = make_rig(image_size=SIZE, K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, R1=rig.R1, P1=rig.P1, P2=rig.P2,
+                       rectified=True)
+    return rig
+
+
+def _cam2marker(rng, distance):
+    """Camera in front of the marker (+z side), looking at it."""
+    R = Rotation.from_euler("xyz", [180 + rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(0, 360)],
+                            degrees=True).as_matrix()
+    marker2cam = np.eye(4)
+    marker2cam[:3, :3] = R
+    # centred between the two cameras (baseline 0.14 m along +x)
+    marker2cam[:3, 3] = [0.07 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), distance] - R @ M5.points.mean(0)
+    return invert(marker2cam)
+
+
+def _frame(rig, marker, cam2marker, rng, *, keep=None, strays=0, dtype=np.uint8):
+    X = marker.points @ invert(cam2marker)[:3, :3].T + invert(cam2marker)[:3, 3]
+    if keep is not None:
+        X = X[keep]
+    if strays:
+        centre = invert(cam2marker)[:3, :3] @ marker.points.mean(0) + invert(cam2marker)[:3, 3]
+        X = np.vstack([X, centre + rng.uniform(-0.12, 0.12, (strays, 3))])
+    if rig.rectified:
+        l, r = rig.project_rectified(X)
+    else:
+        l, r = rig.project_raw(X)
+    top = 255.0 if dtype == np.uint8 else 65535.0
+    imgs = [render_spots(SIZE[::-1], uv, 1.3, 0.9 * top, background=0.02 * top, noise=0.004 * top, dtype=dtype,
+                         rng=rng) for uv in (l, r)]
+    return imgs
+
+
+@pytest.mark.parametrize("rectified, dtype, marker", [(False, np.uint8, M5), (True, np.uint16, M4)])
+def test_pose_from_analytic_frames(rectified, dtype, marker):
+    rig = _rig(rectified)
+    tracker = MarkerTracker(rig, marker)
+    rng = np.random.default_rng(11)
+    for distance in (0.5, 0.8, 1.2):
+        truth = _cam2marker(rng, distance)
+        left, right = _frame(rig, marker, truth, rng, strays=2, dtype=dtype)
+        res = tracker.process(left, right)
+        assert res.ok, res.reason
+        assert rotation_error_deg(res.cam2marker, truth) < 0.05
+        assert np.linalg.norm(res.cam2marker[:3, 3] - truth[:3, 3]) < 0.5e-3
+        assert res.residual_m < 1e-3 and res.n_leds == marker.n
+
+
+def test_convention_swapped_images_or_rectification_fail():
+    rig = _rig()
+    rng = np.random.default_rng(12)
+    truth = _cam2marker(rng, 0.8)
+    left, right = _frame(rig, M5, truth, rng)
+    assert MarkerTracker(rig, M5).process(left, right).ok
+    # left and right swapped: negative disparities, no stereo pairs
+    assert not MarkerTracker(rig, M5).process(right, left).ok
+    # R1 transposed in the rig: the pose, if any, is not the truth
+    bad = make_rig(image_size=SIZE, K1=rig.K1, D1=rig.D1, K2=rig.K2, D2=rig.D2, R=rig.R, T=rig.T, R1=rig.R1.T,
+                   P1=rig.P1, P2=rig.P2)
+    res = MarkerTracker(bad, M5).process(left, right)
+    assert not res.ok or rotation_error_deg(res.cam2marker, truth) > 1.0
+
+
+def test_no_pose_from_strays_half_marker_or_mirror():
+    rig = _rig()
+    tracker = MarkerTracker(rig, M5)
+    rng = np.random.default_rng(13)
+    for _ in range(5):
+        truth = _cam2marker(rng, rng.uniform(0.5, 1.2))
+        left, right = _frame(rig, M5, truth, rng, keep=[], strays=8)
+        assert not tracker.process(left, right).ok
+        left, right = _frame(rig, M5, truth, rng, keep=[0, 3], strays=2)
+        assert not tracker.process(left, right).ok
+        mirror = make_marker(M5.points * [-1, 1, 1])
+        left, right = _frame(rig, mirror, truth, rng)
+        assert not tracker.process(left, right).ok
+    # one hidden LED of five still gives the pose
+    left, right = _frame(rig, M5, truth, rng, keep=[0, 1, 2, 4])
+    res = tracker.process(left, right)
+    assert res.ok and res.n_leds == 4 and rotation_error_deg(res.cam2marker, truth) < 0.1
+
+
+def test_wrong_images_raise():
+    tracker = MarkerTracker(_rig(), M5)
+    good = np.zeros(SIZE[::-1], np.uint8)
+    with pytest.raises(ValueError, match="expected 1280x1024"):
+        tracker.process(np.zeros((582, 752), np.uint8), good)
+    with pytest.raises(ValueError, match="single-channel"):
+        tracker.process(good, np.zeros((1024, 1280, 3), np.uint8))
+    with pytest.raises(ValueError, match="8-bit or 16-bit"):
+        tracker.process(good.astype(np.float32), good)
+
+
+def _visible_counts(session_dir):
+    seen = {}
+    for r in csv.DictReader(open(session_dir / "truth_blobs.csv")):
+        if r["stray"] == "0" and r["visible"] == "1":
+            seen.setdefault(float(r["t"]), {0: set(), 1: set()})[int(r["cam"] == "right")].add(int(r["led"]))
+    return {t: len(v[0] & v[1]) for t, v in seen.items()}
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--frames", "8", "--seed", "1001", "--distortion", "--strays", "2", "--hidden-prob", "0.3"],
+        ["--frames", "8", "--seed", "1002", "--size", "1280x1024", "--distortion", "--toe-in", "6", "--marker", "5",
+         "--strays", "3", "--hidden-prob", "0.3", "--bit-depth", "16"],
+        ["--frames", "6", "--seed", "1003", "--mode", "continuous", "--rectified", "--marker", "5", "--strays", "1"],
+    ],
+)
+def test_round_trip_render_then_track(tmp_path, args):
+    from handeye.cli import main
+    from vision.render import read_truth_frames
+    from vision.session import load_session
+    from vision.track import read_frame_image
+
+    out = tmp_path / "s"
+    assert main(["render", str(out), "--force", *args]) == 0
+    s = load_session(out)
+    t_true, truth = read_truth_frames(out / "truth_frames.csv")
+    visible = _visible_counts(out)
+    tracker = MarkerTracker(s.rig, s.marker)
+    rot, pos, missed = [], [], 0
+    for f in s.frames:
+        res = tracker.process(read_frame_image(f.left), read_frame_image(f.right))
+        T = truth[int(np.argmin(np.abs(t_true - f.t)))]
+        if res.ok:
+            rot.append(rotation_error_deg(res.cam2marker, T))
+            pos.append(np.linalg.norm(res.cam2marker[:3, 3] - T[:3, 3]))
+        elif visible.get(f.t, 0) >= max(4, s.marker.n - 1):
+            missed += 1
+    assert missed == 0
+    assert len(rot) >= len(s.frames) // 2
+    assert max(rot) < 0.1 and max(pos) < 1e-3  # never a wrong pose
