@@ -51,11 +51,20 @@ def make_calibrator(policy: str, rms: str):
     return OnlineCalibrator(policy=policy, rms=rms)
 
 
-def fused_entry(station: int, fused) -> dict:
-    """One ``fused_history`` entry: the fused X once station ``station`` (0-based) was added."""
-    from calib.transforms import matrix_to_pose_vector, matrix_to_quaternion_xyzw
+def fused_entry(station: int, fused, cam2gripper_true=None) -> dict:
+    """One ``fused_history`` entry: the fused X once station ``station`` (0-based) was added.
+
+    With ``cam2gripper_true`` (a synthetic session's truth) the entry also
+    holds the error against it, ``error_rotation_deg`` and ``error_translation_mm``.
+    """
+    from calib.transforms import (matrix_to_pose_vector, matrix_to_quaternion_xyzw, rotation_error_deg,
+                                  translation_error)
 
     pose = matrix_to_pose_vector(fused.cam2gripper)
+    extra = {}
+    if cam2gripper_true is not None:
+        extra = {"error_rotation_deg": float(rotation_error_deg(fused.cam2gripper, cam2gripper_true)),
+                 "error_translation_mm": float(1000.0 * translation_error(fused.cam2gripper, cam2gripper_true))}
     return {
         "station": int(station),
         "translation_m": [float(v) for v in pose[:3]],
@@ -65,6 +74,7 @@ def fused_entry(station: int, fused) -> dict:
         "std_translation_mm": float(fused.std_translation_mm),
         "stations_used": int(fused.stations_used),
         "converged": bool(fused.converged),
+        **extra,
     }
 
 
@@ -75,8 +85,9 @@ class StreamSolver:
     ``fused_history``, one entry per station at which the fused X changed.
     """
 
-    def __init__(self, policy: str = "adaptive", rms: str = "residual") -> None:
+    def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None) -> None:
         self.policy = policy
+        self.cam2gripper_true = cam2gripper_true
         self.calibrator = make_calibrator(policy, rms)
         self.stations = 0
         self.fused_history: list[dict] = []
@@ -89,7 +100,7 @@ class StreamSolver:
         fused = self.calibrator.fused
         changed = fused is not None and fused is not self._last_fused
         if changed:
-            self.fused_history.append(fused_entry(self.stations - 1, fused))
+            self.fused_history.append(fused_entry(self.stations - 1, fused, self.cam2gripper_true))
             self._last_fused = fused
         return cal, changed
 
@@ -245,7 +256,8 @@ def run(args) -> int:
     damaged_images = log.frames_skipped - session.frame_rows_skipped
     if damaged_images:
         skipped["damaged image (unreadable, missing, wrong size or depth)"] = damaged_images
-    solver = StreamSolver(args.policy, args.rms)
+    truth_X = None if session.truth is None else session.truth["cam2gripper"]
+    solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X)
     for t, cam2marker, gripper2base in pairs:
         solver.add(t, cam2marker, gripper2base)
     res = solver.result(frames_used=len(pairs), skipped=skipped,

@@ -137,14 +137,22 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
         for k, name in enumerate("xyz"):
             ax_t.plot(s, dt[:, k], label=f"t{name} - final")
         ax_t.fill_between(s, -std_t, std_t, color="0.8", label="±1 std")
-        ax_t.legend(loc="best", fontsize="small")
         from scipy.spatial.transform import Rotation
 
         rots = Rotation.from_rotvec(np.array([e["rotation_vector"] for e in fused], dtype=float))
         dev = np.degrees((rots * rots[-1].inv()).magnitude())
         ax_r.plot(s, dev, label="angle to final")
         ax_r.plot(s, std_r, "--", label="std")
+        if all("error_rotation_deg" in e for e in fused):  # a synthetic session: against the truth
+            ax_r.plot(s, [e["error_rotation_deg"] for e in fused], ":", color="k", label="error vs truth")
+            ax_t.plot(s, [e["error_translation_mm"] for e in fused], ":", color="k", label="|error| vs truth")
+        ax_t.legend(loc="best", fontsize="small")
         ax_r.legend(loc="best", fontsize="small")
+        if len(s) > 6:  # the first few estimates are far off: scale to the rest
+            k0 = len(s) // 5
+            lim_t = 1.2 * max(np.nanmax(np.abs(dt[k0:])), np.nanmax(std_t[k0:]), 1e-3)
+            ax_t.set_ylim(-lim_t, lim_t)
+            ax_r.set_ylim(0, 1.2 * max(np.nanmax(dev[k0:]), np.nanmax(std_r[k0:]), 1e-4))
         final = fused[-1]
         ax_t.set_title(f"fused X: final t = [{', '.join(f'{v:.1f}' for v in t[-1])}] mm, "
                        f"std {final.get('std_translation_mm', float('nan')):.2f} mm")

@@ -51,6 +51,8 @@ def test_replay_gives_the_true_X(tmp_path, capsys, name):
     fh = res["fused_history"]
     assert fh and fh[-1]["translation_m"] == pytest.approx(X[:3, 3].tolist(), abs=1e-12)
     assert all(b["station"] > a["station"] for a, b in zip(fh, fh[1:]))
+    assert fh[-1]["error_rotation_deg"] == pytest.approx(rot_deg, abs=1e-6)  # truth known: error recorded
+    assert fh[-1]["error_translation_mm"] == pytest.approx(trans_mm, abs=1e-6)
 
     # the summary on stdout shows the same X in mm, and the error against truth
     t_mm = X[:3, 3] * 1000.0
