@@ -114,25 +114,18 @@ def _empty(bg, noise, thr, rejected=0, flooded=False) -> Blobs:
 def frame_statistics(image: np.ndarray) -> tuple[float, float, float]:
     """Background level, noise sigma and peak of a dark IR frame.
 
-    From a subsample (every 8th pixel for 8 bit via a histogram, every 16th
-    for 16 bit): median, and half the 16-84 % spread (robust to the few blob
-    pixels); the peak is the full-image maximum (``cv2.minMaxLoc``).
+    From every 16th pixel of every 16th row: the median, and half the 16-84 %
+    spread (robust to the few blob pixels); the peak is the full-image maximum
+    (``cv2.minMaxLoc``).
     """
     import cv2
 
-    if image.dtype == np.uint8:
-        sub = image[::8, ::8].ravel()
-        cs = np.cumsum(np.bincount(sub, minlength=256))
-        n = cs[-1]
-        q16, q50, q84 = np.searchsorted(cs, (0.16 * n, 0.5 * n, 0.84 * n), side="right")
-        bg, noise = float(q50), 0.5 * float(q84 - q16)
-    else:
-        sub = image[::16, ::16].ravel()
-        n = sub.size
-        k16, k50, k84 = int(0.16 * n), n // 2, int(0.84 * n)
-        part = np.partition(sub, (k16, k50, k84))
-        bg = float(part[k50])
-        noise = 0.5 * float(int(part[k84]) - int(part[k16]))
+    sub = image[::16, ::16].ravel()
+    n = sub.size
+    k16, k50, k84 = int(0.16 * n), n // 2, int(0.84 * n)
+    part = np.partition(sub, (k16, k50, k84))
+    bg = float(part[k50])
+    noise = 0.5 * (float(part[k84]) - float(part[k16]))
     _, peak, _, _ = cv2.minMaxLoc(image)
     return bg, noise, float(peak)
 
@@ -266,14 +259,16 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
         md = ((patch > np.float32(thr)).astype(np.float32) @ Bd).astype(np.float64)
         peak = patch.max(1)
         area = md[:, 0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cx = ix[fast] + mw[:, 1] / mw[:, 0]
-            cy = iy[fast] + mw[:, 2] / mw[:, 0]
-            mx = md[:, 1] / area
-            my = md[:, 2] / area
-            cxx = md[:, 3] / area - mx * mx + 1.0 / 12.0
-            cyy = md[:, 4] / area - my * my + 1.0 / 12.0
-            cxy = md[:, 5] / area - mx * my
+        # every window holds its own region's pixels (> thr > tc): m0 > 0 and area >= 1
+        m0 = np.maximum(mw[:, 0], 1e-30)
+        area = np.maximum(area, 1.0)
+        cx = ix[fast] + mw[:, 1] / m0
+        cy = iy[fast] + mw[:, 2] / m0
+        mx = md[:, 1] / area
+        my = md[:, 2] / area
+        cxx = md[:, 3] / area - mx * mx + 1.0 / 12.0
+        cyy = md[:, 4] / area - my * my + 1.0 / 12.0
+        cxy = md[:, 5] / area - mx * my
         tr = cxx + cyy
         dt = np.maximum(cxx * cyy - cxy * cxy, 1e-12)
         disc = np.sqrt(np.maximum(0.25 * tr * tr - dt, 0.0))
@@ -302,11 +297,11 @@ def _assemble(res, bg, noise, thr, rejected) -> Blobs:
     out, extra, rej = res
     if extra:
         out = np.concatenate([out, np.array(extra, dtype=np.float64).reshape(-1, 4)])
-    # one blob found twice (from two windows): keep the first
-    if len(out) > 1:
-        d = np.abs(out[:, None, :2] - out[None, :, :2]).max(-1)
-        dup = np.triu(d < 0.5, 1).any(0)
-        out = out[~dup]
+        # a blob found twice (the exact path's ROI holds a neighbour): keep the first
+        if len(out) > 1:
+            d = np.abs(out[:, None, :2] - out[None, :, :2]).max(-1)
+            d[np.tril_indices(len(out))] = np.inf
+            out = out[~(d < 0.5).any(0)]
     return Blobs(out[:, :2].copy(), out[:, 2].astype(int), out[:, 3].copy(), float(bg), float(noise), float(thr),
                  int(rejected + rej))
 

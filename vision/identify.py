@@ -201,13 +201,26 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
         d = (marker.points @ g.R.T + g.t) - (marker.points @ f.R.T + f.t)
         if np.sqrt((d * d).sum(1).mean()) > cfg.same_pose_m:
             return _fail(f"ambiguous: {len(good)} different fits of {len(mi)} LEDs")
-    if cfg.led_axis is not None and _coplanar(marker.points[mi]):
+    if cfg.led_axis is not None and _coplanar_subset(marker, mi):
         cam_z = -(f.R[:, 2] @ f.t)  # z of the camera centre in the marker frame
         if (cam_z <= 0) if cfg.led_axis == "+z" else (cam_z >= 0):
             return _fail(f"camera behind the LEDs (a mirrored layout?): LEDs emit along {cfg.led_axis}")
     return Identification(True, mi, pi, "", f.rms, f.transform)
 
 
-def _coplanar(points, tol_m: float = 1e-3) -> bool:
-    c = points - points.mean(0)
-    return bool(np.linalg.svd(c, compute_uv=False)[-1] < tol_m * np.sqrt(len(points)))
+_COPLANAR: dict = {}
+
+
+def _coplanar_subset(marker: MarkerModel, mi, tol_m: float = 1e-3) -> bool:
+    """Whether the LEDs ``mi`` of ``marker`` lie in one plane (cached per marker and subset)."""
+    key = (id(marker), tuple(mi.tolist()))
+    hit = _COPLANAR.get(key)
+    if hit is None or hit[0] is not marker:
+        p = marker.points[mi]
+        c = p - p.mean(0)
+        flat = bool(np.linalg.svd(c, compute_uv=False)[-1] < tol_m * np.sqrt(len(p)))
+        if len(_COPLANAR) > 4096:
+            _COPLANAR.clear()
+        hit = (marker, flat)
+        _COPLANAR[key] = hit
+    return hit[1]

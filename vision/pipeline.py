@@ -168,29 +168,27 @@ class MarkerTracker:
                 start = kabsch(model, Xr[pi]).transform
             ref = refine_pose(start, model, obs, self._P1, self._P2)
             start = None
-            e = np.maximum(np.hypot(ref.residuals_px[:, 0], ref.residuals_px[:, 1]),
-                           np.hypot(ref.residuals_px[:, 2], ref.residuals_px[:, 3]))
-            worst = int(np.argmax(e))
-            if e[worst] <= cfg.max_reprojection_px:
+            r2 = ref.residuals_px * ref.residuals_px
+            e2 = np.maximum(r2[:, 0] + r2[:, 1], r2[:, 2] + r2[:, 3])
+            worst = int(np.argmax(e2))
+            if e2[worst] <= cfg.max_reprojection_px ** 2:
                 break
             if len(mi) - 1 < need:
-                return self._fail(f"LED {mi[worst]} reprojects {e[worst]:.2f} px off", nl, nr)
+                return self._fail(f"LED {mi[worst]} reprojects {np.sqrt(e2[worst]):.2f} px off", nl, nr)
             keep = np.arange(len(mi)) != worst
             mi, pi = mi[keep], pi[keep]
         if not np.isfinite(ref.rms_px) or ref.rms_px > cfg.max_rms_px:
             return self._fail(f"reprojection rms {ref.rms_px:.2f} px", nl, nr)
-        marker2rect = ref.marker2rect
-        marker2cam = np.eye(4)
-        marker2cam[:3, :3] = self._R1.T @ marker2rect[:3, :3]
-        marker2cam[:3, 3] = self._R1.T @ marker2rect[:3, 3]
-        # residual: triangulated LEDs vs the fitted model, camera frame
-        pred = self.marker.points[mi] @ marker2cam[:3, :3].T + marker2cam[:3, 3]
-        d = Xc[pi] - pred
-        residual = float(np.sqrt((d * d).sum(1).mean()))
+        Rr = ref.marker2rect[:3, :3]
+        tr = ref.marker2rect[:3, 3]
+        # residual: triangulated LEDs vs the fitted model (rotation invariant: rectified frame)
+        d = Xr[pi] - (self.marker.points[mi] @ Rr.T + tr)
+        residual = float(np.sqrt((d * d).sum() / len(mi)))
         if residual > cfg.identify.fit_rms_m:
             return self._fail(f"3-D residual {residual * 1e3:.1f} mm", nl, nr)
-        cam2marker = np.eye(4)
-        Rm_ = marker2cam[:3, :3].T
-        cam2marker[:3, :3] = Rm_
-        cam2marker[:3, 3] = -Rm_ @ marker2cam[:3, 3]
+        # marker2cam = [R1^T Rr, R1^T tr]; cam2marker is its inverse: [Rr^T R1, -Rr^T tr]
+        cam2marker = np.empty((4, 4))
+        cam2marker[3] = (0.0, 0.0, 0.0, 1.0)
+        cam2marker[:3, :3] = Rr.T @ self._R1
+        cam2marker[:3, 3] = -(Rr.T @ tr)
         return FrameResult(True, cam2marker, residual, "", nl, nr, len(mi), ref.rms_px)

@@ -20,6 +20,9 @@ import numpy as np
 
 __all__ = ["kabsch", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame"]
 
+_I4 = np.eye(4)
+_I4.setflags(write=False)
+
 
 @dataclass(frozen=True, eq=False)
 class KabschFit:
@@ -41,7 +44,7 @@ class KabschFit:
 
     @property
     def transform(self) -> np.ndarray:
-        T = np.eye(4)
+        T = _I4.copy()
         T[:3, :3] = self.R
         T[:3, 3] = self.t
         return T
@@ -118,7 +121,7 @@ class RefinedPose:
     converged: bool
 
 
-def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 2, tol: float = 1e-9) -> RefinedPose:
+def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: float = 3e-3) -> RefinedPose:
     """Gauss-Newton on the reprojection error in both rectified images.
 
     The two row measurements of a rectified pair see the same ``fy Y2 / Y3``,
@@ -133,10 +136,12 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 2, tol: fl
     obs : (k, 4) observed rectified [ul, vl, ur, vr], pixels.
     P1, P2 : (3, 4) rectified projections.
     iterations : int
-        Gauss-Newton steps at most (from a Kabsch start one step is within
-        1e-6 rad and 1 um of the optimum, two within 1e-8 rad).
+        Gauss-Newton steps at most.
     tol : float
-        Stop when the update (rad, m) is below this.
+        Stop after a step smaller than this (rad, m): Gauss-Newton converges
+        quadratically here, so the next step would be ~tol^2 (from a Kabsch
+        start the first step is ~1e-3 and leaves the pose within 1e-6 rad and
+        1 um of the optimum; pass a tiny ``tol`` to iterate to the end).
 
     Returns
     -------
@@ -211,7 +216,7 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 2, tol: fl
             break
     Y = X @ R.T + t
     res = project_rectified_frame(Y, P1, P2) - o
-    T = np.eye(4)
+    T = _I4.copy()
     T[:3, :3] = R
     T[:3, 3] = t
     return RefinedPose(T, res, float(np.sqrt((res * res).mean())), it, converged)

@@ -41,7 +41,7 @@ def test_refinement_reaches_the_least_squares_optimum():
         start = np.eye(4)
         start[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix() @ R
         start[:3, 3] = t + rng.normal(0, 0.003, 3)
-        ref = refine_pose(start, M5, obs, P1, P2, iterations=5)
+        ref = refine_pose(start, M5, obs, P1, P2, iterations=8, tol=1e-13)
 
         def fun(p):
             Yp = M5 @ Rotation.from_rotvec(p[:3]).as_matrix().T + p[3:]
@@ -52,7 +52,7 @@ def test_refinement_reaches_the_least_squares_optimum():
         np.testing.assert_allclose(ref.marker2rect[:3, :3], Rotation.from_rotvec(ls.x[:3]).as_matrix(), atol=1e-8)
         np.testing.assert_allclose(ref.marker2rect[:3, 3], ls.x[3:], atol=1e-9)
         np.testing.assert_allclose(ref.rms_px, np.sqrt(np.mean(ls.fun ** 2)), rtol=1e-6)
-        # the default two steps are as good for any practical purpose
+        # the default stopping rule is as good for any practical purpose
         two = refine_pose(start, M5, obs, P1, P2)
         assert np.abs(two.marker2rect[:3, 3] - ls.x[3:]).max() < 1e-6
 
