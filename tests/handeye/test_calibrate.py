@@ -14,18 +14,15 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_record import _hold_trajectory  # noqa: E402
+from handeye.live import write_hold_trajectory
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURE = ROOT / "fixtures" / "approach-35"
 
 
 def _argv(tmp_path, *extra):
-    t, vec = _hold_trajectory(FIXTURE / "robot.csv", first_hold=0.6)
     traj = tmp_path / "hold.csv"
-    np.savetxt(traj, np.column_stack([t, vec]), delimiter=",", header="t,x,y,z,rx,ry,rz", comments="",
-               fmt="%.17g")
+    write_hold_trajectory(FIXTURE / "robot.csv", traj, first_hold=0.6)
     return [sys.executable, "-m", "handeye", "calibrate", "--out", str(tmp_path / "cal.json"),
             "--robot", f"sim://{traj}", "--left", str(FIXTURE / "frames" / "%06d_left.png"),
             "--right", str(FIXTURE / "frames" / "%06d_right.png"), "--rig", str(FIXTURE / "rig.yaml"),

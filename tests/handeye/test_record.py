@@ -172,28 +172,25 @@ ROOT = Path(__file__).resolve().parents[2]
 RATE = 125.0
 
 
-def _hold_trajectory(robot_csv: Path, *, first_hold=1.0, hold=0.3, move=0.06):
-    """A served trajectory that stops at each stop-and-go station of ``robot_csv`` and moves between them.
+def _hold_trajectory(robot_csv: Path, **kw):
+    from handeye.live import hold_trajectory
 
-    Returns (t (n,), pose vectors (n, 6)) at RATE Hz: station k is held exactly
-    (its pose vector unchanged) for ``hold`` seconds, then the arm moves
-    (linear translation, slerp rotation) to station k + 1 in ``move`` seconds.
-    """
-    from scipy.spatial.transform import Slerp
+    return hold_trajectory(robot_csv, rate=RATE, **kw)
 
-    vec = np.loadtxt(robot_csv, delimiter=",", skiprows=1)[:, 1:7]
-    rows = []
-    for k, v in enumerate(vec):
-        rows += [v] * int(round((first_hold if k == 0 else hold) * RATE))
-        if k + 1 < len(vec):
-            n_move = int(round(move * RATE))
-            rots = Rotation.from_rotvec(np.stack([v[3:], vec[k + 1][3:]]))
-            w = (np.arange(1, n_move + 1) / (n_move + 1))
-            rv = Slerp([0.0, 1.0], rots)(w).as_rotvec()
-            for j in range(n_move):
-                rows.append(np.concatenate([(1 - w[j]) * v[:3] + w[j] * vec[k + 1][:3], rv[j]]))
-    rows = np.array(rows)
-    return 100.0 + np.arange(len(rows)) / RATE, rows
+
+def test_hold_trajectory_holds_each_station_exactly():
+    from handeye.live import hold_trajectory
+
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    vec = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)[:, 1:7]
+    t, rows = hold_trajectory(fixture / "robot.csv", rate=100.0, first_hold=0.5, hold=0.2, move=0.05)
+    assert np.allclose(np.diff(t), 0.01)
+    assert len(rows) == 50 + 49 * 20 + 49 * 5  # holds of 50, then 20 rows, and 5-row moves
+    np.testing.assert_array_equal(rows[:50], np.repeat(vec[:1], 50, axis=0))
+    np.testing.assert_array_equal(rows[55:75], np.repeat(vec[1:2], 20, axis=0))
+    np.testing.assert_array_equal(rows[-20:], np.repeat(vec[-1:], 20, axis=0))
+    mid = rows[52, :3]  # halfway through the first move
+    np.testing.assert_allclose(mid, 0.5 * (vec[0, :3] + vec[1, :3]), atol=1e-12)
 
 
 def _record_argv(session: Path, fixture: Path, host: str, max_frames: int):
