@@ -8,7 +8,8 @@ What is measured, in one process on one synthetic random-walk stream
 (``calib.synthetic``, Sec. 4.1 noise):
 
 * the online calibrator (``calib.online.OnlineCalibrator``, fused estimate on,
-  RMS signal ``residual`` as on real data): time per ``add`` averaged over the
+  RMS signal ``residual`` as on real data): time per ``add`` (median of
+  ``--repeats`` runs over the same stream) averaged over the
   window of stations (n/2, n] for n = 100, 1,000 and 10,000. Every window
   holds exactly one of the fused estimator's O(n) re-screens (at 64, 512 and
   8,192), so the figure is the amortised cost. Also the fused estimator alone,
@@ -95,6 +96,8 @@ def main(argv=None) -> int:
     ap.add_argument("--stations", type=int, default=10000)
     ap.add_argument("--policy", default="adaptive")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="runs of the online calibrator; each window reports the median over runs (default 3)")
     args = ap.parse_args(argv)
     n_max = args.stations
     checkpoints = [n for n in CHECKPOINTS if n <= n_max]
@@ -102,10 +105,12 @@ def main(argv=None) -> int:
     stream = simulate_stream(np.random.default_rng(args.seed), n_max)
     cv2.setNumThreads(1)
 
-    dt, query = time_online(stream, args.policy, n_max)
-    dt_fused = time_fused(stream, n_max)
-    total = float(dt.sum())
-    print(f"online calibrator, policy {args.policy}, fused on, rms=residual:")
+    runs = [time_online(stream, args.policy, n_max) for _ in range(max(1, args.repeats))]
+    fused_runs = [time_fused(stream, n_max) for _ in range(max(1, args.repeats))]
+    query = float(np.median([q for _, q in runs]))
+    total = float(np.median([d.sum() for d, _ in runs]))
+    print(f"online calibrator, policy {args.policy}, fused on, rms=residual "
+          f"(median of {len(runs)} runs; the machine is shared, so single runs vary):")
     print(f"  {n_max} stations in {total:.3f} s = {n_max / total:,.0f} stations/s; "
           f"one .fused query at the end: {query * 1e3:.2f} ms")
     print(f"  {'n':>7} {'online us/station':>18} {'of which fused':>15} {'opencv-tsai us/station':>24} {'ratio':>9}")
@@ -120,14 +125,15 @@ def main(argv=None) -> int:
         exponent = None
     online = {}
     for n in checkpoints:
-        online[n] = window_us(dt, n)
+        online[n] = float(np.median([window_us(d, n) for d, _ in runs]))
+        fused_us = float(np.median([window_us(d, n) for d in fused_runs]))
         if n in measured:
             cv_us, note = measured[n] * 1e6, ""
         elif exponent is not None:
             cv_us, note = measured[1000] * (n / 1000) ** exponent * 1e6, " (extrapolated)"
         else:
             cv_us, note = float("nan"), ""
-        print(f"  {n:>7d} {online[n]:>18.1f} {window_us(dt_fused, n):>15.1f} {cv_us:>24,.0f} "
+        print(f"  {n:>7d} {online[n]:>18.1f} {fused_us:>15.1f} {cv_us:>24,.0f} "
               f"{cv_us / online[n]:>9,.0f}x{note}")
     if exponent is not None:
         print(f"  opencv-tsai time per call grows as n^{exponent:.2f} (fitted on n = 100 and 1,000)")

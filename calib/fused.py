@@ -390,8 +390,11 @@ class _Sums:
         g += w * (GD.T @ phi)
         return H, g
 
-    def solve(self, start: tuple[np.ndarray, np.ndarray] | None, iterations: int) -> _Solution:
-        """Minimise the weighted cost by Gauss-Newton from ``start`` (or the linear solution)."""
+    def solve(self, start: tuple[np.ndarray, np.ndarray] | None, iterations: int, rounds: int = 2) -> _Solution:
+        """Minimise the weighted cost by Gauss-Newton from ``start`` (or the linear solution).
+
+        ``rounds``: re-estimations of the weights v, w from the residual cost.
+        """
         if start is None:
             X, M = self.linear()
         else:
@@ -399,7 +402,7 @@ class _Sums:
         n = self.n
         dof = max(3 * n - 6, 1)
         cr, ct = self.costs(X, M)
-        for rnd in range(2):
+        for rnd in range(rounds):
             s_rot = max(np.sqrt(cr / (2.0 * dof)), 1e-12)
             s_trans = max(np.sqrt(ct / dof), 1e-12)
             v, w = 1.0 / (2.0 * s_rot**2), 1.0 / s_trans**2
@@ -428,7 +431,8 @@ class _Sums:
                 X, M, cr, ct = X2, M2, cr2, ct2
                 decrease = total - total2
                 total = total2
-                if np.max(np.abs(step)) < 1e-12 or decrease < 1e-10 * max(total, 1.0):
+                # chi-square units: a decrease of 1e-6 moves the estimate by ~1e-3 of its std
+                if np.max(np.abs(step)) < 1e-12 or decrease < 1e-6:
                     break
         s_rot = max(np.sqrt(cr / (2.0 * dof)), 1e-12)
         s_trans = max(np.sqrt(ct / dof), 1e-12)
@@ -559,7 +563,8 @@ class FusedEstimator:
             if sums.n < 3:
                 break
             # first round from the closed-form start (robust to a stale estimate), then warm
-            sol = sums.solve(None if sol is None else (sol.X, sol.M), self.config.max_iterations)
+            # one weight round: the gate and the noise model need no more; estimate() does two
+            sol = sums.solve(None if sol is None else (sol.X, sol.M), self.config.max_iterations, rounds=1)
             theta, rt = _station_residuals(Q, P, sol.X, sol.M)
             s_rot = max(np.median(theta[inl]) / _CHI3_MEDIAN, 1e-12)
             s_trans = max(np.median(rt[inl] * np.sqrt(b[inl])) / _CHI3_MEDIAN, 1e-12)
