@@ -5,6 +5,8 @@ Run as ``python -m robot._ur_client ARGS`` with its stdout and stderr (where
 and ``rtde_receive``, and talks to the parent through a
 ``multiprocessing.connection.Connection`` on an inherited pipe. Messages (tuples):
 
+``("alive", "")``
+    The process runs; it now tries the TCP connection.
 ``("probe", "")``
     The TCP port accepted a connection (the RTDE handshake comes next).
 ``("connected", "")``
@@ -66,6 +68,7 @@ def client_main(host: str, port: int, frequency: float, variables: list[str], co
     if silence:
         _silence_stdio()
     try:
+        conn.send(("alive", ""))
         try:
             s = socket.create_connection((host, port), timeout=probe_timeout)
             s.close()

@@ -89,7 +89,7 @@ class URSource(RobotSource):
         self._motion = motion or MotionDetector()
         self._proc = None
         self._conn = None
-        self._child_state = "none"  # none | started | probed | connected
+        self._child_state = "none"  # none | started | alive | probed | connected
         self._child_started = 0.0
         self._last_error = ""
         self._lost = ""
@@ -186,8 +186,11 @@ class URSource(RobotSource):
     def _why_timeout(self, waited: float, first: bool) -> str:
         addr = f"{self.host}:{RTDE_PORT}"
         if first:
-            if self._child_state in ("none", "started"):
-                why = self._last_error or f"no answer from {addr} (host unreachable?)"
+            if self._child_state == "started":
+                return (f"{self.url}: the RTDE client process did not start within {waited:g} s "
+                        "(machine overloaded? try a longer timeout)")
+            if self._child_state in ("none", "alive"):
+                why = self._last_error or f"no answer from {addr} (host unreachable or filtered)"
                 return f"{self.url}: cannot reach {addr} within {waited:g} s: {why}"
             return (f"{self.url}: {addr} accepted the connection but sent no RTDE data within {waited:g} s "
                     "(not a UR controller, or RTDE not answering)")
@@ -240,6 +243,8 @@ class URSource(RobotSource):
             kind = msg[0]
             if kind == "sample":
                 newest = self._sample(msg)
+            elif kind == "alive":
+                self._child_state = "alive"
             elif kind == "probe":
                 self._child_state = "probed"
             elif kind == "connected":

@@ -161,3 +161,36 @@ def test_unreachable_host_is_one_clear_line_within_the_timeout():
 def test_bad_ur_urls(url, match):
     with pytest.raises(ValueError, match=match):
         open_source(url)
+
+
+def test_host_that_never_completes_the_tcp_connection_fails_within_the_timeout():
+    # A listener whose accept queue is full drops new SYNs: to a client this
+    # looks like a host that is off or filtered (connect hangs, no refusal).
+    import socket
+
+    host = free_loopback_host()
+    listener = socket.socket()
+    listener.bind((host, 30004))
+    listener.listen(0)
+    fillers = []
+    try:
+        for _ in range(3):
+            c = socket.socket()
+            c.setblocking(False)
+            try:
+                c.connect((host, 30004))
+            except BlockingIOError:
+                pass
+            fillers.append(c)
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError) as info:
+            open_source(f"ur://{host}", timeout=1.0)
+        waited = time.monotonic() - t0
+    finally:
+        for c in fillers:
+            c.close()
+        listener.close()
+    assert 0.95 <= waited <= 1.0 + MARGIN
+    assert str(info.value) == (f"ur://{host}: cannot reach {host}:30004 within 1 s: "
+                               f"no answer from {host}:30004 (host unreachable or filtered)")
