@@ -199,7 +199,7 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     if len(keep) == 0:
         return _empty(bg, noise, thr, rejected)
     boxes = np.stack([x0, y0, x1, y1], 1)
-    res = _measure(img, boxes[keep], boxes, thr, tc, cfg, W, H)
+    res = _measure(img, boxes[keep] if len(keep) < nc else boxes, boxes, thr, tc, cfg, W, H)
     return _assemble(res, bg, noise, thr, rejected)
 
 
@@ -232,62 +232,60 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
     Regions whose window leaves the image, holds another region, or does not
     hold the whole blob (weight on its outer ring) go to the exact per-ROI path.
     Returns (accepted rows (cx, cy, area, peak), extra rows from the exact path, rejected count).
+    The per-region arithmetic is plain Python: for the handful of regions of
+    a frame it costs less than numpy's per-call overhead.
     """
-    x0, y0, x1, y1 = boxes.T
-    ix = (x0 + x1) // 2
-    iy = (y0 + y1) // 2
-    hreg = np.maximum(x1 - ix, y1 - iy)
-    h = int(min(hreg.max() + 5, cfg.window_cap))
-    flat, Bw, Bd = _bases(h, W)
+    bl = boxes.tolist()
+    others = all_boxes.tolist()
+    cen = [((x0 + x1) // 2, (y0 + y1) // 2, max(x1 - (x0 + x1) // 2, y1 - (y0 + y1) // 2)) for x0, y0, x1, y1 in bl]
+    h = int(min(max(c[2] for c in cen) + 5, cfg.window_cap))
     b = cfg.border
-    inside = (ix - h >= b) & (iy - h >= b) & (ix + h < W - b) & (iy + h < H - b)
-    # other regions whose box reaches into this window
-    ox0, oy0, ox1, oy1 = all_boxes.T
-    hit = (ox0[None, :] <= (ix + h)[:, None]) & (ox1[None, :] >= (ix - h)[:, None]) & \
-          (oy0[None, :] <= (iy + h)[:, None]) & (oy1[None, :] >= (iy - h)[:, None])
-    lone = hit.sum(1) == 1
-    fast = np.flatnonzero(inside & lone)
-    slow = np.flatnonzero(~(inside & lone))
-    out = np.zeros((0, 4))
+    fast, slow = [], []
+    for k, (ix, iy, _) in enumerate(cen):
+        inside = ix - h >= b and iy - h >= b and ix + h < W - b and iy + h < H - b
+        wx0, wx1, wy0, wy1 = ix - h, ix + h, iy - h, iy + h
+        hits = 0
+        for ox0, oy0, ox1, oy1 in others:
+            if ox0 <= wx1 and ox1 >= wx0 and oy0 <= wy1 and oy1 >= wy0:
+                hits += 1
+        (fast if inside and hits == 1 else slow).append(k)
+    out = []
     rejected = 0
-    if len(fast):
-        ci = iy[fast] * W + ix[fast]
+    if fast:
+        flat, Bw, Bd = _bases(h, W)
+        ci = np.array([cen[k][1] * W + cen[k][0] for k in fast])
         patch = img.ravel()[ci[:, None] + flat[None, :]].astype(np.float32)
         w = patch - np.float32(tc)
         np.maximum(w, 0, out=w)
-        mw = (w @ Bw).astype(np.float64)  # m0, sum dx w, sum dy w, ring weight
-        md = ((patch > np.float32(thr)).astype(np.float32) @ Bd).astype(np.float64)
-        peak = patch.max(1)
-        area = md[:, 0]
-        # every window holds its own region's pixels (> thr > tc): m0 > 0 and area >= 1
-        m0 = np.maximum(mw[:, 0], 1e-30)
-        area = np.maximum(area, 1.0)
-        cx = ix[fast] + mw[:, 1] / m0
-        cy = iy[fast] + mw[:, 2] / m0
-        mx = md[:, 1] / area
-        my = md[:, 2] / area
-        cxx = md[:, 3] / area - mx * mx + 1.0 / 12.0
-        cyy = md[:, 4] / area - my * my + 1.0 / 12.0
-        cxy = md[:, 5] / area - mx * my
-        tr = cxx + cyy
-        dt = np.maximum(cxx * cyy - cxy * cxy, 1e-12)
-        disc = np.sqrt(np.maximum(0.25 * tr * tr - dt, 0.0))
-        elong = np.sqrt((0.5 * tr + disc) / np.maximum(0.5 * tr - disc, 1e-12))
-        compact = area / (4.0 * np.pi * np.sqrt(dt))
-        size_ok = (area >= cfg.min_area) & (area <= cfg.max_area)
-        shape_ok = (area < 8) | ((elong <= cfg.max_elongation) & (compact >= cfg.min_compactness))
-        whole = (mw[:, 3] <= 1e-3 * mw[:, 0]) & (mw[:, 0] > 0)
-        good = size_ok & shape_ok & whole
-        out = np.stack([cx, cy, area, peak], 1)[good]
-        # merged pairs and blobs larger than their window: exact path
-        retry = ~good & (area >= cfg.min_area) & (area <= 2 * cfg.max_area)
-        rejected += int(np.count_nonzero(~good & ~retry))
-        slow = np.concatenate([slow, fast[retry]])
+        mw = (w @ Bw).tolist()  # m0, sum dx w, sum dy w, ring weight
+        md = ((patch > np.float32(thr)).astype(np.float32) @ Bd).tolist()
+        peaks = patch.max(1).tolist()
+        max_e2 = cfg.max_elongation ** 2
+        for k, (m0, sx, sy, ring), (a, dx, dy, dxx, dyy, dxy), pk in zip(fast, mw, md, peaks):
+            # every window holds its own region's pixels (> thr > tc): m0 > 0 and a >= 1
+            ok = cfg.min_area <= a <= cfg.max_area and ring <= 1e-3 * m0 and m0 > 0
+            if ok and a >= 8:
+                mx, my = dx / a, dy / a
+                cxx = dxx / a - mx * mx + 1.0 / 12.0
+                cyy = dyy / a - my * my + 1.0 / 12.0
+                cxy = dxy / a - mx * my
+                det = max(cxx * cyy - cxy * cxy, 1e-12)
+                half_tr = 0.5 * (cxx + cyy)
+                disc = max(half_tr * half_tr - det, 0.0) ** 0.5
+                ok = (half_tr + disc) <= max_e2 * max(half_tr - disc, 1e-12) and \
+                    a >= cfg.min_compactness * 4.0 * np.pi * det ** 0.5
+            if ok:
+                ix, iy, _ = cen[k]
+                out.append((ix + sx / m0, iy + sy / m0, a, pk))
+            elif cfg.min_area <= a <= 2 * cfg.max_area:
+                slow.append(k)  # merged pair or larger than its window: exact path
+            else:
+                rejected += 1
     extra = []
     for k in slow:
-        hk = int(min(max(hreg[k] + 5, 2 * hreg[k] + 2), cfg.window_cap))
-        found, rej = _exact_regions(img, thr, tc, int(ix[k] - hk), int(iy[k] - hk),
-                                    int(ix[k] + hk), int(iy[k] + hk), cfg, W, H)
+        ix, iy, hr = cen[k]
+        hk = int(min(max(hr + 5, 2 * hr + 2), cfg.window_cap))
+        found, rej = _exact_regions(img, thr, tc, ix - hk, iy - hk, ix + hk, iy + hk, cfg, W, H)
         extra.extend(found)
         rejected += rej
     return out, extra, rejected
@@ -295,14 +293,13 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
 
 def _assemble(res, bg, noise, thr, rejected) -> Blobs:
     out, extra, rej = res
-    if extra:
-        out = np.concatenate([out, np.array(extra, dtype=np.float64).reshape(-1, 4)])
+    rows = np.array(out + list(extra), dtype=np.float64).reshape(-1, 4)
+    if extra and len(rows) > 1:
         # a blob found twice (the exact path's ROI holds a neighbour): keep the first
-        if len(out) > 1:
-            d = np.abs(out[:, None, :2] - out[None, :, :2]).max(-1)
-            d[np.tril_indices(len(out))] = np.inf
-            out = out[~(d < 0.5).any(0)]
-    return Blobs(out[:, :2].copy(), out[:, 2].astype(int), out[:, 3].copy(), float(bg), float(noise), float(thr),
+        d = np.abs(rows[:, None, :2] - rows[None, :, :2]).max(-1)
+        d[np.tril_indices(len(rows))] = np.inf
+        rows = rows[~(d < 0.5).any(0)]
+    return Blobs(rows[:, :2].copy(), rows[:, 2].astype(int), rows[:, 3].copy(), float(bg), float(noise), float(thr),
                  int(rejected + rej))
 
 
