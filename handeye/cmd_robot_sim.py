@@ -66,10 +66,19 @@ def run(args: argparse.Namespace) -> int:
     config = ServerConfig(host=args.host, port=args.port, rate=args.rate, loop=args.loop,
                           drop_after=args.drop_after, stall_after=args.stall_after, silent=args.silent)
     stops = tuple(args.protective_stop)
+    note = ""
     if args.trajectory is not None:
         trajectory = ServedTrajectory.from_csv(args.trajectory, rate=args.rate if args.resample else None,
                                                protective_stops=stops)
         what = f"{len(trajectory)} poses from {args.trajectory}"
+        steps = [b - a for a, b in zip(trajectory.t[:-1], trajectory.t[1:])]
+        steps = sorted(x for x in steps if x > 0)
+        if not args.resample and steps:
+            step = steps[len(steps) // 2]
+            if abs(step * args.rate - 1.0) > 0.1:
+                note = (f"robot-sim: note: {args.trajectory} has a median step of {step:.4g} s, not "
+                        f"1/{args.rate:g} s: its time runs faster or slower than real time at one row per tick "
+                        "(--resample serves it in real time)")
     else:
         if not args.generate > 0:
             raise ValueError(f"--generate: expected a positive duration in seconds, got {args.generate}")
@@ -85,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
     span = f"t={trajectory.t[0]:.3f}..{trajectory.t[-1]:.3f} s"
     print(f"robot-sim: serving {what} ({span}) at {args.rate:g} Hz on {args.host}:{args.port}"
           f"{' in a loop' if args.loop else ''} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    if note:
+        print(note, file=sys.stderr, flush=True)
     if args.duration is not None:
         timer = threading.Timer(max(0.0, args.duration), server.stop)
         timer.daemon = True

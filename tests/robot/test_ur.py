@@ -47,7 +47,7 @@ def check_against_trajectory(samples, traj, rate):
 
 
 @pytest.mark.parametrize("rate", [125.0, 500.0])
-def test_poses_and_timestamps_at_controller_rate(rate):
+def test_poses_and_timestamps_at_controller_rate(rate, capfd):
     host = free_loopback_host()
     traj = ServedTrajectory.generated(30.0, rate, t0=1000.0)
     with RTDEServerProcess(traj, ServerConfig(host=host, rate=rate)):
@@ -57,6 +57,8 @@ def test_poses_and_timestamps_at_controller_rate(rate):
     assert check_against_trajectory(samples, traj, rate) <= 1e-9
     assert all(s.ok and s.reason == "" for s in samples)
     assert samples[-1].moving is True  # the generated path never stops
+    # ur_rtde prints to stdout; none of it reaches ours (results go there).
+    assert capfd.readouterr().out == ""
 
 
 def test_protective_stop_samples_are_refused():
