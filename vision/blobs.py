@@ -2,20 +2,26 @@
 
 One frame, no full-image float work in Python:
 
-1. background level and noise from a 1/8 x 1/8 subsample (median and the
-   16-84 % spread), peak from ``cv2.minMaxLoc``; the detection threshold is
-   ``bg + max(k_detect * noise, detect_fraction * (peak - bg), min_step)``;
-2. ``cv2.threshold`` (``cv2.compare`` for 16 bit) and ``cv2.findNonZero``:
-   the bright pixels only;
+1. background level and noise from every 16th pixel of every 16th row
+   (median and half the 16-84 % spread);
+2. ``cv2.threshold`` (``cv2.compare`` for 16 bit) at ``bg + k_detect * noise``
+   and ``cv2.findNonZero``: the bright pixels only. Their maximum is the
+   frame's peak; the detection threshold is then raised to
+   ``bg + detect_fraction * (peak - bg)`` where that is higher (keeps glowing
+   neighbours apart in bright frames);
 3. connected regions by ``cv2.connectedComponents`` on a 1/4-resolution
-   occupancy grid of those pixels, area/centroid/second moments by
-   ``np.bincount``; regions that look like two blobs (elongated or hollow) are
-   split by an exact connected-component pass on their full-resolution ROI;
-4. the centre is the thresholded intensity centroid on a small window,
-   weights ``max(I - T_c, 0)`` with ``T_c = bg + k_centroid * noise``: for a
+   occupancy grid of those pixels (a few microseconds instead of a
+   full-resolution labelling);
+4. each region is measured on a square window of the full-resolution image
+   (one gather for all regions): area and second moments of the pixels above
+   the threshold, and the centre as the thresholded intensity centroid,
+   weights ``max(I - T_c, 0)`` with ``T_c = bg + k_centroid * noise``. For a
    blob symmetric about its true centre (saturated or not) these weights are
-   symmetric too, so the centroid is unbiased; the window holds every pixel
-   above ``T_c`` (checked on its outer ring, grown when needed).
+   symmetric too, so the centroid is unbiased; the window must hold every
+   pixel above ``T_c`` (checked on its outer ring).
+   Regions that look like two blobs (elongated, hollow), that share their
+   window with another region or do not fit in it go through an exact
+   connected-component pass on their own ROI.
 
 Filters: area, elongation, compactness, and regions touching the image border
 are rejected (their centre would be biased).
@@ -27,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_statistics", "render_spots"]
+__all__ = ["BlobConfig", "Blobs", "detect_blobs", "background_noise", "frame_statistics", "render_spots"]
 
 
 @dataclass(frozen=True)
@@ -120,14 +126,18 @@ def frame_statistics(image: np.ndarray) -> tuple[float, float, float]:
     """
     import cv2
 
+    bg, noise = background_noise(image)
+    _, peak, _, _ = cv2.minMaxLoc(image)
+    return bg, noise, float(peak)
+
+
+def background_noise(image: np.ndarray) -> tuple[float, float]:
+    """Background level and noise sigma (median, half the 16-84 % spread) of every 16th pixel of every 16th row."""
     sub = image[::16, ::16].ravel()
     n = sub.size
     k16, k50, k84 = int(0.16 * n), n // 2, int(0.84 * n)
     part = np.partition(sub, (k16, k50, k84))
-    bg = float(part[k50])
-    noise = 0.5 * (float(part[k84]) - float(part[k16]))
-    _, peak, _, _ = cv2.minMaxLoc(image)
-    return bg, noise, float(peak)
+    return float(part[k50]), 0.5 * (float(part[k84]) - float(part[k16]))
 
 
 def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
@@ -152,27 +162,35 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
     H, W = img.shape
-    bg, noise, peak = frame_statistics(img)
+    bg, noise = background_noise(img)
     noise_f = max(noise, 0.5)
-    contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
-    thr = bg + contrast
-    if peak <= thr:
-        return _empty(bg, noise, thr)
+    # 1) pixels above the noise-based threshold; their maximum is the frame's peak
+    #    (no extra pass over the image), 2) raise the threshold with the peak
+    thr0 = bg + max(cfg.k_detect * noise_f, 3.0)
     if img.dtype == np.uint8:
-        _, mask = cv2.threshold(img, thr, 255, cv2.THRESH_BINARY)
+        _, mask = cv2.threshold(img, thr0, 255, cv2.THRESH_BINARY)
     else:
-        mask = cv2.compare(img, thr, cv2.CMP_GT)
+        mask = cv2.compare(img, thr0, cv2.CMP_GT)
     pts = cv2.findNonZero(mask)
     if pts is None:
-        return _empty(bg, noise, thr)
+        return _empty(bg, noise, thr0)
     if len(pts) > cfg.max_bright_pixels:
-        return _empty(bg, noise, thr, flooded=True)
+        return _empty(bg, noise, thr0, flooded=True)
+    pts = pts.reshape(-1, 2)
+    vals = img[pts[:, 1], pts[:, 0]]
+    peak = float(vals.max())
+    contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
+    thr = bg + contrast
+    if thr > thr0:
+        pts = pts[vals > thr]
+        if len(pts) == 0:
+            return _empty(bg, noise, thr)
     tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
 
     # -- regions on the occupancy grid ------------------------------------
     sh = int(cfg.grid).bit_length() - 1
     g = 1 << sh
-    pts = pts.reshape(-1, 2) >> sh
+    pts = pts >> sh
     grid = np.zeros(((H >> sh) + 1, (W >> sh) + 1), np.uint8)
     grid[pts[:, 1], pts[:, 0]] = 255
     nlab, lab = cv2.connectedComponents(grid, connectivity=8, ltype=cv2.CV_32S)
