@@ -294,3 +294,33 @@ def test_record_killed_mid_run_replays(tmp_path, emulator):
     rot, trans = _x_errors(out, fixture)
     print(f"killed after {n} frames -> replay: {rot:.4f} deg, {trans:.3f} mm")
     assert rot < 0.1 and trans < 1.5
+
+
+@pytest.mark.parametrize("robot, words", [
+    ("ur://127.0.0.99", ["127.0.0.99"]),
+    ("sim://no/such/robot.csv", ["robot.csv"]),
+    ("ftp://x", ["ftp://x", "ur, serial or sim"]),
+])
+def test_record_bad_robot_is_one_line_exit_2(tmp_path, robot, words):
+    fixture = ROOT / "fixtures" / "approach-35"
+    argv = _record_argv(tmp_path / "s", fixture, "unused", 5)
+    argv[argv.index("--robot") + 1] = robot
+    argv += ["--timeout", "1"]
+    t0 = time.monotonic()
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1, p.stderr
+    assert "Traceback" not in p.stderr and all(w in lines[0] for w in words), lines[0]
+    assert not (tmp_path / "s").exists()  # nothing recorded
+    assert time.monotonic() - t0 < 30
+
+
+def test_record_bad_rig_is_one_line_exit_2(tmp_path):
+    fixture = ROOT / "fixtures" / "approach-35"
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("%YAML:1.0\n---\nimage_width: 752\nimage_height: 582\n")
+    argv = _record_argv(tmp_path / "s", fixture, "127.0.0.98", 5)
+    argv[argv.index("--rig") + 1] = str(rig)
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and "rig.yaml" in lines[0] and "K1" in lines[0], p.stderr
