@@ -2,7 +2,7 @@
 
 One frame, no full-image float work in Python:
 
-1. background level and noise from every 16th pixel of every 16th row
+1. background level and noise from a regular subsample of ~1,700 pixels
    (median and half the 16-84 % spread);
 2. ``cv2.threshold`` (``cv2.compare`` for 16 bit) at ``bg + k_detect * noise``
    and ``cv2.findNonZero``: the bright pixels only. Their maximum is the
@@ -132,8 +132,11 @@ def frame_statistics(image: np.ndarray) -> tuple[float, float, float]:
 
 
 def background_noise(image: np.ndarray) -> tuple[float, float]:
-    """Background level and noise sigma (median, half the 16-84 % spread) of every 16th pixel of every 16th row."""
-    sub = image[::16, ::16].ravel()
+    """Background level and noise sigma: median and half the 16-84 % spread of a
+    regular subsample of ~1,700 pixels (every 16th pixel of every 16th row at 752x582)."""
+    h, w = image.shape
+    step = max(16, int(np.sqrt(h * w / 1700.0)))
+    sub = image[::step, ::step].ravel()
     n = sub.size
     k16, k50, k84 = int(0.16 * n), n // 2, int(0.84 * n)
     part = np.partition(sub, (k16, k50, k84))
