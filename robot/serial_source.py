@@ -291,9 +291,10 @@ class SerialSource(RobotSource):
         """Complete lines in the buffer (any of \\n, \\r\\n, \\r ends a line)."""
         out = []
         while True:
-            i = next((k for k, b in enumerate(self._buf) if b in (10, 13)), -1)
-            if i < 0:
+            ends = [k for k in (self._buf.find(b"\n"), self._buf.find(b"\r")) if k >= 0]
+            if not ends:
                 break
+            i = min(ends)
             line = bytes(self._buf[:i])
             j = i + 1
             if self._buf[i] == 13 and j < len(self._buf) and self._buf[j] == 10:

@@ -249,7 +249,7 @@ class URSource(RobotSource):
                 self._child_state = "probed"
             elif kind == "connected":
                 self._child_state = "connected"
-                self._last_error = ""
+                self._last_error = self._lost = ""
             elif kind == "error":
                 self._last_error = msg[1]
                 self._kill_child()

@@ -196,3 +196,25 @@ def test_host_that_never_completes_the_tcp_connection_fails_within_the_timeout()
     assert 0.95 <= waited <= 1.0 + MARGIN
     assert str(info.value) == (f"ur://{host}: cannot reach {host}:30004 within 1 s: "
                                f"no answer from {host}:30004 (host unreachable or filtered)")
+
+
+def test_controller_gone_mid_stream_is_one_clear_line_within_the_timeout():
+    host = free_loopback_host()
+    traj = ServedTrajectory.generated(60.0, 125.0)
+    server = RTDEServerProcess(traj, ServerConfig(host=host)).start()
+    try:
+        with URSource(host, timeout=5.0) as src:
+            src.read()
+            server.stop()  # the controller is switched off: connection closed, then refused
+            t0 = time.monotonic()
+            with pytest.raises(TimeoutError) as info:
+                for _ in range(1000):
+                    src.read(timeout=1.5)
+            waited = time.monotonic() - t0
+    finally:
+        server.stop()
+    msg = str(info.value)
+    assert msg.startswith(f"ur://{host}: no robot sample within 1.5 s (last sample t=")
+    assert "connection lost: " in msg and "reconnecting: cannot connect" in msg and "Connection refused" in msg
+    assert waited <= 1.5 + MARGIN
+    assert src.connections >= 2  # it did try again
