@@ -42,6 +42,12 @@ def test_interpolation_error_against_analytic_path_at_125_hz():
     dt, dr = errors(poses, analytic_path(q))
     assert dt.max() <= 1e-6
     assert dr.max() <= 1e-6
+    # Linear interpolation errs by at most max|p''| h^2 / 8 and reaches about that
+    # at mid-interval: the translation error is the one of linear interpolation.
+    amp = np.array([0.06, 0.05, 0.08])
+    w = 2 * np.pi / np.array([10.0, 8.0, 12.0])
+    bound = np.sqrt(np.sum((amp * w**2) ** 2)) * (1 / 125.0) ** 2 / 8
+    assert 0.5 * bound <= dt.max() <= bound * (1 + 1e-6)
     # The same path sampled at 5 Hz: linear/geodesic interpolation is visibly
     # worse, so the figures above measure interpolation and not a lookup.
     t5 = np.arange(0.0, 20.2, 0.2)
