@@ -84,6 +84,11 @@ class AndreffSolution:
         return None
 
 
+def _det3(m) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 def _as_motion_stack(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.ndim == 2:
@@ -118,19 +123,21 @@ def andreff_solution(gripper_motions, cam_motions) -> AndreffSolution:
     if n < 2:
         raise ValueError(f"Andreff's method needs at least 2 motion pairs, got {n}")
     Ra, Rb = A[:, :3, :3], B[:, :3, :3]
-    # K[k, 3a+b, 3c+d] = Ra[k, a, c] * Rb[k, b, d]  (row-major Kronecker product)
-    K = np.einsum("kac,kbd->abcd", Ra, Rb).reshape(9, 9)  # already summed over k
+    # sum_k Ra[k] kron Rb[k] (row-major): K[3a+b, 3c+d] = sum_k Ra[k, a, c] Rb[k, b, d], as one matrix
+    # product over k of the flattened rotations, then the (a, c, b, d) -> (a, b, c, d) reordering.
+    K = (Ra.reshape(n, 9).T @ Rb.reshape(n, 9)).reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
     normal = 2.0 * n * np.eye(9) - K - K.T
     w, V = np.linalg.eigh(normal)
     v = V[:, 0].reshape(3, 3) * np.sqrt(3.0)
-    if np.linalg.det(v) < 0:
+    if _det3(v) < 0:
         v = -v
     U, _, Vt = np.linalg.svd(v)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    Rx = U @ D @ Vt
+    if _det3(U @ Vt) < 0:
+        U[:, 2] = -U[:, 2]
+    Rx = U @ Vt
 
     C = (Ra - np.eye(3)).reshape(3 * n, 3)
-    d = (np.einsum("ij,kj->ki", Rx, B[:, :3, 3]) - A[:, :3, 3]).reshape(3 * n)
+    d = (B[:, :3, 3] @ Rx.T - A[:, :3, 3]).reshape(3 * n)
     tx, _, _, sv = np.linalg.lstsq(C, d, rcond=None)
     X = np.eye(4)
     X[:3, :3] = Rx

@@ -27,14 +27,13 @@ stations except the history (one entry per event).
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from calib.andreff import andreff_solution
-from calib.residuals import RMS_SIGNALS, heldout_motions, rms_ax_xb, rms_truth
-from calib.selection import _inv_mul, make_selector, motion_features
+from calib.residuals import RMS_SIGNALS, heldout_rms, rms_ax_xb, rms_truth
+from calib.selection import features_between, make_selector
 from calib.thresholds import Thresholds
 
 __all__ = ["POLICIES", "GuardConfig", "Calibration", "OnlineCalibrator"]
@@ -212,7 +211,12 @@ class OnlineCalibrator:
         self._n_rejected = 0
         self._ref = None                      # (Q, P) of the last accepted station, as nested lists
         self._mismatches = 0
-        self._ring = deque(maxlen=self.guard.heldout_window)   # (label, Q, P)
+        w = self.guard.heldout_window
+        self._ring_labels = [0] * w           # ring of recent stations for the held-out residual
+        self._ring_Q = np.zeros((w, 4, 4))
+        self._ring_P = np.zeros((w, 4, 4))
+        self._ring_head = 0
+        self._ring_count = 0
         self._last_fold = None                # (event, reason) of the last history entry, for folding
         self._last_reason = None
         # Stream diagnosis, O(1): rotation vectors r_i of inv(Q_0) Q_i relative to the first station.
@@ -354,11 +358,16 @@ class OnlineCalibrator:
         Q = Q.copy()
         self._ref = (Ql, Pl)
         self._n_accepted += 1
-        self._ring.append((label, Q, P))
+        h = self._ring_head
+        self._ring_labels[h] = label
+        self._ring_Q[h] = Q
+        self._ring_P[h] = P
+        self._ring_head = (h + 1) % len(self._ring_labels)
+        self._ring_count = min(self._ring_count + 1, len(self._ring_labels))
         if self._anchor is None:
             self._anchor = Q
         else:
-            f = motion_features(_inv_mul(self._anchor, Q))
+            f = features_between(self._anchor, Q)
             th = f.theta
             x, y, z = f.axis[0] * th, f.axis[1] * th, f.axis[2] * th
             sc = self._scatter
@@ -470,13 +479,12 @@ class OnlineCalibrator:
         elif self.rms == "paper":
             rr, rt = rms_ax_xb(X, cand.gripper_motions, cand.cam_motions)
         else:
-            labels = [s[0] for s in self._ring]
-            Aq, Bp = heldout_motions(labels, np.stack([s[1] for s in self._ring]),
-                                     np.stack([s[2] for s in self._ring]), cand.motions)
-            if len(Aq) == 0:
+            w = len(self._ring_labels)
+            order = [(self._ring_head - self._ring_count + m) % w for m in range(self._ring_count)]
+            rr, rt = heldout_rms(X, [self._ring_labels[m] for m in order], self._ring_Q[order],
+                                 self._ring_P[order], cand.motions)
+            if not math.isfinite(rr):
                 rr, rt = rms_ax_xb(X, cand.gripper_motions, cand.cam_motions)
-            else:
-                rr, rt = rms_ax_xb(X, Aq, Bp)
         self._selector.feedback(True, rr, rt)
         err_r = err_t = None
         if self._X_true is not None:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RMS_SIGNALS", "rms_truth", "rms_ax_xb", "heldout_motions"]
+__all__ = ["RMS_SIGNALS", "rms_truth", "rms_ax_xb", "heldout_motions", "heldout_rms"]
 
 RMS_SIGNALS = ("truth", "paper", "residual")
 
@@ -97,3 +97,33 @@ def heldout_motions(labels, gripper2base, cam2marker, used) -> tuple[np.ndarray,
     B[:, :3, 3] = np.einsum("mij,mj->mi", RP, P[ib, :3, 3] - P[ia, :3, 3])
     A[:, 3, 3] = B[:, 3, 3] = 1.0
     return A, B
+
+
+def heldout_rms(cam2gripper, labels, gripper2base, cam2marker, used) -> tuple[float, float]:
+    """``rms_ax_xb`` over ``heldout_motions(...)``, computed from the stations without forming the motions.
+
+    With S_i = R_Qi R_X R_Pi^T and m_i = R_Qi t_X + t_Qi (the marker rotation and
+    the camera origin in the base frame as station i sees them), the residual of
+    the motion a -> b is, up to a rotation by R_Qa (which keeps norms),
+    ``dR = S_b - S_a`` and ``dT = m_b - m_a - S_a (t_Pb - t_Pa)``.
+
+    Returns
+    -------
+    (rms_rotation, rms_translation), NaN when no motion is held out.
+    """
+    labels = [int(v) for v in labels]
+    X = np.asarray(cam2gripper, dtype=float)
+    Q = np.asarray(gripper2base, dtype=float)
+    P = np.asarray(cam2marker, dtype=float)
+    used_set = {(min(a, b), max(a, b)) for a, b in used}
+    w = len(labels)
+    pairs = [(a, b) for a in range(w) for b in range(a + 1, w)
+             if (min(labels[a], labels[b]), max(labels[a], labels[b])) not in used_set]
+    if not pairs:
+        return float("nan"), float("nan")
+    ia, ib = np.array(pairs).T
+    S = Q[:, :3, :3] @ X[:3, :3] @ np.swapaxes(P[:, :3, :3], 1, 2)     # (w, 3, 3)
+    m = Q[:, :3, :3] @ X[:3, 3] + Q[:, :3, 3]                           # (w, 3)
+    dR = S[ib] - S[ia]
+    dT = m[ib] - m[ia] - np.einsum("pij,pj->pi", S[ia], P[ib, :3, 3] - P[ia, :3, 3])
+    return float(np.sqrt(np.mean(dR * dR))), float(np.sqrt(np.mean(dT * dT)))

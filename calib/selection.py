@@ -61,6 +61,7 @@ __all__ = [
     "Candidate",
     "MotionFeatures",
     "motion_features",
+    "features_between",
     "PaperSelector",
     "AdaptivePlusConfig",
     "AdaptivePlusSelector",
@@ -107,6 +108,27 @@ def motion_features(T) -> MotionFeatures:
             col = -col
         axis = (float(col[0]), float(col[1]), float(col[2]))
     return MotionFeatures(theta, axis, math.sqrt(tx * tx + ty * ty + tz * tz))
+
+
+def features_between(Ti, Tj) -> MotionFeatures:
+    """``motion_features(inv(Ti) @ Tj)`` without forming the motion (pure Python; O(1), a few microseconds)."""
+    (a00, a01, a02, ax), (a10, a11, a12, ay), (a20, a21, a22, az) = Ti[:3].tolist()
+    (b00, b01, b02, bx), (b10, b11, b12, by), (b20, b21, b22, bz) = Tj[:3].tolist()
+    # R = Ri^T Rj: R[r][c] = sum_m Ri[m][r] Rj[m][c]; only the trace and the skew part are needed.
+    tr = (a00 * b00 + a01 * b01 + a02 * b02 + a10 * b10 + a11 * b11 + a12 * b12
+          + a20 * b20 + a21 * b21 + a22 * b22)
+    vx = (a02 * b01 + a12 * b11 + a22 * b21) - (a01 * b02 + a11 * b12 + a21 * b22)   # R21 - R12
+    vy = (a00 * b02 + a10 * b12 + a20 * b22) - (a02 * b00 + a12 * b10 + a22 * b20)   # R02 - R20
+    vz = (a01 * b00 + a11 * b10 + a21 * b20) - (a00 * b01 + a10 * b11 + a20 * b21)   # R10 - R01
+    s2 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    theta = math.atan2(0.5 * s2, 0.5 * (tr - 1.0))
+    dx, dy, dz = bx - ax, by - ay, bz - az          # ||Ri^T (tj - ti)|| = ||tj - ti||
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if theta < 1e-12:
+        return MotionFeatures(theta, (0.0, 0.0, 0.0), d)
+    if s2 > 1e-6:
+        return MotionFeatures(theta, (vx / s2, vy / s2, vz / s2), d)
+    return motion_features(_inv_mul(Ti, Tj))
 
 
 def _cross_dot(k1, k2) -> tuple[float, float]:
@@ -233,11 +255,11 @@ class PaperSelector:
     def _seek_first(self, i, label, Q, P) -> None:
         """Steps 3-7 (or Shi's search for A')."""
         th = self.thresholds
-        A = _inv_mul(self._base[1], Q)
-        f = motion_features(A)
+        f = features_between(self._base[1], Q)
         ok_beta = f.theta >= th.beta0
         ok_d = f.d <= th.d0
         if ok_beta and ok_d:                      # step 5 (theta read as theta')
+            A = _inv_mul(self._base[1], Q)
             B = _inv_mul(self._base[2], P)
             self._first = (self._base[0], label, A, B, f)
             self.events.append(_th_event("select", f"A' = station {self._base[0]} -> {label}: theta' "
@@ -264,8 +286,7 @@ class PaperSelector:
     def _seek_second(self, j, label, Q, P) -> Candidate | None:
         """Steps 9-13 (or Shi's search for A'')."""
         th = self.thresholds
-        A2 = _inv_mul(self._base[1], Q)
-        f2 = motion_features(A2)
+        f2 = features_between(self._base[1], Q)
         f1 = self._first[4]
         s = _sin_between(f1.axis, f2.axis)
         if self.adaptive:
@@ -275,6 +296,7 @@ class PaperSelector:
         ok_beta = f2.theta >= th.beta0
         ok_d = f2.d <= th.d0
         if ok_a and ok_beta and ok_d:             # step 11 (theta' read as theta'')
+            A2 = _inv_mul(self._base[1], Q)
             B2 = _inv_mul(self._base[2], P)
             i0, i1, A1, B1, _ = self._first
             self._pending = (j, label, Q, P, A2, B2, f2, (ok_a, ok_beta, ok_d))
@@ -357,38 +379,50 @@ class AdaptivePlusConfig:
         0 (default): the score is the rotation angle theta. > 0: theta times
         ``min(1, d_scale * d_ref / d)``, penalising translations longer than
         ``d_scale`` times the mean single step (Tsai-Lenz Observation 4).
+    calibrate_every : int
+        Calibrate at every ``calibrate_every``-th selected motion (each motion
+        still joins the pool). A calibration (Andreff on ``n_motions`` pairs,
+        the guard, the held-out residual) costs about 200 us here; one every
+        second selected motion keeps the mean cost of ``add`` under 100 us.
 
     Defaults were chosen on ``calib.synthetic`` streams (5 seeded trials of
     500 stations each, 0.1 % / 1 % noise, median error of the calibrations
-    against the true X, ``rms="residual"``):
+    against the true X, ``rms="residual"``), against the paper's adaptive
+    policy on the same streams:
 
-    ===========  =======================  =====================  =======================
-    motion       adaptive (paper)         adaptive+ q=1.5, 10    adaptive+ q=1.5, 20
-    ===========  =======================  =====================  =======================
-    random-walk  12.0 cal, 0.223°, 41.5mm  165 cal, 0.148°, 28.3  165 cal, 0.104°, 19.7
-    bench-sweep  10.8 cal, 0.102°, 26.3mm  112 cal, 0.036°, 7.8   112 cal, 0.027°, 5.5
-    jumpy        10.0 cal, 0.062°, 12.4mm  124 cal, 0.018°, 4.6   124 cal, 0.012°, 3.2
-    ===========  =======================  =====================  =======================
+    * random-walk: adaptive 12.0 calibrations/trial, 0.223 deg, 41.5 mm;
+      adaptive+ 80.6, 0.106 deg, 19.2 mm (calibrate_every=1: 162, 0.105 deg, 19.2 mm).
+    * bench-sweep: adaptive 10.8, 0.102 deg, 26.3 mm; adaptive+ 55.0, 0.028 deg,
+      5.8 mm (calibrate_every=1: 111, 0.028 deg, 5.7 mm).
+    * jumpy: adaptive 10.0, 0.062 deg, 12.4 mm; adaptive+ 57.4, 0.012 deg,
+      3.0 mm (calibrate_every=1: 115, 0.012 deg, 3.0 mm).
 
-    ``quality=2`` fails on "jumpy" (2.4 calibrations: single steps are
-    already large), and the translation penalty (``d_scale=1``) raised the
-    translation error on random-walk from 33 to 56 mm (10 motions): a camera
-    orbiting the marker translates in proportion to its rotation, so long
-    motions are the informative ones.
+    Also measured (calibrate_every=1): 10 motions per calibration instead of
+    20 raised the errors by about 40 % (random-walk 0.148 deg, 28.3 mm);
+    ``quality=2`` fails on "jumpy" (2.4 calibrations: single steps are already
+    large); the translation penalty (``d_scale=1``) raised the translation
+    error on random-walk from 33 to 56 mm (10 motions): a camera orbiting the
+    marker translates in proportion to its rotation, so long motions are the
+    informative ones; a window of 1 / 2 / 4 / 8 candidate starts gave
+    70 / 137 / 162 / 165 calibrations on random-walk and 7 / 8 / 111 / 112 on
+    bench-sweep.
     """
 
     n_motions: int = 20
     min_motions: int = 3
-    window: int = 8
+    window: int = 4
     ema: float = 0.1
     quality: float = 1.5
     d_scale: float = 0.0
+    calibrate_every: int = 2
 
     def __post_init__(self):
         if self.min_motions < 2 or self.n_motions < self.min_motions:
             raise ValueError(f"adaptive+: need 2 <= min_motions <= n_motions, got {self.min_motions}, {self.n_motions}")
         if self.window < 1:
             raise ValueError(f"adaptive+: window must be >= 1, got {self.window}")
+        if self.calibrate_every < 1:
+            raise ValueError(f"adaptive+: calibrate_every must be >= 1, got {self.calibrate_every}")
         if not 0 < self.ema <= 1:
             raise ValueError(f"adaptive+: ema must be in (0, 1], got {self.ema}")
 
@@ -425,6 +459,7 @@ class AdaptivePlusSelector:
         self._theta_ref = None
         self._d_ref = None
         self._pending = None
+        self._n_selected = 0
         self.thresholds: Thresholds | None = None
 
     def push(self, label: int, gripper2base: np.ndarray, cam2marker: np.ndarray) -> Candidate | None:
@@ -432,7 +467,7 @@ class AdaptivePlusSelector:
             raise RuntimeError("feedback() must follow a candidate before the next push()")
         cfg = self.config
         if self._prev is not None:
-            f = motion_features(_inv_mul(self._prev[1], gripper2base))
+            f = features_between(self._prev[1], gripper2base)
             if self._theta_ref is None:
                 self._theta_ref, self._d_ref = f.theta, f.d
             else:
@@ -454,25 +489,18 @@ class AdaptivePlusSelector:
 
     def _best(self, label, Q, P) -> Candidate | None:
         cfg = self.config
-        if self._count < cfg.window:
-            idx = np.arange(self._head - self._count, self._head) % cfg.window
-            Qs = self._Qs[idx]
-        else:
-            idx = None
-            Qs = self._Qs
-        Rs = np.swapaxes(Qs[:, :3, :3], 1, 2)
-        Ra = Rs @ Q[:3, :3]                                       # (w, 3, 3)
-        ta = np.einsum("wij,wj->wi", Rs, Q[:3, 3] - Qs[:, :3, 3])
-        tr = np.trace(Ra, axis1=1, axis2=2)
-        v = np.stack([Ra[:, 2, 1] - Ra[:, 1, 2], Ra[:, 0, 2] - Ra[:, 2, 0], Ra[:, 1, 0] - Ra[:, 0, 1]], axis=1)
-        theta = np.arctan2(np.linalg.norm(v, axis=1), tr - 1.0)
-        d = np.linalg.norm(ta, axis=1)
-        d_ref = max(self._d_ref, 1e-9)
-        score = theta if cfg.d_scale <= 0 else theta * np.minimum(1.0, cfg.d_scale * d_ref / np.maximum(d, 1e-12))
-        best = int(np.argmax(score))
-        w = best if idx is None else int(idx[best])
+        w_size = cfg.window
+        best_score, w = -1.0, -1
+        for m in range(self._count):
+            slot = (self._head - 1 - m) % w_size
+            f = features_between(self._Qs[slot], Q)
+            sc = f.theta
+            if cfg.d_scale > 0 and f.d > 0:
+                sc *= min(1.0, cfg.d_scale * max(self._d_ref, 1e-9) / f.d)
+            if sc > best_score:
+                best_score, w = sc, slot
         self.thresholds = Thresholds(float("nan"), cfg.quality * self._theta_ref, float("nan"))
-        if score[best] < cfg.quality * self._theta_ref:
+        if best_score < cfg.quality * self._theta_ref:
             return None
         s_label, Qs_w, Ps_w = self._labels[w], self._Qs[w], self._Ps[w]
         A = _inv_mul(Qs_w, Q)
@@ -480,7 +508,8 @@ class AdaptivePlusSelector:
         f = motion_features(A)
         pool = list(self._pool)[max(0, len(self._pool) - cfg.n_motions + 1):] + [(s_label, label, A, B, f)]
         self._pending = (s_label, label, Q, P, A, B, f)
-        if len(pool) < cfg.min_motions:
+        self._n_selected += 1
+        if len(pool) < cfg.min_motions or self._n_selected % cfg.calibrate_every:
             return None
         prev_f = pool[-2][4]
         return Candidate(stations=(pool[-2][0], s_label, label),

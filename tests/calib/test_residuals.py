@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from calib import transforms as tf
-from calib.residuals import heldout_motions, rms_ax_xb, rms_truth
+from calib.residuals import heldout_motions, heldout_rms, rms_ax_xb, rms_truth
 
 from .conftest import make_stream
 
@@ -63,3 +63,15 @@ def test_heldout_residual_exposes_an_overfit_calibration():
     truth_held = rms_ax_xb(s["X"], Ah, Bh)
     assert held[0] > own[0] and held[1] > own[1]
     assert held[0] > truth_held[0]     # the true X fits the held-out motions better than the estimate
+
+
+def test_heldout_rms_from_stations_equals_the_motion_residual():
+    s = make_stream(np.random.default_rng(6), 8, rot_noise=1e-3, trans_noise=1e-2)
+    X = s["X"].copy()
+    X[:3, :3] = X[:3, :3] @ Rotation.from_rotvec([0.01, -0.02, 0.005]).as_matrix()
+    X[:3, 3] += [0.004, 0.0, -0.003]
+    labels = list(range(3, 11))
+    used = [(3, 4), (6, 4), (9, 10)]
+    A, B = heldout_motions(labels, s["Q"], s["P"], used)
+    np.testing.assert_allclose(heldout_rms(X, labels, s["Q"], s["P"], used), rms_ax_xb(X, A, B), rtol=1e-12)
+    assert all(math.isnan(v) for v in heldout_rms(X, [1, 2], s["Q"][:2], s["P"][:2], [(1, 2)]))

@@ -5,7 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from calib import transforms as tf
-from calib.selection import (AdaptivePlusSelector, PaperSelector, make_selector, motion_features)
+from calib.selection import (AdaptivePlusSelector, PaperSelector, features_between, make_selector,
+                             motion_features)
 from calib.thresholds import ThresholdConfig
 
 PHI = math.asin(0.3)                                  # axes 17.46 deg apart: sin(alpha) = 0.3
@@ -38,6 +39,9 @@ def test_motion_features_match_scipy_and_the_motion_convention():
         assert f.theta == pytest.approx(np.linalg.norm(rv), abs=1e-9)
         np.testing.assert_allclose(f.axis, rv / np.linalg.norm(rv), atol=1e-6)
         assert f.d == pytest.approx(0.3, abs=1e-12)
+        h = features_between(Qi, Qj)          # the same without forming the motion
+        assert h.theta == pytest.approx(f.theta, abs=1e-12) and h.d == pytest.approx(f.d, abs=1e-12)
+        np.testing.assert_allclose(h.axis, f.axis, atol=1e-9)
         # The motion in the other convention (Qj Qi^-1) has the same angle but, in general, another axis.
         g = motion_features(Qj @ tf.invert(Qi))
         assert not np.allclose(g.axis, f.axis, atol=1e-3)
