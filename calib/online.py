@@ -166,7 +166,7 @@ class OnlineCalibrator:
         ``"shi"`` (fixed thresholds from the first five motions, Shi's Rules
         1-3), ``"adaptive"`` (the paper's Main Algorithm with Algorithms
         I-III) or ``"adaptive+"`` (ours: stream-relative score, calibrations
-        from the newest six selected motions). See ``calib.selection``.
+        from the newest 20 selected motions). See ``calib.selection``.
     config : ThresholdConfig or AdaptivePlusConfig, optional
         The policy's parameters.
     rms : str
