@@ -162,3 +162,15 @@ def test_bad_arguments():
         OnlineCalibrator("adaptive", fuse=False).add(0.0, np.eye(3), np.eye(4))
     with pytest.raises(ValueError, match="no calibration: no usable stations"):
         OnlineCalibrator("adaptive", fuse=False).result()
+
+
+def test_a_bad_first_reference_is_dropped_after_three_mismatches():
+    s = make_stream(np.random.default_rng(12), 60)
+    P = s["P"].copy()
+    P[0, :3, :3] = P[0, :3, :3] @ Rotation.from_rotvec([0.6, 0.0, 0.0]).as_matrix()
+    cal = OnlineCalibrator("adaptive+", rms="paper", fuse=False)
+    run(cal, P, s["Q"])
+    rejected = [e for e in cal.history if e["event"] == "station_rejected"]
+    # stations 1 and 2 disagree with the bad station 0; at station 3 the reference is reset
+    assert cal.n_rejected == 2 and rejected[0]["station"] == 1 and rejected[0]["count"] == 2
+    assert cal.n_stations == 58
