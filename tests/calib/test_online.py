@@ -172,3 +172,24 @@ def test_a_bad_first_reference_is_dropped_after_three_mismatches():
     # stations 1 and 2 disagree with the bad station 0; at station 3 the reference is reset
     assert cal.n_rejected == 2 and rejected[0]["station"] == 1 and rejected[0]["count"] == 2
     assert cal.n_stations == 58
+
+
+def test_rms_signal_parameter_picks_the_signal():
+    from calib.residuals import rms_ax_xb, rms_truth
+    s = simulate_stream(np.random.default_rng(13), 300)
+    P, Q = s.cam2marker, s.gripper2base
+    for rms in ("paper", "truth", "residual"):
+        cal = run(OnlineCalibrator("adaptive", rms=rms, cam2gripper_true=s.cam2gripper, fuse=False), P, Q, s.t)
+        assert cal.calibrations
+        for c in cal.calibrations:
+            A = np.stack([tf.motion(Q[a], Q[b]) for a, b in c.motions])
+            B = np.stack([tf.motion(P[a], P[b]) for a, b in c.motions])
+            own = rms_ax_xb(c.cam2gripper, A, B)
+            truth = rms_truth(c.cam2gripper, s.cam2gripper)
+            if rms == "paper":
+                assert (c.rms_rotation, c.rms_translation) == pytest.approx(own, rel=1e-9)
+            elif rms == "truth":
+                assert (c.rms_rotation, c.rms_translation) == pytest.approx(truth, rel=1e-9)
+            else:   # held out: neither of the others
+                assert c.rms_rotation != pytest.approx(own[0], rel=1e-3)
+                assert c.rms_rotation != pytest.approx(truth[0], rel=1e-3)
