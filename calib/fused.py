@@ -463,8 +463,10 @@ class FusedEstimator:
         if not isinstance(config, FusedConfig):
             raise ValueError(f"config: expected a FusedConfig, got {type(config).__name__}")
         self.config = config
-        self._Q: list[np.ndarray] = []
-        self._P: list[np.ndarray] = []
+        # every station is kept (for the re-screens): 256 bytes each, in buffers that double
+        self._Qbuf = np.empty((64, 4, 4))
+        self._Pbuf = np.empty((64, 4, 4))
+        self._n = 0
         self._inlier: list[bool] = []
         self._b: list[float] = []  # translation weight of each station
         self._noise_model = (1.0, 0.0)  # translation variance a + c * (|t_Q|^2 + |t_P|^2), relative
@@ -481,7 +483,7 @@ class FusedEstimator:
     @property
     def n_stations(self) -> int:
         """Stations added so far (inliers and rejected)."""
-        return len(self._Q)
+        return self._n
 
     @property
     def stations_rejected(self) -> int:
@@ -497,11 +499,16 @@ class FusedEstimator:
         """
         P = _check_pose(cam2marker, "cam2marker")
         Q = _check_pose(gripper2base, "gripper2base")
-        self._Q.append(Q)
-        self._P.append(P)
+        n = self._n
+        if n == len(self._Qbuf):
+            self._Qbuf = np.concatenate([self._Qbuf, np.empty_like(self._Qbuf)])
+            self._Pbuf = np.concatenate([self._Pbuf, np.empty_like(self._Pbuf)])
+        self._Qbuf[n] = Q
+        self._Pbuf[n] = P
+        n += 1
+        self._n = n
         if self._cache:
             self._cache.clear()
-        n = len(self._Q)
         if n >= self._next_rescreen:
             self._rescreen()
             self._next_rescreen *= 2
@@ -511,10 +518,10 @@ class FusedEstimator:
     def _flush(self) -> None:
         """Gate the pending stations against the last robust fit and add the inliers to the sums."""
         k = self._flushed
-        if k == len(self._Q):
+        if k == self._n:
             return
-        Q = np.stack(self._Q[k:])
-        P = np.stack(self._P[k:])
+        Q = self._Qbuf[k:self._n]
+        P = self._Pbuf[k:self._n]
         b = self._weights(Q, P)
         if self._gate is not None:
             s_rot, s_trans = self._gate_scales
@@ -525,7 +532,7 @@ class FusedEstimator:
         self._sums.add_stack(Q[ok], P[ok], b[ok])
         self._inlier.extend(ok.tolist())
         self._b.extend(b.tolist())
-        self._flushed = len(self._Q)
+        self._flushed = self._n
 
     def _weights(self, Q: np.ndarray, P: np.ndarray) -> np.ndarray:
         """Translation weights (n,) of stations under the current noise model (1 = uniform)."""
@@ -549,8 +556,8 @@ class FusedEstimator:
 
     def _rescreen(self) -> None:
         """Robust re-screen of every station (O(n), on the geometric schedule)."""
-        Q = np.stack(self._Q)
-        P = np.stack(self._P)
+        Q = self._Qbuf[:self._n]
+        P = self._Pbuf[:self._n]
         inl = np.ones(len(Q), dtype=bool)
         sums = _Sums()
         sol = None
@@ -583,7 +590,7 @@ class FusedEstimator:
         self._sums = sums
         self._b = b_used.tolist()
         self._inlier = used.tolist()
-        self._flushed = len(self._Q)
+        self._flushed = self._n
         self._previous = self._gate
         determined = self._determined(sums, sol) is None
         self._gate = sol if determined else None
