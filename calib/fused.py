@@ -26,7 +26,12 @@ stations, whatever their number (no re-linearisation over the stations).
   (projected onto SO(3)); t_X, t_M then solve a 6x6 linear system.
 * Weights: v = 1 / (2 s_R^2), w = 1 / s_t^2 with s_R (radians per axis) and
   s_t (metres per axis) estimated from the residual cost; the chordal norm of a
-  small rotation error w is sqrt(2) |w|, hence the 2.
+  small rotation error w is sqrt(2) |w|, hence the 2. Each station's
+  translation row is further weighted by b_i = 1 / (a + c (|t_Qi|^2 + |t_Pi|^2))
+  with (a, c) fitted to the residuals at each re-screen (feasible generalised
+  least squares; ``FusedConfig.translation_weighting``). The 16x16 sum then
+  holds ``sum_i b_i A_i^T A_i``; b_i depends on the station only, so the sums
+  stay O(1) per station.
 * Uncertainty: covariance = H^-1 with H the Gauss-Newton information at the
   optimum (the weights already hold 1/s^2, so this is s^2 (J^T J)^-1). The
   reported standard deviations are sqrt(trace) of the X blocks: the expected
@@ -38,12 +43,13 @@ stations, whatever their number (no re-linearisation over the stations).
   robot that does not move give three eigenvalues at the noise level, rotations
   about a single axis give one. Such data yield no estimate and
   :meth:`FusedEstimator.why_not` says why.
-* Outliers: the stations are kept (memory O(n)); each new station is gated
-  against the last robust fit, and on a geometric schedule (n = 8, 16, 32,
-  ...) all stations are re-screened (MAD-based scales, a chi-square gate on the
-  normalised 6-dof residual) and the sums are rebuilt from the inliers. Each
-  re-screen is O(n) and they come at doubling n, so the cost per station stays
-  O(1) amortised.
+* Outliers: the stations are kept (256 bytes each); new stations are gated,
+  in vectorised chunks of 32, against the last robust fit, and on a geometric
+  schedule (n = 8, 16, 32, ...) all stations are re-screened (median-based
+  scales, a chi-square gate on the normalised 6-dof residual, the noise model
+  refitted) and the sums are rebuilt from the inliers. Each re-screen is O(n)
+  and they come at doubling n, so the cost per station stays O(1) amortised
+  (measured by ``benchmarks/bench_calib.py``: 13-40 us per station).
 
 :func:`batch_optimum` is the independent reference: nonlinear least squares
 (``scipy.optimize.least_squares``) over all stations with geodesic rotation

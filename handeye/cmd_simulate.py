@@ -309,6 +309,14 @@ def run(args) -> int:
         v = getattr(args, name)
         if not (v >= 0 and v < 1):
             raise ValueError(f"--{name.replace('_', '-')}: expected a number in [0, 1), got {v}")
+    for opt, path in (("--json", args.json), ("--plot", args.plot)):
+        if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+            raise ValueError(f"{opt} {path}: the directory does not exist")
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError as exc:
+            raise ValueError(f"--plot {args.plot}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
     jobs = args.jobs if args.jobs > 0 else min(2, os.cpu_count() or 1)
     n_anchor = min(args.anchor_trials, args.trials)
     tasks = [{"trial": k, "seed": args.seed, "stations": args.stations, "motion": args.motion,

@@ -72,6 +72,10 @@ def test_degenerate_motion_models_are_not_offered_and_bad_values_exit_2(capsys):
     assert err[-1].startswith("handeye simulate: error: --trials")
     assert main(["simulate", "--policy", "nope", "--trials", "1"]) == 2
     assert "--policy: expected one of" in capsys.readouterr().err
+    # a bad output path is reported before the run, in one line
+    assert main(["simulate", "--trials", "1", "--json", "/nonexistent/dir/out.json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--json /nonexistent/dir/out.json: the directory does not exist" in err[0]
 
 
 def test_plot_draws_figures_2_and_3(tmp_path):
