@@ -487,7 +487,7 @@ def _continuous(feed, cameras, cfg, stop, say):
 # ---------------------------------------------------------------------------
 # dry runs: a trajectory that stops at each station of a stop-and-go log
 # ---------------------------------------------------------------------------
-def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, hold: float = 0.3,
+def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, hold: float = 0.5,
                     move: float = 0.06, t0: float = 100.0):
     """A robot path that stands still at each station of a stop-and-go ``robot.csv``.
 

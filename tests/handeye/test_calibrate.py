@@ -22,7 +22,7 @@ FIXTURE = ROOT / "fixtures" / "approach-35"
 
 def _argv(tmp_path, *extra):
     traj = tmp_path / "hold.csv"
-    write_hold_trajectory(FIXTURE / "robot.csv", traj, first_hold=0.6)
+    write_hold_trajectory(FIXTURE / "robot.csv", traj, first_hold=0.6, hold=0.4)
     return [sys.executable, "-m", "handeye", "calibrate", "--out", str(tmp_path / "cal.json"),
             "--robot", f"sim://{traj}", "--left", str(FIXTURE / "frames" / "%06d_left.png"),
             "--right", str(FIXTURE / "frames" / "%06d_right.png"), "--rig", str(FIXTURE / "rig.yaml"),

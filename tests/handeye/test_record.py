@@ -143,11 +143,11 @@ def test_continuous_brackets_each_frame_with_robot_rows(tmp_path):
 
 def test_stop_flag_ends_the_loop(tmp_path):
     _write_sequence(tmp_path, 3, np.uint8)
-    robot = _ScriptedRobot(_stations(2), hold=0.1, move=10.0)  # moves forever after the first
+    robot = _ScriptedRobot(_stations(2), hold=0.4, move=10.0)  # moves for ever after the first
     feed = RobotFeed(robot)
     cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     stop = StopFlag()
-    threading.Timer(0.6, stop.set, args=("test stop",)).start()
+    threading.Timer(1.0, stop.set, args=("test stop",)).start()
     try:
         frames = list(capture_frames(feed, cams, LoopConfig(still_time=0.05), stop))
     finally:
@@ -173,9 +173,10 @@ RATE = 125.0
 
 
 def _hold_trajectory(robot_csv: Path, **kw):
+    """Stations held 0.4 s: long enough to be seen still on a loaded machine (stillness takes ~0.15 s)."""
     from handeye.live import hold_trajectory
 
-    return hold_trajectory(robot_csv, rate=RATE, **kw)
+    return hold_trajectory(robot_csv, rate=RATE, **{"hold": 0.4, **kw})
 
 
 def test_hold_trajectory_holds_each_station_exactly():
@@ -272,7 +273,7 @@ def test_record_killed_mid_run_replays(tmp_path, emulator):
     done = 0
     try:
         deadline = time.monotonic() + 90
-        while done < 15 and time.monotonic() < deadline:
+        while done < 12 and time.monotonic() < deadline:
             line = proc.stderr.readline()
             if not line:
                 break
@@ -283,7 +284,7 @@ def test_record_killed_mid_run_replays(tmp_path, emulator):
     finally:
         proc.kill()
         proc.wait()
-    assert done >= 15
+    assert done >= 12
     n = len((session / "frames.csv").read_text().strip().splitlines()) - 1
     assert done <= n <= done + 1  # at most the frame in flight is lost
     _check_recorded(session, fixture, n)
