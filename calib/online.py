@@ -430,28 +430,36 @@ class OnlineCalibrator:
         ev.clear()
 
     def _guard_reason(self, cand, sol) -> tuple[str, str] | None:
-        """(why, reason code) when the candidate's motions do not determine X, else None."""
+        """(why, reason code) when the candidate's motions do not determine X, else None.
+
+        With ``sol=None`` only the checks that need no solution (rotation angles, axes).
+        """
         g = self.guard
-        thetas = np.asarray(cand.thetas)
+        thetas = cand.thetas
         A = cand.gripper_motions
-        if np.min(thetas) < g.min_rotation_rad:
+        if min(thetas) < g.min_rotation_rad:
             d = np.linalg.norm(A[:, :3, 3], axis=1)
-            if np.max(thetas) < g.min_rotation_rad and np.max(d) < g.min_move_m:
-                return (f"the robot does not move (rotations <= {math.degrees(np.max(thetas)):.3g} deg, "
+            if max(thetas) < g.min_rotation_rad and np.max(d) < g.min_move_m:
+                return (f"the robot does not move (rotations <= {math.degrees(max(thetas)):.3g} deg, "
                         f"translations <= {1000 * np.max(d):.3g} mm)", "no-motion")
-            if np.max(thetas) < g.min_rotation_rad:
-                return (f"pure translations: no rotation (<= {math.degrees(np.max(thetas)):.3g} deg) "
+            if max(thetas) < g.min_rotation_rad:
+                return (f"pure translations: no rotation (<= {math.degrees(max(thetas)):.3g} deg) "
                         f"in the motions", "pure-translation")
-            return (f"a motion rotates only {math.degrees(np.min(thetas)):.3g} deg "
+            return (f"a motion rotates only {math.degrees(min(thetas)):.3g} deg "
                     f"(< {math.degrees(g.min_rotation_rad):.3g} deg): its axis is noise", "small-rotation")
-        R = A[:, :3, :3]
-        axes = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-        axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-300)
+        if len(cand.axes) == len(thetas):
+            axes = np.array(cand.axes)
+        else:
+            R = A[:, :3, :3]
+            axes = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+            axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-300)
         G = axes @ axes.T                                   # cosines between the unit axes
         max_sin = math.sqrt(max(0.0, 1.0 - float(np.min(G * G))))
         if max_sin < g.min_sin_alpha:
             return (f"rotations about a single axis (axes within {math.degrees(math.asin(min(max_sin, 1))):.3g} "
                     f"deg)", "single-axis")
+        if sol is None:                                     # the cheap checks passed; now solve
+            return None
         why = sol.degenerate_reason()
         if why is not None:
             return why, "degenerate"
@@ -462,9 +470,12 @@ class OnlineCalibrator:
         return None
 
     def _calibrate(self, t, cand) -> Calibration | None:
-        sol = andreff_solution(cand.gripper_motions, cand.cam_motions)
         i, j, k = cand.stations
-        bad = self._guard_reason(cand, sol)
+        bad = self._guard_reason(cand, None)               # rotation angles and axes: before solving
+        sol = None
+        if bad is None:
+            sol = andreff_solution(cand.gripper_motions, cand.cam_motions)
+            bad = self._guard_reason(cand, sol)
         if bad is not None:
             why, code = bad
             self._selector.feedback(False)

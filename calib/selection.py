@@ -168,6 +168,8 @@ class Candidate:
         Sine of the angle between the rotation axes of the last two motions.
     thetas : tuple of float
         Rotation angles of the motions, radians.
+    axes : tuple of 3-tuples
+        Unit rotation axes of the motions (zeros for no rotation).
     """
 
     stations: tuple
@@ -177,6 +179,7 @@ class Candidate:
     thresholds: Thresholds
     sin_alpha: float
     thetas: tuple
+    axes: tuple = ()
 
 
 def _th_event(kind: str, why: str, th: Thresholds, label: int, **extra) -> dict:
@@ -302,7 +305,7 @@ class PaperSelector:
             self._pending = (j, label, Q, P, A2, B2, f2, (ok_a, ok_beta, ok_d))
             return Candidate(stations=(i0, i1, label), motions=((i0, i1), (i1, label)),
                              gripper_motions=np.stack([A1, A2]), cam_motions=np.stack([B1, B2]),
-                             thresholds=th, sin_alpha=s, thetas=(f1.theta, f2.theta))
+                             thresholds=th, sin_alpha=s, thetas=(f1.theta, f2.theta), axes=(f1.axis, f2.axis))
         self._fail_second(j, label, f2, s, (ok_a, ok_beta, ok_d))
         return None
 
@@ -518,7 +521,8 @@ class AdaptivePlusSelector:
                          cam_motions=np.stack([p[3] for p in pool]),
                          thresholds=self.thresholds,
                          sin_alpha=_sin_between(prev_f.axis, f.axis),
-                         thetas=tuple(p[4].theta for p in pool))
+                         thetas=tuple(p[4].theta for p in pool),
+                         axes=tuple(p[4].axis for p in pool))
 
     def _accept_motion(self) -> None:
         s_label, label, Q, P, A, B, f = self._pending
