@@ -442,8 +442,12 @@ class AdaptivePlusSelector:
       its rotation angle (Tsai-Lenz Observation 2; optionally penalised for
       long translations, ``d_scale``). The best candidate is selected when its score reaches ``quality`` times
       the mean single-step rotation.
-    * Each selected motion is kept (the newest ``n_motions``), and every new
-      one gives a calibration from all kept motions, not from the last two.
+    * Each selected motion is kept (the newest ``n_motions``), and every
+      ``calibrate_every``-th new one gives a calibration from all kept
+      motions, not from the last two.
+    * History: its ``beta0`` is the current gate (``quality`` times the mean
+      single-step rotation, radians); it has no ``sin_alpha0`` or ``d0``
+      (null), the calibrator's guard checks the axes instead.
     """
 
     name = "adaptive+"
