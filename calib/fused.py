@@ -693,10 +693,12 @@ class FusedEstimator:
 def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -> FusedEstimate:
     """Nonlinear least squares over all stations: the best estimate these data allow.
 
-    Minimises ``sum_i |log(R_X^T R_Qi^T R_M R_Pi)|^2 / s_R^2 + |R_Qi t_X + t_Qi - R_M t_Pi - t_M|^2 / s_t^2``
+    Minimises ``sum_i |log(R_X^T R_Qi^T R_M R_Pi)|^2 / s_R^2 + b_i |R_Qi t_X + t_Qi - R_M t_Pi - t_M|^2 / s_t^2``
     over X and M with ``scipy.optimize.least_squares`` (geodesic rotation
     residuals; the scales s_R, s_t re-estimated from the residuals), after
-    rejecting stations with the same chi-square gate as :class:`FusedEstimator`.
+    rejecting stations with the same chi-square gate and with the same fitted
+    translation weights b_i as :class:`FusedEstimator` (one re-screen of all
+    stations). Cost O(n) per call: the reference, not the online path.
 
     Parameters
     ----------
@@ -766,8 +768,6 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         sol = least_squares(fun, p, method="lm", x_scale="jac", xtol=1e-14, ftol=1e-14, gtol=1e-14)
         p = sol.x
         rr, rt = raw(p)
-    s_r = max(np.sqrt(np.sum(rr**2) / dof), 1e-12)
-    s_t = max(np.sqrt(np.sum(rt**2) / dof), 1e-12)
     J = sol.jac  # residuals scaled by the scales of the last solve: cov = (J^T J)^-1
     cov = np.linalg.pinv(J.T @ J)
     X, M = unpack(p)
