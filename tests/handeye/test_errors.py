@@ -231,3 +231,17 @@ def test_damaged_solve_inputs_are_one_line_exit_2(tmp_path, capsys, case):
         target.write_text(mutate(target.read_text()))
     _one_line(capsys, main(["solve", str(poses), str(robot), "--out", str(tmp_path / "r.json")]), words)
     assert not (tmp_path / "r.json").exists()
+
+
+def test_unreadable_png_is_one_warning_line_at_process_level(tmp_path):
+    """In a fresh process (OpenCV's own log not yet silenced): one line per damaged image, nothing else."""
+    import subprocess
+    import sys
+
+    s = _copy(APPROACH, tmp_path / "s")
+    (s / "frames" / "000003_left.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(s), "--out", str(tmp_path / "r.json"),
+                        "--quiet"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "000003_left.png" in lines[0], lines
