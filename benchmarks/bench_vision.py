@@ -19,6 +19,16 @@ rotation error (degrees) and error of the camera position in the marker frame
 our detector against ``truth_blobs.csv`` (unoccluded LEDs).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py [--frames 30] [--repeats 3]
+
+``--sweep`` instead checks the acceptance figures on sessions the pipeline was
+not tuned on (fresh seeds; other rigs, 1280x1024 with distortion and toe-in,
+the 5-LED non-coplanar marker, strays, hidden LEDs, 8/16-bit, rectified):
+the share of frames with >= 4 LEDs visible in both views where the marker is
+found, the pose error p95 at 0.5-1.2 m, wrong poses (> 0.3 deg or > 3 mm), and
+poses reported on frames of strays only, of half the marker, and of its
+mirror image (all must be zero).
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py --sweep [--frames 60]
 """
 
 from __future__ import annotations
@@ -162,15 +172,102 @@ def centre_errors(session, imgs):
     return np.array(errs)
 
 
+SWEEP = (
+    ("752x582 raw 4-LED 8-bit", ["--size", "752x582", "--distortion", "--strays", "3", "--hidden-prob", "0.25"]),
+    ("1280x1024 raw toe-in 6 5-LED 16-bit", ["--size", "1280x1024", "--distortion", "--toe-in", "6", "--marker", "5",
+                                             "--strays", "3", "--hidden-prob", "0.25", "--bit-depth", "16"]),
+    ("752x582 rectified continuous 5-LED", ["--mode", "continuous", "--rectified", "--marker", "5", "--strays", "2",
+                                            "--hidden-prob", "0.25"]),
+    ("1280x1024 rectified 4-LED b=0.10 noisy", ["--size", "1280x1024", "--rectified", "--baseline", "0.10",
+                                                "--strays", "2", "--read-noise", "1.5", "--hidden-prob", "0.25"]),
+    ("752x582 approach raw 5-LED 16-bit", ["--mode", "approach", "--distortion", "--marker", "5", "--strays", "2",
+                                           "--bit-depth", "16"]),
+)
+
+
+def _visible_both(session):
+    seen = {}
+    for r in csv.DictReader(open(session.path / "truth_blobs.csv")):
+        if r["stray"] == "0" and r["visible"] == "1":
+            seen.setdefault(float(r["t"]), [set(), set()])[int(r["cam"] == "right")].add(int(r["led"]))
+    return {t: len(a & b) for t, (a, b) in seen.items()}
+
+
+def sweep(root: Path, frames: int) -> int:
+    from vision.marker import make_marker
+    from vision.render import RenderConfig, render_views
+
+    print(f"acceptance sweep: {len(SWEEP)} sessions x {frames} frames, fresh seeds")
+    print(f"  {'session':40s} {'eligible':>8s} {'found':>7s} {'at 0.5-1.2 m: rot p95':>22s} {'pos p95':>9s} "
+          f"{'wrong':>6s} {'strays/half/mirror poses':>25s}")
+    tot_el = tot_found = tot_wrong = tot_adv = 0
+    all_rot, all_pos = [], []
+    for k, (name, extra) in enumerate(SWEEP):
+        out = render(root / f"sweep{k}", extra[extra.index("--size") + 1] if "--size" in extra else "752x582",
+                     frames, 7000 + k, [a for i, a in enumerate(extra)
+                                        if not (a == "--size" or (i and extra[i - 1] == "--size"))])
+        s = load_session(out)
+        imgs, truth = load_frames(s)
+        vis = _visible_both(s)
+        tracker = MarkerTracker(s.rig, s.marker)
+        el = found = wrong = 0
+        rot, pos = [], []
+        for f, (left, right), T in zip(s.frames, imgs, truth):
+            r = tracker.process(left, right)
+            eligible = vis.get(f.t, 0) >= 4
+            el += eligible
+            if r.ok:
+                found += eligible
+                er = rotation_error_deg(r.cam2marker, T)
+                ep = np.linalg.norm(r.cam2marker[:3, 3] - T[:3, 3]) * 1e3
+                wrong += er > 0.3 or ep > 3.0
+                if 0.5 <= np.linalg.norm(T[:3, 3]) <= 1.2:
+                    rot.append(er)
+                    pos.append(ep)
+        # adversarial frames at the session's true poses: strays only, half the marker, its mirror
+        rng = np.random.default_rng(100 + k)
+        cfg = RenderConfig(bit_depth=16 if imgs[0][0].dtype == np.uint16 else 8)
+        adv = 0
+        pts = s.marker.points
+        for T in truth[: min(len(truth), 20)]:
+            centre = pts.mean(0)
+            strays = centre + rng.uniform(-0.12, 0.12, (6, 3)) * [1, 1, 0.3]
+            half = pts[rng.choice(len(pts), len(pts) // 2, replace=False)]
+            mirror = make_marker(pts * [-1, 1, 1]).points
+            for layout in (strays, half, mirror):
+                left, right, _ = render_views(s.rig, layout, T, rng, config=cfg, rectified=s.rectified)
+                adv += tracker.process(left, right).ok
+        rot_p = np.percentile(rot, 95) if rot else np.nan
+        pos_p = np.percentile(pos, 95) if pos else np.nan
+        print(f"  {name:40s} {el:8d} {found:3d} ({100.0 * found / max(el, 1):5.1f}%) {rot_p:17.4f} deg "
+              f"{pos_p:6.3f}mm {wrong:6d} {adv:12d} of {3 * min(len(truth), 20)}")
+        tot_el += el
+        tot_found += found
+        tot_wrong += wrong
+        tot_adv += adv
+        all_rot += rot
+        all_pos += pos
+    print(f"  {'all':40s} {tot_el:8d} {tot_found:3d} ({100.0 * tot_found / max(tot_el, 1):5.1f}%) "
+          f"{np.percentile(all_rot, 95):17.4f} deg {np.percentile(all_pos, 95):6.3f}mm {tot_wrong:6d} {tot_adv:12d}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--keep", metavar="DIR", help="render into DIR (kept) instead of a temporary directory")
+    ap.add_argument("--sweep", action="store_true", help="acceptance sweep instead of the speed comparison")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     tmp = tempfile.TemporaryDirectory() if not args.keep else None
     root = Path(args.keep or tmp.name)
+    if args.sweep:
+        try:
+            return sweep(root, args.frames)
+        finally:
+            if tmp is not None:
+                tmp.cleanup()
     cases = [("752x582", 21, ()), ("1280x1024", 22, ("--toe-in", "6", "--marker", "5", "--bit-depth", "16"))]
     print(f"OpenCV {cv2.__version__}, numpy {np.__version__}, cv2 threads {cv2.getNumThreads()}, "
           f"{args.frames} frames per size, best of {args.repeats}")

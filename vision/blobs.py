@@ -64,6 +64,12 @@ class BlobConfig:
         Largest centroid window half-size.
     border : int
         Regions closer than this to the image border are rejected.
+    deblend_elongation, deblend_offset_px, deblend_min_area : float, float, int
+        A region at least this large whose crest (its pixels within 15 % of
+        the peak) lies farther than ``deblend_offset_px`` from its centroid, or
+        that is this elongated (though round enough for the shape filter), may
+        be two overlapping spots, e.g. a stray glint on an LED: a fit of one
+        and of two pixel-integrated Gaussians decides.
     """
 
     k_detect: float = 8.0
@@ -77,6 +83,9 @@ class BlobConfig:
     max_bright_pixels: int = 60000
     window_cap: int = 32
     border: int = 1
+    deblend_elongation: float = 1.35
+    deblend_offset_px: float = 1.0
+    deblend_min_area: int = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,7 +229,7 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     if len(keep) == 0:
         return _empty(bg, noise, thr, rejected)
     boxes = np.stack([x0, y0, x1, y1], 1)
-    res = _measure(img, boxes[keep] if len(keep) < nc else boxes, boxes, thr, tc, cfg, W, H)
+    res = _measure(img, boxes[keep] if len(keep) < nc else boxes, boxes, thr, tc, cfg, W, H, bg)
     return _assemble(res, bg, noise, thr, rejected)
 
 
@@ -247,7 +256,7 @@ def _bases(h: int, W: int):
     return b
 
 
-def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
+def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
     """Measure candidate regions on square windows around their boxes (one gather for all).
 
     Regions whose window leaves the image, holds another region, or does not
@@ -280,9 +289,14 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
         np.maximum(w, 0, out=w)
         mw = (w @ Bw).tolist()  # m0, sum dx w, sum dy w, ring weight
         md = ((patch > np.float32(thr)).astype(np.float32) @ Bd).tolist()
-        peaks = patch.max(1).tolist()
+        pmax = patch.max(1)
+        peaks = pmax.tolist()
+        # centroid of the top 15 % of each window (a saturated plateau, or the crest
+        # of one spot): at the spot's centre unless a second spot overlaps
+        crest = ((patch >= (pmax - np.float32(0.15) * (pmax - np.float32(tc)))[:, None]).astype(np.float32)
+                 @ Bw[:, :3]).tolist()
         max_e2 = cfg.max_elongation ** 2
-        for k, (m0, sx, sy, ring), (a, dx, dy, dxx, dyy, dxy), pk in zip(fast, mw, md, peaks):
+        for j, (k, (m0, sx, sy, ring), (a, dx, dy, dxx, dyy, dxy), pk) in enumerate(zip(fast, mw, md, peaks)):
             # every window holds its own region's pixels (> thr > tc): m0 > 0 and a >= 1
             ok = cfg.min_area <= a <= cfg.max_area and ring <= 1e-3 * m0 and m0 > 0
             if ok and a >= 8:
@@ -293,8 +307,24 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
                 det = max(cxx * cyy - cxy * cxy, 1e-12)
                 half_tr = 0.5 * (cxx + cyy)
                 disc = max(half_tr * half_tr - det, 0.0) ** 0.5
-                ok = (half_tr + disc) <= max_e2 * max(half_tr - disc, 1e-12) and \
-                    a >= cfg.min_compactness * 4.0 * np.pi * det ** 0.5
+                lam1, lam2 = half_tr + disc, max(half_tr - disc, 1e-12)
+                ok = lam1 <= max_e2 * lam2 and a >= cfg.min_compactness * 4.0 * np.pi * det ** 0.5
+                if ok and a >= cfg.deblend_min_area:
+                    # the brightest pixel (the middle of a saturated plateau) of one spot is
+                    # at its centroid; far from it, or an elongated region: maybe two spots
+                    nt, tx, ty = crest[j]
+                    off_x, off_y = tx / nt, ty / nt
+                    two = (off_x - sx / m0) ** 2 + (off_y - sy / m0) ** 2 > cfg.deblend_offset_px ** 2 or \
+                        lam1 > cfg.deblend_elongation ** 2 * lam2
+                else:
+                    two = False
+                if two:
+                    ix, iy, _ = cen[k]
+                    split = _deblend(img, ix, iy, h, bg_level, tc, (ix + sx / m0, iy + sy / m0),
+                                     (cxx, cyy, cxy, lam1, lam2), W, H)
+                    if split is not None:
+                        out.extend((x, y, a, pk) for x, y in split)
+                        continue
             if ok:
                 ix, iy, _ = cen[k]
                 out.append((ix + sx / m0, iy + sy / m0, a, pk))
@@ -310,6 +340,54 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H):
         extra.extend(found)
         rejected += rej
     return out, extra, rejected
+
+
+def _deblend(img, ix, iy, h, bg, tc, c0, moments, W, H):
+    """Two overlapping spots or one? Fit one and two pixel-integrated Gaussians.
+
+    Saturated pixels are left out of the fit (they only bound the signal).
+    Returns the two centres when two spots explain the window far better
+    (residual below half of the single spot's) and lie more than 1 px apart;
+    otherwise None (keep the centroid).
+    """
+    from scipy.optimize import least_squares
+    from scipy.special import ndtr
+
+    x0, x1 = max(ix - h, 0), min(ix + h + 1, W)
+    y0, y1 = max(iy - h, 0), min(iy + h + 1, H)
+    roi = img[y0:y1, x0:x1].astype(np.float64)
+    top = float(np.iinfo(img.dtype).max)
+    use = roi < top
+    xs = np.arange(x0, x1, dtype=np.float64)
+    ys = np.arange(y0, y1, dtype=np.float64)
+    data = roi[use]
+
+    def spots(p, k):
+        # p: (cx, cy, energy, sigma) per spot, then the background
+        m = np.full(roi.shape, p[4 * k])
+        for j in range(k):
+            cx, cy, a, sg = p[4 * j], p[4 * j + 1], p[4 * j + 2], abs(p[4 * j + 3]) + 0.3
+            gx = ndtr((xs + 0.5 - cx) / sg) - ndtr((xs - 0.5 - cx) / sg)
+            gy = ndtr((ys + 0.5 - cy) / sg) - ndtr((ys - 0.5 - cy) / sg)
+            m += a * np.outer(gy, gx)
+        return m[use] - data
+
+    cxx, cyy, cxy, lam1, lam2 = moments
+    ang = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+    e = np.array([np.cos(ang), np.sin(ang)])
+    sig = max(np.sqrt(lam2) * 0.8, 0.7)
+    energy = max(float((roi - bg).clip(0).sum()), 1.0)
+    one = least_squares(spots, [c0[0], c0[1], energy, sig, bg], args=(1,), method="lm", max_nfev=400)
+    d = np.sqrt(max(lam1 - lam2, 0.25))
+    p2 = [c0[0] + d * e[0], c0[1] + d * e[1], 0.5 * energy, sig, c0[0] - d * e[0], c0[1] - d * e[1], 0.5 * energy,
+          sig, bg]
+    two = least_squares(spots, p2, args=(2,), method="lm", max_nfev=1200)
+    a1, a2 = two.x[2], two.x[6]
+    sep = np.hypot(two.x[0] - two.x[4], two.x[1] - two.x[5])
+    inside = all(x0 <= two.x[i] < x1 and y0 <= two.x[i + 1] < y1 for i in (0, 4))
+    if two.success and inside and a1 > 0 and a2 > 0 and sep > 1.0 and two.cost < 0.5 * one.cost:
+        return [(float(two.x[0]), float(two.x[1])), (float(two.x[4]), float(two.x[5]))]
+    return None
 
 
 def _assemble(res, bg, noise, thr, rejected) -> Blobs:

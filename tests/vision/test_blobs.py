@@ -102,3 +102,17 @@ def test_rejects_colour_and_float_images():
         detect_blobs(np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(ValueError, match="uint8 or uint16"):
         detect_blobs(np.zeros((10, 10), np.float32))
+
+
+def test_stray_glint_on_an_led_is_deblended():
+    """A sharp saturated glint 3-5 px from a broad LED spot: one region, two spots after the fit."""
+    rng = np.random.default_rng(5)
+    for offset in ([3.2, -2.1], [-4.0, 1.5], [2.5, 3.0]):
+        led = np.array([[400.3, 300.6]])
+        glint = led + offset
+        img = np.maximum(render_spots(SHAPE, led, 2.4, 70.0, background=2.0, noise=1.0, rng=rng),
+                         render_spots(SHAPE, glint, 0.8, 600.0, background=2.0))
+        b = detect_blobs(img)
+        assert len(b) == 2
+        assert _match(led, b.centers)[0] < 0.25
+        assert _match(glint, b.centers)[0] < 0.25
