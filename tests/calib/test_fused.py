@@ -222,3 +222,16 @@ def test_unseen_stream_fused_within_batch_and_no_worse_than_opencv():
     fused, batch, best_cv = (np.median(np.array(a), axis=0) for a in (fused, batch, best_cv))
     assert np.all(fused <= 1.5 * batch)
     assert np.all(fused <= best_cv), (fused, best_cv)
+
+
+@pytest.mark.parametrize("trans_noise", [0.01, 0.03])
+def test_fitted_translation_noise_model_matches_the_simulated_one(trans_noise):
+    # Uniform noise of amplitude e |t| per component has variance (e |t|)^2 / 3 per component, so the
+    # squared residual norm |r_t|^2 has expectation e^2 (|t_Q|^2 + |t_P|^2): c = e^2 analytically.
+    s = simulate_stream(np.random.default_rng(21), 1100, motion="jumpy", trans_noise=trans_noise)
+    est = feed(s)
+    a, c = est._noise_model
+    assert c == pytest.approx(trans_noise**2, rel=0.1)
+    assert a < 0.01 * c  # no constant part in this noise
+    uniform = feed(s, estimator=FusedEstimator(FusedConfig(translation_weighting="uniform")))
+    assert uniform._noise_model == (1.0, 0.0)
