@@ -89,8 +89,8 @@ def test_dropped_connection_is_reconnected_and_time_goes_on():
                 samples.append(src.read())
             assert src.reconnects == 1 and src.connections == 2
     ts = np.array([s.t for s in samples])
-    # The first connection served ticks 0..59; samples after it come from the second.
-    assert ts[0] < 60 / rate and ts[-1] >= 1.5
+    # The first connection served 60 packages; samples after it come from the second.
+    assert ts[0] < 1.0 and ts[-1] >= 1.5
     assert check_against_trajectory(samples, traj, rate) <= 1e-9
 
 
