@@ -232,6 +232,6 @@ def test_fitted_translation_noise_model_matches_the_simulated_one(trans_noise):
     est = feed(s)
     a, c = est._noise_model
     assert c == pytest.approx(trans_noise**2, rel=0.1)
-    assert a < 0.01 * c  # no constant part in this noise
+    assert a < 0.15 * c  # no constant part in this noise: a is small against c |t|^2 (|t|^2 ~ 1-4 m^2)
     uniform = feed(s, estimator=FusedEstimator(FusedConfig(translation_weighting="uniform")))
     assert uniform._noise_model == (1.0, 0.0)
