@@ -38,6 +38,7 @@ HELP = "simulate the paper's Sec. 4.1 experiment: selection policies, the fused 
 PAPER = {"adaptive": 36.43, "shi": 3.12, "shi_trials_without": 29}
 OPENCV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 MOTIONS = ("random-walk", "bench-sweep", "jumpy")
+DEGENERATE = ("pure-translation", "single-axis", "static")
 
 
 def add_arguments(parser) -> None:
@@ -50,8 +51,9 @@ def add_arguments(parser) -> None:
                         help="trials on which the OpenCV anchors run (default 10; 0 = none)")
     parser.add_argument("--policy", action="append", metavar="NAME",
                         help="selection policy to run (repeatable; default: every policy of calib.online.POLICIES)")
-    parser.add_argument("--motion", default="random-walk", choices=MOTIONS,
-                        help="motion model of calib.synthetic (default random-walk, the Sec. 4.1 experiment)")
+    parser.add_argument("--motion", default="random-walk", choices=MOTIONS + DEGENERATE,
+                        help="motion model of calib.synthetic (default random-walk, the Sec. 4.1 experiment; "
+                             "the last three are degenerate and must yield nothing)")
     parser.add_argument("--rot-noise", type=float, default=0.001, help="relative rotation noise (default 0.001)")
     parser.add_argument("--trans-noise", type=float, default=0.01, help="relative translation noise (default 0.01)")
     parser.add_argument("--random-x", action="store_true", help="draw a random true X per trial")
@@ -130,6 +132,8 @@ def run_trial(task: dict) -> dict:
                 out["fig3"]["adaptive-fused"] = [(e[2], e[1] / 1e3 / t_norm) for e in fused_err]
         if fuse:
             f = cal.fused
+            if f is None and trial == task["fig3_trial"]:
+                out["why_not"] = cal.why_not()
             out["methods"]["adaptive-fused"] = {
                 "n": len(errs),
                 "median": (float(np.median([e[0] for e in fused_err])), float(np.median([e[1] for e in fused_err])))
@@ -357,6 +361,8 @@ def run(args) -> int:
     summary = summarise(results, method_names, anchor_names, seconds)
     n_batch = sum(r["anchors"].get("batch-optimum") is not None for r in results)
     _print_table(summary, args.trials, n_anchor, n_batch, paired=paired_comparison(results))
+    if results and results[0].get("why_not"):
+        print(f"trial 1: no fused X: {results[0]['why_not']}")
     print(f"time: {seconds:.1f} s", file=sys.stdout)
     if args.json:
         tmp = f"{args.json}.tmp{os.getpid()}"

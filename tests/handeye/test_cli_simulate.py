@@ -64,9 +64,23 @@ def test_trial_numbers_match_an_independent_recomputation():
     assert fused[0] <= best[0] * 1.05
 
 
-def test_degenerate_motion_models_are_not_offered_and_bad_values_exit_2(capsys):
+@pytest.mark.parametrize("motion", ["pure-translation", "single-axis", "static"])
+def test_degenerate_streams_yield_no_calibration_and_no_fused_x(tmp_path, capsys, motion):
+    out = tmp_path / "d.json"
+    assert main(["simulate", "--motion", motion, "--trials", "2", "--stations", "80", "--anchor-trials", "0",
+                 "--jobs", "1", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for name, m in data["methods"].items():
+        assert m["mean_calibrations"] == 0.0, name
+        assert m["trials_without_calibration"] == 2, name
+        assert m["final_rotation_deg"] is None and m["final_translation_mm"] is None, name
+    assert data["anchors"]["batch-optimum"] == {"rotation_deg": None, "translation_mm": None}
+    assert "trial 1: no fused X:" in capsys.readouterr().out
+
+
+def test_bad_values_exit_2(capsys):
     with pytest.raises(SystemExit):
-        main(["simulate", "--motion", "static"])
+        main(["simulate", "--motion", "circle"])
     assert main(["simulate", "--trials", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("handeye simulate: error: --trials")
