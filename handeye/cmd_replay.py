@@ -32,8 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_solve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="adaptive", metavar="NAME",
-                        help="motion selection policy: shi, adaptive or an improved one "
-                             "(calib.online.POLICIES; default adaptive)")
+                        help="motion selection policy: shi, adaptive (the paper's, default) or "
+                             "adaptive+ (improved); the fused X uses every station whatever the policy")
     parser.add_argument("--rms", default="residual", metavar="NAME",
                         help="RMS signal driving the adaptive thresholds (default residual)")
 
