@@ -184,21 +184,39 @@ def fit_cubic(x, y) -> np.ndarray:
     (4,) float ndarray
         ``b0, b1, b2, b3``.
     """
-    xa = np.asarray(x, dtype=float).reshape(-1)
-    ya = np.asarray(y, dtype=float).reshape(-1)
-    if xa.shape != ya.shape or xa.size == 0:
-        raise ValueError(f"fit_cubic: expected x and y of the same non-zero length, got {xa.size} and {ya.size}")
-    if not (np.all(np.isfinite(xa)) and np.all(np.isfinite(ya))):
+    xa = [float(v) for v in np.asarray(x, dtype=float).reshape(-1)]
+    ya = [float(v) for v in np.asarray(y, dtype=float).reshape(-1)]
+    if len(xa) != len(ya) or not xa:
+        raise ValueError(f"fit_cubic: expected x and y of the same non-zero length, got {len(xa)} and {len(ya)}")
+    if not all(math.isfinite(v) for v in xa + ya):
         raise ValueError("fit_cubic: non-finite values")
-    powers = np.stack([xa, xa**2, xa**3])              # (3, m): x, x^2, x^3
-    means = powers.mean(axis=1)                         # xbar1, xbar2, xbar3
-    centred = powers - means[:, None]
-    yc = ya - ya.mean()
-    L = centred @ centred.T                             # L_pq = sum (x^p - xbar_p)(x^q - xbar_q)
-    L0 = centred @ yc                                   # L_p0 = sum (x^p - xbar_p)(y - ybar)
-    b = np.linalg.lstsq(L, L0, rcond=None)[0]
-    b0 = ya.mean() - float(b @ means)
-    return np.concatenate([[b0], b])
+    m = len(xa)
+    powers = [(v, v * v, v * v * v) for v in xa]                     # x, x^2, x^3
+    means = [sum(p[k] for p in powers) / m for k in range(3)]       # xbar1, xbar2, xbar3
+    ybar = sum(ya) / m
+    centred = [[p[k] - means[k] for k in range(3)] for p in powers]
+    yc = [v - ybar for v in ya]
+    # L_pq = sum (x^p - xbar_p)(x^q - xbar_q), L_p0 = sum (x^p - xbar_p)(y - ybar)
+    L = [[sum(c[p] * c[q] for c in centred) for q in range(3)] for p in range(3)]
+    L0 = [sum(c[p] * v for c, v in zip(centred, yc)) for p in range(3)]
+    b = _solve3(L, L0)
+    b0 = ybar - sum(bk * mk for bk, mk in zip(b, means))
+    return np.array([b0, *b])
+
+
+def _solve3(L, r) -> list:
+    """Solve the 3x3 system L b = r (Cramer's rule); least-norm (``numpy.linalg.lstsq``) if singular."""
+    (a, b, c), (d, e, f), (g, h, i) = L
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g      # cofactors of the first row
+    det = a * co0 + b * co1 + c * co2
+    scale = max(abs(v) for row in L for v in row)
+    if scale == 0.0 or abs(det) <= 1e-12 * scale ** 3:
+        return [float(v) for v in np.linalg.lstsq(np.array(L), np.array(r), rcond=None)[0]]
+    r0, r1, r2 = r
+    # b = adj(L) r / det
+    return [(co0 * r0 + (c * h - b * i) * r1 + (b * f - c * e) * r2) / det,
+            (co1 * r0 + (a * i - c * g) * r1 + (c * d - a * f) * r2) / det,
+            (co2 * r0 + (b * g - a * h) * r1 + (a * e - b * d) * r2) / det]
 
 
 def eval_cubic(b, x) -> float:
