@@ -24,7 +24,8 @@ our detector against ``truth_blobs.csv`` (unoccluded LEDs).
 not tuned on (fresh seeds; other rigs, 1280x1024 with distortion and toe-in,
 the 5-LED non-coplanar marker, strays, hidden LEDs, 8/16-bit, rectified):
 the share of frames with >= 4 LEDs visible in both views where the marker is
-found, the pose error p95 at 0.5-1.2 m, wrong poses (> 0.3 deg or > 3 mm), and
+found, the pose error p95 and max at 0.5-1.2 m, wrong poses (> 1 deg or > 10 mm:
+a wrong identification, not noise), and
 poses reported on frames of strays only, of half the marker, and of its
 mirror image (all must be zero).
 
@@ -198,8 +199,8 @@ def sweep(root: Path, frames: int) -> int:
     from vision.render import RenderConfig, render_views
 
     print(f"acceptance sweep: {len(SWEEP)} sessions x {frames} frames, fresh seeds")
-    print(f"  {'session':40s} {'eligible':>8s} {'found':>7s} {'at 0.5-1.2 m: rot p95':>22s} {'pos p95':>9s} "
-          f"{'wrong':>6s} {'strays/half/mirror poses':>25s}")
+    print(f"  {'session':40s} {'eligible':>8s} {'found':>13s}  at 0.5-1.2 m: rot p95 / max, pos p95 / max"
+          f"   {'wrong':>5s} {'poses on strays/half/mirror':>28s}")
     tot_el = tot_found = tot_wrong = tot_adv = 0
     all_rot, all_pos = [], []
     for k, (name, extra) in enumerate(SWEEP):
@@ -220,7 +221,7 @@ def sweep(root: Path, frames: int) -> int:
                 found += eligible
                 er = rotation_error_deg(r.cam2marker, T)
                 ep = np.linalg.norm(r.cam2marker[:3, 3] - T[:3, 3]) * 1e3
-                wrong += er > 0.3 or ep > 3.0
+                wrong += er > 1.0 or ep > 10.0
                 if 0.5 <= np.linalg.norm(T[:3, 3]) <= 1.2:
                     rot.append(er)
                     pos.append(ep)
@@ -239,16 +240,18 @@ def sweep(root: Path, frames: int) -> int:
                 adv += tracker.process(left, right).ok
         rot_p = np.percentile(rot, 95) if rot else np.nan
         pos_p = np.percentile(pos, 95) if pos else np.nan
-        print(f"  {name:40s} {el:8d} {found:3d} ({100.0 * found / max(el, 1):5.1f}%) {rot_p:17.4f} deg "
-              f"{pos_p:6.3f}mm {wrong:6d} {adv:12d} of {3 * min(len(truth), 20)}")
+        print(f"  {name:40s} {el:8d} {found:4d} ({100.0 * found / max(el, 1):5.1f}%)  {rot_p:7.4f} / "
+              f"{max(rot, default=np.nan):6.4f} deg, {pos_p:5.3f} / {max(pos, default=np.nan):5.3f} mm "
+              f"{wrong:5d} {adv:14d} of {3 * min(len(truth), 20)}")
         tot_el += el
         tot_found += found
         tot_wrong += wrong
         tot_adv += adv
         all_rot += rot
         all_pos += pos
-    print(f"  {'all':40s} {tot_el:8d} {tot_found:3d} ({100.0 * tot_found / max(tot_el, 1):5.1f}%) "
-          f"{np.percentile(all_rot, 95):17.4f} deg {np.percentile(all_pos, 95):6.3f}mm {tot_wrong:6d} {tot_adv:12d}")
+    print(f"  {'all':40s} {tot_el:8d} {tot_found:4d} ({100.0 * tot_found / max(tot_el, 1):5.1f}%)  "
+          f"{np.percentile(all_rot, 95):7.4f} / {max(all_rot):6.4f} deg, {np.percentile(all_pos, 95):5.3f} / "
+          f"{max(all_pos):5.3f} mm {tot_wrong:5d} {tot_adv:14d}")
     return 0
 
 
