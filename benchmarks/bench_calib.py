@@ -73,6 +73,19 @@ def time_fused(stream, n_max: int) -> np.ndarray:
     return dt
 
 
+def time_estimate_every_station(stream, n_max: int) -> float:
+    """Median microseconds of FusedEstimator.estimate() called after every add (stations n_max/2..n_max)."""
+    est = FusedEstimator()
+    dt = []
+    for k in range(n_max):
+        est.add(stream.cam2marker[k], stream.gripper2base[k])
+        t0 = time.perf_counter()
+        est.estimate()
+        if k >= n_max // 2:
+            dt.append(time.perf_counter() - t0)
+    return float(np.median(dt) * 1e6)
+
+
 def window_us(dt: np.ndarray, n: int) -> float:
     """Mean time per station (microseconds) over stations (n/2, n]."""
     return float(dt[n // 2:n].mean() * 1e6)
@@ -113,7 +126,7 @@ def main(argv=None) -> int:
           f"(median of {len(runs)} runs; the machine is shared, so single runs vary):")
     print(f"  {n_max} stations in {total:.3f} s = {n_max / total:,.0f} stations/s; "
           f"one .fused query at the end: {query * 1e3:.2f} ms")
-    print(f"  {'n':>7} {'online us/station':>18} {'of which fused':>15} {'opencv-tsai us/station':>24} {'ratio':>9}")
+    print(f"  {'n':>7} {'online us/station':>18} {'fused alone':>15} {'opencv-tsai us/station':>24} {'ratio':>9}")
     measured = {}
     for n, reps in ((100, 5), (1000, 1)):
         if n <= n_max:
@@ -140,6 +153,9 @@ def main(argv=None) -> int:
     if 100 in online and n_max in online:
         flat = online[n_max] / online[100]
         print(f"  flatness: per-station time at n = {n_max} / n = 100 = {flat:.2f} (target <= 1.3)")
+    n_est = min(n_max, 2000)
+    print(f"  a fresh fused estimate after every station (live display): "
+          f"{time_estimate_every_station(stream, n_est):.0f} us per call (median, n = {n_est // 2}..{n_est})")
     worst = max(online.values())
     print(f"  target <= 100 us per station: {'met' if worst <= 100 else 'NOT met'} (worst window {worst:.1f} us)")
     return 0

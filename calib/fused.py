@@ -422,9 +422,10 @@ class _Sums:
                 accepted = False
                 for _half in range(6):
                     X2, M2 = X.copy(), M.copy()
-                    X2[:3, :3] = X[:3, :3] @ _exp(step[0:3])
+                    dRX, dRM = _exp(np.stack([step[0:3], step[6:9]]))  # one SciPy call for both
+                    X2[:3, :3] = X[:3, :3] @ dRX
                     X2[:3, 3] = X[:3, 3] + step[3:6]
-                    M2[:3, :3] = _exp(step[6:9]) @ M[:3, :3]
+                    M2[:3, :3] = dRM @ M[:3, :3]
                     M2[:3, 3] = M[:3, 3] + step[9:12]
                     cr2, ct2 = self.costs(X2, M2)
                     total2 = v * cr2 + w * ct2
@@ -668,8 +669,8 @@ class FusedEstimator:
             if ref is None:
                 converged = False
             else:
-                drot = np.degrees(np.linalg.norm(
-                    Rotation.from_matrix(ref.X[:3, :3].T @ sol.X[:3, :3]).as_rotvec()))
+                chord = np.linalg.norm(ref.X[:3, :3] - sol.X[:3, :3])  # = 2 sqrt(2) sin(angle / 2)
+                drot = np.degrees(2.0 * np.arcsin(min(chord / (2.0 * np.sqrt(2.0)), 1.0)))
                 dt = 1e3 * np.linalg.norm(ref.X[:3, 3] - sol.X[:3, 3])
                 converged = bool(drot <= cfg.stable_sigmas * max(std_rot, 1e-9)
                                  and dt <= cfg.stable_sigmas * max(std_t, 1e-9))
