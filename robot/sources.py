@@ -77,14 +77,18 @@ class MotionDetector:
 
     Moving means a linear speed above ``speed`` (m/s) or an angular speed
     above ``angular_speed`` (rad/s) between the newest sample and any sample
-    0.5-1 ``window`` older. Defaults: 2 mm/s and 0.2 deg/s over 0.1 s, above
-    the pose noise of a standing UR arm (about 0.01 mm).
+    at least half a ``window`` older (the newest sample before the window
+    counts too, if it is at most ``max_age`` old: samples may come late on a
+    busy host). Defaults: 2 mm/s and 0.2 deg/s over 0.1 s, above the pose
+    noise of a standing UR arm (about 0.01 mm). None: no sample old enough.
     """
 
-    def __init__(self, window: float = 0.1, speed: float = 0.002, angular_speed: float = math.radians(0.2)):
+    def __init__(self, window: float = 0.1, speed: float = 0.002, angular_speed: float = math.radians(0.2),
+                 max_age: float = 1.0):
         self.window = float(window)
         self.speed = float(speed)
         self.angular_speed = float(angular_speed)
+        self.max_age = float(max_age)
         self._hist: deque[tuple[float, np.ndarray]] = deque()
 
     def update(self, t: float, gripper2base: np.ndarray) -> bool | None:
@@ -94,9 +98,10 @@ class MotionDetector:
         if h and t < h[-1][0]:
             h.clear()  # time went back: start again
         h.append((t, gripper2base))
-        while h and t - h[0][0] > self.window:
+        # Keep the window and the newest sample before it.
+        while len(h) >= 2 and t - h[1][0] >= self.window:
             h.popleft()
-        olds = [(t0, p0) for t0, p0 in h if t - t0 >= 0.5 * self.window]
+        olds = [(t0, p0) for t0, p0 in h if 0.5 * self.window <= t - t0 <= max(self.max_age, self.window)]
         if not olds:
             return None
         for t0, p0 in olds:

@@ -104,3 +104,14 @@ def test_motion_detector_thresholds():
     turned = np.eye(4)
     turned[:3, :3] = Rotation.from_euler("z", 0.1, degrees=True).as_matrix()  # 0.1 deg in 0.06 s
     assert det2.update(0.06, turned) is True
+
+
+def test_motion_detector_bridges_a_late_sample_but_not_a_long_gap():
+    det = MotionDetector(window=0.1, max_age=1.0)
+    det.update(0.0, np.eye(4))
+    moved = np.eye(4)
+    moved[0, 3] = 0.01  # 10 mm in 0.3 s: 33 mm/s
+    assert det.update(0.3, moved) is True
+    det2 = MotionDetector(window=0.1, max_age=1.0)
+    det2.update(0.0, np.eye(4))
+    assert det2.update(5.0, moved) is None  # too old to say anything about now
