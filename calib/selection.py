@@ -382,11 +382,12 @@ class AdaptivePlusConfig:
         0 (default): the score is the rotation angle theta. > 0: theta times
         ``min(1, d_scale * d_ref / d)``, penalising translations longer than
         ``d_scale`` times the mean single step (Tsai-Lenz Observation 4).
-    calibrate_every : int
-        Calibrate at every ``calibrate_every``-th selected motion (each motion
-        still joins the pool). A calibration (Andreff on ``n_motions`` pairs,
-        the guard, the held-out residual) costs about 200 us here; one every
-        second selected motion keeps the mean cost of ``add`` under 100 us.
+    min_gap : int
+        Stations from one calibration to the next, at least (each selected
+        motion still joins the pool). A calibration (Andreff on ``n_motions``
+        pairs, the guard, the held-out residual) costs about 200 us here; one
+        per 4 stations at most keeps the mean cost of ``add`` under 100 us on
+        any stream, while short sessions with sparse selections lose little.
 
     Defaults were chosen on ``calib.synthetic`` streams (5 seeded trials of
     500 stations each, 0.1 % / 1 % noise, median error of the calibrations
@@ -394,13 +395,13 @@ class AdaptivePlusConfig:
     policy on the same streams:
 
     * random-walk: adaptive 12.0 calibrations/trial, 0.223 deg, 41.5 mm;
-      adaptive+ 80.6, 0.106 deg, 19.2 mm (calibrate_every=1: 162, 0.105 deg, 19.2 mm).
-    * bench-sweep: adaptive 10.8, 0.102 deg, 26.3 mm; adaptive+ 55.0, 0.028 deg,
-      5.8 mm (calibrate_every=1: 111, 0.028 deg, 5.7 mm).
-    * jumpy: adaptive 10.0, 0.062 deg, 12.4 mm; adaptive+ 57.4, 0.012 deg,
-      3.0 mm (calibrate_every=1: 115, 0.012 deg, 3.0 mm).
+      adaptive+ 88.4, 0.105 deg, 19.3 mm (min_gap=1: 162, 0.105 deg, 19.2 mm).
+    * bench-sweep: adaptive 10.8, 0.102 deg, 26.3 mm; adaptive+ 101.6, 0.028 deg,
+      5.7 mm (min_gap=1: 111, 0.028 deg, 5.7 mm).
+    * jumpy: adaptive 10.0, 0.062 deg, 12.4 mm; adaptive+ 73.4, 0.012 deg,
+      3.1 mm (min_gap=1: 115, 0.012 deg, 3.0 mm).
 
-    Also measured (calibrate_every=1): 10 motions per calibration instead of
+    Also measured (min_gap=1): 10 motions per calibration instead of
     20 raised the errors by about 40 % (random-walk 0.148 deg, 28.3 mm);
     ``quality=2`` fails on "jumpy" (2.4 calibrations: single steps are already
     large); the translation penalty (``d_scale=1``) raised the translation
@@ -417,15 +418,15 @@ class AdaptivePlusConfig:
     ema: float = 0.1
     quality: float = 1.5
     d_scale: float = 0.0
-    calibrate_every: int = 2
+    min_gap: int = 4
 
     def __post_init__(self):
         if self.min_motions < 2 or self.n_motions < self.min_motions:
             raise ValueError(f"adaptive+: need 2 <= min_motions <= n_motions, got {self.min_motions}, {self.n_motions}")
         if self.window < 1:
             raise ValueError(f"adaptive+: window must be >= 1, got {self.window}")
-        if self.calibrate_every < 1:
-            raise ValueError(f"adaptive+: calibrate_every must be >= 1, got {self.calibrate_every}")
+        if self.min_gap < 1:
+            raise ValueError(f"adaptive+: min_gap must be >= 1, got {self.min_gap}")
         if not 0 < self.ema <= 1:
             raise ValueError(f"adaptive+: ema must be in (0, 1], got {self.ema}")
 
@@ -442,9 +443,9 @@ class AdaptivePlusSelector:
       its rotation angle (Tsai-Lenz Observation 2; optionally penalised for
       long translations, ``d_scale``). The best candidate is selected when its score reaches ``quality`` times
       the mean single-step rotation.
-    * Each selected motion is kept (the newest ``n_motions``), and every
-      ``calibrate_every``-th new one gives a calibration from all kept
-      motions, not from the last two.
+    * Each selected motion is kept (the newest ``n_motions``), and a new one
+      gives a calibration from all kept motions, not from the last two (at
+      most one per ``min_gap`` stations).
     * History: its ``beta0`` is the current gate (``quality`` times the mean
       single-step rotation, radians); it has no ``sin_alpha0`` or ``d0``
       (null), the calibrator's guard checks the axes instead.
@@ -466,13 +467,15 @@ class AdaptivePlusSelector:
         self._theta_ref = None
         self._d_ref = None
         self._pending = None
-        self._n_selected = 0
+        self._n_pushed = 0
+        self._last_calibration = -(10 ** 9)
         self.thresholds: Thresholds | None = None
 
     def push(self, label: int, gripper2base: np.ndarray, cam2marker: np.ndarray) -> Candidate | None:
         if self._pending is not None:
             raise RuntimeError("feedback() must follow a candidate before the next push()")
         cfg = self.config
+        self._n_pushed += 1
         if self._prev is not None:
             f = features_between(self._prev[1], gripper2base)
             if self._theta_ref is None:
@@ -515,8 +518,7 @@ class AdaptivePlusSelector:
         f = motion_features(A)
         pool = list(self._pool)[max(0, len(self._pool) - cfg.n_motions + 1):] + [(s_label, label, A, B, f)]
         self._pending = (s_label, label, Q, P, A, B, f)
-        self._n_selected += 1
-        if len(pool) < cfg.min_motions or self._n_selected % cfg.calibrate_every:
+        if len(pool) < cfg.min_motions or self._n_pushed - self._last_calibration < cfg.min_gap:
             return None
         prev_f = pool[-2][4]
         return Candidate(stations=(pool[-2][0], s_label, label),
@@ -545,6 +547,8 @@ class AdaptivePlusSelector:
             raise RuntimeError("feedback() without a candidate")
         # Kept either way: a rejected pool (e.g. one rotation axis so far) becomes usable
         # as soon as a motion about another axis joins it.
+        if accepted:
+            self._last_calibration = self._n_pushed
         self._accept_motion()
 
 
