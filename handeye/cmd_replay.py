@@ -131,7 +131,10 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None):
     robot_track : robot.track.PoseTrack
     stopgo : bool, optional
         Require an exact robot row at each frame's ``t`` (stop-and-go). None:
-        decide from the data (most frame times equal a robot row's time).
+        decide from the data: stop-and-go when the robot log has about one row
+        per frame (at most 1.5 per frame) and at least half of the frame times
+        equal a robot row's time. A continuous log (robot sampled faster than
+        the cameras) is interpolated even where some times happen to coincide.
 
     Returns
     -------
@@ -150,7 +153,8 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None):
 
     if stopgo is None:
         hits = sum(exact(t) for t in frame_t)
-        stopgo = len(frame_t) > 0 and hits >= 0.5 * len(frame_t)
+        stopgo = (len(frame_t) > 0 and len(robot_t) <= 1.5 * len(frame_t)
+                  and hits >= 0.5 * len(frame_t))
     pairs, skipped = [], {}
     for r in rows:
         if not r.ok:

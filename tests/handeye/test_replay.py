@@ -82,3 +82,42 @@ def test_replay_is_track_then_solve(tmp_path, capsys):
         assert rot < 1e-4 and trans < 1e-3
         assert a["calibrations"] == b["calibrations"]
         assert a["frames_used"] == b["frames_used"]
+
+
+def _row(t, ok=True):
+    from vision.track import TrackRow
+
+    return TrackRow(t, ok, np.eye(4) if ok else None, 0.0, "" if ok else "3 points, 4 LEDs needed")
+
+
+def _track(ts):
+    from robot.track import PoseTrack
+
+    poses = np.repeat(np.eye(4)[None], len(ts), axis=0)
+    poses[:, 0, 3] = np.asarray(ts)  # x = t: the interpolated pose says where it came from
+    return PoseTrack(np.asarray(ts, dtype=float), poses)
+
+
+def test_join_stop_and_go_never_interpolates_a_missing_station():
+    from handeye.cmd_replay import join_robot
+
+    frames = [1.0, 1.2, 1.4, 1.6]
+    robot = _track([1.0, 1.2, 1.6])  # the row of the frame at 1.4 was damaged
+    pairs, skipped = join_robot([_row(t) for t in frames] + [_row(1.8, ok=False)], robot)
+    assert [p[0] for p in pairs] == [1.0, 1.2, 1.6]
+    assert skipped == {"no robot row at the frame time (stop-and-go)": 1, "3 points, 4 LEDs needed": 1}
+    # told it is continuous, the same frame is interpolated halfway
+    pairs, _ = join_robot([_row(1.4)], robot, stopgo=False)
+    assert pairs[0][2][0, 3] == pytest.approx(1.4)
+
+
+def test_join_continuous_interpolates_even_where_times_coincide():
+    from handeye.cmd_replay import join_robot
+
+    robot = _track(np.arange(0, 126) / 125.0)  # 125 Hz for a second
+    frames = sorted([0.04 * k for k in range(1, 10)] + [0.05])  # all but one are also robot times
+    pairs, skipped = join_robot([_row(t) for t in frames] + [_row(1.5)], robot)
+    assert [p[0] for p in pairs] == frames and len(pairs) == 10
+    assert skipped == {"no robot pose at the frame time (outside the log or in a gap)": 1}
+    for t, _, pose in pairs:
+        assert pose[0, 3] == pytest.approx(t, abs=1e-12)
