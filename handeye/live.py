@@ -176,7 +176,7 @@ class RobotFeed:
     raised again by :meth:`check`.
     """
 
-    def __init__(self, source, *, timeout: float = 2.0, poll: float = 0.002, keep: int = 100_000):
+    def __init__(self, source, *, timeout: float = 2.0, poll: float = 0.002, keep: int = 20_000):
         self._source = source
         self._timeout = float(timeout)
         self._poll = float(poll)
@@ -349,6 +349,8 @@ def _still_for(samples, cfg: LoopConfig, now: float) -> float:
         if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg:
             break
         first = s
+        if newest.t - first.t >= cfg.still_time:  # long enough: no need to look further back
+            break
     return max(newest.t - first.t, now - first.received)
 
 
