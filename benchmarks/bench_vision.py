@@ -2,7 +2,8 @@
 
 Renders sessions with ``handeye render`` (752x582 and 1280x1024, raw views with
 lens distortion, toe-in, strays), decodes every PNG once, then times on the
-same in-memory frames, single thread (``cv2.setNumThreads(1)``, one BLAS thread):
+same in-memory frames, single thread (``cv2.setNumThreads(1)``, one BLAS thread),
+frame by frame in turn through every route, best of ``--repeats`` per frame:
 
 * ``pipeline``  : ``vision.pipeline.MarkerTracker.process`` (blobs on the raw
   image, centres rectified with ``cv2.undistortPoints``, stereo rows,
@@ -18,7 +19,7 @@ rotation error (degrees) and error of the camera position in the marker frame
 (mm), over frames where a route reports a pose; and the blob-centre error of
 our detector against ``truth_blobs.csv`` (unoccluded LEDs).
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py [--frames 30] [--repeats 3]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py [--frames 30] [--repeats 5]
 
 ``--sweep`` instead checks the acceptance figures on sessions the pipeline was
 not tuned on (fresh seeds; other rigs, 1280x1024 with distortion and toe-in,
@@ -135,16 +136,26 @@ def load_frames(session):
     return imgs, truth
 
 
-def time_route(fn, imgs, repeats):
-    best = np.inf
-    out = None
+def time_routes(routes, imgs, repeats):
+    """Per-frame times of every route, interleaved frame by frame, best of ``repeats``.
+
+    The machine is shared: timing one route after the other lets the load
+    change in between. Here each frame is run through every route in turn, and
+    each (route, frame) keeps its fastest run (``timeit``'s rule), so all
+    routes see the same conditions. Returns {name: (seconds per pair, outputs)}.
+    """
+    best = {name: np.full(len(imgs), np.inf) for name in routes}
+    outs = {name: [None] * len(imgs) for name in routes}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = [fn(left, right) for left, right in imgs]
-        dt = (time.perf_counter() - t0) / len(imgs)
-        if dt < best:
-            best, out = dt, res
-    return best, out
+        for i, (left, right) in enumerate(imgs):
+            for name, fn in routes.items():
+                t0 = time.perf_counter()
+                res = fn(left, right)
+                dt = time.perf_counter() - t0
+                if dt < best[name][i]:
+                    best[name][i] = dt
+                outs[name][i] = res
+    return {name: (float(best[name].mean()), outs[name]) for name in routes}
 
 
 def accuracy(poses, truth):
@@ -258,7 +269,7 @@ def sweep(root: Path, frames: int) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--keep", metavar="DIR", help="render into DIR (kept) instead of a temporary directory")
     ap.add_argument("--sweep", action="store_true", help="acceptance sweep instead of the speed comparison")
     args = ap.parse_args(argv)
@@ -273,7 +284,8 @@ def main(argv=None) -> int:
                 tmp.cleanup()
     cases = [("752x582", 21, ()), ("1280x1024", 22, ("--toe-in", "6", "--marker", "5", "--bit-depth", "16"))]
     print(f"OpenCV {cv2.__version__}, numpy {np.__version__}, cv2 threads {cv2.getNumThreads()}, "
-          f"{args.frames} frames per size, best of {args.repeats}")
+          f"{args.frames} frames per size, best of {args.repeats} per frame, "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     for size, seed, extra in cases:
         s = load_session(render(root / size, size, args.frames, seed, extra))
         imgs, truth = load_frames(s)
@@ -285,13 +297,10 @@ def main(argv=None) -> int:
             r = ours.process(left, right)
             return r.cam2marker if r.ok else None
 
-        results = {}
-        for name, fn in (("pipeline", run_ours), ("remap+ours", remap.process), ("naive", naive.process)):
-            fn(*imgs[0])  # warm up
-            results[name] = time_route(fn, imgs, args.repeats)
-        # second pass of ours, to share the machine's load with the others
-        t2, _ = time_route(run_ours, imgs, args.repeats)
-        results["pipeline"] = (min(results["pipeline"][0], t2), results["pipeline"][1])
+        routes = {"pipeline": run_ours, "remap+ours": remap.process, "naive": naive.process}
+        for fn in routes.values():
+            fn(*imgs[0])  # warm up (imports, caches)
+        results = time_routes(routes, imgs, args.repeats)
         ce = centre_errors(s, imgs)
         depth = np.array([np.linalg.norm(T[:3, 3]) for T in truth])
         print(f"\n{size} ({s.description.split(': ')[-1]}), camera-marker distance "

@@ -207,29 +207,27 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     grid[pts[:, 1], pts[:, 0]] = 255
     nlab, lab = cv2.connectedComponents(grid, connectivity=8, ltype=cv2.CV_32S)
     cells = cv2.findNonZero(grid).reshape(-1, 2)
-    lbl = lab[cells[:, 1], cells[:, 0]] - 1
-    nc = nlab - 1
-    bx0 = np.full(nc, 1 << 30)
-    by0 = np.full(nc, 1 << 30)
-    bx1 = np.full(nc, -1)
-    by1 = np.full(nc, -1)
-    np.minimum.at(bx0, lbl, cells[:, 0])
-    np.minimum.at(by0, lbl, cells[:, 1])
-    np.maximum.at(bx1, lbl, cells[:, 0])
-    np.maximum.at(by1, lbl, cells[:, 1])
-    # pixel boxes (inclusive) of each region, and windows around them
-    x0 = bx0 * g
-    y0 = by0 * g
-    x1 = np.minimum(bx1 * g + g - 1, W - 1)
-    y1 = np.minimum(by1 * g + g - 1, H - 1)
-    ext = np.maximum(x1 - x0, y1 - y0) + 1
-    too_big = ext > 2 * cfg.window_cap - 6
-    keep = np.flatnonzero(~too_big)
-    rejected = int(np.count_nonzero(too_big))
-    if len(keep) == 0:
+    # cell boxes per region: a plain loop over the few dozen occupied cells
+    # beats numpy's per-call cost here
+    cb = [[1 << 30, 1 << 30, -1, -1] for _ in range(nlab - 1)]
+    for (cx, cy), lb in zip(cells.tolist(), lab[cells[:, 1], cells[:, 0]].tolist()):
+        r = cb[lb - 1]
+        if cx < r[0]:
+            r[0] = cx
+        if cx > r[2]:
+            r[2] = cx
+        if cy < r[1]:
+            r[1] = cy
+        if cy > r[3]:
+            r[3] = cy
+    # pixel boxes (inclusive) of each region
+    boxes = [(x0 * g, y0 * g, min(x1 * g + g - 1, W - 1), min(y1 * g + g - 1, H - 1)) for x0, y0, x1, y1 in cb]
+    limit = 2 * cfg.window_cap - 6
+    keep = [bx for bx in boxes if max(bx[2] - bx[0], bx[3] - bx[1]) + 1 <= limit]
+    rejected = len(boxes) - len(keep)
+    if not keep:
         return _empty(bg, noise, thr, rejected)
-    boxes = np.stack([x0, y0, x1, y1], 1)
-    res = _measure(img, boxes[keep] if len(keep) < nc else boxes, boxes, thr, tc, cfg, W, H, bg)
+    res = _measure(img, keep, boxes, thr, tc, cfg, W, H, bg)
     return _assemble(res, bg, noise, thr, rejected)
 
 
@@ -259,14 +257,16 @@ def _bases(h: int, W: int):
 def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
     """Measure candidate regions on square windows around their boxes (one gather for all).
 
+    ``boxes`` and ``all_boxes`` are lists of inclusive pixel boxes ``(x0, y0, x1, y1)``.
+
     Regions whose window leaves the image, holds another region, or does not
     hold the whole blob (weight on its outer ring) go to the exact per-ROI path.
     Returns (accepted rows (cx, cy, area, peak), extra rows from the exact path, rejected count).
     The per-region arithmetic is plain Python: for the handful of regions of
     a frame it costs less than numpy's per-call overhead.
     """
-    bl = boxes.tolist()
-    others = all_boxes.tolist()
+    bl = boxes
+    others = all_boxes
     cen = [((x0 + x1) // 2, (y0 + y1) // 2, max(x1 - (x0 + x1) // 2, y1 - (y0 + y1) // 2)) for x0, y0, x1, y1 in bl]
     h = int(min(max(c[2] for c in cen) + 5, cfg.window_cap))
     b = cfg.border
