@@ -66,7 +66,7 @@ def run(args) -> int:
     written = False
 
     def result():
-        return solver.result(frames_used=used, skipped=skipped,
+        return solver.result(frames_used=used, unused=skipped,
                              extra={"session": args.session, "robot": args.robot})
 
     try:

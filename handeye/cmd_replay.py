@@ -6,12 +6,16 @@ each marker pose ``cam2marker`` with the gripper pose ``gripper2base`` of
 calibrator and writes the result JSON of the session format. Progress and
 warnings go to stderr; the summary to stdout.
 
-Frames not used are counted in ``frames_skipped`` with their reason in
-``frames_skipped_by_reason``: a damaged ``frames.csv`` row, an unreadable or
-wrong image, no marker found, no robot pose at the frame's time (outside the
-robot log, inside a gap, or -- in a stop-and-go session, where every frame has
-a robot row of its own ``t`` -- a frame whose robot row was damaged: its pose
-is never interpolated between two stations).
+Every frame not used is counted once, with its reason in
+``frames_unused_by_reason``, and in one of three totals, as ``handeye solve``
+counts them: ``frames_skipped`` (damaged: a bad ``frames.csv`` row, an
+unreadable, missing, wrong-size or wrong-depth image, or -- in a stop-and-go
+session, where every frame has a robot row of its own ``t`` -- a frame whose
+robot row was damaged: its pose is never interpolated between two stations),
+``frames_without_marker`` (the vision pipeline found no sure marker pose) and
+``frames_outside_robot_span`` (no robot pose at the frame's time: outside the
+robot log or inside a gap). ``frames_used`` plus the three is the number of
+frames in ``frames.csv``.
 """
 
 from __future__ import annotations
@@ -36,6 +40,13 @@ def add_solve_arguments(parser: argparse.ArgumentParser) -> None:
                              "adaptive+ (improved); the fused X uses every station whatever the policy")
     parser.add_argument("--rms", default="residual", metavar="NAME",
                         help="RMS signal driving the adaptive thresholds (default residual)")
+
+
+STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
+OUTSIDE_KEY = "no robot pose at the frame time (outside the log or in a gap)"
+FRAMES_ROW_KEY = "damaged frames.csv row"
+IMAGE_KEY = "damaged image (unreadable, missing, wrong size or depth)"
+DAMAGED_KEYS = (STOPGO_KEY, FRAMES_ROW_KEY, IMAGE_KEY)
 
 
 def _stderr(line: str) -> None:
@@ -104,11 +115,19 @@ class StreamSolver:
             self._last_fused = fused
         return cal, changed
 
-    def result(self, *, frames_used: int, skipped: dict, extra: dict | None = None) -> dict:
+    def result(self, *, frames_used: int, unused: dict, extra: dict | None = None) -> dict:
+        """The result JSON: the calibrator's fields plus the frame counts (see the module docstring).
+
+        ``unused`` maps a reason to its number of frames; reasons other than
+        the damaged and outside-the-robot-log ones count as without the marker.
+        """
         res = dict(self.calibrator.result())
         res["frames_used"] = int(frames_used)
-        res["frames_skipped"] = int(sum(skipped.values()))
-        res["frames_skipped_by_reason"] = {k: int(v) for k, v in sorted(skipped.items())}
+        res["frames_skipped"] = int(sum(unused.get(k, 0) for k in DAMAGED_KEYS))
+        res["frames_without_marker"] = int(sum(v for k, v in unused.items()
+                                               if k not in DAMAGED_KEYS and k != OUTSIDE_KEY))
+        res["frames_outside_robot_span"] = int(unused.get(OUTSIDE_KEY, 0))
+        res["frames_unused_by_reason"] = {k: int(v) for k, v in sorted(unused.items())}
         res["policy"] = self.policy
         res["fused_history"] = self.fused_history
         if extra:
@@ -162,13 +181,13 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None):
             skipped[key] = skipped.get(key, 0) + 1
             continue
         if stopgo and not exact(r.t):
-            key = "no robot row at the frame time (stop-and-go)"
+            key = STOPGO_KEY
             skipped[key] = skipped.get(key, 0) + 1
             continue
         try:
             pose = robot_track.pose_at(r.t)
         except OutOfSpanError:
-            key = "no robot pose at the frame time (outside the log or in a gap)"
+            key = OUTSIDE_KEY
             skipped[key] = skipped.get(key, 0) + 1
             continue
         pairs.append((r.t, r.cam2marker, pose))
@@ -185,11 +204,13 @@ def format_summary(res: dict, *, truth=None, n_frames: int | None = None) -> str
     pose = matrix_to_pose_vector(X)
     q = res.get("quaternion_xyzw")
     lines = []
-    total = res["frames_used"] + res["frames_skipped"]
-    lines.append(f"frames        {res['frames_used']} used, {res['frames_skipped']} skipped"
-                 + (f" (of {total})" if total else ""))
-    for reason, n in res.get("frames_skipped_by_reason", {}).items():
-        lines.append(f"  skipped     {n:4d}  {reason}")
+    without = res.get("frames_without_marker", 0)
+    outside = res.get("frames_outside_robot_span", 0)
+    total = res["frames_used"] + res["frames_skipped"] + without + outside
+    lines.append(f"frames        {res['frames_used']} used of {total}: {without} without the marker, "
+                 f"{res['frames_skipped']} damaged (skipped), {outside} outside the robot log")
+    for reason, n in res.get("frames_unused_by_reason", {}).items():
+        lines.append(f"  not used    {n:4d}  {reason}")
     lines.append(f"policy        {res.get('policy', '?')}")
     lines.append(f"calibrations  {res.get('calibrations', 0)}")
     fused = res.get("fused") or {}
@@ -256,15 +277,15 @@ def run(args) -> int:
     pairs, skipped = join_robot(log.rows, robot.track)
     # frames the tracker could not read have no row; its count includes damaged frames.csv rows
     if session.frame_rows_skipped:
-        skipped["damaged frames.csv row"] = session.frame_rows_skipped
+        skipped[FRAMES_ROW_KEY] = session.frame_rows_skipped
     damaged_images = log.frames_skipped - session.frame_rows_skipped
     if damaged_images:
-        skipped["damaged image (unreadable, missing, wrong size or depth)"] = damaged_images
+        skipped[IMAGE_KEY] = damaged_images
     truth_X = None if session.truth is None else session.truth["cam2gripper"]
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X)
     for t, cam2marker, gripper2base in pairs:
         solver.add(t, cam2marker, gripper2base)
-    res = solver.result(frames_used=len(pairs), skipped=skipped,
+    res = solver.result(frames_used=len(pairs), unused=skipped,
                         extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped})
     write_result(args.out, res)
     print(format_summary(res, truth=session.truth))

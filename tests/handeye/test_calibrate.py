@@ -44,7 +44,8 @@ def test_stops_at_the_target_with_the_result_written(tmp_path):
     res = json.loads((tmp_path / "cal.json").read_text())
     fused = res["fused"]
     assert fused["converged"] and fused["std_rotation_deg"] <= 0.03 and fused["std_translation_mm"] <= 0.6
-    n = res["frames_used"] + res["frames_skipped"]
+    n = (res["frames_used"] + res["frames_skipped"] + res["frames_without_marker"]
+         + res["frames_outside_robot_span"])
     assert 3 <= n < 35  # stopped before the cameras ran out
     # a "fused after" line for each fused update, the last one matching the result
     fused_lines = [ln for ln in p.stdout.splitlines() if ln.startswith("fused after")]

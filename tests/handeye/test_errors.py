@@ -94,13 +94,14 @@ def test_damaged_frames_are_skipped_and_counted(tmp_path, capfd, clean_ok_frames
     assert len(err) == 9, err  # one warning line per damaged item, nothing else
     assert all(line.startswith("warning:") for line in err)
     res = json.loads(out.read_text())
-    by = res["frames_skipped_by_reason"]
+    by = res["frames_unused_by_reason"]
     assert by["damaged image (unreadable, missing, wrong size or depth)"] == 4
     assert by["damaged frames.csv row"] == 2
     assert by["no robot row at the frame time (stop-and-go)"] == 3
     assert res["robot_rows_skipped"] == 3
     n_clean_bad = 50 - len(clean_ok_frames)
-    assert res["frames_skipped"] == 9 + n_clean_bad
+    assert res["frames_skipped"] == 9
+    assert res["frames_without_marker"] == n_clean_bad and res["frames_outside_robot_span"] == 0
     assert res["frames_used"] == 50 - 9 - n_clean_bad
     rot, trans = _errors(np.array(res["cam2gripper"]), STOPGO)
     assert rot < 0.1 and trans < 1.5

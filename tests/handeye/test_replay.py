@@ -45,8 +45,10 @@ def test_replay_gives_the_true_X(tmp_path, capsys, name):
     q = Rotation.from_quat(res["quaternion_xyzw"]).as_matrix()  # SciPy: scalar last
     np.testing.assert_allclose(q, X[:3, :3], atol=1e-9)
     n_frames = len((session / "frames.csv").read_text().strip().splitlines()) - 1
-    assert res["frames_used"] + res["frames_skipped"] == n_frames
-    assert sum(res["frames_skipped_by_reason"].values()) == res["frames_skipped"]
+    unused = res["frames_skipped"] + res["frames_without_marker"] + res["frames_outside_robot_span"]
+    assert res["frames_used"] + unused == n_frames
+    assert sum(res["frames_unused_by_reason"].values()) == unused
+    assert res["frames_skipped"] == 0 and res["frames_outside_robot_span"] == 0  # nothing damaged here
     assert res["calibrations"] == sum(1 for e in res["history"] if e.get("event") == "calibration")
     fh = res["fused_history"]
     assert fh and fh[-1]["translation_m"] == pytest.approx(X[:3, 3].tolist(), abs=1e-12)
@@ -81,7 +83,8 @@ def test_replay_is_track_then_solve(tmp_path, capsys):
         rot, trans = _errors(np.array(a["cam2gripper"]), np.array(b["cam2gripper"]))
         assert rot < 1e-4 and trans < 1e-3
         assert a["calibrations"] == b["calibrations"]
-        assert a["frames_used"] == b["frames_used"]
+        for key in ("frames_used", "frames_skipped", "frames_without_marker", "frames_outside_robot_span"):
+            assert a[key] == b[key], key
 
 
 def _row(t, ok=True):
