@@ -246,3 +246,26 @@ def test_unreadable_png_is_one_warning_line_at_process_level(tmp_path):
     assert p.returncode == 0, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "000003_left.png" in lines[0], lines
+
+
+@pytest.mark.parametrize("command", ["replay", "track", "solve"])
+def test_damaged_session_is_one_line_at_process_level(tmp_path, command):
+    """A fresh process each (so OpenCV's own logging is as a user gets it): one line, exit 2."""
+    import subprocess
+    import sys
+
+    s = _copy(APPROACH, tmp_path / "s", link_frames=True)
+    if command == "solve":
+        (tmp_path / "poses.csv").write_text("t,ok,x,y,z,rx,ry,rz\n1.0,1,0,0,0,0,0,0\n")
+        (s / "robot.csv").write_bytes(b"\x00\x01\x02 garbage\n")
+        argv = ["solve", str(tmp_path / "poses.csv"), str(s / "robot.csv")]
+        word = "robot.csv"
+    else:
+        (s / "rig.yaml").write_bytes(b"\x00\x01 not a rig {{{\n")
+        argv = [command, str(s)]
+        word = "rig.yaml"
+    p = subprocess.run([sys.executable, "-m", "handeye", *argv, "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=120)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and word in lines[0], p.stderr
+    assert not (tmp_path / "out").exists()
