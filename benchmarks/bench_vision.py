@@ -12,7 +12,9 @@ frame by frame in turn through every route, best of ``--repeats`` per frame:
   the rest of the pipeline on the rectified images (the alternative to
   rectifying the centres point-wise);
 * ``naive``     : ``cv2.remap`` both images, ``cv2.SimpleBlobDetector``,
-  stereo rows, ``cv2.triangulatePoints``, the same identification, Kabsch.
+  stereo rows, ``cv2.triangulatePoints``, the same identification, Kabsch
+  (``naive`` with thresholds tuned for speed, ``naive-default`` with OpenCV's
+  default threshold ladder).
 
 Accuracy is against the renderer's per-frame truth (``truth_frames.csv``):
 rotation error (degrees) and error of the camera position in the marker frame
@@ -71,16 +73,23 @@ def render(out: Path, size: str, frames: int, seed: int, extra=()) -> Path:
 
 
 class Naive:
-    """cv2.remap both images, cv2.SimpleBlobDetector, cv2.triangulatePoints, Kabsch."""
+    """cv2.remap both images, cv2.SimpleBlobDetector, cv2.triangulatePoints, Kabsch.
 
-    def __init__(self, rig, marker):
+    ``thresholds="tuned"``: 20..250 DN in steps of 20 (12 binarisations, fast);
+    ``"default"``: OpenCV's default 50..220 in steps of 10 (17 binarisations).
+    Both with the colour set to bright blobs and the shape filters off (the
+    defaults would drop small far LEDs).
+    """
+
+    def __init__(self, rig, marker, thresholds: str = "tuned"):
         self.rig, self.marker = rig, marker
         w, h = rig.image_size
         self.maps = [cv2.initUndistortRectifyMap(K, D, R, P, (w, h), cv2.CV_16SC2)
                      for K, D, R, P in ((rig.K1, rig.D1, rig.R1, rig.P1), (rig.K2, rig.D2, rig.R2, rig.P2))]
         p = cv2.SimpleBlobDetector_Params()
         p.filterByColor, p.blobColor = True, 255
-        p.minThreshold, p.maxThreshold, p.thresholdStep = 20, 250, 20
+        if thresholds == "tuned":
+            p.minThreshold, p.maxThreshold, p.thresholdStep = 20, 250, 20
         p.minRepeatability = 2
         p.filterByArea, p.minArea, p.maxArea = True, 3, 5000
         p.filterByCircularity = p.filterByConvexity = p.filterByInertia = False
@@ -291,13 +300,15 @@ def main(argv=None) -> int:
         imgs, truth = load_frames(s)
         ours = MarkerTracker(s.rig, s.marker)
         naive = Naive(s.rig, s.marker)
+        naive_default = Naive(s.rig, s.marker, thresholds="default")
         remap = RemapOurs(s.rig, s.marker)
 
         def run_ours(left, right):
             r = ours.process(left, right)
             return r.cam2marker if r.ok else None
 
-        routes = {"pipeline": run_ours, "remap+ours": remap.process, "naive": naive.process}
+        routes = {"pipeline": run_ours, "remap+ours": remap.process, "naive": naive.process,
+                  "naive-default": naive_default.process}
         for fn in routes.values():
             fn(*imgs[0])  # warm up (imports, caches)
         results = time_routes(routes, imgs, args.repeats)
@@ -312,7 +323,8 @@ def main(argv=None) -> int:
             print(f"  {name:12s} {1.0 / dt:9.0f} {n:3d}/{len(imgs):<3d} {r50:8.4f}d {r95:8.4f}d "
                   f"{t50:7.3f}mm {t95:7.3f}mm")
         ratio = results["naive"][0] / results["pipeline"][0]
-        print(f"  speed-up pipeline / naive OpenCV route: {ratio:.1f}x;  "
+        print(f"  speed-up pipeline / naive OpenCV route: {ratio:.1f}x (tuned thresholds), "
+              f"{results['naive-default'][0] / results['pipeline'][0]:.1f}x (OpenCV's default thresholds);  "
               f"pipeline / remap+ours: {results['remap+ours'][0] / results['pipeline'][0]:.1f}x")
         print(f"  blob centre error vs true projection: median {np.median(ce):.4f} px, "
               f"p95 {np.percentile(ce, 95):.4f} px ({len(ce)} unoccluded LED images)")
