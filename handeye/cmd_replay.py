@@ -53,13 +53,18 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def make_calibrator(policy: str, rms: str):
-    """An ``OnlineCalibrator`` for ``policy``; unknown names are a one-line ValueError."""
+def make_calibrator(policy: str, rms: str, cam2gripper_true=None):
+    """An ``OnlineCalibrator`` for ``policy``; unknown names are a one-line ValueError.
+
+    ``cam2gripper_true`` (a synthetic session's truth) only adds each
+    calibration's error to ``history``; the selection never sees it unless
+    ``rms == "truth"``.
+    """
     from calib.online import POLICIES, OnlineCalibrator
 
     if policy not in POLICIES:
         raise ValueError(f"--policy: unknown policy {policy!r}, expected one of {', '.join(POLICIES)}")
-    return OnlineCalibrator(policy=policy, rms=rms)
+    return OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true)
 
 
 def fused_entry(station: int, fused, cam2gripper_true=None) -> dict:
@@ -99,7 +104,7 @@ class StreamSolver:
     def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None) -> None:
         self.policy = policy
         self.cam2gripper_true = cam2gripper_true
-        self.calibrator = make_calibrator(policy, rms)
+        self.calibrator = make_calibrator(policy, rms, cam2gripper_true)
         self.stations = 0
         self.fused_history: list[dict] = []
         self._last_fused = None

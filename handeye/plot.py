@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["plot_result", "import_pyplot", "calibration_points", "threshold_points"]
+__all__ = ["plot_result", "import_pyplot", "calibration_points", "threshold_points", "error_points"]
 
 
 def import_pyplot():
@@ -65,6 +65,21 @@ def calibration_points(history) -> dict:
     return out
 
 
+def error_points(history) -> dict:
+    """Station index and error against truth of every calibration entry that has one (synthetic sessions)."""
+    out = {"station": [], "rotation_error_deg": [], "translation_error_mm": []}
+    for e in history or ():
+        if not isinstance(e, dict):
+            continue
+        s, er, et = _station(e), _num(e, "rotation_error_deg"), _num(e, "translation_error_mm")
+        if s is None or er is None or et is None:
+            continue
+        out["station"].append(s)
+        out["rotation_error_deg"].append(er)
+        out["translation_error_mm"].append(et)
+    return out
+
+
 def threshold_points(history) -> dict:
     """Station index and thresholds (sin(alpha0), beta0 in rad, d0 in m) wherever an entry gives them."""
     out = {"station": [], "sin_alpha0": [], "beta0": [], "d0": []}
@@ -100,7 +115,9 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     cal = calibration_points(history)
     fused = [e for e in result.get("fused_history") or [] if isinstance(e, dict)]
 
-    fig, axes = plt.subplots(4, 1, figsize=(8, 11), sharex=True)
+    err = error_points(history)
+    rows = 5 if err["station"] else 4
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 11 if rows == 4 else 13.5), sharex=True)
     ax = axes[0]
     if thr["station"]:
         ax.step(thr["station"], thr["sin_alpha0"], where="post", label=r"sin $\alpha_0$")
@@ -127,7 +144,15 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     ax.set_ylabel("RMS")
     ax.set_title(f"RMS of each calibration ({len(cal['station'])} calibrations, Fig. 3)")
 
-    ax_t, ax_r = axes[2], axes[3]
+    if err["station"]:
+        ax = axes[2]
+        ax.plot(err["station"], err["rotation_error_deg"], "o-", label="rotation (deg)")
+        ax.plot(err["station"], err["translation_error_mm"], "s--", label="translation (mm)")
+        ax.set_yscale("log")
+        ax.legend(loc="best", fontsize="small")
+        ax.set_ylabel("error")
+        ax.set_title("error of each calibration against truth.yaml")
+    ax_t, ax_r = axes[rows - 2], axes[rows - 1]
     if fused:
         s = np.array([e["station"] for e in fused], dtype=float)
         t = np.array([e["translation_m"] for e in fused], dtype=float) * 1000.0

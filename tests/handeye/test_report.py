@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from handeye.cli import main
-from handeye.plot import calibration_points, threshold_points
+from handeye.plot import calibration_points, error_points, threshold_points
 
 
 def _result(tmp_path):
@@ -21,7 +21,8 @@ def _result(tmp_path):
          "rms_rotation": 0.002, "rms_translation": 0.01},
         {"event": "rejected", "station_k": 15, "reason": "small rotation"},
         {"station_i": 9, "station_j": 16, "station_k": 21, "sin_alpha0": 0.5, "beta0": 0.3, "d0": 0.05,
-         "rms_rotation": 0.001, "rms_translation": 0.004},
+         "rms_rotation": 0.001, "rms_translation": 0.004, "rotation_error_deg": 0.03,
+         "translation_error_mm": 0.4},
     ]
     fused = [{"station": s, "translation_m": [0.01 * s, 0.02, 0.1], "rotation_vector": [0.1, 0.0, 0.01 * s],
               "std_rotation_deg": 1.0 / s, "std_translation_mm": 5.0 / s, "converged": s > 18}
@@ -41,6 +42,8 @@ def test_points_are_taken_from_the_history(tmp_path):
     thr = threshold_points(res["history"])
     assert thr["station"] == [5, 14, 21]
     assert thr["sin_alpha0"] == [0.6, 0.6, 0.5] and thr["d0"] == [0.08, 0.08, 0.05]
+    err = error_points(res["history"])  # only the entry that knows its error against truth
+    assert err == {"station": [21], "rotation_error_deg": [0.03], "translation_error_mm": [0.4]}
 
 
 def test_report_writes_the_figure(tmp_path, capsys):
@@ -49,7 +52,7 @@ def test_report_writes_the_figure(tmp_path, capsys):
     out = tmp_path / "report.png"
     assert main(["report", str(path), "--out", str(out)]) == 0
     img = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
-    assert img is not None and img.shape[:2] == (1100, 800)
+    assert img is not None and img.shape[:2] == (1350, 800)  # five panels: errors against truth known
     assert img.std() > 10  # not a blank canvas
     assert str(out) in capsys.readouterr().out
 
