@@ -325,3 +325,51 @@ def test_record_bad_rig_is_one_line_exit_2(tmp_path):
     p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "rig.yaml" in lines[0] and "K1" in lines[0], p.stderr
+
+
+def test_record_over_a_serial_controller_then_replay(tmp_path):
+    """A controller streaming stamped poses on a pseudo-terminal, read through pyserial by handeye record."""
+    import tty
+
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    n = 14
+    t, vec = _hold_trajectory(fixture / "robot.csv", first_hold=1.5)
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = os.ttyname(slave)
+    stop = threading.Event()
+
+    def controller():
+        start = time.monotonic()
+        while not stop.is_set():
+            k = min(int((time.monotonic() - start) * RATE), len(t) - 1)  # where the arm is now
+            x, y, z, a, b, c = (float(v) for v in vec[k])
+            line = f"P {float(t[k])!r} {x * 1000!r} {y * 1000!r} {z * 1000!r} {a!r} {b!r} {c!r}\n"
+            try:
+                os.write(master, line.encode())
+            except OSError:
+                return
+            time.sleep(1.0 / RATE)
+
+    th = threading.Thread(target=controller, daemon=True)
+    th.start()
+    try:
+        argv = _record_argv(tmp_path / "rec", fixture, "unused", n)
+        argv[argv.index("--robot") + 1] = (f"serial://{port}?baud=115200&units=mm&angles=rad"
+                                           "&rotation=rotvec&stamp=1")
+        p = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    finally:
+        stop.set()
+        th.join(2)
+        os.close(master)
+        os.close(slave)
+    assert p.returncode == 0, p.stderr
+    # millimetres through text: the recorded poses are the fixture's to 1e-12 m
+    _check_recorded(tmp_path / "rec", fixture, n)
+    out = tmp_path / "result.json"
+    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(tmp_path / "rec"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    rot, trans = _x_errors(out, fixture)
+    print(f"serial record ({n} frames) -> replay: {rot:.4f} deg, {trans:.3f} mm")
+    assert rot < 0.1 and trans < 1.5
