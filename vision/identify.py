@@ -28,8 +28,11 @@ class IdentifyConfig:
     Attributes
     ----------
     tol_abs_m : float
-        Distance tolerance, metres: a few times the depth noise at 1-2 m
-        (f = 800 px, b = 0.1 m, 0.05 px disparity noise: ~1 mm at 2 m).
+        Distance tolerance, metres. Measured on rendered sessions at 0.5-1.2 m:
+        the triangulated LED distances are within 0.25 mm of the model with the
+        default rig (b = 0.14 m), within 0.9 mm with b = 0.10 m and a noisy
+        sensor. A looser tolerance lets random strays pass for the marker
+        (1 in 300 frames of 8 strays at 3 mm + 1 %, none of 20 at 1.5 mm + 0.5 %).
     tol_rel : float
         ... plus this fraction of the distance (calibration scale error).
     min_points : int
@@ -50,13 +53,13 @@ class IdentifyConfig:
         the LEDs is refused. None switches the check off.
     """
 
-    tol_abs_m: float = 0.003
-    tol_rel: float = 0.01
+    tol_abs_m: float = 0.0015
+    tol_rel: float = 0.005
     min_points: int = 4
     max_missing: int = 1
-    fit_rms_m: float = 0.002
+    fit_rms_m: float = 0.001
     same_pose_m: float = 0.002
-    max_candidates: int = 60
+    max_candidates: int = 30
     led_axis: str | None = "+z"
 
 

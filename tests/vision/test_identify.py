@@ -56,10 +56,13 @@ def test_four_led_marker_needs_all_four():
 
 
 def test_only_strays_give_no_fit():
+    """Random points where the marker would be: no fit (with the 3 mm + 1 % tolerance of
+    earlier versions, 2 of these 300 frames passed for the 4-LED marker)."""
     rng = np.random.default_rng(9)
     wrong = 0
-    for _ in range(200):
-        pts = np.array([0.0, 0.0, 0.9]) + rng.uniform(-0.15, 0.15, (8, 3))
+    for k in range(300):
+        m = (8, 15)[k % 2]
+        pts = np.array([0.0, 0.0, 0.9]) + rng.uniform(-0.075, 0.075, (m, 3))
         wrong += identify(pts, M4).ok + identify(pts, M5).ok
     assert wrong == 0
 
