@@ -39,7 +39,8 @@ def add_solve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="motion selection policy: shi, adaptive (the paper's, default) or "
                              "adaptive+ (improved); the fused X uses every station whatever the policy")
     parser.add_argument("--rms", default="residual", metavar="NAME",
-                        help="RMS signal driving the adaptive thresholds (default residual)")
+                        help="RMS signal driving the adaptive thresholds: residual (default), paper, "
+                             "or truth (replay of a synthetic session with truth.yaml)")
 
 
 STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
@@ -53,6 +54,17 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
+def check_names(policy: str, rms: str) -> None:
+    """One-line ValueError for an unknown policy or RMS signal name."""
+    from calib.online import POLICIES
+    from calib.residuals import RMS_SIGNALS
+
+    if policy not in POLICIES:
+        raise ValueError(f"--policy: unknown policy {policy!r}, expected one of {', '.join(POLICIES)}")
+    if rms not in RMS_SIGNALS:
+        raise ValueError(f"--rms: unknown signal {rms!r}, expected one of {', '.join(RMS_SIGNALS)}")
+
+
 def make_calibrator(policy: str, rms: str, cam2gripper_true=None):
     """An ``OnlineCalibrator`` for ``policy``; unknown names are a one-line ValueError.
 
@@ -60,10 +72,11 @@ def make_calibrator(policy: str, rms: str, cam2gripper_true=None):
     calibration's error to ``history``; the selection never sees it unless
     ``rms == "truth"``.
     """
-    from calib.online import POLICIES, OnlineCalibrator
+    from calib.online import OnlineCalibrator
 
-    if policy not in POLICIES:
-        raise ValueError(f"--policy: unknown policy {policy!r}, expected one of {', '.join(POLICIES)}")
+    check_names(policy, rms)
+    if rms == "truth" and cam2gripper_true is None:
+        raise ValueError("--rms truth needs the true cam2gripper (a synthetic session's truth.yaml)")
     return OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true)
 
 
@@ -263,9 +276,11 @@ def run(args) -> int:
     from vision.session import load_session
     from vision.track import track_session, write_track_csv
 
-    make_calibrator(args.policy, args.rms)  # a bad policy fails before the long part
+    check_names(args.policy, args.rms)  # a bad name fails before the long part
     quiet_opencv()
     session = load_session(args.session)
+    if args.rms == "truth" and session.truth is None:
+        raise ValueError(f"--rms truth: {session.path} has no truth.yaml")
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
     n = len(session.frames)
