@@ -29,7 +29,7 @@ the 5-LED non-coplanar marker, strays, hidden LEDs, 8/16-bit, rectified):
 the share of frames with >= 4 LEDs visible in both views where the marker is
 found, the pose error p95 and max at 0.5-1.2 m, wrong poses (> 1 deg or > 10 mm:
 a wrong identification, not noise), and
-poses reported on frames of strays only, of half the marker, and of its
+poses reported on frames of 10 strays only, of half the marker, and of its
 mirror image (all must be zero).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py --sweep [--frames 60]
@@ -252,7 +252,7 @@ def sweep(root: Path, frames: int) -> int:
         pts = s.marker.points
         for T in truth[: min(len(truth), 20)]:
             centre = pts.mean(0)
-            strays = centre + rng.uniform(-0.12, 0.12, (6, 3)) * [1, 1, 0.3]
+            strays = centre + rng.uniform(-0.12, 0.12, (10, 3)) * [1, 1, 0.3]
             half = pts[rng.choice(len(pts), len(pts) // 2, replace=False)]
             mirror = make_marker(pts * [-1, 1, 1]).points
             for layout in (strays, half, mirror):
