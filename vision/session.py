@@ -114,7 +114,7 @@ def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
         raise ValueError(f"{path}: file not found")
     frames, warnings = [], []
     skipped = 0
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:  # -sig: a spreadsheet's BOM is not part of "t"
         reader = csv.reader(fh)
         header = next(reader, None)
         names = [h.strip() for h in header] if header else []
