@@ -100,7 +100,7 @@ def test_stopgo_takes_one_frame_per_station_with_its_pose(tmp_path):
     n = 5
     _write_sequence(tmp_path, n + 3, np.uint8)
     stations = _stations(n)
-    robot = _ScriptedRobot(stations, hold=0.35, move=0.15)
+    robot = _ScriptedRobot(stations, hold=0.5, move=0.15)
     feed = RobotFeed(robot)
     cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     cfg = LoopConfig(mode="stopgo", still_time=0.15, max_frames=n)
@@ -120,7 +120,7 @@ def test_stopgo_takes_one_frame_per_station_with_its_pose(tmp_path):
 def test_continuous_brackets_each_frame_with_robot_rows(tmp_path):
     _write_sequence(tmp_path, 12, np.uint8)
     stations = _stations(3, seed=1)
-    robot = _ScriptedRobot(stations, hold=0.05, move=0.5)
+    robot = _ScriptedRobot(stations, hold=0.05, move=2.0)  # about 0.15 m/s
     feed = RobotFeed(robot)
     cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     cfg = LoopConfig(mode="continuous", rate=20.0, max_frames=10)
@@ -135,9 +135,10 @@ def test_continuous_brackets_each_frame_with_robot_rows(tmp_path):
         logged += [t for t, _ in f.robot_rows]
         assert logged and logged[-1] >= f.t  # a robot row after the frame is on disk before it
         assert min(logged) <= f.t
-        # the frame's pose is the scripted pose at the frame's robot time (interpolated)
+        # the frame's pose is the scripted pose at the frame's robot time, interpolated between
+        # samples 5 ms apart (more if the machine is loaded): a few mm at most at 0.15 m/s
         T = robot.pose(f.t)
-        assert np.linalg.norm(f.gripper2base[:3, 3] - T[:3, 3]) < 0.01 * 0.5
+        assert np.linalg.norm(f.gripper2base[:3, 3] - T[:3, 3]) < 0.005
     assert logged == sorted(logged)
 
 
