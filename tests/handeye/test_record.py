@@ -374,3 +374,36 @@ def test_record_over_a_serial_controller_then_replay(tmp_path):
     rot, trans = _x_errors(out, fixture)
     print(f"serial record ({n} frames) -> replay: {rot:.4f} deg, {trans:.3f} mm")
     assert rot < 0.1 and trans < 1.5
+
+
+def test_record_continuous_logs_the_served_robot_stream(tmp_path):
+    """Continuous mode over the real ur_rtde client: the served samples between the first and the
+    last frame are in robot.csv with their poses, and every frame lies inside the logged span."""
+    from robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, smooth_path
+    from robot.replay import read_robot_csv
+    from vision.session import load_session
+
+    fixture = ROOT / "fixtures" / "approach-35"
+    served = ServedTrajectory.generated(duration=30.0, rate=RATE, t0=50.0)
+    with RTDEServerProcess(served, ServerConfig(host="127.0.0.33", rate=RATE)):
+        argv = _record_argv(tmp_path / "rec", fixture, "127.0.0.33", 15)
+        argv[argv.index("stopgo")] = "continuous"
+        argv += ["--rate", "15"]
+        p = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    session = load_session(tmp_path / "rec")
+    log = read_robot_csv(session.robot_csv)
+    t = log.track.t
+    assert len(session.frames) == 15 and log.rows_skipped == 0
+    # served samples, in order; URSource.read hands out only the newest, so a sample can be missed
+    # while the recorder is busy, but never enough to open a gap the replay would refuse (0.5 s)
+    steps = np.round(np.diff(t) * RATE)
+    assert np.allclose(np.diff(t) * RATE, steps, atol=1e-6) and steps.min() >= 1
+    assert np.diff(t).max() < 0.1 and np.mean(steps == 1) > 0.8
+    np.testing.assert_allclose(
+        np.array([[*T[:3, 3], *Rotation.from_matrix(T[:3, :3]).as_rotvec()] for T in log.track.gripper2base]),
+        smooth_path(t - 50.0), atol=1e-9)
+    ft = np.array([f.t for f in session.frames])
+    assert np.all(np.diff(ft) > 0)
+    assert t[0] <= ft[0] and ft[-1] <= t[-1]  # each frame is bracketed by logged samples
+    assert 0.5 / 15 < np.median(np.diff(ft)) < 2.0 / 15  # about the asked camera rate, robot clock
