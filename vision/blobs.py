@@ -4,11 +4,13 @@ One frame, no full-image float work in Python:
 
 1. background level and noise from a regular subsample of ~1,700 pixels
    (median and half the 16-84 % spread);
-2. ``cv2.threshold`` (``cv2.compare`` for 16 bit) at ``bg + k_detect * noise``
-   and ``cv2.findNonZero``: the bright pixels only. Their maximum is the
-   frame's peak; the detection threshold is then raised to
-   ``bg + detect_fraction * (peak - bg)`` where that is higher (keeps glowing
-   neighbours apart in bright frames);
+2. the maximum of every band of 8 rows (one read of the image, nothing
+   written): the frame's peak and the few bands holding pixels above
+   ``bg + k_detect * noise``. The detection threshold is
+   ``bg + max(k_detect * noise, detect_fraction * (peak - bg))`` (the second
+   keeps glowing neighbours apart in bright frames); ``cv2.threshold``
+   (``cv2.compare`` for 16 bit) and ``cv2.findNonZero`` run on the rows of
+   those bands only;
 3. connected regions by ``cv2.connectedComponents`` on a 1/4-resolution
    occupancy grid of those pixels (a few microseconds instead of a
    full-resolution labelling);
@@ -176,35 +178,44 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     H, W = img.shape
     bg, noise = background_noise(img)
     noise_f = max(noise, 0.5)
-    # 1) pixels above the noise-based threshold; their maximum is the frame's peak
-    #    (no extra pass over the image), 2) raise the threshold with the peak
     thr0 = bg + max(cfg.k_detect * noise_f, 3.0)
-    if img.dtype == np.uint8:
-        _, mask = cv2.threshold(img, thr0, 255, cv2.THRESH_BINARY)
-    else:
-        mask = cv2.compare(img, thr0, cv2.CMP_GT)
-    pts = cv2.findNonZero(mask)
-    if pts is None:
+    # 1) the maximum of every band of _BAND rows (one pass over the image, nothing
+    #    written): the frame's peak, and the few bands that hold bright pixels
+    hb = H // _BAND
+    bmax = img[:hb * _BAND].reshape(hb, _BAND * W).max(1)
+    if hb * _BAND < H:
+        bmax = np.append(bmax, img[hb * _BAND:].max())
+    peak = float(bmax.max())
+    if peak <= thr0:
         return _empty(bg, noise, thr0)
-    if len(pts) > cfg.max_bright_pixels:
-        return _empty(bg, noise, thr0, flooded=True)
-    pts = pts.reshape(-1, 2)
-    vals = img[pts[:, 1], pts[:, 0]]
-    peak = float(vals.max())
+    # 2) the threshold rises with the peak (keeps glowing neighbours apart in bright frames)
     contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
     thr = bg + contrast
-    if thr > thr0:
-        pts = pts[vals > thr]
-        if len(pts) == 0:
-            return _empty(bg, noise, thr)
+    t_pts = max(thr, thr0)
+    bands = np.flatnonzero(bmax > thr0)
+    rows = (bands[:, None] * _BAND + _BAND_ROWS).ravel()
+    if rows[-1] >= H:
+        rows = rows[rows < H]
+    sub = img[rows]
+    if len(rows) * W > cfg.max_bright_pixels and _count_above(sub, thr0) > cfg.max_bright_pixels:
+        return _empty(bg, noise, thr0, flooded=True)
+    if img.dtype == np.uint8:
+        _, mask = cv2.threshold(sub, t_pts, 255, cv2.THRESH_BINARY)
+    else:
+        mask = cv2.compare(sub, t_pts, cv2.CMP_GT)
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return _empty(bg, noise, thr)
+    pts = pts.reshape(-1, 2)
     tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
 
     # -- regions on the occupancy grid ------------------------------------
     sh = int(cfg.grid).bit_length() - 1
     g = 1 << sh
-    pts = pts >> sh
+    gx = pts[:, 0] >> sh
+    gy = rows[pts[:, 1]] >> sh
     grid = np.zeros(((H >> sh) + 1, (W >> sh) + 1), np.uint8)
-    grid[pts[:, 1], pts[:, 0]] = 255
+    grid[gy, gx] = 255
     nlab, lab = cv2.connectedComponents(grid, connectivity=8, ltype=cv2.CV_32S)
     cells = cv2.findNonZero(grid).reshape(-1, 2)
     # cell boxes per region: a plain loop over the few dozen occupied cells
@@ -232,6 +243,18 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
 
 
 _BASES: dict = {}
+#: Rows per band of the first pass (band maxima).
+_BAND = 8
+_BAND_ROWS = np.arange(_BAND)
+
+
+def _count_above(a, t) -> int:
+    """Pixels of the uint8/uint16 array ``a`` above ``t``."""
+    import cv2
+
+    if a.dtype == np.uint8:
+        return cv2.countNonZero(cv2.threshold(a, t, 255, cv2.THRESH_BINARY)[1])
+    return cv2.countNonZero(cv2.compare(a, t, cv2.CMP_GT))
 
 
 def _bases(h: int, W: int):

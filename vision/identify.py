@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vision.marker import MarkerModel
-from vision.pose import kabsch
+from vision.pose import kabsch_arrays
 
 __all__ = ["IdentifyConfig", "Identification", "identify"]
 
@@ -109,7 +109,6 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     """
     cfg = config or IdentifyConfig()
     P = np.asarray(points, dtype=float).reshape(-1, 3)
-    finite = np.all(np.isfinite(P), axis=1)
     m = len(P)
     n = marker.n
     need = max(cfg.min_points, n - cfg.max_missing, 3)
@@ -117,35 +116,32 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
         return _fail(f"{m} points, {need} LEDs needed")
     if m > cfg.max_candidates:
         return _fail(f"{m} candidate points, too cluttered (max {cfg.max_candidates})")
-    Dm = marker.distances
+    Dm, tol, Dml, tl, off_diag = _marker_tables(marker, cfg)
     diff = P[:, None, :] - P[None, :, :]
     D = np.sqrt((diff * diff).sum(-1))
-    conflict = ~(finite[:, None] & finite[None, :])
+    # candidates that cannot both be LEDs: the same blob (or point), or not finite
     if left_index is not None:
         li = np.asarray(left_index)
-        conflict |= li[:, None] == li[None, :]
+        conflict = li[:, None] == li[None, :]
     else:
-        conflict |= np.eye(m, dtype=bool)
+        conflict = np.eye(m, dtype=bool)
     if right_index is not None:
         ri = np.asarray(right_index)
         conflict |= ri[:, None] == ri[None, :]
-    tol = cfg.tol_abs_m + cfg.tol_rel * Dm
+    if not np.isfinite(D.sum()):
+        finite = np.all(np.isfinite(P), axis=1)
+        conflict |= ~(finite[:, None] & finite[None, :])
     # C[a, b, p, q]: LED a at point p and LED b at point q agree (a != b: Dm > 0 > tol test fails on
     # the diagonal only if D is 0 there, which the conflict mask removes)
-    C = np.abs(D[None, None, :, :] - Dm[:, :, None, None]) <= tol[:, :, None, None]
+    C = np.abs(D - Dm[:, :, None, None]) <= tol[:, :, None, None]
+    C &= off_diag
     C &= ~conflict
-    C[np.arange(n), np.arange(n)] = False
     support = C.any(axis=3).sum(axis=1)  # (n, m): LEDs b that some q supports for (a, p)
-    aa, pp = np.nonzero(support >= need - 1)
-    options = [[] for _ in range(n)]
-    for a_, p_ in zip(aa.tolist(), pp.tolist()):
-        options[a_].append(p_)
+    options = [[p_ for p_, v in enumerate(row) if v >= need - 1] for row in support.tolist()]
     if sum(1 for o in options if o) < need:
         return _fail(f"no {need} points match the marker's distances")
     order = sorted(range(n), key=lambda a: len(options[a]))
     Dl = D.tolist()
-    Dml = Dm.tolist()
-    tl = tol.tolist()
     cf = conflict.tolist()
 
     best = [need - 1]
@@ -190,8 +186,8 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     for sol in sols:
         mi = np.array([a for a in range(n) if sol[a] >= 0])
         pi = np.array([sol[a] for a in mi])
-        f = kabsch(marker.points[mi], P[pi])
-        fits.append((f, mi, pi))
+        R, t, rms, rms_improper = kabsch_arrays(marker.points[mi], P[pi])
+        fits.append((_Fit(R, t, rms, rms_improper), mi, pi))
     good = [x for x in fits if x[0].rms <= cfg.fit_rms_m]
     if not good:
         f0 = min(fits, key=lambda x: x[0].rms)[0]
@@ -208,7 +204,36 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
         cam_z = -(f.R[:, 2] @ f.t)  # z of the camera centre in the marker frame
         if (cam_z <= 0) if cfg.led_axis == "+z" else (cam_z >= 0):
             return _fail(f"camera behind the LEDs (a mirrored layout?): LEDs emit along {cfg.led_axis}")
-    return Identification(True, mi, pi, "", f.rms, f.transform)
+    T = np.eye(4)
+    T[:3, :3] = f.R
+    T[:3, 3] = f.t
+    return Identification(True, mi, pi, "", f.rms, T)
+
+
+class _Fit:
+    __slots__ = ("R", "t", "rms", "rms_improper")
+
+    def __init__(self, R, t, rms, rms_improper):
+        self.R, self.t, self.rms, self.rms_improper = R, t, rms, rms_improper
+
+
+_TABLES: dict = {}
+
+
+def _marker_tables(marker: MarkerModel, cfg: IdentifyConfig):
+    """Per marker and configuration: distances, tolerances (arrays and lists) and the
+    (n, n, 1, 1) mask of distinct LED pairs (cached)."""
+    key = (id(marker), cfg)
+    hit = _TABLES.get(key)
+    if hit is None or hit[0] is not marker:
+        Dm = marker.distances
+        tol = cfg.tol_abs_m + cfg.tol_rel * Dm
+        off_diag = ~np.eye(marker.n, dtype=bool)[:, :, None, None]
+        if len(_TABLES) > 256:
+            _TABLES.clear()
+        hit = (marker, (Dm, tol, Dm.tolist(), tol.tolist(), off_diag))
+        _TABLES[key] = hit
+    return hit[1]
 
 
 _COPLANAR: dict = {}

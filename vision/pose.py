@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["kabsch", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame"]
+__all__ = ["kabsch", "kabsch_arrays", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame"]
 
 _I4 = np.eye(4)
 _I4.setflags(write=False)
@@ -65,30 +65,45 @@ def kabsch(model, observed) -> KabschFit:
     B = np.asarray(observed, dtype=float).reshape(-1, 3)
     if len(A) != len(B) or len(A) < 3:
         raise ValueError(f"kabsch: need k >= 3 matching points, got {len(A)} and {len(B)}")
-    k = len(A)
-    ca = A.sum(0) / k
-    cb = B.sum(0) / k
-    A0 = A - ca
-    B0 = B - cb
+    R, t, rms, rms_improper = kabsch_arrays(A, B)
+    return KabschFit(R=R, t=t, rms=rms, rms_improper=rms_improper)
+
+
+def kabsch_arrays(A, B):
+    """:func:`kabsch` without the checks, for the per-frame loop.
+
+    Parameters
+    ----------
+    A, B : (k, 3) float64 ndarray, k >= 3, metres (``B ~ R A + t``).
+
+    Returns
+    -------
+    R : (3, 3), t : (3,), rms : float, rms_improper : float (see :class:`KabschFit`).
+    """
     import cv2
 
-    S, U, Vt = cv2.SVDecomp(B0.T @ A0)
-    S = S.ravel()
+    k = len(A)
+    # both point sets centred in one go: [A | B] is (k, 6)
+    AB = np.concatenate((A, B), axis=1)
+    c = AB.sum(0) / k
+    AB -= c
+    A0 = AB[:, :3]
+    S, U, Vt = cv2.SVDecomp(AB[:, 3:].T @ A0)
     M = U @ Vt
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M.tolist()
+    s0, s1, s2 = S.ravel().tolist()
     # det of an orthogonal 3x3 matrix: (row0 x row1) . row2
-    d = 1.0 if (M[0, 1] * M[1, 2] - M[0, 2] * M[1, 1]) * M[2, 0] + (M[0, 2] * M[1, 0] - M[0, 0] * M[1, 2]) * M[2, 1] \
-        + (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]) * M[2, 2] > 0 else -1.0
-    if d > 0:
+    if (m01 * m12 - m02 * m11) * m20 + (m02 * m10 - m00 * m12) * m21 + (m00 * m11 - m01 * m10) * m22 > 0:
         R = M
+        s_proper, s_improper = s0 + s1 + s2, s0 + s1 - s2
     else:
-        R = (U * np.array([1.0, 1.0, -1.0])) @ Vt
-    t = cb - R @ ca
-    e_total = (A0 * A0).sum() + (B0 * B0).sum()
-    s_all = S[0] + S[1] + S[2]
-    s_flip = S[0] + S[1] - S[2]
-    proper = max(e_total - 2.0 * (s_all if d > 0 else s_flip), 0.0)
-    improper = max(e_total - 2.0 * (s_flip if d > 0 else s_all), 0.0)
-    return KabschFit(R=R, t=t, rms=float(np.sqrt(proper / k)), rms_improper=float(np.sqrt(improper / k)))
+        U[:, 2] *= -1.0
+        R = U @ Vt
+        s_proper, s_improper = s0 + s1 - s2, s0 + s1 + s2
+    t = c[3:] - R @ c[:3]
+    e_total = float(np.vdot(AB, AB))
+    return (R, t, max(e_total - 2.0 * s_proper, 0.0) ** 0.5 / k ** 0.5,
+            max(e_total - 2.0 * s_improper, 0.0) ** 0.5 / k ** 0.5)
 
 
 def project_rectified_frame(Y, P1, P2):
