@@ -22,10 +22,10 @@ import numpy as np
 from vision.blobs import BlobConfig, detect_blobs
 from vision.identify import IdentifyConfig, identify
 from vision.marker import MarkerModel
-from vision.pose import kabsch, refine_pose
+from vision.pose import kabsch_arrays, refine_pose
 from vision.rig import StereoRig
-from vision.stereo import StereoConfig, match_stereo
-from vision.triangulation import triangulate_rectified
+from vision.stereo import StereoConfig, disparity_range, plausible_pairs
+from vision.triangulation import rectified_triangulation_matrix
 
 __all__ = ["PipelineConfig", "FrameResult", "MarkerTracker"]
 
@@ -101,6 +101,9 @@ class MarkerTracker:
         self._R1 = np.array(rig.R1, dtype=float)
         self._baseline_px = float(self._P1[0, 3] - self._P2[0, 3])
         self._disp_offset = float(self._P1[0, 2] - self._P2[0, 2])
+        self._disp_lo, self._disp_hi = disparity_range(self._baseline_px, self._disp_offset, self.config.stereo)
+        M = rectified_triangulation_matrix(self._P1, self._P2)
+        self._tri_M, self._tri_m = M[:, :4].T.copy(), M[:, 4].copy()
 
     def _fail(self, reason, nl, nr) -> FrameResult:
         return FrameResult(False, None, float("nan"), reason, nl, nr)
@@ -147,14 +150,14 @@ class MarkerTracker:
         rig = self.rig
         L = rig.rectify_points(bl.centers, "left")
         R = rig.rectify_points(br.centers, "right")
-        sm = match_stereo(L, R, baseline_px=self._baseline_px, disparity_offset=self._disp_offset, config=cfg.stereo)
-        if len(sm) < 3:
-            return self._fail(f"{len(sm)} stereo pairs", nl, nr)
-        Lm = L[sm.left]
-        Rm = R[sm.right]
-        Xr = triangulate_rectified(Lm, Rm, self._P1, self._P2)
+        il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px)
+        if len(il) < 3:
+            return self._fail(f"{len(il)} stereo pairs", nl, nr)
+        O = np.concatenate((L[il], R[ir]), axis=1)  # (k, 4) [ul, vl, ur, vr]
+        Xh = O @ self._tri_M + self._tri_m
+        Xr = Xh[:, :3] / Xh[:, 3:]  # rectified left frame
         Xc = Xr @ self._R1  # x_cam = R1^T x_rect
-        ident = identify(Xc, self.marker, left_index=sm.left, right_index=sm.right, config=cfg.identify)
+        ident = identify(Xc, self.marker, left_index=il, right_index=ir, config=cfg.identify)
         if not ident.ok:
             return self._fail(ident.reason, nl, nr)
         mi, pi = ident.model_index, ident.point_index
@@ -162,10 +165,11 @@ class MarkerTracker:
         start = ident.marker2cam.copy()
         start[:3] = self._R1 @ start[:3]  # marker -> rectified left frame
         while True:
-            obs = np.hstack([Lm[pi], Rm[pi]])
+            obs = O[pi]
             model = self.marker.points[mi]
             if start is None:
-                start = kabsch(model, Xr[pi]).transform
+                start = np.eye(4)
+                start[:3, :3], start[:3, 3], _, _ = kabsch_arrays(model, Xr[pi])
             ref = refine_pose(start, model, obs, self._P1, self._P2)
             start = None
             r2 = ref.residuals_px * ref.residuals_px

@@ -170,54 +170,40 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
     o = np.asarray(obs, dtype=float).reshape(-1, 4)
     fx, fy = float(P1[0, 0]), float(P1[1, 1])
     cx1, cy, cx2 = float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2])
-    t1, t2 = float(P1[0, 3]), float(P2[0, 3])
+    t12 = np.array([[float(P1[0, 3])], [float(P2[0, 3])]])
     k = len(X)
     w2 = np.sqrt(2.0)
-    ou = o[:, 0] - cx1
-    our = o[:, 2] - cx2
+    # observations as rows: u left, u right (principal points removed), mean row
+    ouu = o[:, 0::2].T - np.array([[cx1], [cx2]])
     ov = 0.5 * (o[:, 1] + o[:, 3]) - cy
-    J = np.empty((3, k, 6))
-    r = np.empty((3, k))
+    # Jacobian rows [u left, u right, row * sqrt 2] x LED x (rotation, translation)
+    J = np.zeros((3, k, 6))
     converged = False
     it = 0
     for it in range(1, iterations + 1):
-        Y = X @ R.T + t
-        x, y, z = Y[:, 0], Y[:, 1], Y[:, 2]
+        x, y, z = (X @ R.T + t).T
         iz = 1.0 / z
-        fxx = fx * x
-        pl = (fxx + t1) * iz
-        pr = (fxx + t2) * iz
-        pv = fy * y * iz
-        r[0] = pl - ou
-        r[1] = pr - our
-        r[2] = w2 * (pv - ov)
-        # d(projection)/dY rows a, rotation columns Y x a, translation columns a
-        cl = -pl * iz
-        cr = -pr * iz
+        puu = (fx * x + t12) * iz  # (2, k): projections minus the principal points
+        pv = (fy * iz) * y
+        cuu = -puu * iz
         cv = -pv * iz
         a0 = fx * iz
-        a1 = fy * iz
-        # left u: a = (a0, 0, cl)
-        J[0, :, 0] = y * cl
-        J[0, :, 1] = z * a0 - x * cl
-        J[0, :, 2] = -y * a0
-        J[0, :, 3] = a0
-        J[0, :, 4] = 0.0
-        J[0, :, 5] = cl
-        # right u: a = (a0, 0, cr)
-        J[1, :, 0] = y * cr
-        J[1, :, 1] = z * a0 - x * cr
-        J[1, :, 2] = -y * a0
-        J[1, :, 3] = a0
-        J[1, :, 4] = 0.0
-        J[1, :, 5] = cr
-        # row (weight sqrt 2): a = (0, a1, cv)
-        J[2, :, 0] = w2 * (y * cv - z * a1)
-        J[2, :, 1] = -w2 * x * cv
-        J[2, :, 2] = w2 * x * a1
-        J[2, :, 3] = 0.0
-        J[2, :, 4] = w2 * a1
-        J[2, :, 5] = w2 * cv
+        a1 = (w2 * fy) * iz
+        # d(projection)/dY rows a, rotation columns Y x a, translation columns a
+        # u (left and right): a = (a0, 0, c)
+        J[:2, :, 0] = y * cuu
+        J[:2, :, 1] = fx - x * cuu
+        J[:2, :, 2] = -y * a0
+        J[:2, :, 3] = a0
+        J[:2, :, 5] = cuu
+        # row (weight sqrt 2): a = (0, a1, sqrt2 cv)
+        wcv = w2 * cv
+        J[2, :, 0] = y * wcv - w2 * fy
+        J[2, :, 1] = -x * wcv
+        J[2, :, 2] = x * a1
+        J[2, :, 4] = a1
+        J[2, :, 5] = wcv
+        r = np.concatenate((puu - ouu, (w2 * (pv - ov))[None]))
         Jf = J.reshape(-1, 6)
         ok, sol = cv2.solve(Jf.T @ Jf, Jf.T @ r.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
         if not ok:
@@ -226,12 +212,21 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
         dR, _ = cv2.Rodrigues(delta[:3])
         R = dR @ R
         t = dR @ t + delta[3:]
-        if np.abs(delta).max() < tol:
+        if abs(delta).max() < tol:
             converged = True
             break
-    Y = X @ R.T + t
-    res = project_rectified_frame(Y, P1, P2) - o
     T = _I4.copy()
     T[:3, :3] = R
     T[:3, 3] = t
-    return RefinedPose(T, res, float(np.sqrt((res * res).mean())), it, converged)
+    # residuals [ul, vl, ur, vr] at the final pose
+    x, y, z = (X @ R.T + t).T
+    iz = 1.0 / z
+    v = (fy * iz) * y + cy
+    puu = (fx * x + t12) * iz
+    res = np.empty((k, 4))
+    res[:, 0] = puu[0] + cx1
+    res[:, 2] = puu[1] + cx2
+    res[:, 1] = v
+    res[:, 3] = v
+    res -= o
+    return RefinedPose(T, res, float(np.sqrt(np.vdot(res, res) / res.size)), it, converged)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["StereoConfig", "StereoMatches", "match_stereo"]
+__all__ = ["StereoConfig", "StereoMatches", "match_stereo", "disparity_range", "plausible_pairs"]
 
 
 @dataclass(frozen=True)
@@ -113,3 +113,38 @@ def match_stereo(left, right, *, baseline_px: float, disparity_offset: float = 0
         chosen = set(zip(ra[sel].tolist(), ca[sel].tolist()))
         assigned = np.array([(a, c) in chosen for a, c in zip(il.tolist(), ir.tolist())])
     return StereoMatches(il, ir, assigned, ambiguous)
+
+
+def disparity_range(baseline_px: float, disparity_offset: float = 0.0,
+                    config: StereoConfig | None = None) -> tuple[float, float]:
+    """Range ``[lo, hi]`` of ``xl - xr`` (pixels) of points in the depth range.
+
+    Parameters as :func:`match_stereo`.
+    """
+    cfg = config or StereoConfig()
+    b = abs(baseline_px)
+    if baseline_px > 0:
+        return disparity_offset + b / cfg.max_depth_m, disparity_offset + b / cfg.min_depth_m
+    return disparity_offset - b / cfg.min_depth_m, disparity_offset - b / cfg.max_depth_m
+
+
+def plausible_pairs(left, right, lo: float, hi: float, row_tol_px: float):
+    """Every plausible pair of :func:`match_stereo` (its ``left``, ``right``), without
+    the assignment: the per-frame pipeline leaves the choice to the marker model.
+
+    Parameters
+    ----------
+    left, right : (nl, 2), (nr, 2) float64 ndarray, rectified pixels.
+    lo, hi : float
+        :func:`disparity_range`.
+    row_tol_px : float
+
+    Returns
+    -------
+    il, ir : (k,) int ndarrays, row-major order (as ``match_stereo``).
+    """
+    dx = left[:, 0, None] - right[None, :, 0]
+    feasible = abs(left[:, 1, None] - right[None, :, 1]) <= row_tol_px
+    feasible &= dx >= lo
+    feasible &= dx <= hi
+    return np.nonzero(feasible)

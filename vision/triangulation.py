@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["triangulate_rectified", "rectified_to_camera", "triangulate"]
+__all__ = ["triangulate_rectified", "rectified_to_camera", "triangulate", "rectified_triangulation_matrix"]
 
 
 def triangulate_rectified(left, right, P1, P2) -> np.ndarray:
@@ -65,3 +65,25 @@ def triangulate(rig, left, right) -> np.ndarray:
     (n, 3) float, metres, left camera frame.
     """
     return rectified_to_camera(triangulate_rectified(left, right, rig.P1, rig.P2), rig.R1)
+
+
+def rectified_triangulation_matrix(P1, P2) -> np.ndarray:
+    """(4, 5) matrix ``M``: homogeneous points of the rectified left frame from
+    rectified pixel pairs, ``(X W, Y W, Z W, W) = M @ (xl, yl, xr, yr, 1)``.
+
+    The closed form of :func:`triangulate_rectified` as one linear map, with
+    ``W = d / (t1 - t2)`` for the disparity ``d = (xl - cx1) - (xr - cx2)``
+    (so ``Z = 1 / W``) and the row the mean of both rows.
+    """
+    P1 = np.asarray(P1, dtype=float)
+    P2 = np.asarray(P2, dtype=float)
+    fx, fy = P1[0, 0], P1[1, 1]
+    cx1, cy, t1 = P1[0, 2], P1[1, 2], P1[0, 3]
+    cx2, t2 = P2[0, 2], P2[0, 3]
+    b = t1 - t2
+    # W = (xl - xr - (cx1 - cx2)) / b;  X W = ((xl - cx1) - t1 W) / fx;  Y W = (y - cy) / fy;  Z W = 1
+    w = np.array([1.0 / b, 0.0, -1.0 / b, 0.0, -(cx1 - cx2) / b])
+    xw = (np.array([1.0, 0.0, 0.0, 0.0, -cx1]) - t1 * w) / fx
+    yw = np.array([0.0, 0.5, 0.0, 0.5, -cy]) / fy
+    zw = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    return np.stack([xw, yw, zw, w])
