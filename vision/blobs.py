@@ -176,16 +176,17 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
     H, W = img.shape
-    bg, noise = background_noise(img)
-    noise_f = max(noise, 0.5)
-    thr0 = bg + max(cfg.k_detect * noise_f, 3.0)
     # 1) the maximum of every band of _BAND rows (one pass over the image, nothing
-    #    written): the frame's peak, and the few bands that hold bright pixels
+    #    written): the frame's peak, and the few bands that hold bright pixels;
+    #    it streams the image into the cache, so the background samples come cheap
     hb = H // _BAND
     bmax = img[:hb * _BAND].reshape(hb, _BAND * W).max(1)
     if hb * _BAND < H:
         bmax = np.append(bmax, img[hb * _BAND:].max())
     peak = float(bmax.max())
+    bg, noise = background_noise(img)
+    noise_f = max(noise, 0.5)
+    thr0 = bg + max(cfg.k_detect * noise_f, 3.0)
     if peak <= thr0:
         return _empty(bg, noise, thr0)
     # 2) the threshold rises with the peak (keeps glowing neighbours apart in bright frames)
@@ -267,10 +268,9 @@ def _bases(h: int, W: int):
         dx = dx.ravel().astype(np.float64)
         dy = dy.ravel().astype(np.float64)
         flat = (dy * W + dx).astype(np.int64)
-        ring = ((np.abs(dx) == h) | (np.abs(dy) == h)).astype(np.float32)
-        Bw = np.stack([np.ones_like(dx), dx, dy, ring], 1).astype(np.float32)
-        Bd = np.stack([np.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy], 1).astype(np.float32)
-        b = (flat, Bw, Bd)
+        ring = ((np.abs(dx) == h) | (np.abs(dy) == h)).astype(np.float64)
+        B = np.stack([np.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy, ring], 1).astype(np.float32)
+        b = (flat, B)
         if len(_BASES) > 64:
             _BASES.clear()
         _BASES[key] = b
@@ -305,19 +305,25 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
     out = []
     rejected = 0
     if fast:
-        flat, Bw, Bd = _bases(h, W)
+        flat, B = _bases(h, W)
         ci = np.array([cen[k][1] * W + cen[k][0] for k in fast])
         patch = img.ravel()[ci[:, None] + flat[None, :]].astype(np.float32)
-        w = patch - np.float32(tc)
-        np.maximum(w, 0, out=w)
-        mw = (w @ Bw).tolist()  # m0, sum dx w, sum dy w, ring weight
-        md = ((patch > np.float32(thr)).astype(np.float32) @ Bd).tolist()
+        nf = len(fast)
+        # three weightings of every window, one product with the moment bases:
+        # max(I - T_c, 0); the pixels above the threshold; the top 15 % of the window
+        # (a saturated plateau, or the crest of one spot: at the spot's centre unless
+        # a second spot overlaps)
+        Z = np.empty((3, nf, patch.shape[1]), np.float32)
+        np.subtract(patch, np.float32(tc), out=Z[0])
+        np.maximum(Z[0], 0, out=Z[0])
+        np.greater(patch, np.float32(thr), out=Z[1])
         pmax = patch.max(1)
+        np.greater_equal(patch, (pmax - np.float32(0.15) * (pmax - np.float32(tc)))[:, None], out=Z[2])
+        mom = (Z.reshape(3 * nf, -1) @ B).tolist()  # 1, dx, dy, dx^2, dy^2, dx dy, ring
+        mw = [(r[0], r[1], r[2], r[6]) for r in mom[:nf]]  # m0, sum dx w, sum dy w, ring weight
+        md = [r[:6] for r in mom[nf:2 * nf]]
+        crest = [r[:3] for r in mom[2 * nf:]]
         peaks = pmax.tolist()
-        # centroid of the top 15 % of each window (a saturated plateau, or the crest
-        # of one spot): at the spot's centre unless a second spot overlaps
-        crest = ((patch >= (pmax - np.float32(0.15) * (pmax - np.float32(tc)))[:, None]).astype(np.float32)
-                 @ Bw[:, :3]).tolist()
         max_e2 = cfg.max_elongation ** 2
         for j, (k, (m0, sx, sy, ring), (a, dx, dy, dxx, dyy, dxy), pk) in enumerate(zip(fast, mw, md, peaks)):
             # every window holds its own region's pixels (> thr > tc): m0 > 0 and a >= 1
