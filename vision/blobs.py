@@ -215,7 +215,23 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     g = 1 << sh
     gx = pts[:, 0] >> sh
     gy = rows[pts[:, 1]] >> sh
-    grid = np.zeros(((H >> sh) + 1, (W >> sh) + 1), np.uint8)
+    rpb = _BAND >> sh  # grid rows per band
+    if rpb >= 1 and _BAND == rpb << sh:
+        # compact grid: the bright bands only, consecutive bands adjacent, one empty
+        # band between the others (the same regions and the same order as on the
+        # full grid, at a fraction of its size)
+        pos = np.arange(len(bands))
+        if len(bands) > 1:
+            pos[1:] += np.cumsum(np.diff(bands) > 1)
+        shift = (bands - pos) * rpb  # grid rows removed above each band
+        gy = gy - shift[pts[:, 1] >> _BAND_SHIFT]
+        grid = np.zeros(((int(pos[-1]) + 1) * rpb + 1, (W >> sh) + 1), np.uint8)
+        by_pos = np.zeros(int(pos[-1]) + 1, np.int64)
+        by_pos[pos] = shift
+        shl = by_pos.tolist()
+    else:
+        grid = np.zeros(((H >> sh) + 1, (W >> sh) + 1), np.uint8)
+        shl = None
     grid[gy, gx] = 255
     nlab, lab = cv2.connectedComponents(grid, connectivity=8, ltype=cv2.CV_32S)
     cells = cv2.findNonZero(grid).reshape(-1, 2)
@@ -232,6 +248,10 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
             r[1] = cy
         if cy > r[3]:
             r[3] = cy
+    if shl is not None:  # back to rows of the full grid
+        for r in cb:
+            r[1] += shl[r[1] // rpb]
+            r[3] += shl[r[3] // rpb]
     # pixel boxes (inclusive) of each region
     boxes = [(x0 * g, y0 * g, min(x1 * g + g - 1, W - 1), min(y1 * g + g - 1, H - 1)) for x0, y0, x1, y1 in cb]
     limit = 2 * cfg.window_cap - 6
@@ -245,7 +265,8 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
 
 _BASES: dict = {}
 #: Rows per band of the first pass (band maxima).
-_BAND = 8
+_BAND_SHIFT = 3
+_BAND = 1 << _BAND_SHIFT
 _BAND_ROWS = np.arange(_BAND)
 
 
