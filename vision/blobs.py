@@ -214,22 +214,26 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     sh = int(cfg.grid).bit_length() - 1
     g = 1 << sh
     gx = pts[:, 0] >> sh
-    gy = rows[pts[:, 1]] >> sh
     rpb = _BAND >> sh  # grid rows per band
     if rpb >= 1 and _BAND == rpb << sh:
         # compact grid: the bright bands only, consecutive bands adjacent, one empty
-        # band between the others (the same regions and the same order as on the
-        # full grid, at a fraction of its size)
-        pos = np.arange(len(bands))
-        if len(bands) > 1:
-            pos[1:] += np.cumsum(np.diff(bands) > 1)
-        shift = (bands - pos) * rpb  # grid rows removed above each band
-        gy = gy - shift[pts[:, 1] >> _BAND_SHIFT]
-        grid = np.zeros(((int(pos[-1]) + 1) * rpb + 1, (W >> sh) + 1), np.uint8)
-        by_pos = np.zeros(int(pos[-1]) + 1, np.int64)
-        by_pos[pos] = shift
-        shl = by_pos.tolist()
+        # band between the others (the same regions as on the full grid, at a
+        # fraction of its size); the few bands in plain Python
+        bl = bands.tolist()
+        first = []  # compact grid row of each band's first row
+        shl = []  # per compact band: grid rows removed above it
+        prev = None
+        for bd in bl:
+            if prev is not None and bd > prev + 1:
+                shl.append(0)  # the empty band
+            first.append(len(shl) * rpb)
+            shl.append((bd - len(shl)) * rpb)
+            prev = bd
+        yy = pts[:, 1]
+        gy = np.array(first)[yy >> _BAND_SHIFT] + ((yy & (_BAND - 1)) >> sh)
+        grid = np.zeros((len(shl) * rpb + 1, (W >> sh) + 1), np.uint8)
     else:
+        gy = rows[pts[:, 1]] >> sh
         grid = np.zeros(((H >> sh) + 1, (W >> sh) + 1), np.uint8)
         shl = None
     grid[gy, gx] = 255
