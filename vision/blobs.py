@@ -6,11 +6,11 @@ One frame, no full-image float work in Python:
    (median and half the 16-84 % spread);
 2. the maximum of every band of 8 rows (one read of the image, nothing
    written): the frame's peak and the few bands holding pixels above
-   ``bg + k_detect * noise``. The detection threshold is
-   ``bg + max(k_detect * noise, detect_fraction * (peak - bg))`` (the second
-   keeps glowing neighbours apart in bright frames); ``cv2.threshold``
-   (``cv2.compare`` for 16 bit) and ``cv2.findNonZero`` run on the rows of
-   those bands only;
+   ``T_0 = bg + k_detect * noise``; ``cv2.threshold`` (``cv2.compare`` for
+   16 bit) at ``T_0`` and ``cv2.findNonZero`` on the rows of those bands only
+   (too many such pixels: a flooded frame); of them, those above the detection
+   threshold ``bg + max(k_detect * noise, detect_fraction * (peak - bg))`` are
+   kept (the second term keeps glowing neighbours apart in bright frames);
 3. connected regions by ``cv2.connectedComponents`` on a 1/4-resolution
    occupancy grid of those pixels (a few microseconds instead of a
    full-resolution labelling);
@@ -192,22 +192,25 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     # 2) the threshold rises with the peak (keeps glowing neighbours apart in bright frames)
     contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
     thr = bg + contrast
-    t_pts = max(thr, thr0)
     bands = np.flatnonzero(bmax > thr0)
     rows = (bands[:, None] * _BAND + _BAND_ROWS).ravel()
     if rows[-1] >= H:
         rows = rows[rows < H]
     sub = img[rows]
-    if len(rows) * W > cfg.max_bright_pixels and _count_above(sub, thr0) > cfg.max_bright_pixels:
-        return _empty(bg, noise, thr0, flooded=True)
     if img.dtype == np.uint8:
-        _, mask = cv2.threshold(sub, t_pts, 255, cv2.THRESH_BINARY)
+        _, mask = cv2.threshold(sub, thr0, 255, cv2.THRESH_BINARY)
     else:
-        mask = cv2.compare(sub, t_pts, cv2.CMP_GT)
+        mask = cv2.compare(sub, thr0, cv2.CMP_GT)
     pts = cv2.findNonZero(mask)
     if pts is None:
-        return _empty(bg, noise, thr)
+        return _empty(bg, noise, thr0)
+    if len(pts) > cfg.max_bright_pixels:
+        return _empty(bg, noise, thr0, flooded=True)
     pts = pts.reshape(-1, 2)
+    if thr > thr0:
+        pts = pts[sub[pts[:, 1], pts[:, 0]] > thr]
+        if len(pts) == 0:
+            return _empty(bg, noise, thr)
     tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
 
     # -- regions on the occupancy grid ------------------------------------
@@ -272,15 +275,6 @@ _BASES: dict = {}
 _BAND_SHIFT = 3
 _BAND = 1 << _BAND_SHIFT
 _BAND_ROWS = np.arange(_BAND)
-
-
-def _count_above(a, t) -> int:
-    """Pixels of the uint8/uint16 array ``a`` above ``t``."""
-    import cv2
-
-    if a.dtype == np.uint8:
-        return cv2.countNonZero(cv2.threshold(a, t, 255, cv2.THRESH_BINARY)[1])
-    return cv2.countNonZero(cv2.compare(a, t, cv2.CMP_GT))
 
 
 def _bases(h: int, W: int):
