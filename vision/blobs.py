@@ -324,10 +324,13 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
     out = []
     rejected = 0
     if fast:
-        flat, B = _bases(h, W)
-        ci = np.array([cen[k][1] * W + cen[k][0] for k in fast])
-        patch = img.ravel()[ci[:, None] + flat[None, :]].astype(np.float32)
+        _, B = _bases(h, W)
         nf = len(fast)
+        win = np.empty((nf, 2 * h + 1, 2 * h + 1), np.float32)
+        for j, k in enumerate(fast):
+            ix, iy, _ = cen[k]
+            win[j] = img[iy - h:iy + h + 1, ix - h:ix + h + 1]
+        patch = win.reshape(nf, -1)
         # three weightings of every window, one product with the moment bases:
         # max(I - T_c, 0); the pixels above the threshold; the top 15 % of the window
         # (a saturated plateau, or the crest of one spot: at the spot's centre unless
