@@ -242,19 +242,28 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     grid[gy, gx] = 255
     nlab, lab = cv2.connectedComponents(grid, connectivity=8, ltype=cv2.CV_32S)
     cells = cv2.findNonZero(grid).reshape(-1, 2)
-    # cell boxes per region: a plain loop over the few dozen occupied cells
-    # beats numpy's per-call cost here
-    cb = [[1 << 30, 1 << 30, -1, -1] for _ in range(nlab - 1)]
-    for (cx, cy), lb in zip(cells.tolist(), lab[cells[:, 1], cells[:, 0]].tolist()):
-        r = cb[lb - 1]
-        if cx < r[0]:
-            r[0] = cx
-        if cx > r[2]:
-            r[2] = cx
-        if cy < r[1]:
-            r[1] = cy
-        if cy > r[3]:
-            r[3] = cy
+    lbs = lab[cells[:, 1], cells[:, 0]]
+    if len(cells) <= 48:
+        # cell boxes per region: a plain loop over the few dozen occupied cells
+        # beats numpy's per-call cost here
+        cb = [[1 << 30, 1 << 30, -1, -1] for _ in range(nlab - 1)]
+        for (cx, cy), lb in zip(cells.tolist(), lbs.tolist()):
+            r = cb[lb - 1]
+            if cx < r[0]:
+                r[0] = cx
+            if cx > r[2]:
+                r[2] = cx
+            if cy < r[1]:
+                r[1] = cy
+            if cy > r[3]:
+                r[3] = cy
+    else:
+        # many cells (large spots): per-label reductions over the cells sorted by label
+        o = np.argsort(lbs, kind="stable")
+        cs = cells[o]
+        starts = np.searchsorted(lbs[o], np.arange(1, nlab))
+        cb = np.stack([np.minimum.reduceat(cs[:, 0], starts), np.minimum.reduceat(cs[:, 1], starts),
+                       np.maximum.reduceat(cs[:, 0], starts), np.maximum.reduceat(cs[:, 1], starts)], 1).tolist()
     if shl is not None:  # back to rows of the full grid
         for r in cb:
             r[1] += shl[r[1] // rpb]
