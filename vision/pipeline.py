@@ -156,14 +156,14 @@ class MarkerTracker:
         O = np.concatenate((L[il], R[ir]), axis=1)  # (k, 4) [ul, vl, ur, vr]
         Xh = O @ self._tri_M + self._tri_m
         Xr = Xh[:, :3] / Xh[:, 3:]  # rectified left frame
-        Xc = Xr @ self._R1  # x_cam = R1^T x_rect
-        ident = identify(Xc, self.marker, left_index=il, right_index=ir, config=cfg.identify)
+        # identified in the rectified frame: distances, fit residuals and the side
+        # the camera sees the LEDs from do not depend on the frame (x_cam = R1^T x_rect)
+        ident = identify(Xr, self.marker, left_index=il, right_index=ir, config=cfg.identify)
         if not ident.ok:
             return self._fail(ident.reason, nl, nr)
         mi, pi = ident.model_index, ident.point_index
         need = max(cfg.identify.min_points, self.marker.n - cfg.identify.max_missing, 3)
-        start = ident.marker2cam.copy()
-        start[:3] = self._R1 @ start[:3]  # marker -> rectified left frame
+        start = ident.marker2cam  # marker -> rectified left frame
         while True:
             obs = O[pi]
             model = self.marker.points[mi]
