@@ -104,6 +104,26 @@ class MarkerTracker:
         self._disp_lo, self._disp_hi = disparity_range(self._baseline_px, self._disp_offset, self.config.stereo)
         M = rectified_triangulation_matrix(self._P1, self._P2)
         self._tri_M, self._tri_m = M[:, :4].T.copy(), M[:, 4].copy()
+        self._undistort = None
+
+    def _rectify(self, centers, side: int) -> np.ndarray:
+        """Blob centres of the raw left (0) or right (1) image in the rectified image:
+        ``StereoRig.rectify_points`` with its arguments prepared once."""
+        if self.rig.rectified:
+            return centers
+        if self._undistort is None:
+            import cv2
+
+            from vision.rig import _UNDISTORT_EPS, _UNDISTORT_ITERATIONS
+
+            rig = self.rig
+            crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, _UNDISTORT_ITERATIONS, _UNDISTORT_EPS)
+            self._undistort = (cv2.undistortPoints, [
+                (K, D if D.size else None, Rr, P, crit)
+                for K, D, Rr, P in ((rig.K1, rig.D1, rig.R1, rig.P1), (rig.K2, rig.D2, rig.R2, rig.P2))])
+        fn, args = self._undistort
+        K, D, Rr, P, crit = args[side]
+        return fn(centers.reshape(-1, 1, 2), K, D, R=Rr, P=P, criteria=crit).reshape(-1, 2)
 
     def _fail(self, reason, nl, nr) -> FrameResult:
         return FrameResult(False, None, float("nan"), reason, nl, nr)
@@ -147,9 +167,8 @@ class MarkerTracker:
             return self._fail("image flooded with bright pixels", nl, nr)
         if nl < 3 or nr < 3:
             return self._fail(f"too few blobs (left {nl}, right {nr})", nl, nr)
-        rig = self.rig
-        L = rig.rectify_points(bl.centers, "left")
-        R = rig.rectify_points(br.centers, "right")
+        L = self._rectify(bl.centers, 0)
+        R = self._rectify(br.centers, 1)
         il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px)
         if len(il) < 3:
             return self._fail(f"{len(il)} stereo pairs", nl, nr)
