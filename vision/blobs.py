@@ -15,7 +15,7 @@ One frame, no full-image float work in Python:
    occupancy grid of those pixels (a few microseconds instead of a
    full-resolution labelling);
 4. each region is measured on a square window of the full-resolution image
-   (one gather for all regions): area and second moments of the pixels above
+   (all windows in one array, one product with the moment bases): area and second moments of the pixels above
    the threshold, and the centre as the thresholded intensity centroid,
    weights ``max(I - T_c, 0)`` with ``T_c = bg + k_centroid * noise``. For a
    blob symmetric about its true centre (saturated or not) these weights are
@@ -306,7 +306,7 @@ def _bases(h: int, W: int):
 
 
 def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
-    """Measure candidate regions on square windows around their boxes (one gather for all).
+    """Measure candidate regions on square windows around their boxes (copied into one array).
 
     ``boxes`` and ``all_boxes`` are lists of inclusive pixel boxes ``(x0, y0, x1, y1)``.
 
