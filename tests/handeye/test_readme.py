@@ -51,7 +51,7 @@ def test_the_two_leading_blocks():
     replay = [c for c in cmds1 if c[:2] == ["handeye", "replay"]]
     assert replay, "the first block must run handeye replay"
     assert (ROOT / replay[0][2] / "session.yaml").is_file()  # a bundled fixture
-    assert ["pip", "install", "-e", ".[test]"] in cmds2
+    assert ["pip", "install", "-e", ".[test,plot]"] in cmds2
     assert any("pytest" in c for c in cmds2)
 
 
