@@ -59,10 +59,13 @@ def _load_truth(path):
 def run(args) -> int:
     import numpy as np
 
+    from types import SimpleNamespace
+
     from calib.io import read_poses_csv, write_result_json
     from calib.online import POLICIES, OnlineCalibrator
     from calib.residuals import RMS_SIGNALS
     from calib.transforms import rotation_error_deg, translation_error
+    from handeye.cmd_replay import OUTSIDE_KEY, STOPGO_KEY, join_robot
     from robot.replay import read_robot_csv
 
     if args.policy not in POLICIES:
@@ -78,19 +81,28 @@ def run(args) -> int:
     if poses.t.size == 0:
         raise ValueError(f"{args.poses}: no usable pose rows ({poses.rows_skipped} damaged, "
                          f"{poses.rows_without_marker} without the marker)")
-    gripper2base, ok = robot.track.poses_at(poses.t)
-    outside = int(np.count_nonzero(~ok))
-    if not np.any(ok):
+    # The join rule is replay's (handeye.cmd_replay.join_robot), so that `track` then `solve`
+    # and `replay` agree: interpolated in a continuous log, never between two stations of a
+    # stop-and-go log (such a frame counts as damaged, its robot row having been bad).
+    rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="")
+            for t, P in zip(poses.t, poses.cam2marker)]
+    pairs, unused = join_robot(rows, robot.track)
+    outside = int(unused.get(OUTSIDE_KEY, 0))
+    stopgo_unmatched = int(unused.get(STOPGO_KEY, 0))
+    if not pairs:
         t0, t1 = robot.track.span
-        raise ValueError(f"{args.poses}: no pose row inside the robot's time span {t0:g}..{t1:g} s "
-                         f"of {args.robot} (pose rows span {poses.t[0]:g}..{poses.t[-1]:g} s)")
+        raise ValueError(f"{args.poses}: no pose row matches a robot pose of {args.robot} "
+                         f"(robot span {t0:g}..{t1:g} s, pose rows span {poses.t[0]:g}..{poses.t[-1]:g} s)")
 
     cal = OnlineCalibrator(args.policy, rms=args.rms, cam2gripper_true=truth, fuse=not args.no_fuse)
-    for k in np.flatnonzero(ok):
-        cal.add(float(poses.t[k]), poses.cam2marker[k], gripper2base[k])
+    for t, cam2marker, gripper2base in pairs:
+        cal.add(t, cam2marker, gripper2base)
     result = cal.result()   # ValueError "no calibration: <why>" -> one line, exit 2
     result["frames_used"] = cal.n_stations
-    result["frames_skipped"] = poses.rows_skipped + robot.rows_skipped
+    # As replay counts them: a damaged robot row is a damaged frame in a stop-and-go log (its
+    # frame has no robot row then); in a continuous log it is only a gap in the robot samples.
+    result["frames_skipped"] = poses.rows_skipped + stopgo_unmatched
+    result["robot_rows_skipped"] = robot.rows_skipped
     result["frames_outside_robot_span"] = outside
     result["frames_without_marker"] = poses.rows_without_marker
     result["inputs"] = {"poses": str(args.poses), "robot": str(args.robot)}

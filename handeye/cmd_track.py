@@ -16,9 +16,11 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from handeye.cmd_replay import quiet_opencv
     from vision.session import load_session
     from vision.track import track_session, write_track_csv
 
+    quiet_opencv()  # a damaged PNG is reported once, by us, not again by OpenCV's own log
     session = load_session(args.session)
     total = len(session.frames)
     step = max(1, total // 10)

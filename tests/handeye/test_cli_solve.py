@@ -83,9 +83,10 @@ def test_a_bad_row_is_skipped_counted_and_warned(tmp_path, stream, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "line 11" in err[0] and "poses.csv" in err[0] and "robot.csv" in err[1]
     r = json.loads(open(out).read())
-    # Without the robot row the frame at t = 19 s falls in a 2 s gap of the robot log (> --max-gap 0.5 s):
-    # it has no robot pose and is not used.
-    assert r["frames_skipped"] == 2 and r["frames_outside_robot_span"] == 1 and r["frames_used"] == 298
+    # One robot row per frame (stop-and-go): the frame whose robot row is damaged has no robot row
+    # of its own and is never interpolated between two stations, so it is a damaged frame too.
+    assert r["frames_skipped"] == 2 and r["frames_outside_robot_span"] == 0 and r["frames_used"] == 298
+    assert r["robot_rows_skipped"] == 1
 
 
 @pytest.mark.parametrize("case,message", [
