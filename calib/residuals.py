@@ -60,6 +60,14 @@ def rms_ax_xb(cam2gripper, gripper_motions, cam_motions) -> tuple[float, float]:
     return float(np.sqrt(np.mean(dR * dR))), float(np.sqrt(np.mean(dT * dT)))
 
 
+def _heldout_pairs(labels, used) -> list[tuple[int, int]]:
+    """Index pairs (a, b), a < b, of the window whose station labels form no motion in ``used``."""
+    used_set = {(min(a, b), max(a, b)) for a, b in used}
+    w = len(labels)
+    return [(a, b) for a in range(w) for b in range(a + 1, w)
+            if (min(labels[a], labels[b]), max(labels[a], labels[b])) not in used_set]
+
+
 def heldout_motions(labels, gripper2base, cam2marker, used) -> tuple[np.ndarray, np.ndarray]:
     """Motions between all pairs of the given recent stations except the ``used`` ones.
 
@@ -78,15 +86,10 @@ def heldout_motions(labels, gripper2base, cam2marker, used) -> tuple[np.ndarray,
     labels = [int(v) for v in labels]
     Q = np.asarray(gripper2base, dtype=float)
     P = np.asarray(cam2marker, dtype=float)
-    used_set = {(min(a, b), max(a, b)) for a, b in used}
-    w = len(labels)
-    pairs = [(a, b) for a in range(w) for b in range(a + 1, w)
-             if (min(labels[a], labels[b]), max(labels[a], labels[b])) not in used_set]
+    pairs = _heldout_pairs(labels, used)
     if not pairs:
         return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
     ia, ib = np.array(pairs).T
-    if ia.size == 0:
-        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
     RQ = np.swapaxes(Q[ia, :3, :3], 1, 2)
     RP = np.swapaxes(P[ia, :3, :3], 1, 2)
     A = np.zeros((ia.size, 4, 4))
@@ -115,10 +118,7 @@ def heldout_rms(cam2gripper, labels, gripper2base, cam2marker, used) -> tuple[fl
     X = np.asarray(cam2gripper, dtype=float)
     Q = np.asarray(gripper2base, dtype=float)
     P = np.asarray(cam2marker, dtype=float)
-    used_set = {(min(a, b), max(a, b)) for a, b in used}
-    w = len(labels)
-    pairs = [(a, b) for a in range(w) for b in range(a + 1, w)
-             if (min(labels[a], labels[b]), max(labels[a], labels[b])) not in used_set]
+    pairs = _heldout_pairs(labels, used)
     if not pairs:
         return float("nan"), float("nan")
     ia, ib = np.array(pairs).T

@@ -52,48 +52,32 @@ def calibration_points(history) -> dict:
     -------
     dict with lists ``station``, ``rms_rotation``, ``rms_translation``.
     """
-    out = {"station": [], "rms_rotation": [], "rms_translation": []}
-    for e in history or ():
-        if not isinstance(e, dict):
-            continue
-        s, rr, rt = _station(e), _num(e, "rms_rotation"), _num(e, "rms_translation")
-        if s is None or rr is None or rt is None:
-            continue
-        out["station"].append(s)
-        out["rms_rotation"].append(rr)
-        out["rms_translation"].append(rt)
-    return out
+    return _points(history, ("rms_rotation", "rms_translation"))
 
 
 def error_points(history) -> dict:
     """Station index and error against truth of every calibration entry that has one (synthetic sessions)."""
-    out = {"station": [], "rotation_error_deg": [], "translation_error_mm": []}
+    return _points(history, ("rotation_error_deg", "translation_error_mm"))
+
+
+def _points(history, keys) -> dict:
+    """Station index and the numbers ``keys`` of every history entry that has all of them."""
+    out = {"station": [], **{k: [] for k in keys}}
     for e in history or ():
         if not isinstance(e, dict):
             continue
-        s, er, et = _station(e), _num(e, "rotation_error_deg"), _num(e, "translation_error_mm")
-        if s is None or er is None or et is None:
+        s, values = _station(e), [_num(e, k) for k in keys]
+        if s is None or any(v is None for v in values):
             continue
         out["station"].append(s)
-        out["rotation_error_deg"].append(er)
-        out["translation_error_mm"].append(et)
+        for k, v in zip(keys, values):
+            out[k].append(v)
     return out
 
 
 def threshold_points(history) -> dict:
     """Station index and thresholds (sin(alpha0), beta0 in rad, d0 in m) wherever an entry gives them."""
-    out = {"station": [], "sin_alpha0": [], "beta0": [], "d0": []}
-    for e in history or ():
-        if not isinstance(e, dict):
-            continue
-        s = _station(e)
-        vals = [_num(e, k) for k in ("sin_alpha0", "beta0", "d0")]
-        if s is None or any(v is None for v in vals):
-            continue
-        out["station"].append(s)
-        for k, v in zip(("sin_alpha0", "beta0", "d0"), vals):
-            out[k].append(v)
-    return out
+    return _points(history, ("sin_alpha0", "beta0", "d0"))
 
 
 def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
