@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vision.jit import njit
+
 __all__ = ["BlobConfig", "Blobs", "detect_blobs", "background_noise", "frame_statistics", "render_spots"]
 
 
@@ -169,9 +171,14 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
         Centres in the pixel convention of OpenCV (pixel centres at integer
         coordinates).
     """
+    return _detect(image, config or BlobConfig(), True)
+
+
+def _detect(image, cfg: BlobConfig, compiled: bool) -> Blobs:
+    """:func:`detect_blobs`; steps 2-4 by the compiled kernel (``compiled``) or by
+    OpenCV and numpy calls (the reference the kernel is tested against)."""
     import cv2
 
-    cfg = config or BlobConfig()
     img = image
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
@@ -193,6 +200,9 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
     thr = bg + contrast
     bands = np.flatnonzero(bmax > thr0)
+    tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
+    if compiled:
+        return _detect_compiled(img, cfg, bands, bg, noise, thr0, thr, tc)
     rows = (bands[:, None] * _BAND + _BAND_ROWS).ravel()
     if rows[-1] >= H:
         rows = rows[rows < H]
@@ -211,7 +221,6 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
         pts = pts[sub[pts[:, 1], pts[:, 0]] > thr]
         if len(pts) == 0:
             return _empty(bg, noise, thr)
-    tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
 
     # -- regions on the occupancy grid ------------------------------------
     sh = int(cfg.grid).bit_length() - 1
@@ -508,6 +517,268 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
         s = wts.sum()
         found.append((x0 + (wts @ xx) / s, y0 + (wts @ yy) / s, a, float(roi[ys, xs].max())))
     return found, rejected
+
+
+def _detect_compiled(img, cfg: BlobConfig, bands, bg, noise, thr0, thr, tc) -> Blobs:
+    """Steps 2-4 of :func:`detect_blobs` in one call of :func:`_scan_regions`; the rare
+    regions that may be two spots or need the exact pass go through :func:`_deblend`
+    and :func:`_exact_regions` as in the reference path."""
+    if not img.flags.c_contiguous:
+        img = np.ascontiguousarray(img)
+    H, W = img.shape
+    sh = int(cfg.grid).bit_length() - 1
+    code, rows, h, rejected = _scan_regions(
+        img, bands, float(thr0), float(thr), float(tc), _BAND_SHIFT, sh, int(cfg.max_bright_pixels),
+        int(cfg.border), int(cfg.window_cap), float(cfg.min_area), float(cfg.max_area),
+        float(cfg.max_elongation) ** 2, float(cfg.min_compactness), float(cfg.deblend_min_area),
+        float(cfg.deblend_offset_px) ** 2, float(cfg.deblend_elongation) ** 2)
+    if code == _FLOODED:
+        return _empty(bg, noise, thr0, flooded=True)
+    if code == _NOTHING:
+        return _empty(bg, noise, thr)
+    if code == _ALL_TOO_LARGE:
+        return _empty(bg, noise, thr, int(rejected))
+    status = rows[:, 0]
+    if not (status != _ACCEPTED).any():
+        return Blobs(rows[:, 1:3].copy(), rows[:, 3].astype(int), rows[:, 4].copy(), float(bg), float(noise),
+                     float(thr), int(rejected))
+    out, slow = [], []
+    for r in rows.tolist():
+        st, cx, cy, a, pk, ix, iy, hr = r[:8]
+        ix, iy = int(ix), int(iy)
+        if st == _DEBLEND:
+            split = _deblend(img, ix, iy, h, bg, tc, (cx, cy), tuple(r[8:13]), W, H)
+            if split is not None:
+                out.extend((x, y, a, pk) for x, y in split)
+                continue
+        if st == _ACCEPTED or st == _DEBLEND:
+            out.append((cx, cy, a, pk))
+        elif st == _SLOW:
+            slow.append((ix, iy, int(hr)))
+        else:
+            rejected += 1
+    extra = []
+    for ix, iy, hr in slow:
+        hk = int(min(max(hr + 5, 2 * hr + 2), cfg.window_cap))
+        found, rej = _exact_regions(img, thr, tc, ix - hk, iy - hk, ix + hk, iy + hk, cfg, W, H)
+        extra.extend(found)
+        rejected += rej
+    return _assemble((out, extra, 0), bg, noise, thr, rejected)
+
+
+#: :func:`_scan_regions` frame codes and region states.
+_REGIONS, _FLOODED, _NOTHING, _ALL_TOO_LARGE = 0, 1, 2, 3
+_ACCEPTED, _DEBLEND, _SLOW, _REJECTED = 0.0, 1.0, 2.0, 3.0
+
+
+@njit
+def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border, window_cap, min_area, max_area,
+                  max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2):
+    """Steps 2-4 of :func:`detect_blobs` for the bright bands ``bands`` (band index, ascending).
+
+    The same rules as the reference path (``cv2.threshold``, ``cv2.findNonZero``,
+    ``cv2.connectedComponents`` on the compact occupancy grid, ``_measure``'s
+    windows), in one pass: per band, the column maxima of its rows (vectorised),
+    then the columns above ``thr0`` only, pixel by pixel, marking grid cells of
+    pixels above ``thr``; 8-connected regions of the cells by flood fill; and
+    each region's window moments in float64 straight from the image.
+
+    Returns
+    -------
+    code : int
+        ``_REGIONS``, or ``_FLOODED`` (more than ``max_bright`` pixels above
+        ``thr0``), ``_NOTHING`` (no pixel above ``thr``), ``_ALL_TOO_LARGE``.
+    rows : (k, 13) float64
+        Per region that fits a window: state (``_ACCEPTED``, ``_DEBLEND``: maybe two
+        spots, ``_SLOW``: exact pass, ``_REJECTED``), centre x, y (pixels), area,
+        peak, window centre ix, iy, box half-size, then the pixel second moments
+        cxx, cyy, cxy and their eigenvalues lam1 >= lam2 (px^2; for ``_DEBLEND``).
+    h : int
+        Half-size of the common window.
+    rejected : int
+        Regions too large for a window.
+    """
+    H, W = img.shape
+    band = 1 << band_shift
+    g = 1 << sh
+    rpb = band >> sh
+    nb = bands.shape[0]
+    # compact grid: the bright bands, one empty band between non-consecutive ones
+    first = np.empty(nb, np.int64)
+    shl = np.zeros(2 * nb + 1, np.int64)  # per compact band: grid rows removed above it
+    ncb = 0
+    for j in range(nb):
+        if j > 0 and bands[j] > bands[j - 1] + 1:
+            ncb += 1  # the empty band (shift 0, never occupied)
+        first[j] = ncb * rpb
+        shl[ncb] = (bands[j] - ncb) * rpb
+        ncb += 1
+    GH = ncb * rpb + 1
+    GW = (W >> sh) + 1
+    grid = np.zeros((GH, GW), np.int32)  # 0 empty, -1 occupied, > 0 region label
+    cells = np.empty(GH * GW, np.int64)  # occupied cells, gy * GW + gx
+    ncell = 0
+    cm = np.empty(W, img.dtype)
+    nbright = 0
+    for j in range(nb):
+        y0 = bands[j] * band
+        y1 = min(y0 + band, H)
+        r0 = img[y0]
+        for x in range(W):
+            cm[x] = r0[x]
+        for y in range(y0 + 1, y1):
+            r = img[y]
+            for x in range(W):
+                cm[x] = max(cm[x], r[x])
+        for x in range(W):
+            if cm[x] > thr0:
+                gx = x >> sh
+                for y in range(y0, y1):
+                    v = img[y, x]
+                    if v > thr0:
+                        nbright += 1
+                        if v > thr:
+                            gy = first[j] + ((y - y0) >> sh)
+                            if grid[gy, gx] == 0:
+                                grid[gy, gx] = -1
+                                cells[ncell] = gy * GW + gx
+                                ncell += 1
+        if nbright > max_bright:
+            return _FLOODED, np.zeros((0, 13)), 0, 0
+    if ncell == 0:
+        return _NOTHING, np.zeros((0, 13)), 0, 0
+    # 8-connected regions, labelled in raster order of their first cell
+    order = np.sort(cells[:ncell])
+    stack = np.empty(ncell, np.int64)
+    boxes = np.empty((ncell, 4), np.int64)  # inclusive pixel boxes x0, y0, x1, y1
+    nlab = 0
+    for c in order:
+        cy0, cx0 = c // GW, c % GW
+        if grid[cy0, cx0] != -1:
+            continue
+        nlab += 1
+        grid[cy0, cx0] = nlab
+        bx0, by0, bx1, by1 = cx0, cy0, cx0, cy0
+        stack[0] = c
+        top = 1
+        while top > 0:
+            top -= 1
+            cc = stack[top]
+            cy, cx = cc // GW, cc % GW
+            bx0 = min(bx0, cx)
+            bx1 = max(bx1, cx)
+            by0 = min(by0, cy)
+            by1 = max(by1, cy)
+            for ny in range(max(cy - 1, 0), min(cy + 2, GH)):
+                for nx in range(max(cx - 1, 0), min(cx + 2, GW)):
+                    if grid[ny, nx] == -1:
+                        grid[ny, nx] = nlab
+                        stack[top] = ny * GW + nx
+                        top += 1
+        by0 += shl[by0 // rpb]  # back to rows of the full grid
+        by1 += shl[by1 // rpb]
+        k = nlab - 1
+        boxes[k, 0] = bx0 * g
+        boxes[k, 1] = by0 * g
+        boxes[k, 2] = min(bx1 * g + g - 1, W - 1)
+        boxes[k, 3] = min(by1 * g + g - 1, H - 1)
+    limit = 2 * window_cap - 6
+    keep = np.empty(nlab, np.int64)
+    nk = 0
+    for k in range(nlab):
+        if max(boxes[k, 2] - boxes[k, 0], boxes[k, 3] - boxes[k, 1]) + 1 <= limit:
+            keep[nk] = k
+            nk += 1
+    rejected = nlab - nk
+    if nk == 0:
+        return _ALL_TOO_LARGE, np.zeros((0, 13)), 0, rejected
+    # one window size for the frame: the largest kept box's half-size + 5 (capped)
+    cen = np.empty((nk, 3), np.int64)
+    hmax = 0
+    for i in range(nk):
+        k = keep[i]
+        ix = (boxes[k, 0] + boxes[k, 2]) // 2
+        iy = (boxes[k, 1] + boxes[k, 3]) // 2
+        hr = max(boxes[k, 2] - ix, boxes[k, 3] - iy)
+        cen[i, 0], cen[i, 1], cen[i, 2] = ix, iy, hr
+        hmax = max(hmax, hr)
+    h = min(hmax + 5, window_cap)
+    rows = np.zeros((nk, 13))
+    for i in range(nk):
+        ix, iy, hr = cen[i, 0], cen[i, 1], cen[i, 2]
+        rows[i, 5], rows[i, 6], rows[i, 7] = ix, iy, hr
+        wx0, wx1, wy0, wy1 = ix - h, ix + h, iy - h, iy + h
+        inside = wx0 >= border and wy0 >= border and wx1 < W - border and wy1 < H - border
+        hits = 0
+        for o in range(nlab):
+            if boxes[o, 0] <= wx1 and boxes[o, 2] >= wx0 and boxes[o, 1] <= wy1 and boxes[o, 3] >= wy0:
+                hits += 1
+        if not (inside and hits == 1):
+            rows[i, 0] = _SLOW
+            continue
+        # window moments: weights max(I - tc, 0) (centre, outer ring), pixels above thr (area, shape)
+        m0 = sx = sy = ring = 0.0
+        a = dx = dy = dxx = dyy = dxy = 0.0
+        pk = 0.0
+        for y in range(wy0, wy1 + 1):
+            r = img[y]
+            fy = float(y - iy)
+            edge_row = y == wy0 or y == wy1
+            for x in range(wx0, wx1 + 1):
+                v = float(r[x])
+                if v > pk:
+                    pk = v
+                if v > tc:
+                    w = v - tc
+                    fx = float(x - ix)
+                    m0 += w
+                    sx += w * fx
+                    sy += w * fy
+                    if edge_row or x == wx0 or x == wx1:
+                        ring += w
+                    if v > thr:
+                        a += 1.0
+                        dx += fx
+                        dy += fy
+                        dxx += fx * fx
+                        dyy += fy * fy
+                        dxy += fx * fy
+        rows[i, 3], rows[i, 4] = a, pk
+        ok = min_area <= a <= max_area and ring <= 1e-3 * m0 and m0 > 0
+        two = False
+        if ok and a >= 8:
+            mx, my = dx / a, dy / a
+            cxx = dxx / a - mx * mx + 1.0 / 12.0
+            cyy = dyy / a - my * my + 1.0 / 12.0
+            cxy = dxy / a - mx * my
+            det = max(cxx * cyy - cxy * cxy, 1e-12)
+            half_tr = 0.5 * (cxx + cyy)
+            disc = max(half_tr * half_tr - det, 0.0) ** 0.5
+            lam1, lam2 = half_tr + disc, max(half_tr - disc, 1e-12)
+            ok = lam1 <= max_e2 * lam2 and a >= min_compactness * 4.0 * np.pi * det ** 0.5
+            if ok and a >= deblend_min_area:
+                # the crest (pixels within 15 % of the peak) of one spot is at its centroid
+                lo = pk - 0.15 * (pk - tc)
+                nt = tx = ty = 0.0
+                for y in range(wy0, wy1 + 1):
+                    r = img[y]
+                    for x in range(wx0, wx1 + 1):
+                        if r[x] >= lo:
+                            nt += 1.0
+                            tx += x - ix
+                            ty += y - iy
+                two = (tx / nt - sx / m0) ** 2 + (ty / nt - sy / m0) ** 2 > deblend_off2 or \
+                    lam1 > deblend_e2 * lam2
+                rows[i, 8], rows[i, 9], rows[i, 10], rows[i, 11], rows[i, 12] = cxx, cyy, cxy, lam1, lam2
+        if ok:
+            rows[i, 0] = _DEBLEND if two else _ACCEPTED
+            rows[i, 1] = ix + sx / m0
+            rows[i, 2] = iy + sy / m0
+        elif min_area <= a <= 2 * max_area:
+            rows[i, 0] = _SLOW  # merged pair or larger than its window: exact pass
+        else:
+            rows[i, 0] = _REJECTED
+    return _REGIONS, rows, h, rejected
 
 
 def render_spots(shape, centers, sigma, amplitude, *, background=10.0, noise=0.0, dtype=np.uint8,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vision.blobs import BlobConfig, detect_blobs, render_spots
+from vision.blobs import BlobConfig, _detect, detect_blobs, render_spots
 
 SHAPE = (582, 752)
 
@@ -116,3 +116,64 @@ def test_stray_glint_on_an_led_is_deblended():
         assert len(b) == 2
         assert _match(led, b.centers)[0] < 0.25
         assert _match(glint, b.centers)[0] < 0.25
+
+
+def _sorted(b):
+    o = np.lexsort(b.centers.T[::-1])
+    return b.centers[o], b.area[o], b.peak[o]
+
+
+def _scenes():
+    """Frames that take every branch of the detector: plain spots (8 and 16 bit, saturated),
+    a pair on one grid cell (exact pass), a glint on an LED (two-spot fit), border spots,
+    a streak, spots in consecutive and in distant bands, and a flooded frame."""
+    rng = np.random.default_rng(11)
+    yield render_spots(SHAPE, _spread_centres(rng, 8), 1.3, 220.0, background=6.0, noise=1.2, rng=rng), None
+    yield render_spots(SHAPE, _spread_centres(rng, 8), 1.8, 400000.0, background=800.0, noise=150.0,
+                       dtype=np.uint16, rng=rng), None
+    yield render_spots(SHAPE, [[200.3, 100.6], [206.4, 100.9], [500.0, 400.0], [1.0, 300.0], [400.0, 580.5]],
+                       0.9, 200.0, background=2.0), None
+    led = np.array([[400.3, 300.6]])
+    yield np.maximum(render_spots(SHAPE, led, 2.4, 70.0, background=2.0, noise=1.0, rng=rng),
+                     render_spots(SHAPE, led + [3.2, -2.1], 0.8, 600.0, background=2.0)), None
+    streak = np.column_stack([np.linspace(300, 330, 31), np.full(31, 250.0)])
+    yield np.maximum(render_spots(SHAPE, streak, 1.0, 120.0, background=2.0),
+                     render_spots(SHAPE, [[100.0, 100.0], [100.0, 109.0], [100.0, 117.0]], 1.2, 200.0)), None
+    img = np.full(SHAPE, 5, np.uint8)
+    img[100:300, 100:300] = 250
+    yield img, BlobConfig(max_bright_pixels=10000)
+    yield img, BlobConfig()  # the same square, allowed: too large for a window
+
+
+@pytest.mark.parametrize("case", range(7))
+def test_compiled_detector_matches_the_opencv_reference(case):
+    """The compiled pass gives the blobs of the reference path (cv2.threshold, findNonZero,
+    connectedComponents and the float32 window moments)."""
+    img, cfg = list(_scenes())[case]
+    cfg = cfg or BlobConfig()
+    fast, ref = _detect(img, cfg, True), _detect(img, cfg, False)
+    assert (len(fast), fast.rejected, fast.flooded) == (len(ref), ref.rejected, ref.flooded)
+    assert fast.threshold == ref.threshold and fast.background == ref.background
+    cf, af, pf = _sorted(fast)
+    cr, ar, pr = _sorted(ref)
+    np.testing.assert_allclose(cf, cr, atol=1e-6)
+    np.testing.assert_array_equal(af, ar)
+    np.testing.assert_array_equal(pf, pr)
+
+
+def test_compiled_centroid_is_the_thresholded_intensity_centroid():
+    """Against a plain numpy formula on each blob's neighbourhood: weights max(I - T_c, 0)."""
+    rng = np.random.default_rng(3)
+    c = _spread_centres(rng, 6)
+    img = render_spots(SHAPE, c, 1.5, 3000.0, background=300.0, noise=20.0, dtype=np.uint16, rng=rng)
+    cfg = BlobConfig()
+    b = detect_blobs(img, cfg)
+    assert len(b) == 6
+    contrast = b.threshold - b.background
+    tc = b.background + min(cfg.k_centroid * max(b.noise, 0.5), 0.5 * contrast)
+    ys, xs = np.mgrid[:SHAPE[0], :SHAPE[1]]
+    for x, y in b.centers:
+        near = (np.abs(xs - x) <= 9) & (np.abs(ys - y) <= 9)
+        w = np.where(near, np.maximum(img.astype(float) - tc, 0.0), 0.0)
+        np.testing.assert_allclose([(w * xs).sum() / w.sum(), (w * ys).sum() / w.sum()], [x, y], atol=1e-9)
+    assert _match(c, b.centers).max() < 0.1
