@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vision.jit import njit
 from vision.marker import MarkerModel
 from vision.pose import kabsch_arrays
 
@@ -117,6 +118,25 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     if m > cfg.max_candidates:
         return _fail(f"{m} candidate points, too cluttered (max {cfg.max_candidates})")
     Dm, tol, Dml, tl, off_diag = _marker_tables(marker, cfg)
+    li = np.arange(m) if left_index is None else np.asarray(left_index, dtype=np.int64).reshape(-1)
+    ri = np.arange(m) if right_index is None else np.asarray(right_index, dtype=np.int64).reshape(-1)
+    if len(li) != m or len(ri) != m:
+        raise ValueError(f"left_index, right_index: expected {m} entries each, got {len(li)} and {len(ri)}")
+    code, found = _search(P, li, ri, Dm, tol, need, int(cfg.max_missing), _MAX_SOLUTIONS)
+    if code != 0:
+        return _fail(f"no {need} points match the marker's distances")
+    return _choose(P, marker, cfg, [tuple(r) for r in found.tolist()])
+
+
+#: The search stops past this many equally large assignments.
+_MAX_SOLUTIONS = 256
+
+
+def _search_reference(P, marker, cfg, need, left_index=None, right_index=None):
+    """The interpretation tree in plain Python and numpy (the reference :func:`_search` is
+    tested against): the list of assignments (one point index or -1 per LED), or None."""
+    m, n = len(P), marker.n
+    Dm, tol, Dml, tl, off_diag = _marker_tables(marker, cfg)
     diff = P[:, None, :] - P[None, :, :]
     D = np.sqrt((diff * diff).sum(-1))
     # candidates that cannot both be LEDs: the same blob (or point), or not finite
@@ -139,7 +159,7 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     support = C.any(axis=3).sum(axis=1)  # (n, m): LEDs b that some q supports for (a, p)
     options = [[p_ for p_, v in enumerate(row) if v >= need - 1] for row in support.tolist()]
     if sum(1 for o in options if o) < need:
-        return _fail(f"no {need} points match the marker's distances")
+        return None
     order = sorted(range(n), key=lambda a: len(options[a]))
     Dl = D.tolist()
     cf = conflict.tolist()
@@ -174,14 +194,18 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
                 assign[a] = p
                 dfs(i + 1, count + 1, missing)
                 assign[a] = -1
-                if len(sols) > 256:
+                if len(sols) > _MAX_SOLUTIONS:
                     return
         if missing < cfg.max_missing:
             dfs(i + 1, count, missing + 1)
 
     dfs(0, 0, 0)
-    if not sols:
-        return _fail(f"no {need} points match the marker's distances")
+    return sols or None
+
+
+def _choose(P, marker, cfg, sols) -> Identification:
+    """The rigid fits of the assignments ``sols``: the best one, unless it is ambiguous or mirrored."""
+    n = marker.n
     fits = []
     for sol in sols:
         mi = np.array([a for a in range(n) if sol[a] >= 0])
@@ -208,6 +232,152 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     T[:3, :3] = f.R
     T[:3, 3] = f.t
     return Identification(True, mi, pi, "", f.rms, T)
+
+
+@njit
+def _search(P, li, ri, Dm, tol, need, max_missing, max_solutions):
+    """The interpretation tree, compiled: the rules of :func:`_search_reference`.
+
+    Parameters
+    ----------
+    P : (m, 3) float64, candidate points, metres.
+    li, ri : (m,) int64, the blob of each candidate in the left and right image.
+    Dm, tol : (n, n) float64, the marker's LED distances and their tolerances, metres.
+    need : int, fewest LEDs of an assignment (the search also keeps ``need - 1``, as
+        the reference does; the options need ``need - 1`` supporting LEDs).
+    max_missing : int
+    max_solutions : int, the search stops past this many assignments.
+
+    Returns
+    -------
+    code : int, 0 when assignments were found, 1 when not.
+    sols : (k, n) int64, per assignment the point of each LED or -1 (hidden), in the
+        order the depth-first search meets them.
+    """
+    m = P.shape[0]
+    n = Dm.shape[0]
+    D = np.empty((m, m))
+    conflict = np.empty((m, m), np.bool_)
+    for p in range(m):
+        for q in range(m):
+            d0 = P[p, 0] - P[q, 0]
+            d1 = P[p, 1] - P[q, 1]
+            d2 = P[p, 2] - P[q, 2]
+            d = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            D[p, q] = d
+            # the same blob (or point), or not finite: never both LEDs
+            conflict[p, q] = li[p] == li[q] or ri[p] == ri[q] or not np.isfinite(d)
+    # options of LED a: the points p for which at least need - 1 other LEDs b have some
+    # point q at their distance (support)
+    opts = np.empty((n, m), np.int64)
+    nopt = np.zeros(n, np.int64)
+    with_options = 0
+    for a in range(n):
+        for p in range(m):
+            support = 0
+            for b in range(n):
+                if b == a:
+                    continue
+                for q in range(m):
+                    if not conflict[p, q] and abs(D[p, q] - Dm[a, b]) <= tol[a, b]:
+                        support += 1
+                        break
+            if support >= need - 1:
+                opts[a, nopt[a]] = p
+                nopt[a] += 1
+        if nopt[a] > 0:
+            with_options += 1
+    if with_options < need:
+        return 1, np.empty((0, n), np.int64)
+    # LEDs with the fewest options first (stable)
+    order = np.empty(n, np.int64)
+    for a in range(n):
+        order[a] = a
+    for i in range(1, n):
+        j = i
+        while j > 0 and nopt[order[j - 1]] > nopt[order[j]]:
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+    # depth-first search, iterative: per level the next option to try, and its state
+    # (0 entered, 1 trying options, 2 in the hidden-LED branch)
+    assign = np.full(n, -1, np.int64)
+    used = np.zeros(m, np.bool_)
+    nxt = np.zeros(n + 1, np.int64)
+    state = np.zeros(n + 1, np.int64)
+    sols = np.empty((max_solutions + 1, n), np.int64)
+    nsol = 0
+    best = need - 1
+    count = 0
+    missing = 0
+    i = 0
+    back = False  # just returned into level i from level i + 1
+    while i >= 0:
+        if back:
+            back = False
+            if state[i] == 2:
+                missing -= 1
+                i -= 1
+                back = True
+                continue
+            a = order[i]
+            used[assign[a]] = False
+            assign[a] = -1
+            count -= 1
+        elif state[i] == 0:
+            if count + (n - i) < best:
+                i -= 1
+                back = True
+                continue
+            if i == n:
+                if count > best:
+                    best = count
+                    nsol = 0
+                if count == best:
+                    sols[nsol] = assign
+                    nsol += 1
+                    if nsol > max_solutions:
+                        break
+                i -= 1
+                back = True
+                continue
+            state[i] = 1
+            nxt[i] = 0
+        # state 1: the next consistent option of LED a
+        a = order[i]
+        taken = False
+        while nxt[i] < nopt[a]:
+            p = opts[a, nxt[i]]
+            nxt[i] += 1
+            if used[p]:
+                continue
+            ok = True
+            for jb in range(i):
+                b = order[jb]
+                q = assign[b]
+                if q >= 0 and (conflict[p, q] or abs(D[p, q] - Dm[a, b]) > tol[a, b]):
+                    ok = False
+                    break
+            if ok:
+                assign[a] = p
+                used[p] = True
+                count += 1
+                taken = True
+                break
+        if taken:
+            i += 1
+            state[i] = 0
+            continue
+        if missing < max_missing:
+            state[i] = 2
+            missing += 1
+            i += 1
+            state[i] = 0
+            continue
+        i -= 1
+        back = True
+    if nsol == 0:
+        return 1, np.empty((0, n), np.int64)
+    return 0, sols[:nsol].copy()
 
 
 class _Fit:

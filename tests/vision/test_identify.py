@@ -99,3 +99,57 @@ def test_candidates_sharing_a_blob_are_not_both_used():
     res = identify(pts, M4, left_index=left, right_index=right)
     assert res.ok
     assert len(set(left[res.point_index])) == 4
+
+
+def _scene(rng, marker, kind):
+    """Candidate points and blob indices: the marker (maybe a hidden LED), strays, a second copy,
+    candidates sharing blobs (as stereo pairs do), a non-finite point, or strays only."""
+    X, R, t, _ = _view(marker, int(rng.integers(1 << 30)))
+    if kind == "hidden":
+        X = X[rng.permutation(marker.n)[1:]]
+    if kind == "copies":
+        X = np.vstack([X, X + [0.25, 0.0, 0.0]])
+    if kind == "strays":
+        X = t + rng.uniform(-0.1, 0.1, (12, 3))
+    if kind == "clusters":  # 4 candidates per LED: 4^n assignments, past the search's cap for n = 5
+        X = np.repeat(X, 4, axis=0) + rng.normal(0, 1e-5, (4 * len(X), 3))
+    pts = np.vstack([X, _strays(rng, int(rng.integers(0, 6)) if kind != "clusters" else 0, t)])
+    if kind == "nan":
+        pts[rng.integers(len(pts))] = np.nan
+    m = len(pts)
+    left = np.arange(m)
+    right = np.arange(m)
+    if kind == "shared":
+        # extra candidates near real ones, made from one of their blobs
+        k = int(rng.integers(1, 4))
+        src = rng.integers(0, marker.n, k)
+        pts = np.vstack([pts, pts[src] + rng.normal(0, 5e-4, (k, 3))])
+        left = np.concatenate([left, src])
+        right = np.concatenate([right, m + np.arange(k)])
+    o = rng.permutation(len(pts))
+    return pts[o], left[o], right[o]
+
+
+@pytest.mark.parametrize("marker", [M4, M5])
+def test_compiled_search_meets_the_assignments_of_the_reference(marker):
+    """The compiled interpretation tree finds the same assignments, in the same order, as the
+    recursive reference search, scene for scene."""
+    from vision.identify import IdentifyConfig, _marker_tables, _search, _search_reference
+
+    rng = np.random.default_rng(21)
+    cfg = IdentifyConfig()
+    need = max(cfg.min_points, marker.n - cfg.max_missing, 3)
+    Dm, tol = _marker_tables(marker, cfg)[:2]
+    found = capped = 0
+    for k in range(280):
+        kinds = ("plain", "hidden", "copies", "strays", "nan", "shared", "clusters")
+        pts, left, right = _scene(rng, marker, kinds[k % 7])
+        ref = _search_reference(pts, marker, cfg, need, left, right)
+        code, sols = _search(pts, left, right, Dm, tol, need, cfg.max_missing, 256)
+        assert (code == 0) == (ref is not None)
+        if ref is not None:
+            assert [tuple(r) for r in sols.tolist()] == ref
+            found += 1
+            capped += len(ref) > 256
+    assert found > 100
+    assert capped == (40 if marker.n == 5 else 0)
