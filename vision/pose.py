@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vision.jit import njit
+
 __all__ = ["kabsch", "kabsch_arrays", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame"]
 
 _I4 = np.eye(4)
@@ -142,7 +144,7 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
     The two row measurements of a rectified pair see the same ``fy Y2 / Y3``,
     so they enter as their mean with weight 2 (the same least-squares problem,
     three rows per LED instead of four). Updates are left-multiplied,
-    ``T <- exp([w, d]) T`` (rotation by ``cv2.Rodrigues``).
+    ``T <- exp([w, d]) T`` (Rodrigues' formula; compiled, :func:`_gauss_newton`).
 
     Parameters
     ----------
@@ -162,71 +164,156 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
     -------
     RefinedPose
     """
-    import cv2
-
-    R = np.array(marker2rect[:3, :3], dtype=float)
-    t = np.array(marker2rect[:3, 3], dtype=float)
-    X = np.asarray(model, dtype=float)
-    o = np.asarray(obs, dtype=float).reshape(-1, 4)
-    fx, fy = float(P1[0, 0]), float(P1[1, 1])
-    cx1, cy, cx2 = float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2])
-    t12 = np.array([[float(P1[0, 3])], [float(P2[0, 3])]])
-    k = len(X)
-    w2 = np.sqrt(2.0)
-    # observations as rows: u left, u right (principal points removed), mean row
-    ouu = o[:, 0::2].T - np.array([[cx1], [cx2]])
-    ov = 0.5 * (o[:, 1] + o[:, 3]) - cy
-    # Jacobian rows [u left, u right, row * sqrt 2] x LED x (rotation, translation)
-    J = np.zeros((3, k, 6))
-    converged = False
-    it = 0
-    for it in range(1, iterations + 1):
-        x, y, z = (X @ R.T + t).T
-        iz = 1.0 / z
-        puu = (fx * x + t12) * iz  # (2, k): projections minus the principal points
-        pv = (fy * iz) * y
-        cuu = -puu * iz
-        cv = -pv * iz
-        a0 = fx * iz
-        a1 = (w2 * fy) * iz
-        # d(projection)/dY rows a, rotation columns Y x a, translation columns a
-        # u (left and right): a = (a0, 0, c)
-        J[:2, :, 0] = y * cuu
-        J[:2, :, 1] = fx - x * cuu
-        J[:2, :, 2] = -y * a0
-        J[:2, :, 3] = a0
-        J[:2, :, 5] = cuu
-        # row (weight sqrt 2): a = (0, a1, sqrt2 cv)
-        wcv = w2 * cv
-        J[2, :, 0] = y * wcv - w2 * fy
-        J[2, :, 1] = -x * wcv
-        J[2, :, 2] = x * a1
-        J[2, :, 4] = a1
-        J[2, :, 5] = wcv
-        r = np.concatenate((puu - ouu, (w2 * (pv - ov))[None]))
-        Jf = J.reshape(-1, 6)
-        ok, sol = cv2.solve(Jf.T @ Jf, Jf.T @ r.reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
-        if not ok:
-            break
-        delta = -sol.ravel()
-        dR, _ = cv2.Rodrigues(delta[:3])
-        R = dR @ R
-        t = dR @ t + delta[3:]
-        if abs(delta).max() < tol:
-            converged = True
-            break
+    R0 = np.ascontiguousarray(marker2rect[:3, :3], dtype=float)
+    t0 = np.ascontiguousarray(marker2rect[:3, 3], dtype=float)
+    X = np.ascontiguousarray(model, dtype=float).reshape(-1, 3)
+    o = np.ascontiguousarray(obs, dtype=float).reshape(-1, 4)
+    if len(X) != len(o):
+        raise ValueError(f"refine_pose: {len(X)} model points but {len(o)} observations")
+    R, t, res, it, converged = _gauss_newton(
+        R0, t0, X, o, float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
+        float(P1[0, 3]), float(P2[0, 3]), int(iterations), float(tol))
     T = _I4.copy()
     T[:3, :3] = R
     T[:3, 3] = t
-    # residuals [ul, vl, ur, vr] at the final pose
-    x, y, z = (X @ R.T + t).T
-    iz = 1.0 / z
-    v = (fy * iz) * y + cy
-    puu = (fx * x + t12) * iz
+    return RefinedPose(T, res, float(np.sqrt(np.vdot(res, res) / res.size)), int(it), bool(converged))
+
+
+@njit
+def _gauss_newton(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol):
+    """:func:`refine_pose`'s iterations, compiled.
+
+    Per step the (3k, 6) Jacobian of [u left, u right, sqrt(2) * mean row] is
+    built row by row straight into the normal equations, solved by Cholesky (a
+    pivot <= 0 stops the iterations, as ``cv2.solve(..., DECOMP_CHOLESKY)``
+    failing does), and the update ``exp([w, d])`` applied on the left with
+    Rodrigues' formula in the form of ``cv2.Rodrigues``.
+
+    Returns
+    -------
+    R : (3, 3), t : (3,), res : (k, 4) residuals [ul, vl, ur, vr] px, iterations : int,
+    converged : bool
+    """
+    R = R0.copy()
+    t = t0.copy()
+    k = X.shape[0]
+    w2 = np.sqrt(2.0)
+    A = np.empty((6, 6))
+    g = np.empty(6)
+    jr = np.empty(6)
+    L = np.empty((6, 6))
+    sol = np.empty(6)
+    dR = np.empty((3, 3))
+    converged = False
+    it = 0
+    for it in range(1, iterations + 1):
+        A[:] = 0.0
+        g[:] = 0.0
+        for i in range(k):
+            x = R[0, 0] * X[i, 0] + R[0, 1] * X[i, 1] + R[0, 2] * X[i, 2] + t[0]
+            y = R[1, 0] * X[i, 0] + R[1, 1] * X[i, 1] + R[1, 2] * X[i, 2] + t[1]
+            z = R[2, 0] * X[i, 0] + R[2, 1] * X[i, 1] + R[2, 2] * X[i, 2] + t[2]
+            iz = 1.0 / z
+            a0 = fx * iz
+            for side in range(3):
+                if side < 2:
+                    # u left (side 0) and right (1): d/dY = (a0, 0, cu), principal point removed
+                    pu = (fx * x + (t1 if side == 0 else t2)) * iz
+                    cu = -pu * iz
+                    jr[0] = y * cu
+                    jr[1] = fx - x * cu
+                    jr[2] = -y * a0
+                    jr[3] = a0
+                    jr[4] = 0.0
+                    jr[5] = cu
+                    r = pu - (o[i, 2 * side] - (cx1 if side == 0 else cx2))
+                else:
+                    # mean row, weight sqrt(2): d/dY = (0, a1, sqrt2 cv)
+                    pv = fy * iz * y
+                    a1 = w2 * fy * iz
+                    wcv = -w2 * pv * iz
+                    jr[0] = y * wcv - w2 * fy
+                    jr[1] = -x * wcv
+                    jr[2] = x * a1
+                    jr[3] = 0.0
+                    jr[4] = a1
+                    jr[5] = wcv
+                    r = w2 * (pv - (0.5 * (o[i, 1] + o[i, 3]) - cy))
+                for p in range(6):
+                    g[p] += jr[p] * r
+                    for q in range(p + 1):
+                        A[p, q] += jr[p] * jr[q]
+        # Cholesky A = L L^T (lower triangle of A), then L L^T sol = g
+        ok = True
+        for p in range(6):
+            s = A[p, p]
+            for q in range(p):
+                s -= L[p, q] * L[p, q]
+            if not s > 0.0:
+                ok = False
+                break
+            L[p, p] = np.sqrt(s)
+            for r_ in range(p + 1, 6):
+                s2 = A[r_, p]
+                for q in range(p):
+                    s2 -= L[r_, q] * L[p, q]
+                L[r_, p] = s2 / L[p, p]
+        if not ok:
+            break
+        for p in range(6):
+            s = g[p]
+            for q in range(p):
+                s -= L[p, q] * sol[q]
+            sol[p] = s / L[p, p]
+        for p in range(5, -1, -1):
+            s = sol[p]
+            for q in range(p + 1, 6):
+                s -= L[q, p] * sol[q]
+            sol[p] = s / L[p, p]
+        # delta = -sol: rotation vector w, translation d
+        w0, w1, w2_ = -sol[0], -sol[1], -sol[2]
+        theta = np.sqrt(w0 * w0 + w1 * w1 + w2_ * w2_)
+        if theta < 2.220446049250313e-16:
+            for p in range(3):
+                for q in range(3):
+                    dR[p, q] = 1.0 if p == q else 0.0
+        else:
+            c = np.cos(theta)
+            sn = np.sin(theta)
+            c1 = 1.0 - c
+            e0, e1, e2 = w0 / theta, w1 / theta, w2_ / theta
+            dR[0, 0] = c + c1 * e0 * e0
+            dR[0, 1] = c1 * e0 * e1 - sn * e2
+            dR[0, 2] = c1 * e0 * e2 + sn * e1
+            dR[1, 0] = c1 * e1 * e0 + sn * e2
+            dR[1, 1] = c + c1 * e1 * e1
+            dR[1, 2] = c1 * e1 * e2 - sn * e0
+            dR[2, 0] = c1 * e2 * e0 - sn * e1
+            dR[2, 1] = c1 * e2 * e1 + sn * e0
+            dR[2, 2] = c + c1 * e2 * e2
+        Rn = np.empty((3, 3))
+        tn = np.empty(3)
+        for p in range(3):
+            for q in range(3):
+                Rn[p, q] = dR[p, 0] * R[0, q] + dR[p, 1] * R[1, q] + dR[p, 2] * R[2, q]
+            tn[p] = dR[p, 0] * t[0] + dR[p, 1] * t[1] + dR[p, 2] * t[2] - sol[3 + p]
+        R = Rn
+        t = tn
+        big = 0.0
+        for p in range(6):
+            big = max(big, abs(sol[p]))
+        if big < tol:
+            converged = True
+            break
     res = np.empty((k, 4))
-    res[:, 0] = puu[0] + cx1
-    res[:, 2] = puu[1] + cx2
-    res[:, 1] = v
-    res[:, 3] = v
-    res -= o
-    return RefinedPose(T, res, float(np.sqrt(np.vdot(res, res) / res.size)), it, converged)
+    for i in range(k):
+        x = R[0, 0] * X[i, 0] + R[0, 1] * X[i, 1] + R[0, 2] * X[i, 2] + t[0]
+        y = R[1, 0] * X[i, 0] + R[1, 1] * X[i, 1] + R[1, 2] * X[i, 2] + t[1]
+        z = R[2, 0] * X[i, 0] + R[2, 1] * X[i, 1] + R[2, 2] * X[i, 2] + t[2]
+        iz = 1.0 / z
+        v = fy * iz * y + cy
+        res[i, 0] = (fx * x + t1) * iz + cx1 - o[i, 0]
+        res[i, 1] = v - o[i, 1]
+        res[i, 2] = (fx * x + t2) * iz + cx2 - o[i, 2]
+        res[i, 3] = v - o[i, 3]
+    return R, t, res, it, converged

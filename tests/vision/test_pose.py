@@ -76,3 +76,44 @@ def test_refinement_beats_the_3d_fit():
         err_k.append(np.linalg.norm(-f.R.T @ f.t - true_c))
         err_r.append(np.linalg.norm(-ref.marker2rect[:3, :3].T @ ref.marker2rect[:3, 3] - true_c))
     assert np.median(err_r) < 0.7 * np.median(err_k)
+
+
+def test_one_compiled_step_is_the_gauss_newton_step():
+    """One iteration against a step built here from a central-difference Jacobian of the
+    weighted residuals [u left, u right, sqrt(2) mean row], numpy's lstsq and SciPy's
+    rotation exponential (left-multiplied update)."""
+    rng = np.random.default_rng(4)
+    R = Rotation.from_euler("xyz", [190, 15, 70], degrees=True).as_matrix()
+    t = np.array([0.03, -0.05, 0.8])
+    obs = project_rectified_frame(M5 @ R.T + t, P1, P2) + rng.normal(0, 0.1, (5, 4))
+    start = np.eye(4)
+    start[:3, :3] = Rotation.from_rotvec([0.02, -0.01, 0.015]).as_matrix() @ R
+    start[:3, 3] = t + [0.004, -0.003, 0.01]
+
+    def residuals(p):
+        Rp = Rotation.from_rotvec(p[:3]).as_matrix() @ start[:3, :3]
+        tp = Rotation.from_rotvec(p[:3]).as_matrix() @ start[:3, 3] + p[3:]
+        q = project_rectified_frame(M5 @ Rp.T + tp, P1, P2) - obs
+        return np.concatenate([q[:, 0], q[:, 2], np.sqrt(2.0) * 0.5 * (q[:, 1] + q[:, 3])])
+
+    h = 1e-7
+    J = np.stack([(residuals(h * e) - residuals(-h * e)) / (2 * h) for e in np.eye(6)], axis=1)
+    step = -np.linalg.lstsq(J, residuals(np.zeros(6)), rcond=None)[0]
+    dR = Rotation.from_rotvec(step[:3]).as_matrix()
+    one = refine_pose(start, M5, obs, P1, P2, iterations=1, tol=0.0)
+    assert one.iterations == 1 and not one.converged
+    np.testing.assert_allclose(one.marker2rect[:3, :3], dR @ start[:3, :3], atol=1e-9)
+    np.testing.assert_allclose(one.marker2rect[:3, 3], dR @ start[:3, 3] + step[3:], atol=1e-9)
+    # the residuals reported are those of the final pose, [ul, vl, ur, vr] - obs
+    Y = M5 @ one.marker2rect[:3, :3].T + one.marker2rect[:3, 3]
+    np.testing.assert_allclose(one.residuals_px, project_rectified_frame(Y, P1, P2) - obs, atol=1e-9)
+
+
+def test_refinement_stops_on_a_singular_system():
+    """Fewer than 2 LEDs cannot fix 6 parameters: the Cholesky pivot fails, the pose stays."""
+    start = np.eye(4)
+    start[:3, 3] = (0.0, 0.0, 1.0)
+    obs = project_rectified_frame(M5[:1] + start[:3, 3], P1, P2)
+    one = refine_pose(start, M5[:1], obs + 0.3, P1, P2)
+    assert not one.converged
+    np.testing.assert_array_equal(one.marker2rect, start)
