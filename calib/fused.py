@@ -35,7 +35,16 @@ stations, whatever their number (no re-linearisation over the stations).
 * Uncertainty: covariance = H^-1 with H the Gauss-Newton information at the
   optimum (the weights already hold 1/s^2, so this is s^2 (J^T J)^-1). The
   reported standard deviations are sqrt(trace) of the X blocks: the expected
-  RMS rotation error (degrees) and translation error (mm).
+  RMS rotation error (degrees) and translation error (mm). When the noise
+  model is wrong (rendered and real stereo poses have anisotropic,
+  view-dependent errors) H^-1 is too small; the cluster-robust sandwich
+  (one cluster per station) is not, so each block is scaled up by the ratio
+  of the sandwich's trace to H^-1's when that ratio exceeds 1 (never down).
+  On the bundled rendered sessions the ratio is 1.4-2 in variance; on the
+  simulation, whose noise the model matches, it stays near 1.
+  Errors common to every station (a bias of the rig's calibration, a time
+  offset between camera and robot) do not show in the residuals, and no
+  residual-based uncertainty can include them.
 * Observability: the information of both the rotation and the translation of
   X is governed by ``I - S^T S`` with ``S`` the mean gripper rotation
   ``(1/n) sum_i R_Qi``; its eigenvalues are, for small spreads, the variance
@@ -131,6 +140,10 @@ class FusedConfig:
         marker, as robot-arm and stereo-depth errors do; a, c >= 0 by
         non-negative least squares) and stations are weighted by its inverse
         (feasible generalised least squares). ``"uniform"``: equal weights.
+    robust_uncertainty : bool
+        True (default): the reported standard deviations are never below the
+        cluster-robust sandwich's (see the module docstring); False: the
+        noise model's information matrix alone.
     """
 
     min_rotation_spread_deg: float = 1.0
@@ -143,6 +156,7 @@ class FusedConfig:
     stable_sigmas: float = 3.0
     max_iterations: int = 8
     translation_weighting: str = "fitted"
+    robust_uncertainty: bool = True
 
     def __post_init__(self):
         for name in ("min_rotation_spread_deg", "min_spread_over_noise", "min_translation_spread_m", "outlier_chi2",
@@ -279,6 +293,61 @@ def _station_residuals(Q, P, X, M):
     theta = 2.0 * np.arcsin(np.clip(chord / (2.0 * np.sqrt(2.0)), 0.0, 1.0))
     rt = RQ @ tX + tQ - tP @ RM.T - tM
     return theta, np.linalg.norm(rt, axis=1)
+
+
+def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float]:
+    """How much the data's own scatter exceeds the noise model, per block of X.
+
+    The information-matrix covariance ``H^-1`` is right when the residuals
+    follow the noise model (isotropic rotation noise of one scale, translation
+    variance ``a + c (|t_Q|^2 + |t_P|^2)``). Real pose errors are not so tidy:
+    a stereo pose's rotation error is anisotropic and depends on the view. The
+    cluster-robust sandwich ``H^-1 (sum_i g_i g_i^T) H^-1`` (one cluster per
+    station, ``g_i`` its 6-dof score, small-sample factor
+    ``G/(G-1) (N-1)/(N-K)`` with G stations, N = 6G residuals, K = 12) stays
+    right when the model is wrong. Returns the ratios of its rotation and
+    translation traces of X to those of ``H^-1`` (about 1 when the model
+    holds). O(n), vectorised.
+    """
+    n = len(Q)
+    if n < 16:  # too few clusters for a stable sandwich: the model alone
+        return 1.0, 1.0
+    RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
+    RP, tP = P[:, :3, :3], P[:, :3, 3]
+    RX, tX, RM, tM = X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3]
+    RQX = RQ @ RX
+    er = Rotation.from_matrix(np.swapaxes(RQX, 1, 2) @ RM @ RP).as_rotvec()  # (n, 3)
+    y = tP @ RM.T
+    rt = RQ @ tX + tQ - y - tM
+    dof = max(3 * n - 6, 1)
+    w_r = 1.0 / max(np.sum(er**2) / dof, 1e-300)
+    w_t = b / max(np.sum(rt**2 * b[:, None]) / dof, 1e-300)
+    # J_i (n, 6, 12) over (dX_rot, dX_t, dM_rot, dM_t): R_X <- R_X exp(dx), R_M <- exp(dm) R_M
+    J = np.zeros((n, 6, 12))
+    J[:, 0:3, 0:3] = -_I3
+    J[:, 0:3, 6:9] = np.swapaxes(RQX, 1, 2)
+    J[:, 3:6, 3:6] = RQ
+    J[:, 3, 7], J[:, 3, 8] = -y[:, 2], y[:, 1]  # d(-exp(dm) y)/d dm = [y]x
+    J[:, 4, 6], J[:, 4, 8] = y[:, 2], -y[:, 0]
+    J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
+    J[:, 3:6, 9:12] = -_I3
+    wv = np.empty((n, 6))
+    wv[:, 0:3] = w_r
+    wv[:, 3:6] = w_t[:, None]
+    WJ = J * wv[:, :, None]
+    H = np.einsum("nji,njk->ik", J, WJ)
+    g = np.einsum("nji,nj->ni", WJ, np.concatenate([er, rt], axis=1))
+    try:
+        Hi = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return 1.0, 1.0
+    N, K = 6 * n, 12
+    C = Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - K))
+    ratios = []
+    for blk in (slice(0, 3), slice(3, 6)):
+        model = np.trace(Hi[blk, blk])
+        ratios.append(float(np.trace(C[blk, blk]) / model) if model > 0 else 1.0)
+    return ratios[0], ratios[1]
 
 
 @dataclass(frozen=True)
@@ -486,6 +555,7 @@ class FusedEstimator:
         self._cache: dict[bool, FusedEstimate | None] = {}
         self._why = "too few stations: 0 (at least 3 needed)"
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
+        self._robust: tuple[int, tuple[float, float]] | None = None  # (inliers, sandwich ratios)
 
     @property
     def n_stations(self) -> int:
@@ -655,14 +725,34 @@ class FusedEstimator:
         self._why = ""
         if refine:
             self._warm = (sol.X, sol.M)
-        est = self._to_estimate(sol)
+        est = self._to_estimate(sol, self._robust_ratios(sol))
         self._cache[refine] = est
         return est
 
-    def _to_estimate(self, sol: _Solution) -> FusedEstimate:
+    def _robust_ratios(self, sol: _Solution) -> tuple[float, float]:
+        """Sandwich-to-model variance ratios of X (see :func:`_sandwich_ratios`).
+
+        O(n), so recomputed only when the inliers have grown by a quarter (or
+        shrunk) since the last time: amortised O(1) per station even when the
+        estimate is asked for at every station.
+        """
+        if not self.config.robust_uncertainty:
+            return 1.0, 1.0
+        n = sol.n
+        last = self._robust
+        if last is None or n >= 1.25 * last[0] or n < last[0]:
+            inl = np.asarray(self._inlier, dtype=bool)
+            Q = self._Qbuf[:self._flushed][inl]
+            P = self._Pbuf[:self._flushed][inl]
+            b = np.asarray(self._b)[inl]
+            last = self._robust = (n, _sandwich_ratios(Q, P, b, sol.X, sol.M))
+        return last[1]
+
+    def _to_estimate(self, sol: _Solution, ratios: tuple[float, float] = (1.0, 1.0)) -> FusedEstimate:
         cfg = self.config
-        std_rot = float(np.degrees(np.sqrt(max(np.trace(sol.cov[0:3, 0:3]), 0.0))))
-        std_t = float(1e3 * np.sqrt(max(np.trace(sol.cov[3:6, 3:6]), 0.0)))
+        # never less than the noise model says; more when the residuals' own scatter says so
+        std_rot = float(np.degrees(np.sqrt(max(np.trace(sol.cov[0:3, 0:3]), 0.0) * max(ratios[0], 1.0))))
+        std_t = float(1e3 * np.sqrt(max(np.trace(sol.cov[3:6, 3:6]), 0.0) * max(ratios[1], 1.0)))
         converged = std_rot <= cfg.target_std_rotation_deg and std_t <= cfg.target_std_translation_mm
         if converged:
             ref = self._previous
@@ -772,8 +862,9 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     J = sol.jac  # residuals scaled by the scales of the last solve: cov = (J^T J)^-1
     cov = np.linalg.pinv(J.T @ J)
     X, M = unpack(p)
-    std_rot = float(np.degrees(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0))))
-    std_t = float(1e3 * np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0)))
+    r_rot, r_t = _sandwich_ratios(Qi, Pi, sqrt_b[:, 0] ** 2, X, M) if cfg.robust_uncertainty else (1.0, 1.0)
+    std_rot = float(np.degrees(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0) * max(r_rot, 1.0))))
+    std_t = float(1e3 * np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0) * max(r_t, 1.0)))
     return FusedEstimate(
         cam2gripper=X,
         marker2base=M,

@@ -235,3 +235,26 @@ def test_fitted_translation_noise_model_matches_the_simulated_one(trans_noise):
     assert a < 0.15 * c  # no constant part in this noise: a is small against c |t|^2 (|t|^2 ~ 1-4 m^2)
     uniform = feed(s, estimator=FusedEstimator(FusedConfig(translation_weighting="uniform")))
     assert uniform._noise_model == (1.0, 0.0)
+
+
+def test_robust_uncertainty_matches_monte_carlo_when_the_noise_model_is_wrong():
+    # Camera pose noise that the estimator's model does not have: rotation noise 3x larger about the
+    # camera's x axis, translation noise 3x larger along its viewing axis (as a stereo pose's errors are).
+    # The actual scatter of X over 100 noise draws on one fixed station geometry is the reference.
+    s = simulate_stream(np.random.default_rng(5), 160, rot_noise=0.0, trans_noise=0.0)
+    rng = np.random.default_rng(1)
+    err, robust, model = [], [], []
+    for _ in range(100):
+        P = s.cam2marker.copy()
+        rv = rng.normal(size=(len(P), 3)) * np.array([3.0, 1.0, 1.0]) * 4e-4
+        P[:, :3, :3] = P[:, :3, :3] @ Rotation.from_rotvec(rv).as_matrix()
+        tn = rng.normal(size=(len(P), 3)) * np.array([1.0, 1.0, 3.0]) * 1e-3
+        P[:, :3, 3] += np.einsum("nij,nj->ni", P[:, :3, :3], tn)
+        e = feed(s, P).estimate()
+        m = feed(s, P, FusedEstimator(FusedConfig(robust_uncertainty=False))).estimate()
+        err.append(Rotation.from_matrix(s.cam2gripper[:3, :3].T @ e.cam2gripper[:3, :3]).as_rotvec())
+        robust.append(e.std_rotation_deg**2)
+        model.append(m.std_rotation_deg**2)
+    actual = np.trace(np.cov(np.degrees(np.array(err)).T))  # deg^2, the expected squared error
+    assert np.mean(model) < 0.85 * actual  # the noise model alone under-reports here...
+    assert 0.8 * actual < np.mean(robust) < 1.25 * actual  # ...the sandwich does not
