@@ -182,6 +182,8 @@ def _detect(image, cfg: BlobConfig, compiled: bool) -> Blobs:
     img = image
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
+    if compiled:
+        return _detect_compiled(img, cfg)
     H, W = img.shape
     # 1) the maximum of every band of _BAND rows (one pass over the image, nothing
     #    written): the frame's peak, and the few bands that hold bright pixels;
@@ -201,8 +203,6 @@ def _detect(image, cfg: BlobConfig, compiled: bool) -> Blobs:
     thr = bg + contrast
     bands = np.flatnonzero(bmax > thr0)
     tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
-    if compiled:
-        return _detect_compiled(img, cfg, bands, bg, noise, thr0, thr, tc)
     rows = (bands[:, None] * _BAND + _BAND_ROWS).ravel()
     if rows[-1] >= H:
         rows = rows[rows < H]
@@ -519,19 +519,20 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
     return found, rejected
 
 
-def _detect_compiled(img, cfg: BlobConfig, bands, bg, noise, thr0, thr, tc) -> Blobs:
-    """Steps 2-4 of :func:`detect_blobs` in one call of :func:`_scan_regions`; the rare
-    regions that may be two spots or need the exact pass go through :func:`_deblend`
-    and :func:`_exact_regions` as in the reference path."""
+def _detect_compiled(img, cfg: BlobConfig) -> Blobs:
+    """:func:`detect_blobs` in one call of :func:`_frame_regions`; the rare regions
+    that may be two spots or need the exact pass go through :func:`_deblend` and
+    :func:`_exact_regions` as in the reference path."""
     if not img.flags.c_contiguous:
         img = np.ascontiguousarray(img)
     H, W = img.shape
-    sh = int(cfg.grid).bit_length() - 1
-    code, rows, h, rejected = _scan_regions(
-        img, bands, float(thr0), float(thr), float(tc), _BAND_SHIFT, sh, int(cfg.max_bright_pixels),
-        int(cfg.border), int(cfg.window_cap), float(cfg.min_area), float(cfg.max_area),
-        float(cfg.max_elongation) ** 2, float(cfg.min_compactness), float(cfg.deblend_min_area),
-        float(cfg.deblend_offset_px) ** 2, float(cfg.deblend_elongation) ** 2)
+    args = _KERNEL_ARGS.get(cfg)
+    if args is None:
+        args = _kernel_args(cfg)
+    step = max(16, int(np.sqrt(H * W / 1700.0)))  # as background_noise
+    code, rows, h, rejected, bg, noise, thr0, thr, tc = _frame_regions(img, step, *args)
+    if code == _DARK:
+        return _empty(bg, noise, thr0)
     if code == _FLOODED:
         return _empty(bg, noise, thr0, flooded=True)
     if code == _NOTHING:
@@ -567,8 +568,126 @@ def _detect_compiled(img, cfg: BlobConfig, bands, bg, noise, thr0, thr, tc) -> B
 
 
 #: :func:`_scan_regions` frame codes and region states.
-_REGIONS, _FLOODED, _NOTHING, _ALL_TOO_LARGE = 0, 1, 2, 3
+_REGIONS, _FLOODED, _NOTHING, _ALL_TOO_LARGE, _DARK = 0, 1, 2, 3, 4
 _ACCEPTED, _DEBLEND, _SLOW, _REJECTED = 0.0, 1.0, 2.0, 3.0
+_KERNEL_ARGS: dict = {}
+
+
+def _kernel_args(cfg: BlobConfig) -> tuple:
+    """The scalar arguments of :func:`_frame_regions` after the image and the sample step (cached)."""
+    args = (float(cfg.k_detect), float(cfg.detect_fraction), float(cfg.k_centroid), _BAND_SHIFT,
+            int(cfg.grid).bit_length() - 1, int(cfg.max_bright_pixels), int(cfg.border), int(cfg.window_cap),
+            float(cfg.min_area), float(cfg.max_area), float(cfg.max_elongation) ** 2, float(cfg.min_compactness),
+            float(cfg.deblend_min_area), float(cfg.deblend_offset_px) ** 2, float(cfg.deblend_elongation) ** 2)
+    if len(_KERNEL_ARGS) > 64:
+        _KERNEL_ARGS.clear()
+    _KERNEL_ARGS[cfg] = args
+    return args
+
+
+@njit
+def _order_statistics(sample, ks):
+    """The ``ks[j]``-th smallest values of ``sample`` (integers in [0, 65536), ``ks``
+    ascending), as ``np.partition`` would place them: a two-level radix select, the
+    high bytes, then the low bytes of the (at most ``len(ks)``) buckets that hold them.
+    Four interleaved histograms keep a flat background (every sample in one bin) from
+    serialising the counts."""
+    n = sample.shape[0]
+    nk = ks.shape[0]
+    hist = np.zeros((4, 256), np.int64)
+    for i in range(n):
+        hist[i & 3, sample[i] >> 8] += 1
+    bucket = np.empty(nk, np.int64)
+    rank = np.empty(nk, np.int64)  # rank of ks[j] within its bucket
+    b = 0
+    below = 0
+    for j in range(nk):
+        while below + hist[0, b] + hist[1, b] + hist[2, b] + hist[3, b] <= ks[j]:
+            below += hist[0, b] + hist[1, b] + hist[2, b] + hist[3, b]
+            b += 1
+        bucket[j] = b
+        rank[j] = ks[j] - below
+    lo = np.zeros((nk, 4, 256), np.int64)
+    for i in range(n):
+        v = sample[i]
+        hb = v >> 8
+        for j in range(nk):
+            if hb == bucket[j]:
+                lo[j, i & 3, v & 255] += 1
+                break  # the first of equal buckets holds the counts
+    out = np.empty(nk, np.int64)
+    for j in range(nk):
+        u = j
+        while u > 0 and bucket[u - 1] == bucket[j]:
+            u -= 1
+        c = 0
+        below = 0
+        while below + lo[u, 0, c] + lo[u, 1, c] + lo[u, 2, c] + lo[u, 3, c] <= rank[j]:
+            below += lo[u, 0, c] + lo[u, 1, c] + lo[u, 2, c] + lo[u, 3, c]
+            c += 1
+        out[j] = (bucket[j] << 8) | c
+    return out
+
+
+@njit
+def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift, sh, max_bright, border, window_cap,
+                   min_area, max_area, max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2):
+    """Steps 1-4 of :func:`detect_blobs`, compiled: one sweep over the image for the band
+    maxima that also collects the background sample (every ``step``-th pixel of every
+    ``step``-th row, as :func:`background_noise`), the frame statistics and thresholds by
+    the reference's arithmetic, then :func:`_scan_regions` on the bright bands.
+
+    Returns
+    -------
+    code, rows, h, rejected : as :func:`_scan_regions`, and ``_DARK`` when no pixel
+        exceeds ``thr0``.
+    bg, noise, thr0, thr, tc : float, the frame statistics and thresholds.
+    """
+    H, W = img.shape
+    band = 1 << band_shift
+    nb = (H + band - 1) >> band_shift
+    bmax = np.zeros(nb, img.dtype)
+    sample = np.empty(((H + step - 1) // step) * ((W + step - 1) // step), img.dtype)
+    ns = 0
+    for j in range(nb):
+        m = bmax[j]
+        for y in range(j * band, min((j + 1) * band, H)):
+            r = img[y]
+            for x in range(W):  # (this form of the maximum is vectorised)
+                v = r[x]
+                m = m if m >= v else v
+            if y % step == 0:
+                for x in range(0, W, step):
+                    sample[ns] = r[x]
+                    ns += 1
+        bmax[j] = m
+    peak = 0.0
+    for j in range(nb):
+        peak = max(peak, float(bmax[j]))
+    k16, k50, k84 = int(0.16 * ns), ns // 2, int(0.84 * ns)
+    q = _order_statistics(sample[:ns], np.array([k16, k50, k84]))
+    bg = float(q[1])
+    noise = 0.5 * (float(q[2]) - float(q[0]))
+    noise_f = max(noise, 0.5)
+    thr0 = bg + max(k_detect * noise_f, 3.0)
+    contrast = max(k_detect * noise_f, detect_fraction * (peak - bg), 3.0)
+    thr = bg + contrast
+    tc = bg + min(k_centroid * noise_f, 0.5 * contrast)
+    if peak <= thr0:
+        return _DARK, np.zeros((0, 13)), 0, 0, bg, noise, thr0, thr, tc
+    nbright = 0
+    for j in range(nb):
+        nbright += bmax[j] > thr0
+    bands = np.empty(nbright, np.int64)
+    nbright = 0
+    for j in range(nb):
+        if bmax[j] > thr0:
+            bands[nbright] = j
+            nbright += 1
+    code, rows, h, rejected = _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
+                                            window_cap, min_area, max_area, max_e2, min_compactness,
+                                            deblend_min_area, deblend_off2, deblend_e2)
+    return code, rows, h, rejected, bg, noise, thr0, thr, tc
 
 
 @njit
@@ -623,13 +742,13 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
     for j in range(nb):
         y0 = bands[j] * band
         y1 = min(y0 + band, H)
-        r0 = img[y0]
         for x in range(W):
-            cm[x] = r0[x]
+            cm[x] = img[y0, x]
         for y in range(y0 + 1, y1):
-            r = img[y]
-            for x in range(W):
-                cm[x] = max(cm[x], r[x])
+            for x in range(W):  # (this form of the maximum is vectorised)
+                v = img[y, x]
+                c = cm[x]
+                cm[x] = c if c >= v else v
         for x in range(W):
             if cm[x] > thr0:
                 gx = x >> sh

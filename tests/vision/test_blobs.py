@@ -177,3 +177,19 @@ def test_compiled_centroid_is_the_thresholded_intensity_centroid():
         w = np.where(near, np.maximum(img.astype(float) - tc, 0.0), 0.0)
         np.testing.assert_allclose([(w * xs).sum() / w.sum(), (w * ys).sum() / w.sum()], [x, y], atol=1e-9)
     assert _match(c, b.centers).max() < 0.1
+
+
+@pytest.mark.parametrize("dtype, hi", [(np.uint8, 256), (np.uint16, 65536), (np.uint16, 1200)])
+def test_compiled_order_statistics_are_numpys_partition(dtype, hi):
+    """The radix select of the background sample against np.partition: spread, flat
+    (one value, the dark frame's case) and two-valued samples, odd and even sizes."""
+    from vision.blobs import _order_statistics
+
+    rng = np.random.default_rng(8)
+    samples = [rng.integers(0, hi, n).astype(dtype) for n in (1, 2, 7, 1700, 1739)]
+    samples += [np.full(1700, hi // 3, dtype), rng.choice(np.array([5, hi - 1], dtype), 999)]
+    samples += [(rng.normal(hi / 2, hi / 50, 1521).clip(0, hi - 1)).astype(dtype)]
+    for x in samples:
+        n = len(x)
+        ks = np.array([int(0.16 * n), n // 2, int(0.84 * n)])
+        np.testing.assert_array_equal(_order_statistics(x, ks), np.partition(x, ks)[ks])
