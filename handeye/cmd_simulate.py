@@ -210,11 +210,13 @@ def paired_comparison(results: list[dict]) -> list[str]:
         f = np.array([p[0] for p in pairs])
         a = np.array([p[1] for p in pairs])
         wins = int(np.sum(f[:, 1] <= a[:, 1]))
+        wins_rot = int(np.sum(f[:, 0] <= a[:, 0]))
         lines.append(
-            f"  vs {name:<18} {len(pairs):>3} trials: median {np.median(f[:, 0]):.4f} / {np.median(a[:, 0]):.4f} deg, "
+            f"  vs {name:<18} {len(pairs):>3} trials: median {np.median(f[:, 0]):.5f} / {np.median(a[:, 0]):.5f} deg, "
             f"{np.median(f[:, 1]):.3f} / {np.median(a[:, 1]):.3f} mm; RMS {np.sqrt(np.mean(f[:, 0] ** 2)):.4f} / "
             f"{np.sqrt(np.mean(a[:, 0] ** 2)):.4f} deg, {np.sqrt(np.mean(f[:, 1] ** 2)):.3f} / "
-            f"{np.sqrt(np.mean(a[:, 1] ** 2)):.3f} mm; fused translation better in {wins}/{len(pairs)}")
+            f"{np.sqrt(np.mean(a[:, 1] ** 2)):.3f} mm; fused better in {wins_rot}/{len(pairs)} (rotation), "
+            f"{wins}/{len(pairs)} (translation)")
     stds = [(r["methods"]["adaptive-fused"]["std"], r["methods"]["adaptive-fused"]["final"]) for r in results
             if r["methods"].get("adaptive-fused", {}).get("std") is not None]
     if stds:
