@@ -7,7 +7,9 @@ frame by frame in turn through every route, best of ``--repeats`` per frame:
 
 * ``pipeline``  : ``vision.pipeline.MarkerTracker.process`` (blobs on the raw
   image, centres rectified with ``cv2.undistortPoints``, stereo rows,
-  closed-form triangulation, identification, Kabsch + 2-view Gauss-Newton);
+  closed-form triangulation, identification, Kabsch + 2-view Gauss-Newton;
+  blobs, the identification search and the refinement are numba kernels,
+  compiled or loaded from the cache by a first call before the timing);
 * ``remap+ours``: ``cv2.remap`` both images, then the same blob detector and
   the rest of the pipeline on the rectified images (the alternative to
   rectifying the centres point-wise);
@@ -292,7 +294,10 @@ def main(argv=None) -> int:
             if tmp is not None:
                 tmp.cleanup()
     cases = [("752x582", 21, ()), ("1280x1024", 22, ("--toe-in", "6", "--marker", "5", "--bit-depth", "16"))]
-    print(f"OpenCV {cv2.__version__}, numpy {np.__version__}, cv2 threads {cv2.getNumThreads()}, "
+    import numba
+
+    print(f"OpenCV {cv2.__version__}, numpy {np.__version__}, numba {numba.__version__}, "
+          f"cv2 threads {cv2.getNumThreads()}, "
           f"{args.frames} frames per size, best of {args.repeats} per frame, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     for size, seed, extra in cases:
@@ -309,6 +314,9 @@ def main(argv=None) -> int:
 
         routes = {"pipeline": run_ours, "remap+ours": remap.process, "naive": naive.process,
                   "naive-default": naive_default.process}
+        t0 = time.perf_counter()
+        run_ours(*imgs[0])  # first call: compiles the kernels, or loads them from numba's cache
+        first_call = time.perf_counter() - t0
         for fn in routes.values():
             fn(*imgs[0])  # warm up (imports, caches)
         results = time_routes(routes, imgs, args.repeats)
@@ -326,6 +334,8 @@ def main(argv=None) -> int:
         print(f"  speed-up pipeline / naive OpenCV route: {ratio:.1f}x (tuned thresholds), "
               f"{results['naive-default'][0] / results['pipeline'][0]:.1f}x (OpenCV's default thresholds);  "
               f"pipeline / remap+ours: {results['remap+ours'][0] / results['pipeline'][0]:.1f}x")
+        print(f"  pipeline's first call (kernels compiled or loaded from numba's cache, not timed above): "
+              f"{first_call:.2f} s")
         print(f"  blob centre error vs true projection: median {np.median(ce):.4f} px, "
               f"p95 {np.percentile(ce, 95):.4f} px ({len(ce)} unoccluded LED images)")
     if tmp is not None:

@@ -1,22 +1,20 @@
 """IR blob segmentation with sub-pixel centres.
 
-One frame, no full-image float work in Python:
+One frame, one read of the image, no full-image work in Python:
 
 1. background level and noise from a regular subsample of ~1,700 pixels
    (median and half the 16-84 % spread);
 2. the maximum of every band of 8 rows (one read of the image, nothing
    written): the frame's peak and the few bands holding pixels above
-   ``T_0 = bg + k_detect * noise``; ``cv2.threshold`` (``cv2.compare`` for
-   16 bit) at ``T_0`` and ``cv2.findNonZero`` on the rows of those bands only
-   (too many such pixels: a flooded frame); of them, those above the detection
+   ``T_0 = bg + k_detect * noise``; the pixels above ``T_0`` in those bands
+   only (too many: a flooded frame); of them, those above the detection
    threshold ``bg + max(k_detect * noise, detect_fraction * (peak - bg))`` are
    kept (the second term keeps glowing neighbours apart in bright frames);
-3. connected regions by ``cv2.connectedComponents`` on a 1/4-resolution
-   occupancy grid of those pixels (a few microseconds instead of a
-   full-resolution labelling);
-4. each region is measured on a square window of the full-resolution image
-   (all windows in one array, one product with the moment bases): area and second moments of the pixels above
-   the threshold, and the centre as the thresholded intensity centroid,
+3. 8-connected regions on a 1/4-resolution occupancy grid of those pixels (a
+   few microseconds instead of a full-resolution labelling);
+4. each region is measured on a square window of the full-resolution image:
+   area and second moments of the pixels above the threshold, and the centre
+   as the thresholded intensity centroid,
    weights ``max(I - T_c, 0)`` with ``T_c = bg + k_centroid * noise``. For a
    blob symmetric about its true centre (saturated or not) these weights are
    symmetric too, so the centroid is unbiased; the window must hold every
@@ -24,6 +22,13 @@ One frame, no full-image float work in Python:
    Regions that look like two blobs (elongated, hollow), that share their
    window with another region or do not fit in it go through an exact
    connected-component pass on their own ROI.
+
+Steps 1-4 run as one compiled kernel (:func:`_frame_regions`, numba; the
+background sample is taken in the same sweep as the band maxima). The same
+steps by OpenCV and numpy calls (``cv2.threshold``/``cv2.compare``,
+``cv2.findNonZero``, ``cv2.connectedComponents``, the windows' moments as one
+float32 matrix product) stay as the reference the kernel is tested against
+(``_detect(..., compiled=False)``); both give the same blobs.
 
 Filters: area, elongation, compactness, and regions touching the image border
 are rejected (their centre would be biased).

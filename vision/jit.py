@@ -14,7 +14,11 @@ __all__ = ["njit"]
 
 
 def njit(fn):
-    """``numba.njit(cache=True, nogil=True)``, or without the cache where none can be written.
+    """``numba.njit(cache=True, nogil=True, error_model="numpy")``, or without the cache
+    where none can be written.
+
+    numpy's error model: a division by zero gives inf or nan as in numpy code,
+    instead of raising (and the kernels compile faster without those branches).
 
     Parameters
     ----------
