@@ -125,7 +125,7 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     code, found = _search(P, li, ri, Dm, tol, need, int(cfg.max_missing), _MAX_SOLUTIONS)
     if code != 0:
         return _fail(f"no {need} points match the marker's distances")
-    return _choose(P, marker, cfg, [tuple(r) for r in found.tolist()])
+    return _choose(P, marker, cfg, found)
 
 
 #: The search stops past this many equally large assignments.
@@ -204,12 +204,12 @@ def _search_reference(P, marker, cfg, need, left_index=None, right_index=None):
 
 
 def _choose(P, marker, cfg, sols) -> Identification:
-    """The rigid fits of the assignments ``sols``: the best one, unless it is ambiguous or mirrored."""
-    n = marker.n
+    """The rigid fits of the assignments ``sols`` ((k, n) int, a point per LED or -1): the best
+    one, unless it is ambiguous or mirrored."""
     fits = []
-    for sol in sols:
-        mi = np.array([a for a in range(n) if sol[a] >= 0])
-        pi = np.array([sol[a] for a in mi])
+    for sol in np.asarray(sols):
+        mi = np.flatnonzero(sol >= 0)
+        pi = sol[mi]
         R, t, rms, rms_improper = kabsch_arrays(marker.points[mi], P[pi])
         fits.append((_Fit(R, t, rms, rms_improper), mi, pi))
     good = [x for x in fits if x[0].rms <= cfg.fit_rms_m]
@@ -228,10 +228,13 @@ def _choose(P, marker, cfg, sols) -> Identification:
         cam_z = -(f.R[:, 2] @ f.t)  # z of the camera centre in the marker frame
         if (cam_z <= 0) if cfg.led_axis == "+z" else (cam_z >= 0):
             return _fail(f"camera behind the LEDs (a mirrored layout?): LEDs emit along {cfg.led_axis}")
-    T = np.eye(4)
+    T = _I4.copy()
     T[:3, :3] = f.R
     T[:3, 3] = f.t
     return Identification(True, mi, pi, "", f.rms, T)
+
+
+_I4 = np.eye(4)
 
 
 @njit

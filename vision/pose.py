@@ -82,28 +82,49 @@ def kabsch_arrays(A, B):
     -------
     R : (3, 3), t : (3,), rms : float, rms_improper : float (see :class:`KabschFit`).
     """
-    import cv2
+    return _kabsch(np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float))
 
-    k = len(A)
-    # both point sets centred in one go: [A | B] is (k, 6)
-    AB = np.concatenate((A, B), axis=1)
-    c = AB.sum(0) / k
-    AB -= c
-    A0 = AB[:, :3]
-    S, U, Vt = cv2.SVDecomp(AB[:, 3:].T @ A0)
+
+@njit
+def _kabsch(A, B):
+    """:func:`kabsch_arrays`, compiled: centroids, the cross-covariance ``H = B0^T A0``
+    and its SVD (LAPACK through numpy's ``svd``), ``R = U diag(1, 1, +-1) V^T``; the
+    residuals from the singular values, ``|A0|^2 + |B0|^2 - 2 (s0 + s1 +- s2)``."""
+    k = A.shape[0]
+    ca = np.zeros(3)
+    cb = np.zeros(3)
+    for i in range(k):
+        for j in range(3):
+            ca[j] += A[i, j]
+            cb[j] += B[i, j]
+    for j in range(3):
+        ca[j] /= k
+        cb[j] /= k
+    H = np.zeros((3, 3))
+    e_total = 0.0
+    for i in range(k):
+        for p in range(3):
+            bp = B[i, p] - cb[p]
+            ap = A[i, p] - ca[p]
+            e_total += ap * ap + bp * bp
+            for q in range(3):
+                H[p, q] += bp * (A[i, q] - ca[q])
+    U, S, Vt = np.linalg.svd(H)
     M = U @ Vt
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M.tolist()
-    s0, s1, s2 = S.ravel().tolist()
     # det of an orthogonal 3x3 matrix: (row0 x row1) . row2
-    if (m01 * m12 - m02 * m11) * m20 + (m02 * m10 - m00 * m12) * m21 + (m00 * m11 - m01 * m10) * m22 > 0:
+    det = (M[0, 1] * M[1, 2] - M[0, 2] * M[1, 1]) * M[2, 0] + (M[0, 2] * M[1, 0] - M[0, 0] * M[1, 2]) * M[2, 1] \
+        + (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]) * M[2, 2]
+    if det > 0:
         R = M
-        s_proper, s_improper = s0 + s1 + s2, s0 + s1 - s2
+        s_proper, s_improper = S[0] + S[1] + S[2], S[0] + S[1] - S[2]
     else:
-        U[:, 2] *= -1.0
+        for p in range(3):
+            U[p, 2] = -U[p, 2]
         R = U @ Vt
-        s_proper, s_improper = s0 + s1 - s2, s0 + s1 + s2
-    t = c[3:] - R @ c[:3]
-    e_total = float(np.vdot(AB, AB))
+        s_proper, s_improper = S[0] + S[1] - S[2], S[0] + S[1] + S[2]
+    t = np.empty(3)
+    for p in range(3):
+        t[p] = cb[p] - (R[p, 0] * ca[0] + R[p, 1] * ca[1] + R[p, 2] * ca[2])
     return (R, t, max(e_total - 2.0 * s_proper, 0.0) ** 0.5 / k ** 0.5,
             max(e_total - 2.0 * s_improper, 0.0) ** 0.5 / k ** 0.5)
 
