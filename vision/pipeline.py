@@ -22,9 +22,10 @@ import numpy as np
 from vision.blobs import BlobConfig, detect_blobs
 from vision.identify import IdentifyConfig, identify
 from vision.marker import MarkerModel
-from vision.pose import kabsch_arrays, refine_pose
+from vision.jit import njit
+from vision.pose import _gauss_newton, _kabsch
 from vision.rig import StereoRig
-from vision.stereo import StereoConfig, disparity_range, plausible_pairs
+from vision.stereo import StereoConfig, disparity_range
 from vision.triangulation import rectified_triangulation_matrix
 
 __all__ = ["PipelineConfig", "FrameResult", "MarkerTracker"]
@@ -104,6 +105,10 @@ class MarkerTracker:
         self._disp_lo, self._disp_hi = disparity_range(self._baseline_px, self._disp_offset, self.config.stereo)
         M = rectified_triangulation_matrix(self._P1, self._P2)
         self._tri_M, self._tri_m = M[:, :4].T.copy(), M[:, 4].copy()
+        self._model = np.ascontiguousarray(marker.points, dtype=float)
+        P1, P2 = self._P1, self._P2
+        self._proj = (float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
+                      float(P1[0, 3]), float(P2[0, 3]))
         self._undistort = None
 
     def _rectify(self, centers, side: int) -> np.ndarray:
@@ -169,49 +174,143 @@ class MarkerTracker:
             return self._fail(f"too few blobs (left {nl}, right {nr})", nl, nr)
         L = self._rectify(bl.centers, 0)
         R = self._rectify(br.centers, 1)
-        il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px)
+        il, ir, O, Xr = _pairs_points(L, R, self._disp_lo, self._disp_hi, float(cfg.stereo.row_tol_px),
+                                      self._tri_M, self._tri_m)
         if len(il) < 3:
             return self._fail(f"{len(il)} stereo pairs", nl, nr)
-        O = np.concatenate((L[il], R[ir]), axis=1)  # (k, 4) [ul, vl, ur, vr]
-        Xh = O @ self._tri_M + self._tri_m
-        Xr = Xh[:, :3] / Xh[:, 3:]  # rectified left frame
         # identified in the rectified frame: distances, fit residuals and the side
         # the camera sees the LEDs from do not depend on the frame (x_cam = R1^T x_rect)
         ident = identify(Xr, self.marker, left_index=il, right_index=ir, config=cfg.identify)
         if not ident.ok:
             return self._fail(ident.reason, nl, nr)
-        mi, pi = ident.model_index, ident.point_index
         need = max(cfg.identify.min_points, self.marker.n - cfg.identify.max_missing, 3)
-        start = ident.marker2cam  # marker -> rectified left frame
-        while True:
-            obs = O[pi]
-            model = self.marker.points[mi]
-            if start is None:
-                start = np.eye(4)
-                start[:3, :3], start[:3, 3], _, _ = kabsch_arrays(model, Xr[pi])
-            ref = refine_pose(start, model, obs, self._P1, self._P2)
-            start = None
-            r2 = ref.residuals_px * ref.residuals_px
-            e2 = np.maximum(r2[:, 0] + r2[:, 1], r2[:, 2] + r2[:, 3])
-            worst = int(np.argmax(e2))
-            if e2[worst] <= cfg.max_reprojection_px ** 2:
-                break
-            if len(mi) - 1 < need:
-                return self._fail(f"LED {mi[worst]} reprojects {np.sqrt(e2[worst]):.2f} px off", nl, nr)
-            keep = np.arange(len(mi)) != worst
-            mi, pi = mi[keep], pi[keep]
-        if not np.isfinite(ref.rms_px) or ref.rms_px > cfg.max_rms_px:
-            return self._fail(f"reprojection rms {ref.rms_px:.2f} px", nl, nr)
-        Rr = ref.marker2rect[:3, :3]
-        tr = ref.marker2rect[:3, 3]
-        # residual: triangulated LEDs vs the fitted model (rotation invariant: rectified frame)
-        d = Xr[pi] - (self.marker.points[mi] @ Rr.T + tr)
-        residual = float(np.sqrt((d * d).sum() / len(mi)))
-        if residual > cfg.identify.fit_rms_m:
+        code, cam2marker, residual, rms, n_leds, worst_led, worst_px = _fit_frame(
+            ident.marker2cam, self._model, ident.model_index, ident.point_index, O, Xr, self._R1, *self._proj,
+            need, float(cfg.max_reprojection_px) ** 2, float(cfg.max_rms_px), float(cfg.identify.fit_rms_m))
+        if code == _LED_OFF:
+            return self._fail(f"LED {worst_led} reprojects {worst_px:.2f} px off", nl, nr)
+        if code == _RMS:
+            return self._fail(f"reprojection rms {rms:.2f} px", nl, nr)
+        if code == _RESIDUAL:
             return self._fail(f"3-D residual {residual * 1e3:.1f} mm", nl, nr)
-        # marker2cam = [R1^T Rr, R1^T tr]; cam2marker is its inverse: [Rr^T R1, -Rr^T tr]
-        cam2marker = np.empty((4, 4))
-        cam2marker[3] = (0.0, 0.0, 0.0, 1.0)
-        cam2marker[:3, :3] = Rr.T @ self._R1
-        cam2marker[:3, 3] = -(Rr.T @ tr)
-        return FrameResult(True, cam2marker, residual, "", nl, nr, len(mi), ref.rms_px)
+        return FrameResult(True, cam2marker, float(residual), "", nl, nr, int(n_leds), float(rms))
+
+
+@njit
+def _pairs_points(L, R, lo, hi, row_tol, tri_M, tri_m):
+    """Stereo candidates and their points, compiled: the pairs of
+    :func:`vision.stereo.plausible_pairs` (row-major order), their observations
+    ``O = [ul, vl, ur, vr]`` and the triangulated points of the rectified left frame
+    (``(O @ tri_M + tri_m)`` dehomogenised, :func:`rectified_triangulation_matrix`).
+
+    Returns
+    -------
+    il, ir : (k,) int64; O : (k, 4) float64, pixels; Xr : (k, 3) float64, metres.
+    """
+    nl, nr = L.shape[0], R.shape[0]
+    il = np.empty(nl * nr, np.int64)
+    ir = np.empty(nl * nr, np.int64)
+    k = 0
+    for a in range(nl):
+        for b in range(nr):
+            dx = L[a, 0] - R[b, 0]
+            if abs(L[a, 1] - R[b, 1]) <= row_tol and dx >= lo and dx <= hi:
+                il[k] = a
+                ir[k] = b
+                k += 1
+    O = np.empty((k, 4))
+    Xr = np.empty((k, 3))
+    for i in range(k):
+        O[i, 0], O[i, 1] = L[il[i], 0], L[il[i], 1]
+        O[i, 2], O[i, 3] = R[ir[i], 0], R[ir[i], 1]
+        h = np.empty(4)
+        for c in range(4):
+            h[c] = tri_m[c] + O[i, 0] * tri_M[0, c] + O[i, 1] * tri_M[1, c] + O[i, 2] * tri_M[2, c] + \
+                O[i, 3] * tri_M[3, c]
+        for c in range(3):
+            Xr[i, c] = h[c] / h[3]
+    return il[:k].copy(), ir[:k].copy(), O, Xr
+
+
+#: :func:`_fit_frame` outcomes.
+_FIT_OK, _LED_OFF, _RMS, _RESIDUAL = 0, 1, 2, 3
+
+
+@njit
+def _fit_frame(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t2, need, max_reproj2, max_rms,
+               fit_rms):
+    """Step 5 of the pipeline, compiled: Gauss-Newton from the identification's fit
+    (:func:`vision.pose._gauss_newton`, 3 steps, tolerance 3e-3 as ``refine_pose``'s
+    defaults); while the worst LED (largest squared residual, left or right image)
+    reprojects farther than ``sqrt(max_reproj2)`` px it is dropped, if ``need`` LEDs
+    remain, and the pose refitted from Kabsch (:func:`vision.pose._kabsch`); then the
+    RMS reprojection and the 3-D residual checks.
+
+    Returns
+    -------
+    code : ``_FIT_OK``, ``_LED_OFF``, ``_RMS`` or ``_RESIDUAL``.
+    cam2marker : (4, 4), the left camera in the marker frame (with ``x_rect = R1 x_cam``).
+    residual : float, metres, RMS of triangulated LEDs minus the fitted model.
+    rms : float, px, RMS reprojection residual.
+    n_leds : int, LEDs of the pose.
+    worst_led : int, worst_px : float, the LED that failed (``_LED_OFF``).
+    """
+    cam2marker = np.eye(4)
+    mi = mi.copy()
+    pi = pi.copy()
+    R0 = np.ascontiguousarray(marker2rect[:3, :3])
+    t0 = marker2rect[:3, 3].copy()
+    while True:
+        k = mi.shape[0]
+        X = np.empty((k, 3))
+        obs = np.empty((k, 4))
+        for i in range(k):
+            X[i] = model[mi[i]]
+            obs[i] = O[pi[i]]
+        if R0.shape[0] == 0:  # refit after a drop
+            Y = np.empty((k, 3))
+            for i in range(k):
+                Y[i] = Xr[pi[i]]
+            R0, t0, _, _ = _kabsch(X, Y)
+        R, t, res, _, _ = _gauss_newton(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, 3, 3e-3)
+        R0 = np.empty((0, 3))
+        worst = 0
+        e_worst = -1.0
+        for i in range(k):
+            e = max(res[i, 0] ** 2 + res[i, 1] ** 2, res[i, 2] ** 2 + res[i, 3] ** 2)
+            if np.isnan(e):  # as numpy's argmax: the first nan
+                worst, e_worst = i, e
+                break
+            if e > e_worst:
+                worst, e_worst = i, e
+        if e_worst <= max_reproj2:
+            break
+        if k - 1 < need:
+            return _LED_OFF, cam2marker, np.nan, np.nan, k, mi[worst], np.sqrt(e_worst)
+        keep = np.arange(k) != worst
+        mi = mi[keep]
+        pi = pi[keep]
+    k = mi.shape[0]
+    ss = 0.0
+    for i in range(k):
+        for c in range(4):
+            ss += res[i, c] * res[i, c]
+    rms = np.sqrt(ss / (4 * k))
+    if not np.isfinite(rms) or rms > max_rms:
+        return _RMS, cam2marker, np.nan, rms, k, -1, np.nan
+    # residual: triangulated LEDs vs the fitted model (rotation invariant: rectified frame)
+    ss = 0.0
+    for i in range(k):
+        p = model[mi[i]]
+        for c in range(3):
+            d = Xr[pi[i], c] - (R[c, 0] * p[0] + R[c, 1] * p[1] + R[c, 2] * p[2] + t[c])
+            ss += d * d
+    residual = np.sqrt(ss / k)
+    if residual > fit_rms:
+        return _RESIDUAL, cam2marker, residual, rms, k, -1, np.nan
+    # marker2cam = [R1^T R, R1^T t]; cam2marker is its inverse: [R^T R1, -R^T t]
+    for a in range(3):
+        for b in range(3):
+            cam2marker[a, b] = R[0, a] * R1[0, b] + R[1, a] * R1[1, b] + R[2, a] * R1[2, b]
+        cam2marker[a, 3] = -(R[0, a] * t[0] + R[1, a] * t[1] + R[2, a] * t[2])
+    return _FIT_OK, cam2marker, residual, rms, k, -1, np.nan

@@ -160,3 +160,93 @@ def test_round_trip_render_then_track(tmp_path, args):
     assert missed == 0
     assert len(rot) >= len(s.frames) // 2
     assert max(rot) < 0.1 and max(pos) < 1e-3  # never a wrong pose
+
+
+def test_compiled_pairs_and_points_are_the_plausible_pairs_triangulated():
+    """Against vision.stereo.plausible_pairs and the closed-form triangulate_rectified."""
+    from vision.pipeline import _pairs_points
+    from vision.stereo import disparity_range, plausible_pairs
+    from vision.triangulation import rectified_triangulation_matrix, triangulate_rectified
+
+    rig = _rig()
+    P1, P2 = rig.P1, rig.P2
+    lo, hi = disparity_range(P1[0, 3] - P2[0, 3], P1[0, 2] - P2[0, 2])
+    M = rectified_triangulation_matrix(P1, P2)
+    rng = np.random.default_rng(14)
+    for _ in range(20):
+        L = rng.uniform([0, 0], SIZE, (int(rng.integers(0, 12)), 2))
+        R = np.vstack([L[: len(L) // 2] - [rng.uniform(20, 400), 0] + rng.normal(0, 1.0, (len(L) // 2, 2)),
+                       rng.uniform([0, 0], SIZE, (int(rng.integers(0, 6)), 2))])
+        il, ir, O, Xr = _pairs_points(L, R, lo, hi, 2.0, M[:, :4].T.copy(), M[:, 4].copy())
+        rl, rr = plausible_pairs(L, R, lo, hi, 2.0)
+        np.testing.assert_array_equal(il, rl)
+        np.testing.assert_array_equal(ir, rr)
+        np.testing.assert_array_equal(O, np.hstack([L[rl], R[rr]]))
+        np.testing.assert_allclose(Xr, triangulate_rectified(L[rl], R[rr], P1, P2), rtol=1e-12, atol=1e-12)
+
+
+def _fit_case(marker, rng, bad_led=None, bad_px=0.0):
+    """Exact rectified observations of the marker, one LED moved by ``bad_px`` in the left image."""
+    from vision.pose import project_rectified_frame
+
+    rig = _rig(rectified=True)
+    R = Rotation.from_euler("xyz", [185, 10, 40], degrees=True).as_matrix()
+    t = np.array([0.05, -0.02, 0.9])
+    Y = marker.points @ R.T + t
+    O = project_rectified_frame(Y, rig.P1, rig.P2) + rng.normal(0, 0.02, (marker.n, 4))
+    if bad_led is not None:
+        O[bad_led, 0] += bad_px
+    start = np.eye(4)
+    start[:3, :3] = Rotation.from_rotvec([0.003, -0.002, 0.001]).as_matrix() @ R
+    start[:3, 3] = t + [0.001, 0.0, -0.002]
+    return rig, start, O, Y
+
+
+def _run_fit(marker, rig, start, O, Y, need):
+    from vision.pipeline import _fit_frame
+
+    P1, P2 = rig.P1, rig.P2
+    proj = (P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2], P2[0, 2], P1[0, 3], P2[0, 3])
+    n = marker.n
+    return _fit_frame(start, marker.points, np.arange(n), np.arange(n), O, Y, rig.R1, *proj, need, 1.0, 0.5, 1e-3)
+
+
+def test_compiled_fit_is_refine_pose_and_drops_a_bad_led():
+    """The pipeline's fit step against vision.pose.refine_pose and kabsch, called here in
+    the order the step documents: refine all LEDs; a bad one dropped, Kabsch, refine the rest."""
+    from vision.pose import kabsch, refine_pose
+
+    rng = np.random.default_rng(15)
+    rig, start, O, Y = _fit_case(M5, rng)
+    code, cam2marker, residual, rms, n_leds, _, _ = _run_fit(M5, rig, start, O, Y, 4)
+    ref = refine_pose(start, M5.points, O, rig.P1, rig.P2)
+    marker2cam = ref.marker2rect.copy()
+    marker2cam[:3] = rig.R1.T @ ref.marker2rect[:3]
+    assert code == 0 and n_leds == 5
+    np.testing.assert_allclose(cam2marker, invert(marker2cam), atol=1e-12)
+    np.testing.assert_allclose(rms, ref.rms_px, rtol=1e-12)
+    d = Y - (M5.points @ ref.marker2rect[:3, :3].T + ref.marker2rect[:3, 3])
+    np.testing.assert_allclose(residual, np.sqrt((d * d).sum() / 5), rtol=1e-9)
+    # LED 2 off by 3 px: dropped, and the pose refitted on the other four
+    rig, start, O, Y = _fit_case(M5, rng, bad_led=2, bad_px=3.0)
+    code, cam2marker, residual, rms, n_leds, _, _ = _run_fit(M5, rig, start, O, Y, 4)
+    keep = [0, 1, 3, 4]
+    f = kabsch(M5.points[keep], Y[keep])
+    ref = refine_pose(f.transform, M5.points[keep], O[keep], rig.P1, rig.P2)
+    marker2cam[:3] = rig.R1.T @ ref.marker2rect[:3]
+    assert code == 0 and n_leds == 4
+    np.testing.assert_allclose(cam2marker, invert(marker2cam), atol=1e-12)
+
+
+def test_compiled_fit_refuses_what_it_cannot_drop():
+    from vision.pipeline import _LED_OFF, _RESIDUAL
+
+    rng = np.random.default_rng(16)
+    # a 4-LED marker needs all four: the bad LED is reported, with its error
+    rig, start, O, Y = _fit_case(M4, rng, bad_led=1, bad_px=4.0)
+    code, _, _, _, _, worst_led, worst_px = _run_fit(M4, rig, start, O, Y, 4)
+    assert code == _LED_OFF and worst_led == 1 and 1.0 < worst_px < 4.0
+    # triangulated points 5 mm off the model (the images agree): the 3-D residual check
+    rig, start, O, Y = _fit_case(M5, rng)
+    code, _, residual, _, _, _, _ = _run_fit(M5, rig, start, O, Y + [0.0, 0.0, 0.005], 4)
+    assert code == _RESIDUAL and abs(residual - 0.005) < 1e-4
