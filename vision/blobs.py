@@ -637,8 +637,9 @@ def _order_statistics(sample, ks):
 @njit
 def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift, sh, max_bright, border, window_cap,
                    min_area, max_area, max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2):
-    """Steps 1-4 of :func:`detect_blobs`, compiled: one sweep over the image for the band
-    maxima that also collects the background sample (every ``step``-th pixel of every
+    """Steps 1-4 of :func:`detect_blobs`, compiled: one sweep over the image (two row
+    streams, the top and the bottom half in turn) for the band maxima that also collects
+    the background sample (every ``step``-th pixel of every
     ``step``-th row, as :func:`background_noise`), the frame statistics and thresholds by
     the reference's arithmetic, then :func:`_scan_regions` on the bright bands.
 
@@ -654,18 +655,25 @@ def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift,
     bmax = np.zeros(nb, img.dtype)
     sample = np.empty(((H + step - 1) // step) * ((W + step - 1) // step), img.dtype)
     ns = 0
-    for j in range(nb):
-        m = bmax[j]
-        for y in range(j * band, min((j + 1) * band, H)):
-            r = img[y]
-            for x in range(W):  # (this form of the maximum is vectorised)
-                v = r[x]
-                m = m if m >= v else v
-            if y % step == 0:
-                for x in range(0, W, step):
-                    sample[ns] = r[x]
-                    ns += 1
-        bmax[j] = m
+    # two streams, a row of the top half and one of the bottom half in turn: twice
+    # the reads in flight of one stream (on a cold cache the sweep waits on memory)
+    half = (nb + 1) // 2
+    for jj in range(half):
+        for yy in range(band):
+            for j in (jj, jj + half):
+                y = j * band + yy
+                if j >= nb or y >= H:
+                    continue
+                r = img[y]
+                m = bmax[j]
+                for x in range(W):  # (this form of the maximum is vectorised)
+                    v = r[x]
+                    m = m if m >= v else v
+                bmax[j] = m
+                if y % step == 0:
+                    for x in range(0, W, step):
+                        sample[ns] = r[x]
+                        ns += 1
     peak = 0.0
     for j in range(nb):
         peak = max(peak, float(bmax[j]))
