@@ -11,6 +11,12 @@
    refitted while enough remain.
 
 A frame without a sure fit gives ``ok=False`` and a reason, never a pose.
+
+Steps 1, 2-3 (:func:`_pairs_points`), the search of step 4 and step 5
+(:func:`_fit_frame`) run as numba kernels (``vision.jit``), compiled on first
+use and cached on disk; each is tested against the numpy/OpenCV functions it
+replaces (``vision.stereo.plausible_pairs``, ``vision.triangulation``,
+``vision.pose.refine_pose``).
 """
 
 from __future__ import annotations
