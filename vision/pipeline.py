@@ -192,7 +192,8 @@ class MarkerTracker:
         need = max(cfg.identify.min_points, self.marker.n - cfg.identify.max_missing, 3)
         code, cam2marker, residual, rms, n_leds, worst_led, worst_px = _fit_frame(
             ident.marker2cam, self._model, ident.model_index, ident.point_index, O, Xr, self._R1, *self._proj,
-            need, float(cfg.max_reprojection_px) ** 2, float(cfg.max_rms_px), float(cfg.identify.fit_rms_m))
+            need, float(cfg.max_reprojection_px) ** 2, float(cfg.max_rms_px), float(cfg.identify.fit_rms_m),
+            *_REFINE)
         if code == _LED_OFF:
             return self._fail(f"LED {worst_led} reprojects {worst_px:.2f} px off", nl, nr)
         if code == _RMS:
@@ -240,14 +241,16 @@ def _pairs_points(L, R, lo, hi, row_tol, tri_M, tri_m):
 
 #: :func:`_fit_frame` outcomes.
 _FIT_OK, _LED_OFF, _RMS, _RESIDUAL = 0, 1, 2, 3
+#: Gauss-Newton steps and step tolerance of the fit: ``refine_pose``'s defaults.
+_REFINE = (3, 3e-3)
 
 
 @njit
 def _fit_frame(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t2, need, max_reproj2, max_rms,
-               fit_rms):
+               fit_rms, iterations, tol):
     """Step 5 of the pipeline, compiled: Gauss-Newton from the identification's fit
-    (:func:`vision.pose._gauss_newton`, 3 steps, tolerance 3e-3 as ``refine_pose``'s
-    defaults); while the worst LED (largest squared residual, left or right image)
+    (:func:`vision.pose._gauss_newton`, ``iterations`` and ``tol`` as ``refine_pose``'s);
+    while the worst LED (largest squared residual, left or right image)
     reprojects farther than ``sqrt(max_reproj2)`` px it is dropped, if ``need`` LEDs
     remain, and the pose refitted from Kabsch (:func:`vision.pose._kabsch`); then the
     RMS reprojection and the 3-D residual checks.
@@ -278,7 +281,7 @@ def _fit_frame(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, 
             for i in range(k):
                 Y[i] = Xr[pi[i]]
             R0, t0, _, _ = _kabsch(X, Y)
-        R, t, res, _, _ = _gauss_newton(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, 3, 3e-3)
+        R, t, res, _, _ = _gauss_newton(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
         R0 = np.empty((0, 3))
         worst = 0
         e_worst = -1.0

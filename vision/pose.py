@@ -82,7 +82,8 @@ def kabsch_arrays(A, B):
     -------
     R : (3, 3), t : (3,), rms : float, rms_improper : float (see :class:`KabschFit`).
     """
-    return _kabsch(np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float))
+    # writable C-contiguous copies (a few numbers): one compiled specialisation for every caller
+    return _kabsch(np.array(A, dtype=float, order="C"), np.array(B, dtype=float, order="C"))
 
 
 @njit
@@ -185,10 +186,11 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
     -------
     RefinedPose
     """
-    R0 = np.ascontiguousarray(marker2rect[:3, :3], dtype=float)
-    t0 = np.ascontiguousarray(marker2rect[:3, 3], dtype=float)
-    X = np.ascontiguousarray(model, dtype=float).reshape(-1, 3)
-    o = np.ascontiguousarray(obs, dtype=float).reshape(-1, 4)
+    # writable C-contiguous copies (a few numbers): one compiled specialisation for every caller
+    R0 = np.array(marker2rect[:3, :3], dtype=float, order="C")
+    t0 = np.array(marker2rect[:3, 3], dtype=float, order="C")
+    X = np.array(model, dtype=float, order="C").reshape(-1, 3)
+    o = np.array(obs, dtype=float, order="C").reshape(-1, 4)
     if len(X) != len(o):
         raise ValueError(f"refine_pose: {len(X)} model points but {len(o)} observations")
     R, t, res, it, converged = _gauss_newton(

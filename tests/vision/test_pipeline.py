@@ -203,12 +203,14 @@ def _fit_case(marker, rng, bad_led=None, bad_px=0.0):
 
 
 def _run_fit(marker, rig, start, O, Y, need):
-    from vision.pipeline import _fit_frame
+    from vision.pipeline import _REFINE, _fit_frame
 
     P1, P2 = rig.P1, rig.P2
     proj = (P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2], P2[0, 2], P1[0, 3], P2[0, 3])
     n = marker.n
-    return _fit_frame(start, marker.points, np.arange(n), np.arange(n), O, Y, rig.R1, *proj, need, 1.0, 0.5, 1e-3)
+    # argument types as MarkerTracker passes them (one compiled specialisation)
+    return _fit_frame(start, marker.points, np.arange(n), np.arange(n), O, Y, np.array(rig.R1, dtype=float),
+                      *(float(v) for v in proj), need, 1.0, 0.5, 1e-3, *_REFINE)
 
 
 def test_compiled_fit_is_refine_pose_and_drops_a_bad_led():
