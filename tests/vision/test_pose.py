@@ -117,3 +117,13 @@ def test_refinement_stops_on_a_singular_system():
     one = refine_pose(start, M5[:1], obs + 0.3, P1, P2)
     assert not one.converged
     np.testing.assert_array_equal(one.marker2rect, start)
+
+
+def test_a_point_on_the_camera_plane_gives_a_non_finite_fit_not_an_error():
+    """Division by zero inside the compiled step follows numpy (inf/nan), so the pipeline's
+    finiteness check refuses the pose instead of an exception escaping."""
+    start = np.eye(4)
+    model = M5 - M5[2]  # LED 2 at the origin of the rectified frame: depth 0
+    obs = np.full((5, 4), 300.0)
+    res = refine_pose(start, model, obs, P1, P2)
+    assert not res.converged and not np.isfinite(res.rms_px)
