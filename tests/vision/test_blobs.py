@@ -193,3 +193,14 @@ def test_compiled_order_statistics_are_numpys_partition(dtype, hi):
         n = len(x)
         ks = np.array([int(0.16 * n), n // 2, int(0.84 * n)])
         np.testing.assert_array_equal(_order_statistics(x, ks), np.partition(x, ks)[ks])
+
+
+def test_views_of_an_image_give_the_blobs_of_its_copy():
+    """A strided view (every other column) and a Fortran-ordered image: the kernel gets a
+    C-contiguous copy, the blobs are those of the copy."""
+    rng = np.random.default_rng(12)
+    big = render_spots((582, 1504), _spread_centres(rng, 6) * [2, 1], 1.6, 220.0, background=5.0, noise=1.0, rng=rng)
+    for view in (big[:, ::2], np.asfortranarray(big[:, :752])):
+        a, b = detect_blobs(view), detect_blobs(np.ascontiguousarray(view))
+        assert len(a) == len(b) > 0
+        np.testing.assert_array_equal(a.centers, b.centers)
