@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 HELP = "calibrate live: record, track and calibrate each frame until the uncertainty target is met"
 
@@ -57,8 +58,18 @@ def run(args) -> int:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
     solver = StreamSolver(args.policy, args.rms)
     cfg = loop_config(args)
-    rig, marker, feed, cameras = open_inputs(args)
-    tracker = MarkerTracker(rig, marker)
+    trackers = []
+
+    def prepare(rig, marker):
+        # the vision kernels compile on the first run of an install (~20 s): now, not at the first frame
+        _say("preparing the vision pipeline")
+        t0 = time.monotonic()
+        trackers.append(MarkerTracker(rig, marker))
+        trackers[0].warm_up()
+        _say(f"vision pipeline ready ({time.monotonic() - t0:.1f} s)")
+
+    rig, marker, feed, cameras = open_inputs(args, prepare)
+    tracker = trackers[0]
     stop = StopFlag()
     old = install_stop_handlers(stop, "calibrate")
     rec = None

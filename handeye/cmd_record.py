@@ -97,8 +97,12 @@ def restore_handlers(old) -> None:
         signal.signal(sig, h)
 
 
-def open_inputs(args):
-    """Validate rig and marker, open robot and cameras. Returns (rig, marker, feed, cameras)."""
+def open_inputs(args, prepare=None):
+    """Validate rig and marker, open robot and cameras. Returns (rig, marker, feed, cameras).
+
+    ``prepare(rig, marker)``, if given, runs before cameras and robot are opened
+    (work that must not hold up the first frames).
+    """
     from handeye.live import RobotFeed, StereoCameras
     from robot.sources import open_source
     from vision.marker import load_marker
@@ -106,6 +110,8 @@ def open_inputs(args):
 
     rig = load_rig(args.rig, rectified=args.rectified)
     marker = load_marker(args.marker)
+    if prepare is not None:
+        prepare(rig, marker)
     cameras = StereoCameras(args.left, args.right, discard=default_discard(args))
     try:
         source = open_source(args.robot, timeout=args.timeout)

@@ -125,7 +125,9 @@ class URSource(RobotSource):
         env = dict(os.environ)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         r, w = os.pipe()
-        args = json.dumps([self.host, RTDE_PORT, self.frequency, list(UR_VARIABLES), w, self.timeout])
+        # The child's TCP probe reports a refusal at once; a host that never answers is this side's
+        # deadline to call (TimeoutError, "host unreachable or filtered"), so the probe waits longer.
+        args = json.dumps([self.host, RTDE_PORT, self.frequency, list(UR_VARIABLES), w, self.timeout + 1.0])
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "robot._ur_client", args],

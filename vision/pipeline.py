@@ -151,6 +151,40 @@ class MarkerTracker:
         if image.shape != (h, w):
             raise ValueError(f"{name}: expected {w}x{h} pixels, got {image.shape[1]}x{image.shape[0]}")
 
+    def warm_up(self, bit_depths=(8, 16)) -> bool:
+        """Compile the per-frame kernels now, on rendered frames of this rig and marker.
+
+        The kernels compile on their first call: about 20 s on the first run of
+        an install, then loaded from numba's cache (~0.3 s). A live loop calls
+        this before the robot moves, so that the first real frame is not late.
+
+        Parameters
+        ----------
+        bit_depths : iterable of int
+            Image depths to prepare (the blob kernel is compiled per depth).
+
+        Returns
+        -------
+        bool
+            True if every rendered pair gave a pose (all kernels compiled).
+        """
+        from vision.render import RenderConfig, render_views
+
+        rig, pts = self.rig, np.asarray(self.marker.points, dtype=float)
+        # the rig centred 0.8 m in front of the marker (LED axes +z), looking back at it
+        R = np.diag([1.0, -1.0, -1.0])
+        right_centre = -np.asarray(rig.R, dtype=float).T @ np.asarray(rig.T, dtype=float).reshape(3)
+        cam2marker = np.eye(4)
+        cam2marker[:3, :3] = R
+        cam2marker[:3, 3] = pts.mean(axis=0) + [0.0, 0.0, 0.8] - 0.5 * (R @ right_centre)
+        ok = True
+        for depth in bit_depths:
+            left, right, _ = render_views(rig, pts, cam2marker, np.random.default_rng(0),
+                                          config=RenderConfig(bit_depth=int(depth), strays=0),
+                                          rectified=bool(rig.rectified))
+            ok = self.process(left, right).ok and ok
+        return ok
+
     def process(self, left, right) -> FrameResult:
         """Estimate ``cam2marker`` from one stereo pair.
 

@@ -252,3 +252,11 @@ def test_compiled_fit_refuses_what_it_cannot_drop():
     rig, start, O, Y = _fit_case(M5, rng)
     code, _, residual, _, _, _, _ = _run_fit(M5, rig, start, O, Y + [0.0, 0.0, 0.005], 4)
     assert code == _RESIDUAL and abs(residual - 0.005) < 1e-4
+
+
+@pytest.mark.parametrize("rectified, marker", [(False, M5), (True, M4)])
+def test_warm_up_finds_the_marker_in_its_rendered_frames(rectified, marker):
+    # Every kernel runs only on a frame that gives a pose: warm_up must render one the tracker finds,
+    # for a toed-in, distorted raw rig and a rectified one, at both bit depths.
+    tracker = MarkerTracker(_rig(rectified), marker)
+    assert tracker.warm_up() is True
