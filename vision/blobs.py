@@ -374,15 +374,9 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
             # every window holds its own region's pixels (> thr > tc): m0 > 0 and a >= 1
             ok = cfg.min_area <= a <= cfg.max_area and ring <= 1e-3 * m0 and m0 > 0
             if ok and a >= 8:
-                mx, my = dx / a, dy / a
-                cxx = dxx / a - mx * mx + 1.0 / 12.0
-                cyy = dyy / a - my * my + 1.0 / 12.0
-                cxy = dxy / a - mx * my
-                det = max(cxx * cyy - cxy * cxy, 1e-12)
-                half_tr = 0.5 * (cxx + cyy)
-                disc = max(half_tr * half_tr - det, 0.0) ** 0.5
-                lam1, lam2 = half_tr + disc, max(half_tr - disc, 1e-12)
-                ok = lam1 <= max_e2 * lam2 and a >= cfg.min_compactness * 4.0 * np.pi * det ** 0.5
+                ok, cxx, cyy, cxy, lam1, lam2 = _region_shape(float(a), float(dx), float(dy), float(dxx),
+                                                              float(dyy), float(dxy), float(max_e2),
+                                                              float(cfg.min_compactness))
                 if ok and a >= cfg.deblend_min_area:
                     # the brightest pixel (the middle of a saturated plateau) of one spot is
                     # at its centroid; far from it, or an elongated region: maybe two spots
@@ -588,6 +582,23 @@ def _kernel_args(cfg: BlobConfig) -> tuple:
         _KERNEL_ARGS.clear()
     _KERNEL_ARGS[cfg] = args
     return args
+
+
+@njit
+def _region_shape(a, dx, dy, dxx, dyy, dxy, max_e2, min_compactness):
+    """Shape filter of a region from its pixel sums (area a, first and second moments about the window
+    origin, pixel-integrated: +1/12 per axis). Returns (passes the elongation and compactness filters,
+    cxx, cyy, cxy, larger and smaller principal variance)."""
+    mx, my = dx / a, dy / a
+    cxx = dxx / a - mx * mx + 1.0 / 12.0
+    cyy = dyy / a - my * my + 1.0 / 12.0
+    cxy = dxy / a - mx * my
+    det = max(cxx * cyy - cxy * cxy, 1e-12)
+    half_tr = 0.5 * (cxx + cyy)
+    disc = max(half_tr * half_tr - det, 0.0) ** 0.5
+    lam1, lam2 = half_tr + disc, max(half_tr - disc, 1e-12)
+    ok = lam1 <= max_e2 * lam2 and a >= min_compactness * 4.0 * np.pi * det ** 0.5
+    return ok, cxx, cyy, cxy, lam1, lam2
 
 
 @njit
@@ -879,15 +890,7 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
         ok = min_area <= a <= max_area and ring <= 1e-3 * m0 and m0 > 0
         two = False
         if ok and a >= 8:
-            mx, my = dx / a, dy / a
-            cxx = dxx / a - mx * mx + 1.0 / 12.0
-            cyy = dyy / a - my * my + 1.0 / 12.0
-            cxy = dxy / a - mx * my
-            det = max(cxx * cyy - cxy * cxy, 1e-12)
-            half_tr = 0.5 * (cxx + cyy)
-            disc = max(half_tr * half_tr - det, 0.0) ** 0.5
-            lam1, lam2 = half_tr + disc, max(half_tr - disc, 1e-12)
-            ok = lam1 <= max_e2 * lam2 and a >= min_compactness * 4.0 * np.pi * det ** 0.5
+            ok, cxx, cyy, cxy, lam1, lam2 = _region_shape(a, dx, dy, dxx, dyy, dxy, max_e2, min_compactness)
             if ok and a >= deblend_min_area:
                 # the crest (pixels within 15 % of the peak) of one spot is at its centroid
                 lo = pk - 0.15 * (pk - tc)
