@@ -26,7 +26,7 @@ import numpy as np
 
 from calib.transforms import pose_vector_to_matrix
 
-__all__ = ["POSE_COLUMNS", "PoseLog", "read_poses_csv", "write_result_json"]
+__all__ = ["POSE_COLUMNS", "PoseLog", "read_csv_rows", "read_poses_csv", "write_result_json"]
 
 #: Required leading columns of the pose CSV, in this order.
 POSE_COLUMNS = ("t", "ok", "x", "y", "z", "rx", "ry", "rz")
@@ -61,6 +61,73 @@ def _default_warn(line: str) -> None:
     print(line, file=sys.stderr)
 
 
+def read_csv_rows(path, what: str, columns, *, header_text: str | None = None,
+                  warn: Callable[[str], None] | None = None):
+    """Rows of a CSV file whose header starts with ``columns``: the reading both session CSV readers share.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file holds, for the messages ("pose", "robot").
+    columns : tuple of str
+        Required leading header columns (more may follow).
+    header_text : str, optional
+        The header as the error message shows it (default ``",".join(columns)``).
+    warn : callable(str), optional
+        Receives one line per skipped row (default: print it to stderr).
+
+    Returns
+    -------
+    rows : iterator of (int, list of str)
+        Line number and fields of each non-blank data row of the header's width, in file order
+        (a row of another width is skipped as the iteration reaches it).
+    skip : callable(lineno, why)
+        Records and warns one skipped row (rows of another width already are).
+    warnings : list of str
+        The skipped rows' lines so far, appended to by ``skip``.
+
+    Raises
+    ------
+    ValueError
+        Missing or unreadable file, or a header not starting with ``columns``.
+    """
+    warn = _default_warn if warn is None else warn
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            lines = list(csv.reader(f))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: {what} CSV not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read {what} CSV: {exc}") from None
+    expected = header_text or ",".join(columns)
+    if not lines:
+        raise ValueError(f"{path}: expected header {expected}, got an empty file")
+    header = [h.strip() for h in lines[0]]
+    if tuple(header[:len(columns)]) != tuple(columns):
+        got = ",".join(header) if header else "an empty line"
+        raise ValueError(f"{path}: expected header {expected}, got {got[:80]}")
+    width = len(header)
+    warnings: list[str] = []
+
+    def skip(lineno: int, why: str) -> None:
+        msg = f"{path}: line {lineno}: skipped {what} row: {why}"
+        warnings.append(msg)
+        warn(msg)
+
+    def rows():
+        for lineno, fields in enumerate(lines[1:], start=2):
+            if not fields or all(not f.strip() for f in fields):
+                continue  # blank line
+            if len(fields) != width:
+                skip(lineno, f"expected {width} fields, got {len(fields)}")
+                continue
+            yield lineno, fields
+
+    return rows(), skip, warnings
+
+
 def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLog:
     """Read a per-frame pose CSV (``handeye track`` output, or any tracker's).
 
@@ -79,41 +146,13 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
     ValueError
         Missing or unreadable file, or a header other than ``t,ok,x,y,z,rx,ry,rz[,...]``.
     """
-    warn = _default_warn if warn is None else warn
-    path = Path(path)
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            lines = list(csv.reader(f))
-    except FileNotFoundError:
-        raise ValueError(f"{path}: pose CSV not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read pose CSV: {exc}") from None
-    expected = ",".join(POSE_COLUMNS)
-    if not lines:
-        raise ValueError(f"{path}: expected header {expected}[,residual_m], got an empty file")
-    header = [h.strip() for h in lines[0]]
-    if tuple(header[:len(POSE_COLUMNS)]) != POSE_COLUMNS:
-        got = ",".join(header) if header else "an empty line"
-        raise ValueError(f"{path}: expected header {expected}[,residual_m], got {got[:80]}")
-    width = len(header)
-
+    rows, skip, warnings = read_csv_rows(path, "pose", POSE_COLUMNS,
+                                         header_text=",".join(POSE_COLUMNS) + "[,residual_m]", warn=warn)
     t_list: list[float] = []
     poses: list[list[float]] = []
-    warnings: list[str] = []
     no_marker = 0
     last_t = -math.inf
-
-    def skip(lineno: int, why: str) -> None:
-        msg = f"{path}: line {lineno}: skipped pose row: {why}"
-        warnings.append(msg)
-        warn(msg)
-
-    for lineno, fields in enumerate(lines[1:], start=2):
-        if not fields or all(not f.strip() for f in fields):
-            continue  # blank line
-        if len(fields) != width:
-            skip(lineno, f"expected {width} fields, got {len(fields)}")
-            continue
+    for lineno, fields in rows:
         try:
             t = float(fields[0])
         except ValueError:

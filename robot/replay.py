@@ -13,15 +13,14 @@ rest of the file is used.
 
 from __future__ import annotations
 
-import csv
 import math
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from calib.io import read_csv_rows
 from calib.transforms import pose_vector_to_matrix
 from robot.track import PoseTrack
 
@@ -56,10 +55,6 @@ class RobotLog:
     pose_vectors: np.ndarray | None = field(default=None, repr=False)
 
 
-def _default_warn(line: str) -> None:
-    print(line, file=sys.stderr)
-
-
 def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: float = 0.5) -> RobotLog:
     """Read ``robot.csv``.
 
@@ -81,39 +76,10 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
     ValueError
         Missing or unreadable file, wrong header, fewer than 2 usable rows.
     """
-    warn = _default_warn if warn is None else warn
-    path = Path(path)
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            lines = list(csv.reader(f))
-    except FileNotFoundError:
-        raise ValueError(f"{path}: robot CSV not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read robot CSV: {exc}") from None
-
-    if not lines:
-        raise ValueError(f"{path}: expected header t,x,y,z,rx,ry,rz, got an empty file")
-    header = [h.strip() for h in lines[0]]
-    if tuple(header[:7]) != ROBOT_COLUMNS:
-        got = ",".join(header) if header else "an empty line"
-        raise ValueError(f"{path}: expected header t,x,y,z,rx,ry,rz, got {got[:80]}")
-    width = len(header)
-
+    rows, skip, warnings = read_csv_rows(path, "robot", ROBOT_COLUMNS, warn=warn)
     t_list: list[float] = []
     pose_list: list[list[float]] = []
-    warnings: list[str] = []
-
-    def skip(lineno: int, why: str) -> None:
-        msg = f"{path}: line {lineno}: skipped robot row: {why}"
-        warnings.append(msg)
-        warn(msg)
-
-    for lineno, fields in enumerate(lines[1:], start=2):
-        if not fields or all(not f.strip() for f in fields):
-            continue  # blank line
-        if len(fields) != width:
-            skip(lineno, f"expected {width} fields, got {len(fields)}")
-            continue
+    for lineno, fields in rows:
         try:
             values = [float(v) for v in fields[:7]]
         except ValueError:
