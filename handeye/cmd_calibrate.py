@@ -46,8 +46,8 @@ def run(args) -> int:
     import numpy as np
 
     from calib.transforms import matrix_to_pose_vector
-    from handeye.cmd_record import (check_image_size, install_stop_handlers, loop_config,
-                                    open_inputs, restore_handlers)
+    from handeye.cmd_record import (check_image_size, close_inputs, install_stop_handlers, loop_config,
+                                    open_inputs, stop_reason)
     from handeye.cmd_replay import StreamSolver, format_summary, write_result
     from handeye.live import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
@@ -118,13 +118,8 @@ def run(args) -> int:
                         and len(solver.calibrator.calibrations) >= args.min_calibrations):
                     stop.set("target uncertainty reached")
     finally:
-        restore_handlers(old)
-        if rec is not None:
-            rec.close()
-        feed.close()
-        cameras.close()
-    why = stop.reason or ("max frames reached" if cfg.max_frames and n_frames >= cfg.max_frames
-                          else "cameras ended")
+        close_inputs(old, rec, feed, cameras)
+    why = stop_reason(stop, cfg, n_frames)
     _say(f"stopped: {why} after {n_frames} frames")
     try:
         res = result()

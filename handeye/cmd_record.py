@@ -122,6 +122,21 @@ def open_inputs(args, prepare=None):
     return rig, marker, feed, cameras
 
 
+def close_inputs(old_handlers, rec, feed, cameras) -> None:
+    """End a live loop: signal handlers back, the session (if any), robot feed and cameras closed."""
+    restore_handlers(old_handlers)
+    if rec is not None:
+        rec.close()
+    feed.close()
+    cameras.close()
+
+
+def stop_reason(stop, cfg, n_frames: int) -> str:
+    """Why a live loop ended: the stop flag's reason, the frame limit, or the cameras' end."""
+    return stop.reason or ("max frames reached" if cfg.max_frames and n_frames >= cfg.max_frames
+                           else "cameras ended")
+
+
 def check_image_size(frame, rig, index: int) -> None:
     w, h = rig.image_size
     for side, img in (("left", frame.left), ("right", frame.right)):
@@ -151,12 +166,7 @@ def run(args) -> int:
             say(f"frame {frame.index + 1} t={frame.t:.3f} s "
                 f"({len(frame.robot_rows)} robot row{'s' if len(frame.robot_rows) != 1 else ''})")
     finally:
-        restore_handlers(old)
-        if rec is not None:
-            rec.close()
-        feed.close()
-        cameras.close()
-    why = stop.reason or ("max frames reached" if cfg.max_frames and rec.n_frames >= cfg.max_frames
-                          else "cameras ended")
+        close_inputs(old, rec, feed, cameras)
+    why = stop_reason(stop, cfg, rec.n_frames)
     print(f"recorded {rec.n_frames} frames and {rec.n_robot_rows} robot rows to {args.session} ({why})")
     return 0

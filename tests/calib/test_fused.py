@@ -18,6 +18,16 @@ def feed(stream, cam2marker=None, estimator=None):
     return est
 
 
+def estimates_at(stream, counts):
+    """{k: the fused estimate after the first k stations} for each k in ``counts``, from one estimator."""
+    est, out = FusedEstimator(), {}
+    for k, (p, q) in enumerate(zip(stream.cam2marker, stream.gripper2base), start=1):
+        est.add(p, q)
+        if k in counts:
+            out[k] = est.estimate()
+    return out
+
+
 def errors(X, X_true):
     return rotation_error_deg(X, X_true), 1e3 * translation_error(X, X_true)
 
@@ -105,13 +115,8 @@ def test_reported_std_is_honest():
 
 def test_std_shrinks_like_one_over_sqrt_n():
     s = simulate_stream(np.random.default_rng(8), 400, motion="jumpy")
-    est = FusedEstimator()
-    stds = {}
-    for k, (p, q) in enumerate(zip(s.cam2marker, s.gripper2base), start=1):
-        est.add(p, q)
-        if k in (100, 400):
-            stds[k] = est.estimate().std_translation_mm
-    assert stds[100] / stds[400] == pytest.approx(2.0, rel=0.25)
+    e = estimates_at(s, (100, 400))
+    assert e[100].std_translation_mm / e[400].std_translation_mm == pytest.approx(2.0, rel=0.25)
 
 
 def test_outlier_stations_are_rejected_and_counted():
@@ -167,13 +172,8 @@ def test_too_few_stations():
 
 def test_small_noisy_stream_is_not_converged_but_long_one_is():
     s = simulate_stream(np.random.default_rng(14), 1200, motion="jumpy")
-    est = FusedEstimator()
-    flags = {}
-    for k, (p, q) in enumerate(zip(s.cam2marker, s.gripper2base), start=1):
-        est.add(p, q)
-        if k in (20, 1200):
-            flags[k] = est.estimate().converged
-    assert flags == {20: False, 1200: True}
+    e = estimates_at(s, (20, 1200))
+    assert {k: v.converged for k, v in e.items()} == {20: False, 1200: True}
 
 
 def test_bad_input_is_one_clear_error():

@@ -203,6 +203,14 @@ def _record_argv(session: Path, fixture: Path, host: str, max_frames: int):
             "--mode", "stopgo", "--still-time", "0.05", "--max-frames", str(max_frames)]
 
 
+def _replay_errors(session: Path, fixture: Path, out: Path):
+    """``handeye replay`` of a recorded session; (rotation deg, translation mm) of its X against the truth."""
+    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(session), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return _x_errors(out, fixture)
+
+
 def _x_errors(result: Path, fixture: Path):
     X = np.array(json.loads(result.read_text())["cam2gripper"])
     X_true = np.array(yaml.safe_load((fixture / "truth.yaml").read_text())["cam2gripper"])
@@ -256,11 +264,7 @@ def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emu
     assert p.returncode == 0, p.stderr
     assert f"recorded {n} frames" in p.stdout
     _check_recorded(session, fixture, n)
-    out = tmp_path / "result.json"
-    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(session), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    rot, trans = _x_errors(out, fixture)
+    rot, trans = _replay_errors(session, fixture, tmp_path / "result.json")
     print(f"record -> replay: {rot:.4f} deg, {trans:.3f} mm")
     assert rot < 0.1 and trans < 1.5
 
@@ -289,11 +293,7 @@ def test_record_killed_mid_run_replays(tmp_path, emulator):
     n = len((session / "frames.csv").read_text().strip().splitlines()) - 1
     assert done <= n <= done + 1  # at most the frame in flight is lost
     _check_recorded(session, fixture, n)
-    out = tmp_path / "result.json"
-    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(session), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    rot, trans = _x_errors(out, fixture)
+    rot, trans = _replay_errors(session, fixture, tmp_path / "result.json")
     print(f"killed after {n} frames -> replay: {rot:.4f} deg, {trans:.3f} mm")
     assert rot < 0.1 and trans < 1.5
 
