@@ -350,6 +350,15 @@ def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float]:
     return ratios[0], ratios[1]
 
 
+def _x_stds(cov: np.ndarray, ratios: tuple[float, float]) -> tuple[float, float]:
+    """Reported (rotation deg, translation mm) standard deviations of X from the model covariance (12, 12)
+    and the sandwich ratios: never less than the noise model says, more when the residuals' own scatter
+    says so."""
+    std_rot = float(np.degrees(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0) * max(ratios[0], 1.0))))
+    std_t = float(1e3 * np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0) * max(ratios[1], 1.0)))
+    return std_rot, std_t
+
+
 @dataclass(frozen=True)
 class _Solution:
     X: np.ndarray
@@ -741,18 +750,17 @@ class FusedEstimator:
         n = sol.n
         last = self._robust
         if last is None or n >= 1.25 * last[0] or n < last[0]:
-            inl = np.asarray(self._inlier, dtype=bool)
-            Q = self._Qbuf[:self._flushed][inl]
-            P = self._Pbuf[:self._flushed][inl]
-            b = np.asarray(self._b)[inl]
-            last = self._robust = (n, _sandwich_ratios(Q, P, b, sol.X, sol.M))
+            last = self._robust = (n, _sandwich_ratios(*self._inlier_stations(), sol.X, sol.M))
         return last[1]
 
-    def _to_estimate(self, sol: _Solution, ratios: tuple[float, float] = (1.0, 1.0)) -> FusedEstimate:
+    def _inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Q, P, b) of the inlier stations flushed so far: (m, 4, 4), (m, 4, 4), (m,) translation weights."""
+        inl = np.asarray(self._inlier, dtype=bool)
+        return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], np.asarray(self._b)[inl]
+
+    def _to_estimate(self, sol: _Solution, ratios: tuple[float, float]) -> FusedEstimate:
         cfg = self.config
-        # never less than the noise model says; more when the residuals' own scatter says so
-        std_rot = float(np.degrees(np.sqrt(max(np.trace(sol.cov[0:3, 0:3]), 0.0) * max(ratios[0], 1.0))))
-        std_t = float(1e3 * np.sqrt(max(np.trace(sol.cov[3:6, 3:6]), 0.0) * max(ratios[1], 1.0)))
+        std_rot, std_t = _x_stds(sol.cov, ratios)
         converged = std_rot <= cfg.target_std_rotation_deg and std_t <= cfg.target_std_translation_mm
         if converged:
             ref = self._previous
@@ -821,9 +829,8 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     if start is None:
         raise ValueError(f"batch_optimum: the data do not determine X: {est.why_not()}")
     est._flush()
-    inl = np.asarray(est._inlier, dtype=bool)
-    sqrt_b = np.sqrt(np.asarray(est._b)[inl])[:, None]
-    Qi, Pi = Q[inl], P[inl]
+    Qi, Pi, b = est._inlier_stations()
+    sqrt_b = np.sqrt(b)[:, None]
     X0, M0 = start.cam2gripper, start.marker2base
     n = len(Qi)
     RQ, tQ = Qi[:, :3, :3], Qi[:, :3, 3]
@@ -862,9 +869,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     J = sol.jac  # residuals scaled by the scales of the last solve: cov = (J^T J)^-1
     cov = np.linalg.pinv(J.T @ J)
     X, M = unpack(p)
-    r_rot, r_t = _sandwich_ratios(Qi, Pi, sqrt_b[:, 0] ** 2, X, M) if cfg.robust_uncertainty else (1.0, 1.0)
-    std_rot = float(np.degrees(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0) * max(r_rot, 1.0))))
-    std_t = float(1e3 * np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0) * max(r_t, 1.0)))
+    std_rot, std_t = _x_stds(cov, _sandwich_ratios(Qi, Pi, b, X, M) if cfg.robust_uncertainty else (1.0, 1.0))
     return FusedEstimate(
         cam2gripper=X,
         marker2base=M,
