@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 HELP = "calibrate live: record, track and calibrate each frame until the uncertainty target is met"
 
@@ -51,25 +50,21 @@ def run(args) -> int:
     from handeye.cmd_replay import StreamSolver, format_summary, write_result
     from handeye.live import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
-    from vision.pipeline import MarkerTracker
+    from vision.pipeline import prepare_pipeline
 
     for name in ("target_rotation_deg", "target_translation_mm"):
         if not getattr(args, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
     solver = StreamSolver(args.policy, args.rms)
     cfg = loop_config(args)
-    trackers = []
+    tracker = None
 
     def prepare(rig, marker):
         # the vision kernels compile on the first run of an install (~20 s): now, not at the first frame
-        _say("preparing the vision pipeline")
-        t0 = time.monotonic()
-        trackers.append(MarkerTracker(rig, marker))
-        trackers[0].warm_up()
-        _say(f"vision pipeline ready ({time.monotonic() - t0:.1f} s)")
+        nonlocal tracker
+        tracker = prepare_pipeline(rig, marker, say=_say)
 
     rig, marker, feed, cameras = open_inputs(args, prepare)
-    tracker = trackers[0]
     stop = StopFlag()
     old = install_stop_handlers(stop, "calibrate")
     rec = None

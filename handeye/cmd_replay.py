@@ -274,7 +274,8 @@ def write_result(path, res: dict) -> None:
 def run(args) -> int:
     from robot.replay import read_robot_csv
     from vision.session import load_session
-    from vision.track import prepare_pipeline, track_session, write_track_csv
+    from vision.pipeline import prepare_pipeline
+    from vision.track import track_session, write_track_csv
 
     check_names(args.policy, args.rms)  # a bad name fails before the long part
     quiet_opencv()
@@ -290,7 +291,7 @@ def run(args) -> int:
         if not args.quiet and (done % step == 0 or done == total):
             _stderr(f"track: {done}/{total} frames")
 
-    prepare_pipeline(session, say=None if args.quiet else (lambda line: _stderr(f"track: {line}")))
+    prepare_pipeline(session.rig, session.marker, say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"))
     if args.poses:
         write_track_csv(args.poses, log.rows)

@@ -18,7 +18,8 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from handeye.cmd_replay import quiet_opencv
     from vision.session import load_session
-    from vision.track import prepare_pipeline, track_session, write_track_csv
+    from vision.pipeline import prepare_pipeline
+    from vision.track import track_session, write_track_csv
 
     quiet_opencv()  # a damaged PNG is reported once, by us, not again by OpenCV's own log
     session = load_session(args.session)
@@ -33,7 +34,8 @@ def run(args) -> int:
         if not args.quiet and (done % step == 0 or done == n):
             print(f"track: {done}/{n} frames, {ok[0]} with the marker", file=sys.stderr)
 
-    prepare_pipeline(session, say=None if args.quiet else (lambda line: print(f"track: {line}", file=sys.stderr)))
+    say = None if args.quiet else (lambda line: print(f"track: {line}", file=sys.stderr))
+    prepare_pipeline(session.rig, session.marker, say=say)
     log = track_session(session, progress=progress)
     write_track_csv(args.out, log.rows)
     dt = time.monotonic() - t0

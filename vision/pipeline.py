@@ -34,7 +34,7 @@ from vision.rig import StereoRig
 from vision.stereo import StereoConfig, disparity_range
 from vision.triangulation import rectified_triangulation_matrix
 
-__all__ = ["PipelineConfig", "FrameResult", "MarkerTracker"]
+__all__ = ["PipelineConfig", "FrameResult", "MarkerTracker", "prepare_pipeline"]
 
 
 @dataclass(frozen=True)
@@ -235,6 +235,34 @@ class MarkerTracker:
         if code == _RESIDUAL:
             return self._fail(f"3-D residual {residual * 1e3:.1f} mm", nl, nr)
         return FrameResult(True, cam2marker, float(residual), "", nl, nr, int(n_leds), float(rms))
+
+
+def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = None) -> MarkerTracker:
+    """A tracker whose kernels are compiled (first run of an install, ~20 s) or loaded (~0.3 s) already.
+
+    Parameters
+    ----------
+    rig : StereoRig
+    marker : MarkerModel
+    say : callable(str), optional
+        Told before, and after when it took over a second.
+    config : PipelineConfig, optional
+
+    Returns
+    -------
+    MarkerTracker
+    """
+    import time
+
+    if say is not None:
+        say("preparing the vision pipeline")
+    t0 = time.monotonic()
+    tracker = MarkerTracker(rig, marker, config)
+    tracker.warm_up()
+    dt = time.monotonic() - t0
+    if say is not None and dt > 1.0:
+        say(f"vision kernels compiled in {dt:.0f} s (the first run of an install; cached from now on)")
+    return tracker
 
 
 @njit

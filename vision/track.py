@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrackRow", "TrackLog", "prepare_pipeline", "read_frame_image", "track_session", "write_track_csv",
-           "TRACK_HEADER"]
+__all__ = ["TrackRow", "TrackLog", "read_frame_image", "track_session", "write_track_csv", "TRACK_HEADER"]
 
 TRACK_HEADER = ("t", "ok", "x", "y", "z", "rx", "ry", "rz", "residual_m")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -91,35 +90,6 @@ def read_frame_image(path) -> np.ndarray:
 
 def _default_warn(line: str) -> None:
     print(line, file=sys.stderr)
-
-
-def prepare_pipeline(session, *, say=None, config=None) -> float:
-    """Compile (first run of an install, ~20 s) or load (~0.3 s) the vision kernels before the first frame.
-
-    Parameters
-    ----------
-    session : vision.session.Session
-    say : callable(str), optional
-        Told before, and after when it took over a second.
-    config : vision.pipeline.PipelineConfig, optional
-
-    Returns
-    -------
-    float
-        Seconds taken.
-    """
-    import time
-
-    from vision.pipeline import MarkerTracker
-
-    if say is not None:
-        say("preparing the vision pipeline")
-    t0 = time.monotonic()
-    MarkerTracker(session.rig, session.marker, config).warm_up()
-    dt = time.monotonic() - t0
-    if say is not None and dt > 1.0:
-        say(f"vision kernels compiled in {dt:.0f} s (the first run of an install; cached from now on)")
-    return dt
 
 
 def track_session(session, *, progress=None, warn=None, config=None) -> TrackLog:
