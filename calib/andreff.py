@@ -22,6 +22,8 @@ rounding (see ``tests/calib/test_andreff.py``).
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +38,7 @@ ROTATION_RANK_TOL = 1e-10
 TRANSLATION_RANK_TOL = 1e-8
 
 
-class DegenerateMotionError(ValueError):
+class DegenerateMotionError(HandeyeError):
     """The motion pairs do not determine X (pure translations, one rotation axis, no motion)."""
 
 
@@ -94,9 +96,9 @@ def _as_motion_stack(a, name: str) -> np.ndarray:
     if arr.ndim == 2:
         arr = arr[None]
     if arr.ndim != 3 or arr.shape[1:] != (4, 4):
-        raise ValueError(f"{name}: expected (n, 4, 4) motions, got shape {arr.shape}")
+        raise HandeyeError(f"{name}: expected (n, 4, 4) motions, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: non-finite values")
+        raise HandeyeError(f"{name}: non-finite values")
     return arr
 
 
@@ -118,10 +120,10 @@ def andreff_solution(gripper_motions, cam_motions) -> AndreffSolution:
     A = _as_motion_stack(gripper_motions, "gripper_motions")
     B = _as_motion_stack(cam_motions, "cam_motions")
     if A.shape != B.shape:
-        raise ValueError(f"gripper_motions {A.shape} and cam_motions {B.shape} differ in shape")
+        raise HandeyeError(f"gripper_motions {A.shape} and cam_motions {B.shape} differ in shape")
     n = A.shape[0]
     if n < 2:
-        raise ValueError(f"Andreff's method needs at least 2 motion pairs, got {n}")
+        raise HandeyeError(f"Andreff's method needs at least 2 motion pairs, got {n}")
     Ra, Rb = A[:, :3, :3], B[:, :3, :3]
     # sum_k Ra[k] kron Rb[k] (row-major): K[3a+b, 3c+d] = sum_k Ra[k, a, c] Rb[k, b, d], as one matrix
     # product over k of the flattened rotations, then the (a, c, b, d) -> (a, b, c, d) reordering.

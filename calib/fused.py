@@ -67,6 +67,8 @@ residuals.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 from dataclasses import dataclass
 
@@ -163,14 +165,14 @@ class FusedConfig:
                      "target_std_rotation_deg", "target_std_translation_mm", "stable_sigmas"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"FusedConfig.{name}: expected a positive number, got {value!r}")
+                raise HandeyeError(f"FusedConfig.{name}: expected a positive number, got {value!r}")
         if int(self.rescreen_first) < 3:
-            raise ValueError(f"FusedConfig.rescreen_first: expected an integer >= 3, got {self.rescreen_first!r}")
+            raise HandeyeError(f"FusedConfig.rescreen_first: expected an integer >= 3, got {self.rescreen_first!r}")
         if self.translation_weighting not in ("fitted", "uniform"):
-            raise ValueError(f"FusedConfig.translation_weighting: expected 'fitted' or 'uniform', "
+            raise HandeyeError(f"FusedConfig.translation_weighting: expected 'fitted' or 'uniform', "
                              f"got {self.translation_weighting!r}")
         if int(self.max_iterations) < 1:
-            raise ValueError(f"FusedConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
+            raise HandeyeError(f"FusedConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
 
 
 @dataclass(frozen=True)
@@ -228,26 +230,26 @@ def _exp(rotvec: np.ndarray) -> np.ndarray:
 def _check_stack(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.ndim != 3 or arr.shape[1:] != (4, 4):
-        raise ValueError(f"{name}: expected (n, 4, 4) transforms, got shape {arr.shape}")
+        raise HandeyeError(f"{name}: expected (n, 4, 4) transforms, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: non-finite values")
+        raise HandeyeError(f"{name}: non-finite values")
     return arr
 
 
 def _check_pose(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != (4, 4):
-        raise ValueError(f"{name}: expected a (4, 4) transform, got shape {arr.shape}")
+        raise HandeyeError(f"{name}: expected a (4, 4) transform, got shape {arr.shape}")
     # the per-station hot path: plain floats are faster than numpy on 3x3
     (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = arr.tolist()
     if not all(map(math.isfinite, (r00, r01, r02, t0, r10, r11, r12, t1, r20, r21, r22, t2))):
-        raise ValueError(f"{name}: non-finite values")
+        raise HandeyeError(f"{name}: non-finite values")
     err = max(abs(r00 * r00 + r10 * r10 + r20 * r20 - 1.0), abs(r01 * r01 + r11 * r11 + r21 * r21 - 1.0),
               abs(r02 * r02 + r12 * r12 + r22 * r22 - 1.0), abs(r00 * r01 + r10 * r11 + r20 * r21),
               abs(r00 * r02 + r10 * r12 + r20 * r22), abs(r01 * r02 + r11 * r12 + r21 * r22))
     det = r00 * (r11 * r22 - r12 * r21) - r01 * (r10 * r22 - r12 * r20) + r02 * (r10 * r21 - r11 * r20)
     if not (err < 1e-5 and det > 0.0):
-        raise ValueError(f"{name}: rotation block is not a proper rotation matrix")
+        raise HandeyeError(f"{name}: rotation block is not a proper rotation matrix")
     return arr
 
 
@@ -546,7 +548,7 @@ class FusedEstimator:
         if config is None:
             config = FusedConfig()
         if not isinstance(config, FusedConfig):
-            raise ValueError(f"config: expected a FusedConfig, got {type(config).__name__}")
+            raise HandeyeError(f"config: expected a FusedConfig, got {type(config).__name__}")
         self.config = config
         # every station is kept (for the re-screens): 256 bytes each, in buffers that double
         self._Qbuf = np.empty((64, 4, 4))
@@ -818,16 +820,16 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     P = _check_stack(cam2marker, "cam2marker")
     Q = _check_stack(gripper2base, "gripper2base")
     if len(P) != len(Q):
-        raise ValueError(f"cam2marker and gripper2base: expected the same number of stations, "
+        raise HandeyeError(f"cam2marker and gripper2base: expected the same number of stations, "
                          f"got {len(P)} and {len(Q)}")
     if len(P) < 3:
-        raise ValueError(f"batch_optimum: expected at least 3 stations, got {len(P)}")
+        raise HandeyeError(f"batch_optimum: expected at least 3 stations, got {len(P)}")
     est = FusedEstimator(FusedConfig(**{**cfg.__dict__, "rescreen_first": max(len(P), 3)}))
     for p, q in zip(P, Q):
         est.add(p, q)
     start = est.estimate(refine=False)
     if start is None:
-        raise ValueError(f"batch_optimum: the data do not determine X: {est.why_not()}")
+        raise HandeyeError(f"batch_optimum: the data do not determine X: {est.why_not()}")
     est._flush()
     Qi, Pi, b = est._inlier_stations()
     sqrt_b = np.sqrt(b)[:, None]

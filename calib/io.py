@@ -12,6 +12,8 @@ named in one warning line.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import csv
 import json
 import math
@@ -98,16 +100,16 @@ def read_csv_rows(path, what: str, columns, *, header_text: str | None = None,
         with open(path, newline="", encoding="utf-8-sig") as f:
             lines = list(csv.reader(f))
     except FileNotFoundError:
-        raise ValueError(f"{path}: {what} CSV not found") from None
+        raise HandeyeError(f"{path}: {what} CSV not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read {what} CSV: {exc}") from None
+        raise HandeyeError(f"{path}: cannot read {what} CSV: {exc}") from None
     expected = header_text or ",".join(columns)
     if not lines:
-        raise ValueError(f"{path}: expected header {expected}, got an empty file")
+        raise HandeyeError(f"{path}: expected header {expected}, got an empty file")
     header = [h.strip() for h in lines[0]]
     if tuple(header[:len(columns)]) != tuple(columns):
         got = ",".join(header) if header else "an empty line"
-        raise ValueError(f"{path}: expected header {expected}, got {got[:80]}")
+        raise HandeyeError(f"{path}: expected header {expected}, got {got[:80]}")
     width = len(header)
     warnings: list[str] = []
 
@@ -207,7 +209,7 @@ def _jsonable(obj):
         return v if math.isfinite(v) else None
     if obj is None or isinstance(obj, str):
         return obj
-    raise ValueError(f"result JSON: cannot write a value of type {type(obj).__name__}")
+    raise HandeyeError(f"result JSON: cannot write a value of type {type(obj).__name__}")
 
 
 def write_result_json(path, result: dict) -> Path:
@@ -225,7 +227,7 @@ def write_result_json(path, result: dict) -> Path:
     text = json.dumps(_jsonable(result), indent=2, allow_nan=False) + "\n"
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
-        raise ValueError(f"{path}: directory {directory} does not exist")
+        raise HandeyeError(f"{path}: directory {directory} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     try:
         # mkstemp creates the file 0600; give it the mode a plain open() would.

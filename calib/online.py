@@ -26,6 +26,8 @@ stations except the history (one entry per event).
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 from dataclasses import dataclass
 
@@ -186,9 +188,9 @@ class OnlineCalibrator:
                  cam2gripper_true=None, fuse: bool = True, guard: GuardConfig | None = None,
                  fused_config=None):
         if policy not in POLICIES:
-            raise ValueError(f"policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
+            raise HandeyeError(f"policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
         if rms not in RMS_SIGNALS:
-            raise ValueError(f"rms: expected one of {', '.join(RMS_SIGNALS)}, got {rms!r}")
+            raise HandeyeError(f"rms: expected one of {', '.join(RMS_SIGNALS)}, got {rms!r}")
         self.policy = policy
         self.rms = rms
         self.guard = guard or GuardConfig()
@@ -197,7 +199,7 @@ class OnlineCalibrator:
             from calib.transforms import as_transform
             self._X_true = as_transform(cam2gripper_true, "cam2gripper_true")
         if rms == "truth" and self._X_true is None:
-            raise ValueError("rms='truth' needs cam2gripper_true")
+            raise HandeyeError("rms='truth' needs cam2gripper_true")
         self._selector = make_selector(policy, config)
         self._fused_est = None
         if fuse:
@@ -331,7 +333,7 @@ class OnlineCalibrator:
         P = np.asarray(cam2marker, dtype=float)
         Q = np.asarray(gripper2base, dtype=float)
         if P.shape != (4, 4) or Q.shape != (4, 4):
-            raise ValueError(f"add: expected (4, 4) cam2marker and gripper2base, got {P.shape} and {Q.shape}")
+            raise HandeyeError(f"add: expected (4, 4) cam2marker and gripper2base, got {P.shape} and {Q.shape}")
         t = float(t)
         label = self._n_added
         self._n_added += 1
@@ -547,7 +549,7 @@ class OnlineCalibrator:
                 why_f = self._fused_est.why_not()
                 if why_f and why_f not in why:
                     why = f"{why}; fused estimate: {why_f}"
-            raise ValueError(f"no calibration: {why}")
+            raise HandeyeError(f"no calibration: {why}")
         fused_block = {"std_rotation_deg": None, "std_translation_mm": None, "converged": None,
                        "stations_used": None}
         if fused is not None:

@@ -49,6 +49,8 @@ online hand-eye calibration"), where its text is ambiguous or mistyped
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -422,13 +424,13 @@ class AdaptivePlusConfig:
 
     def __post_init__(self):
         if self.min_motions < 2 or self.n_motions < self.min_motions:
-            raise ValueError(f"adaptive+: need 2 <= min_motions <= n_motions, got {self.min_motions}, {self.n_motions}")
+            raise HandeyeError(f"adaptive+: need 2 <= min_motions <= n_motions, got {self.min_motions}, {self.n_motions}")
         if self.window < 1:
-            raise ValueError(f"adaptive+: window must be >= 1, got {self.window}")
+            raise HandeyeError(f"adaptive+: window must be >= 1, got {self.window}")
         if self.min_gap < 1:
-            raise ValueError(f"adaptive+: min_gap must be >= 1, got {self.min_gap}")
+            raise HandeyeError(f"adaptive+: min_gap must be >= 1, got {self.min_gap}")
         if not 0 < self.ema <= 1:
-            raise ValueError(f"adaptive+: ema must be in (0, 1], got {self.ema}")
+            raise HandeyeError(f"adaptive+: ema must be in (0, 1], got {self.ema}")
 
 
 class AdaptivePlusSelector:
@@ -560,4 +562,4 @@ def make_selector(policy: str, config=None):
         return PaperSelector(adaptive=True, config=config)
     if policy == "adaptive+":
         return AdaptivePlusSelector(config=config)
-    raise ValueError(f"policy: expected one of shi, adaptive, adaptive+, got {policy!r}")
+    raise HandeyeError(f"policy: expected one of shi, adaptive, adaptive+, got {policy!r}")

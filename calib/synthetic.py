@@ -48,6 +48,8 @@ independently to Q_i and P_i.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,7 +118,7 @@ def _rng(rng) -> np.random.Generator:
         return rng
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
         return np.random.default_rng(int(rng))
-    raise ValueError(f"rng: expected a numpy Generator or an integer seed, got {type(rng).__name__}")
+    raise HandeyeError(f"rng: expected a numpy Generator or an integer seed, got {type(rng).__name__}")
 
 
 def add_pose_noise(rng, poses, rot_noise: float, trans_noise: float) -> np.ndarray:
@@ -237,7 +239,7 @@ def _camera_path(rng: np.random.Generator, n: int, motion: str) -> np.ndarray:
         P[:, :3, :3] = _look_at(np.array([0.1, 0.2, 0.7]), 0.3, np.zeros(2))
         P[:, :3, 3] = [0.1, 0.2, 0.7]
     else:
-        raise ValueError(f"motion: expected one of {', '.join(MOTIONS + DEGENERATE_MOTIONS)}, got {motion!r}")
+        raise HandeyeError(f"motion: expected one of {', '.join(MOTIONS + DEGENERATE_MOTIONS)}, got {motion!r}")
     return P
 
 
@@ -275,15 +277,15 @@ def simulate_stream(
     rng = _rng(rng)
     n = int(n_stations)
     if n < 1 or n != n_stations:
-        raise ValueError(f"n_stations: expected a positive integer, got {n_stations!r}")
+        raise HandeyeError(f"n_stations: expected a positive integer, got {n_stations!r}")
     for name, value in (("rot_noise", rot_noise), ("trans_noise", trans_noise)):
         if not np.isfinite(value) or value < 0:
-            raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+            raise HandeyeError(f"{name}: expected a finite number >= 0, got {value!r}")
     X = DEFAULT_CAM2GRIPPER.copy() if cam2gripper is None else np.array(cam2gripper, dtype=float)
     M = DEFAULT_MARKER2BASE.copy() if marker2base is None else np.array(marker2base, dtype=float)
     for name, T in (("cam2gripper", X), ("marker2base", M)):
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError(f"{name}: expected a finite (4, 4) transform, got shape {T.shape}")
+            raise HandeyeError(f"{name}: expected a finite (4, 4) transform, got shape {T.shape}")
     P_true = _camera_path(rng, n, motion)
     Xinv = np.linalg.inv(X)
     Q_true = M @ P_true @ Xinv

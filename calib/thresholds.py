@@ -20,6 +20,8 @@ would always be overridden by the ``alfaMin`` line and have no effect).
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 from dataclasses import dataclass, replace
 
@@ -102,14 +104,14 @@ class ThresholdConfig:
 
     def __post_init__(self):
         if self.n_initial < 2:
-            raise ValueError(f"n_initial: expected >= 2 motions, got {self.n_initial}")
+            raise HandeyeError(f"n_initial: expected >= 2 motions, got {self.n_initial}")
         if self.interval < 0:
-            raise ValueError(f"interval: expected >= 0, got {self.interval}")
+            raise HandeyeError(f"interval: expected >= 0, got {self.interval}")
         if self.n_regression < 5:
-            raise ValueError(f"n_regression: expected >= 5 (4 fit, 1 predicts), got {self.n_regression}")
+            raise HandeyeError(f"n_regression: expected >= 5 (4 fit, 1 predicts), got {self.n_regression}")
         for name in ("relax", "loosen_d", "tighten", "shrink_d", "d_max", "d_low", "d_high"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)}")
+                raise HandeyeError(f"{name}: expected > 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ def initial_thresholds(sin_alpha, beta, d) -> Thresholds:
     for name, a in (("sin_alpha", sin_alpha), ("beta", beta), ("d", d)):
         arr = np.asarray(a, dtype=float).reshape(-1)
         if arr.size == 0 or not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name}: expected at least one finite value, got {arr.tolist()}")
+            raise HandeyeError(f"{name}: expected at least one finite value, got {arr.tolist()}")
         vals.append(float(arr.mean()))
     return Thresholds(*vals)
 
@@ -187,9 +189,9 @@ def fit_cubic(x, y) -> np.ndarray:
     xa = [float(v) for v in np.asarray(x, dtype=float).reshape(-1)]
     ya = [float(v) for v in np.asarray(y, dtype=float).reshape(-1)]
     if len(xa) != len(ya) or not xa:
-        raise ValueError(f"fit_cubic: expected x and y of the same non-zero length, got {len(xa)} and {len(ya)}")
+        raise HandeyeError(f"fit_cubic: expected x and y of the same non-zero length, got {len(xa)} and {len(ya)}")
     if not all(math.isfinite(v) for v in xa + ya):
-        raise ValueError("fit_cubic: non-finite values")
+        raise HandeyeError("fit_cubic: non-finite values")
     m = len(xa)
     powers = [(v, v * v, v * v * v) for v in xa]                     # x, x^2, x^3
     means = [sum(p[k] for p in powers) / m for k in range(3)]       # xbar1, xbar2, xbar3
@@ -315,11 +317,11 @@ def predict_thresholds(saved: list[Thresholds], rms_rotation, rms_translation,
         Their RMS values; each set is normalised by its maximum here.
     """
     if len(saved) != 5:
-        raise ValueError(f"predict_thresholds: expected the last 5 calibrations, got {len(saved)}")
+        raise HandeyeError(f"predict_thresholds: expected the last 5 calibrations, got {len(saved)}")
     rr = normalise(rms_rotation)
     rt = normalise(rms_translation)
     if rr.shape != (5,) or rt.shape != (5,):
-        raise ValueError("predict_thresholds: expected 5 rmsR and 5 rmsT values")
+        raise HandeyeError("predict_thresholds: expected 5 rmsR and 5 rmsT values")
     first4 = saved[:4]
     return Thresholds(
         sin_alpha0=predict_sin_alpha0(rr, [s.sin_alpha0 for s in first4], config),

@@ -15,6 +15,8 @@ and ``robot.csv`` stores.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -59,14 +61,14 @@ def as_transform(T, name: str = "transform") -> np.ndarray:
     """
     a = np.array(T, dtype=float)
     if a.shape != (4, 4):
-        raise ValueError(f"{name}: expected a 4x4 transform, got shape {a.shape}")
+        raise HandeyeError(f"{name}: expected a 4x4 transform, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name}: transform has non-finite values")
+        raise HandeyeError(f"{name}: transform has non-finite values")
     if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise ValueError(f"{name}: last row must be [0, 0, 0, 1], got {a[3].tolist()}")
+        raise HandeyeError(f"{name}: last row must be [0, 0, 0, 1], got {a[3].tolist()}")
     R = a[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=_ORTHO_TOL) or np.linalg.det(R) < 0:
-        raise ValueError(f"{name}: rotation block is not a proper rotation matrix")
+        raise HandeyeError(f"{name}: rotation block is not a proper rotation matrix")
     return a
 
 
@@ -75,9 +77,9 @@ def make_transform(rotation, translation) -> np.ndarray:
     R = np.asarray(rotation, dtype=float)
     t = np.asarray(translation, dtype=float).reshape(-1)
     if R.shape != (3, 3):
-        raise ValueError(f"rotation: expected shape (3, 3), got {R.shape}")
+        raise HandeyeError(f"rotation: expected shape (3, 3), got {R.shape}")
     if t.shape != (3,):
-        raise ValueError(f"translation: expected 3 values, got {t.shape}")
+        raise HandeyeError(f"translation: expected 3 values, got {t.shape}")
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t
@@ -88,7 +90,7 @@ def invert(T) -> np.ndarray:
     """Inverse of a rigid transform: ``a2b`` -> ``b2a``. Works on (4, 4) or (n, 4, 4)."""
     a = np.asarray(T, dtype=float)
     if a.shape[-2:] != (4, 4):
-        raise ValueError(f"expected (..., 4, 4) transforms, got shape {a.shape}")
+        raise HandeyeError(f"expected (..., 4, 4) transforms, got shape {a.shape}")
     R = a[..., :3, :3]
     t = a[..., :3, 3]
     out = np.zeros_like(a)
@@ -103,9 +105,9 @@ def pose_vector_to_matrix(pose) -> np.ndarray:
     """UR pose vector ``(x, y, z, rx, ry, rz)`` to a 4x4 transform; (6,) -> (4, 4), (n, 6) -> (n, 4, 4)."""
     p = np.asarray(pose, dtype=float)
     if p.shape[-1:] != (6,) or p.ndim > 2:
-        raise ValueError(f"pose vector: expected (6,) or (n, 6) values, got shape {p.shape}")
+        raise HandeyeError(f"pose vector: expected (6,) or (n, 6) values, got shape {p.shape}")
     if not np.all(np.isfinite(p)):
-        raise ValueError("pose vector: non-finite values")
+        raise HandeyeError("pose vector: non-finite values")
     flat = p.reshape(-1, 6)
     out = np.tile(np.eye(4), (flat.shape[0], 1, 1))
     out[:, :3, :3] = Rotation.from_rotvec(flat[:, 3:]).as_matrix()
@@ -117,7 +119,7 @@ def matrix_to_pose_vector(T) -> np.ndarray:
     """4x4 transform to a UR pose vector ``(x, y, z, rx, ry, rz)``; rotation angle in [0, pi]."""
     a = np.asarray(T, dtype=float)
     if a.shape[-2:] != (4, 4) or a.ndim > 3:
-        raise ValueError(f"expected (4, 4) or (n, 4, 4) transforms, got shape {a.shape}")
+        raise HandeyeError(f"expected (4, 4) or (n, 4, 4) transforms, got shape {a.shape}")
     flat = a.reshape(-1, 4, 4)
     out = np.empty((flat.shape[0], 6))
     out[:, :3] = flat[:, :3, 3]
@@ -130,7 +132,7 @@ def matrix_to_quaternion_xyzw(T) -> np.ndarray:
     a = np.asarray(T, dtype=float)
     R = a[:3, :3] if a.shape == (4, 4) else a
     if R.shape != (3, 3):
-        raise ValueError(f"expected a (4, 4) transform or (3, 3) rotation, got shape {a.shape}")
+        raise HandeyeError(f"expected a (4, 4) transform or (3, 3) rotation, got shape {a.shape}")
     q = Rotation.from_matrix(R).as_quat()  # SciPy: scalar-last
     return -q if q[3] < 0 else q
 
@@ -139,7 +141,7 @@ def quaternion_xyzw_to_matrix(q) -> np.ndarray:
     """Unit quaternion ``(x, y, z, w)`` to a (3, 3) rotation matrix."""
     q = np.asarray(q, dtype=float)
     if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-12:
-        raise ValueError(f"quaternion: expected 4 finite values (x, y, z, w), got {q.tolist()}")
+        raise HandeyeError(f"quaternion: expected 4 finite values (x, y, z, w), got {q.tolist()}")
     return Rotation.from_quat(q).as_matrix()
 
 

@@ -5,10 +5,13 @@ line), ``add_arguments(parser)`` and ``run(args) -> int``. Command modules
 import only the standard library at module level; the pipeline stages are
 imported inside ``run`` so that ``handeye --help`` stays fast.
 
-Errors: a ``ValueError`` or ``OSError`` that reaches this level is a known
-error (bad input, a damaged session, an unreachable robot). It is printed as
-one line on stderr and the exit status is 2. Anything else is a bug: one line
-too (set ``HANDEYE_DEBUG=1`` for the traceback), exit status 1.
+Errors (evo's ``KNOWN_EXCEPTIONS`` is the model): a
+:class:`calib.errors.HandeyeError` (bad input, raised where input is checked)
+or an ``OSError`` (a file that cannot be opened, an unreachable robot, a full
+disk) that reaches this level is a known error. It is printed as one line on
+stderr and the exit status is 2. Anything else, a ``ValueError`` from numpy
+included, is a bug: one line too, exit status 1, and the traceback with
+``--debug`` (or ``HANDEYE_DEBUG=1``).
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Online hand-eye calibration of a stereo IR camera on a robot gripper.",
     )
     parser.add_argument("--version", action="version", version=f"handeye {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an error (also HANDEYE_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, module_name in COMMANDS:
@@ -58,24 +63,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``handeye`` with ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    from calib.errors import HandeyeError
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = args.debug or bool(os.environ.get("HANDEYE_DEBUG"))
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print(f"handeye {args.command}: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError) as exc:
-        if os.environ.get("HANDEYE_DEBUG"):
+    except (HandeyeError, OSError) as exc:
+        if debug:
             raise
         print(f"handeye {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except Exception as exc:  # a bug: still one line unless debugging
-        if os.environ.get("HANDEYE_DEBUG"):
+        if debug:
             raise
         print(
             f"handeye {args.command}: internal error: {type(exc).__name__}: {_one_line(exc)}"
-            " (HANDEYE_DEBUG=1 shows the traceback)",
+            " (--debug shows the traceback)",
             file=sys.stderr,
         )
         return 1

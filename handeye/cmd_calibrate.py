@@ -13,6 +13,8 @@ leaves the last good result. ``--session DIR`` records the session too.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import argparse
 import sys
 
@@ -54,7 +56,7 @@ def run(args) -> int:
 
     for name in ("target_rotation_deg", "target_translation_mm"):
         if not getattr(args, name) > 0:
-            raise ValueError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
+            raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
     solver = StreamSolver(args.policy, args.rms)
     cfg = loop_config(args)
     tracker = None
@@ -121,7 +123,7 @@ def run(args) -> int:
     except ValueError as exc:  # no calibration at all
         if written:
             raise
-        raise ValueError(f"{exc} (after {n_frames} frames; nothing written to {args.out})") from None
+        raise HandeyeError(f"{exc} (after {n_frames} frames; nothing written to {args.out})") from None
     write_result(args.out, res)
     print(format_summary(res))
     print(f"result        {args.out}")

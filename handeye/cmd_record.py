@@ -9,6 +9,8 @@ Ctrl-C, a crash or a power cut loses at most the frame in flight.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import argparse
 import signal
 import sys
@@ -71,7 +73,7 @@ def loop_config(args):
 def default_discard(args) -> int:
     if args.discard is not None:
         if args.discard < 0:
-            raise ValueError(f"--discard: expected a non-negative integer, got {args.discard}")
+            raise HandeyeError(f"--discard: expected a non-negative integer, got {args.discard}")
         return args.discard
     devices = str(args.left).isdigit() or str(args.right).isdigit()
     return 2 if devices and args.mode == "stopgo" else 0
@@ -141,7 +143,7 @@ def check_image_size(frame, rig, index: int) -> None:
     w, h = rig.image_size
     for side, img in (("left", frame.left), ("right", frame.right)):
         if img.shape != (h, w):
-            raise ValueError(f"{side} camera: frame {index} is {img.shape[1]}x{img.shape[0]}, "
+            raise HandeyeError(f"{side} camera: frame {index} is {img.shape[1]}x{img.shape[0]}, "
                              f"rig.yaml expects {w}x{h}")
 
 

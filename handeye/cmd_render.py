@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import argparse
 import sys
 
@@ -65,15 +67,15 @@ def run(args) -> int:
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: exists and is not a directory")
+        raise HandeyeError(f"{out}: exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not args.force:
-        raise ValueError(f"{out}: directory is not empty (use --force to write into it)")
+        raise HandeyeError(f"{out}: directory is not empty (use --force to write into it)")
     if args.frames is not None and args.frames < 2:
-        raise ValueError(f"--frames: at least 2 expected, got {args.frames}")
+        raise HandeyeError(f"--frames: at least 2 expected, got {args.frames}")
     if args.strays < 0:
-        raise ValueError(f"--strays: expected an integer >= 0, got {args.strays}")
+        raise HandeyeError(f"--strays: expected an integer >= 0, got {args.strays}")
     if min(args.robot_noise_mm, args.robot_noise_deg) < 0:
-        raise ValueError("--robot-noise-mm/--robot-noise-deg must be >= 0")
+        raise HandeyeError("--robot-noise-mm/--robot-noise-deg must be >= 0")
 
     rig = render.default_rig(*args.size, baseline_m=args.baseline, toe_in_deg=args.toe_in,
                              distortion=args.distortion)

@@ -20,6 +20,8 @@ frames in ``frames.csv``.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import argparse
 import sys
 
@@ -60,9 +62,9 @@ def check_names(policy: str, rms: str) -> None:
     from calib.residuals import RMS_SIGNALS
 
     if policy not in POLICIES:
-        raise ValueError(f"--policy: unknown policy {policy!r}, expected one of {', '.join(POLICIES)}")
+        raise HandeyeError(f"--policy: unknown policy {policy!r}, expected one of {', '.join(POLICIES)}")
     if rms not in RMS_SIGNALS:
-        raise ValueError(f"--rms: unknown signal {rms!r}, expected one of {', '.join(RMS_SIGNALS)}")
+        raise HandeyeError(f"--rms: unknown signal {rms!r}, expected one of {', '.join(RMS_SIGNALS)}")
 
 
 def make_calibrator(policy: str, rms: str, cam2gripper_true=None):
@@ -76,7 +78,7 @@ def make_calibrator(policy: str, rms: str, cam2gripper_true=None):
 
     check_names(policy, rms)
     if rms == "truth" and cam2gripper_true is None:
-        raise ValueError("--rms truth needs the true cam2gripper (a synthetic session's truth.yaml)")
+        raise HandeyeError("--rms truth needs the true cam2gripper (a synthetic session's truth.yaml)")
     return OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true)
 
 
@@ -281,7 +283,7 @@ def run(args) -> int:
     quiet_opencv()
     session = load_session(args.session)
     if args.rms == "truth" and session.truth is None:
-        raise ValueError(f"--rms truth: {session.path} has no truth.yaml")
+        raise HandeyeError(f"--rms truth: {session.path} has no truth.yaml")
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
     n = len(session.frames)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import argparse
 import json
 import sys
@@ -21,13 +23,13 @@ def read_result(path) -> dict:
         with open(path, encoding="utf-8") as fh:
             res = json.load(fh)
     except FileNotFoundError:
-        raise ValueError(f"{path}: file not found") from None
+        raise HandeyeError(f"{path}: file not found") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        raise HandeyeError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(res, dict) or res.get("format") != "handeye-result/1":
-        raise ValueError(f"{path}: expected a handeye-result/1 JSON object")
+        raise HandeyeError(f"{path}: expected a handeye-result/1 JSON object")
     if not isinstance(res.get("history", []), list):
-        raise ValueError(f"{path}: history must be a list")
+        raise HandeyeError(f"{path}: history must be a list")
     return res
 
 

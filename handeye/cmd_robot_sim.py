@@ -8,6 +8,8 @@ dry-run without a robot. Runs until interrupted (Ctrl-C) or ``--duration``.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import argparse
 import sys
 
@@ -58,11 +60,11 @@ def run(args: argparse.Namespace) -> int:
     from robot.rtde_server import RTDEServer, ServedTrajectory, ServerConfig
 
     if not (args.rate > 0):
-        raise ValueError(f"--rate: expected a positive number of Hz, got {args.rate}")
+        raise HandeyeError(f"--rate: expected a positive number of Hz, got {args.rate}")
     for name in ("drop_after", "stall_after"):
         value = getattr(args, name)
         if value is not None and value < 0:
-            raise ValueError(f"--{name.replace('_', '-')}: expected a number of packages >= 0, got {value}")
+            raise HandeyeError(f"--{name.replace('_', '-')}: expected a number of packages >= 0, got {value}")
     config = ServerConfig(host=args.host, port=args.port, rate=args.rate, loop=args.loop,
                           drop_after=args.drop_after, stall_after=args.stall_after, silent=args.silent)
     stops = tuple(args.protective_stop)
@@ -81,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                         "(--resample serves it in real time)")
     else:
         if not args.generate > 0:
-            raise ValueError(f"--generate: expected a positive duration in seconds, got {args.generate}")
+            raise HandeyeError(f"--generate: expected a positive duration in seconds, got {args.generate}")
         trajectory = ServedTrajectory.generated(args.generate, args.rate, protective_stops=stops)
         what = f"a generated {args.generate:g} s trajectory ({len(trajectory)} poses)"
 

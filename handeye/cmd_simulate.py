@@ -28,6 +28,8 @@ takes 1-9 s per call at 500 stations.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import json
 import os
 import sys
@@ -262,7 +264,7 @@ def _plot(path: str, results: list[dict], policies: list[str], fig3_trial: int) 
     try:
         import matplotlib
     except ImportError as exc:
-        raise ValueError(f"--plot {path}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
+        raise HandeyeError(f"--plot {path}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -302,27 +304,27 @@ def run(args) -> int:
     from calib.online import POLICIES
 
     if args.trials < 1:
-        raise ValueError(f"--trials: expected a positive integer, got {args.trials}")
+        raise HandeyeError(f"--trials: expected a positive integer, got {args.trials}")
     if args.stations < 10:
-        raise ValueError(f"--stations: expected at least 10, got {args.stations}")
+        raise HandeyeError(f"--stations: expected at least 10, got {args.stations}")
     if args.anchor_trials < 0:
-        raise ValueError(f"--anchor-trials: expected an integer >= 0, got {args.anchor_trials}")
+        raise HandeyeError(f"--anchor-trials: expected an integer >= 0, got {args.anchor_trials}")
     policies = list(dict.fromkeys(args.policy)) if args.policy else list(POLICIES)
     for p in policies:
         if p not in POLICIES:
-            raise ValueError(f"--policy: expected one of {', '.join(POLICIES)}, got {p!r}")
+            raise HandeyeError(f"--policy: expected one of {', '.join(POLICIES)}, got {p!r}")
     for name in ("rot_noise", "trans_noise"):
         v = getattr(args, name)
         if not (v >= 0 and v < 1):
-            raise ValueError(f"--{name.replace('_', '-')}: expected a number in [0, 1), got {v}")
+            raise HandeyeError(f"--{name.replace('_', '-')}: expected a number in [0, 1), got {v}")
     for opt, path in (("--json", args.json), ("--plot", args.plot)):
         if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
-            raise ValueError(f"{opt} {path}: the directory does not exist")
+            raise HandeyeError(f"{opt} {path}: the directory does not exist")
     if args.plot:
         try:
             import matplotlib  # noqa: F401
         except ImportError as exc:
-            raise ValueError(f"--plot {args.plot}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
+            raise HandeyeError(f"--plot {args.plot}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
     jobs = args.jobs if args.jobs > 0 else min(2, os.cpu_count() or 1)
     n_anchor = min(args.anchor_trials, args.trials)
     tasks = [{"trial": k, "seed": args.seed, "stations": args.stations, "motion": args.motion,

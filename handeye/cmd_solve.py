@@ -10,6 +10,8 @@ order and the result JSON of the session format is written atomically.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import sys
 
 HELP = "calibrate cam2gripper from camera poses (track CSV) and robot poses (robot CSV)"
@@ -45,15 +47,15 @@ def _load_truth(path):
         with open(path, encoding="utf-8") as f:
             doc = yaml.safe_load(f)
     except FileNotFoundError:
-        raise ValueError(f"{path}: truth file not found") from None
+        raise HandeyeError(f"{path}: truth file not found") from None
     except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f"{path}: cannot read truth YAML: {' '.join(str(exc).split())}") from None
+        raise HandeyeError(f"{path}: cannot read truth YAML: {' '.join(str(exc).split())}") from None
     if not isinstance(doc, dict) or "cam2gripper" not in doc:
-        raise ValueError(f"{path}: expected a mapping with cam2gripper (4x4)")
+        raise HandeyeError(f"{path}: expected a mapping with cam2gripper (4x4)")
     try:
         return as_transform(np.array(doc["cam2gripper"], dtype=float), f"{path}: cam2gripper")
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: cam2gripper: expected a 4x4 rigid transform ({exc})") from None
+        raise HandeyeError(f"{path}: cam2gripper: expected a 4x4 rigid transform ({exc})") from None
 
 
 def run(args) -> int:
@@ -69,17 +71,17 @@ def run(args) -> int:
     from robot.replay import read_robot_csv
 
     if args.policy not in POLICIES:
-        raise ValueError(f"--policy: expected one of {', '.join(POLICIES)}, got {args.policy!r}")
+        raise HandeyeError(f"--policy: expected one of {', '.join(POLICIES)}, got {args.policy!r}")
     if args.rms not in RMS_SIGNALS:
-        raise ValueError(f"--rms: expected one of {', '.join(RMS_SIGNALS)}, got {args.rms!r}")
+        raise HandeyeError(f"--rms: expected one of {', '.join(RMS_SIGNALS)}, got {args.rms!r}")
     truth = _load_truth(args.truth) if args.truth else None
     if args.rms == "truth" and truth is None:
-        raise ValueError("--rms truth needs --truth TRUTH.yaml")
+        raise HandeyeError("--rms truth needs --truth TRUTH.yaml")
 
     poses = read_poses_csv(args.poses, warn=_warn)
     robot = read_robot_csv(args.robot, warn=_warn, max_gap=args.max_gap)
     if poses.t.size == 0:
-        raise ValueError(f"{args.poses}: no usable pose rows ({poses.rows_skipped} damaged, "
+        raise HandeyeError(f"{args.poses}: no usable pose rows ({poses.rows_skipped} damaged, "
                          f"{poses.rows_without_marker} without the marker)")
     # The join rule is replay's (handeye.cmd_replay.join_robot), so that `track` then `solve`
     # and `replay` agree: interpolated in a continuous log, never between two stations of a
@@ -91,7 +93,7 @@ def run(args) -> int:
     stopgo_unmatched = int(unused.get(STOPGO_KEY, 0))
     if not pairs:
         t0, t1 = robot.track.span
-        raise ValueError(f"{args.poses}: no pose row matches a robot pose of {args.robot} "
+        raise HandeyeError(f"{args.poses}: no pose row matches a robot pose of {args.robot} "
                          f"(robot span {t0:g}..{t1:g} s, pose rows span {poses.t[0]:g}..{poses.t[-1]:g} s)")
 
     cal = OnlineCalibrator(args.policy, rms=args.rms, cam2gripper_true=truth, fuse=not args.no_fuse)

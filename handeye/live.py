@@ -31,6 +31,8 @@ Modes
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import bisect
 import threading
 import time
@@ -289,13 +291,13 @@ class LoopConfig:
 
     def __post_init__(self):
         if self.mode not in ("stopgo", "continuous"):
-            raise ValueError(f"--mode: expected stopgo or continuous, got {self.mode!r}")
+            raise HandeyeError(f"--mode: expected stopgo or continuous, got {self.mode!r}")
         for name in ("still_time", "still_tol_mm", "still_tol_deg", "rate"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"--{name.replace('_', '-')}: expected a positive number, "
+                raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, "
                                  f"got {getattr(self, name)!r}")
         if self.max_frames is not None and self.max_frames < 1:
-            raise ValueError(f"--max-frames: expected a positive integer, got {self.max_frames}")
+            raise HandeyeError(f"--max-frames: expected a positive integer, got {self.max_frames}")
 
 
 @dataclass(frozen=True)
@@ -509,7 +511,7 @@ def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, 
 
     vec = np.loadtxt(robot_csv, delimiter=",", skiprows=1, ndmin=2)[:, 1:7]
     if len(vec) < 1:
-        raise ValueError(f"{robot_csv}: no robot rows")
+        raise HandeyeError(f"{robot_csv}: no robot rows")
     rows = []
     for k, v in enumerate(vec):
         rows += [v] * max(1, int(round((first_hold if k == 0 else hold) * rate)))

@@ -23,6 +23,8 @@ frame, or an image without its row, is harmless: readers ignore both.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import datetime as _dt
 import os
 from pathlib import Path
@@ -78,7 +80,7 @@ def _yaml_quote(text: str) -> str:
 def _check_image(img, name: str) -> np.ndarray:
     a = np.asarray(img)
     if a.ndim != 2 or a.dtype not in (np.uint8, np.uint16):
-        raise ValueError(
+        raise HandeyeError(
             f"{name} image: expected a single-channel uint8 or uint16 array, "
             f"got dtype {a.dtype} and shape {a.shape}"
         )
@@ -128,9 +130,9 @@ class SessionRecorder:
         self.durable = bool(durable)
         if self.path.exists():
             if not self.path.is_dir():
-                raise ValueError(f"{self.path}: exists and is not a directory")
+                raise HandeyeError(f"{self.path}: exists and is not a directory")
             if any(self.path.iterdir()):
-                raise ValueError(f"{self.path}: session directory exists and is not empty")
+                raise HandeyeError(f"{self.path}: session directory exists and is not empty")
         rig_bytes = Path(rig_path).read_bytes()
         marker_bytes = Path(marker_path).read_bytes()
         self.frames_dir = self.path / "frames"
@@ -187,9 +189,9 @@ class SessionRecorder:
         self._check_open()
         t = float(t)
         if not np.isfinite(t):
-            raise ValueError(f"robot sample: t must be finite, got {t}")
+            raise HandeyeError(f"robot sample: t must be finite, got {t}")
         if t < self._last_robot_t:
-            raise ValueError(
+            raise HandeyeError(
                 f"robot sample: t must be non-decreasing, got {t!r} after {self._last_robot_t!r}"
             )
         pose = matrix_to_pose_vector(as_transform(gripper2base, "gripper2base"))
@@ -231,9 +233,9 @@ class SessionRecorder:
         self._check_open()
         t = float(t)
         if not np.isfinite(t):
-            raise ValueError(f"frame: t must be finite, got {t}")
+            raise HandeyeError(f"frame: t must be finite, got {t}")
         if t <= self._last_frame_t:
-            raise ValueError(f"frame: t must increase, got {t!r} after {self._last_frame_t!r}")
+            raise HandeyeError(f"frame: t must increase, got {t!r} after {self._last_frame_t!r}")
         left = _check_image(left, "left")
         right = _check_image(right, "right")
         for t_r, pose in robot:
@@ -261,7 +263,7 @@ class SessionRecorder:
     # -- life cycle -------------------------------------------------------
     def _check_open(self) -> None:
         if self._closed:
-            raise ValueError(f"{self.path}: recorder is closed")
+            raise HandeyeError(f"{self.path}: recorder is closed")
 
     def close(self) -> None:
         """Write the queued robot rows and close the files (idempotent)."""

@@ -13,6 +13,8 @@ rest of the file is used.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -95,7 +97,7 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
         pose_list.append(values[1:])
 
     if len(t_list) < 2:
-        raise ValueError(f"{path}: expected at least 2 usable robot rows, got {len(t_list)}")
+        raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(t_list)}")
     vectors = np.array(pose_list)
     track = PoseTrack(np.array(t_list), pose_vector_to_matrix(vectors), max_gap=max_gap)
     return RobotLog(track=track, rows_read=len(t_list), rows_skipped=len(warnings), warnings=tuple(warnings),
@@ -120,7 +122,7 @@ def write_robot_csv(path, t, gripper2base) -> Path:
     t = np.asarray(t, dtype=float).reshape(-1)
     poses = matrix_to_pose_vector(np.asarray(gripper2base, dtype=float).reshape(-1, 4, 4))
     if poses.shape[0] != t.size:
-        raise ValueError(f"write_robot_csv: {t.size} times but {poses.shape[0]} poses")
+        raise HandeyeError(f"write_robot_csv: {t.size} times but {poses.shape[0]} poses")
     path = Path(path)
     with open(path, "w", newline="", encoding="utf-8") as f:
         f.write(",".join(ROBOT_COLUMNS) + "\n")

@@ -48,6 +48,8 @@ waits for the server, so a server thread in the client's process never runs.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 import socket
 import struct
@@ -199,11 +201,11 @@ class ServedTrajectory:
         pose = np.array(tcp_pose, dtype=float).reshape(-1, 6)
         n = t.size
         if n < 1 or pose.shape[0] != n:
-            raise ValueError(f"trajectory: expected n >= 1 times and (n, 6) poses, got {t.shape} and {pose.shape}")
+            raise HandeyeError(f"trajectory: expected n >= 1 times and (n, 6) poses, got {t.shape} and {pose.shape}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(pose))):
-            raise ValueError("trajectory: non-finite values")
+            raise HandeyeError("trajectory: non-finite values")
         if np.any(np.diff(t) < 0):
-            raise ValueError("trajectory: t must be non-decreasing")
+            raise HandeyeError("trajectory: t must be non-decreasing")
         sm = np.full(n, SAFETY_MODE_NORMAL, np.int32) if safety_mode is None else np.array(safety_mode, np.int32)
         rm = np.full(n, ROBOT_MODE_RUNNING, np.int32) if robot_mode is None else np.array(robot_mode, np.int32)
         for a, b in protective_stops:
@@ -244,7 +246,7 @@ class ServedTrajectory:
         """The smooth path of :func:`smooth_path` sampled at ``rate`` Hz for ``duration`` seconds."""
         n = int(round(duration * rate))
         if n < 1:
-            raise ValueError(f"generated trajectory: duration*rate must be >= 1, got {duration}*{rate}")
+            raise HandeyeError(f"generated trajectory: duration*rate must be >= 1, got {duration}*{rate}")
         t = t0 + np.arange(n) / float(rate)
         return cls.from_arrays(t, smooth_path(t - t0), protective_stops=protective_stops)
 
@@ -346,9 +348,9 @@ class ServerConfig:
 
     def __post_init__(self):
         if not (self.rate > 0 and math.isfinite(self.rate)):
-            raise ValueError(f"RTDE server: rate must be a positive number of Hz, got {self.rate!r}")
+            raise HandeyeError(f"RTDE server: rate must be a positive number of Hz, got {self.rate!r}")
         if not 0 < int(self.port) < 65536:
-            raise ValueError(f"RTDE server: bad port {self.port!r}")
+            raise HandeyeError(f"RTDE server: bad port {self.port!r}")
 
 
 # ---------------------------------------------------------------------------

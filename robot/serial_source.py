@@ -45,6 +45,8 @@ also works as the port).
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 import re
 import sys
@@ -97,22 +99,22 @@ class LineFormat:
 
     def __post_init__(self):
         if self.units not in ("mm", "m"):
-            raise ValueError(f"serial: units must be mm or m, got {self.units!r}")
+            raise HandeyeError(f"serial: units must be mm or m, got {self.units!r}")
         if self.angles not in ("deg", "rad"):
-            raise ValueError(f"serial: angles must be deg or rad, got {self.angles!r}")
+            raise HandeyeError(f"serial: angles must be deg or rad, got {self.angles!r}")
         if self.checksum not in ("optional", "required"):
-            raise ValueError(f"serial: checksum must be optional or required, got {self.checksum!r}")
+            raise HandeyeError(f"serial: checksum must be optional or required, got {self.checksum!r}")
         if not self.max_reach > 0:
-            raise ValueError(f"serial: max_reach must be > 0 m, got {self.max_reach!r}")
+            raise HandeyeError(f"serial: max_reach must be > 0 m, got {self.max_reach!r}")
         if self.rotation != "rotvec":
             seq = self.euler_sequence
             if not (re.fullmatch(r"[xyz]{3}", seq) or re.fullmatch(r"[XYZ]{3}", seq)) or seq[0] == seq[1] or seq[1] == seq[2]:
-                raise ValueError(
+                raise HandeyeError(
                     f"serial: rotation must be rotvec or euler:SEQ with SEQ three of xyz (extrinsic) or XYZ "
                     f"(intrinsic), no axis twice in a row, got {self.rotation!r}"
                 )
         if any(c in self.tag for c in " \t,*"):
-            raise ValueError(f"serial: tag must not contain spaces, commas or '*', got {self.tag!r}")
+            raise HandeyeError(f"serial: tag must not contain spaces, commas or '*', got {self.tag!r}")
 
     @property
     def euler_sequence(self) -> str:
@@ -143,40 +145,40 @@ def parse_pose_line(line: str, fmt: LineFormat) -> tuple[float | None, np.ndarra
     if "*" in text:
         body, _, ck = text.rpartition("*")
         if not re.fullmatch(r"[0-9A-Fa-f]{2}", ck.strip()):
-            raise ValueError(f"malformed checksum {ck.strip()[:8]!r}")
+            raise HandeyeError(f"malformed checksum {ck.strip()[:8]!r}")
         want = nmea_checksum(body)
         if ck.strip().upper() != want:
-            raise ValueError(f"checksum {ck.strip().upper()} != {want}")
+            raise HandeyeError(f"checksum {ck.strip().upper()} != {want}")
         text = body
     elif fmt.checksum == "required":
-        raise ValueError("no checksum (checksum=required)")
+        raise HandeyeError("no checksum (checksum=required)")
     fields = [f for f in _SPLIT.split(text.strip()) if f]
     if fmt.tag:
         if not fields or fields[0] != fmt.tag:
-            raise ValueError(f"does not start with {fmt.tag!r}")
+            raise HandeyeError(f"does not start with {fmt.tag!r}")
         fields = fields[1:]
     need = 7 if fmt.stamp else 6
     if len(fields) != need:
-        raise ValueError(f"expected {need} numbers, got {len(fields)}")
+        raise HandeyeError(f"expected {need} numbers, got {len(fields)}")
     try:
         values = [float(f) for f in fields]
     except ValueError:
-        raise ValueError("non-numeric field") from None
+        raise HandeyeError("non-numeric field") from None
     if not all(math.isfinite(v) for v in values):
-        raise ValueError("non-finite value")
+        raise HandeyeError("non-finite value")
     t = values[0] if fmt.stamp else None
     x, y, z, a, b, c = values[1:] if fmt.stamp else values
     scale = 1e-3 if fmt.units == "mm" else 1.0
     p = np.array([x, y, z]) * scale
     reach = float(np.linalg.norm(p))
     if reach > fmt.max_reach:
-        raise ValueError(f"position {reach:.4g} m from the base is beyond max_reach={fmt.max_reach:g} m "
+        raise HandeyeError(f"position {reach:.4g} m from the base is beyond max_reach={fmt.max_reach:g} m "
                          f"(wrong units? units={fmt.units})")
     ang = np.array([a, b, c])
     if fmt.angles == "deg":
         ang = np.radians(ang)
     elif np.max(np.abs(ang)) > 2 * math.pi + 1e-9:
-        raise ValueError(f"angle {np.max(np.abs([a, b, c])):.4g} rad beyond 2 pi (wrong units? angles=rad)")
+        raise HandeyeError(f"angle {np.max(np.abs([a, b, c])):.4g} rad beyond 2 pi (wrong units? angles=rad)")
     if fmt.rotation == "rotvec":
         R = Rotation.from_rotvec(ang)
     else:
@@ -217,7 +219,7 @@ class SerialSource(RobotSource):
         self.fmt = fmt or LineFormat()
         self.timeout = float(timeout)
         if not self.timeout > 0:
-            raise ValueError(f"{url or port}: timeout must be > 0 s, got {timeout!r}")
+            raise HandeyeError(f"{url or port}: timeout must be > 0 s, got {timeout!r}")
         self.poll = poll
         self.eol = eol
         self._warn = warn if warn is not None else (lambda line: print(line, file=sys.stderr))
@@ -248,34 +250,34 @@ class SerialSource(RobotSource):
         allowed = ("baud", "units", "angles", "rotation", "poll", "eol", "tag", "stamp", "checksum", "max_reach")
         unknown = sorted(set(options) - set(allowed))
         if unknown:
-            raise ValueError(f"{url}: unknown option {unknown[0]!r} (expected {', '.join(allowed)})")
+            raise HandeyeError(f"{url}: unknown option {unknown[0]!r} (expected {', '.join(allowed)})")
         try:
             baud = int(options.get("baud", "115200"))
         except ValueError:
-            raise ValueError(f"{url}: baud must be an integer, got {options['baud']!r}") from None
+            raise HandeyeError(f"{url}: baud must be an integer, got {options['baud']!r}") from None
         stamp = options.get("stamp", "0").strip().lower()
         if stamp not in ("0", "1", "true", "false", "yes", "no"):
-            raise ValueError(f"{url}: stamp must be 0 or 1, got {options['stamp']!r}")
+            raise HandeyeError(f"{url}: stamp must be 0 or 1, got {options['stamp']!r}")
         try:
             max_reach = float(options.get("max_reach", "5"))
         except ValueError:
-            raise ValueError(f"{url}: max_reach must be a number of metres, got {options['max_reach']!r}") from None
+            raise HandeyeError(f"{url}: max_reach must be a number of metres, got {options['max_reach']!r}") from None
         eol_name = options.get("eol", "lf").lower()
         if eol_name not in _EOLS:
-            raise ValueError(f"{url}: eol must be lf, cr or crlf, got {options['eol']!r}")
+            raise HandeyeError(f"{url}: eol must be lf, cr or crlf, got {options['eol']!r}")
         try:
             fmt = LineFormat(tag=options.get("tag", "P"), units=options.get("units", "mm"),
                              angles=options.get("angles", "deg"), rotation=options.get("rotation", "rotvec"),
                              stamp=stamp in ("1", "true", "yes"), checksum=options.get("checksum", "optional"),
                              max_reach=max_reach)
         except ValueError as exc:
-            raise ValueError(f"{url}: {str(exc).removeprefix('serial: ')}") from None
+            raise HandeyeError(f"{url}: {str(exc).removeprefix('serial: ')}") from None
         poll = None
         if options.get("poll"):
             try:
                 poll = _unescape(options["poll"])
             except UnicodeEncodeError:
-                raise ValueError(f"{url}: poll must be ASCII, got {options['poll']!r}") from None
+                raise HandeyeError(f"{url}: poll must be ASCII, got {options['poll']!r}") from None
         return cls(port, fmt=fmt, baud=baud, poll=poll, eol=_EOLS[eol_name], timeout=timeout, url=url)
 
     # ----------------------------------------------------------------- lines

@@ -20,6 +20,8 @@ line when none arrives in time), ``close()``, and is a context manager.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 import time
 from collections import deque
@@ -149,7 +151,7 @@ class SimSource(RobotSource):
         from robot.replay import read_robot_csv
 
         if not speed > 0:
-            raise ValueError(f"{url or path}: speed must be > 0, got {speed!r}")
+            raise HandeyeError(f"{url or path}: speed must be > 0, got {speed!r}")
         self.url = url or f"sim://{path}"
         log = read_robot_csv(path)
         self._t = log.track.t
@@ -211,7 +213,7 @@ def _query(url: str, query: str, allowed: tuple[str, ...]) -> dict[str, str]:
     params = dict(parse_qsl(query, keep_blank_values=True))
     unknown = sorted(set(params) - set(allowed))
     if unknown:
-        raise ValueError(f"{url}: unknown option {unknown[0]!r} (expected {', '.join(allowed)})")
+        raise HandeyeError(f"{url}: unknown option {unknown[0]!r} (expected {', '.join(allowed)})")
     return params
 
 
@@ -221,16 +223,16 @@ def _flag(url: str, name: str, value: str) -> bool:
         return True
     if v in ("0", "false", "no", "off"):
         return False
-    raise ValueError(f"{url}: {name} must be 0 or 1, got {value!r}")
+    raise HandeyeError(f"{url}: {name} must be 0 or 1, got {value!r}")
 
 
 def _number(url: str, name: str, value: str) -> float:
     try:
         x = float(value)
     except ValueError:
-        raise ValueError(f"{url}: {name} must be a number, got {value!r}") from None
+        raise HandeyeError(f"{url}: {name} must be a number, got {value!r}") from None
     if math.isnan(x):
-        raise ValueError(f"{url}: {name} must be a number, got {value!r}")
+        raise HandeyeError(f"{url}: {name} must be a number, got {value!r}")
     return x
 
 
@@ -252,10 +254,10 @@ def open_source(url: str, *, timeout: float = 2.0) -> RobotSource:
         (``TimeoutError``, ``ConnectionError``), the serial port cannot be opened.
     """
     if not isinstance(url, str) or "://" not in url:
-        raise ValueError(f"robot URL {url!r}: expected ur://HOST, serial:///dev/PORT?... or sim://robot.csv")
+        raise HandeyeError(f"robot URL {url!r}: expected ur://HOST, serial:///dev/PORT?... or sim://robot.csv")
     timeout = float(timeout)
     if not timeout > 0:
-        raise ValueError(f"{url}: timeout must be > 0 s, got {timeout!r}")
+        raise HandeyeError(f"{url}: timeout must be > 0 s, got {timeout!r}")
     parts = urlsplit(url)
     scheme = parts.scheme.lower()
     if scheme == "ur":
@@ -265,14 +267,14 @@ def open_source(url: str, *, timeout: float = 2.0) -> RobotSource:
         try:
             host, port = parts.hostname, parts.port
         except ValueError:
-            raise ValueError(f"{url}: bad port (expected ur://HOST or ur://HOST:{RTDE_PORT})") from None
+            raise HandeyeError(f"{url}: bad port (expected ur://HOST or ur://HOST:{RTDE_PORT})") from None
         if not host:
-            raise ValueError(f"{url}: missing host (expected ur://HOST, e.g. ur://192.168.1.10)")
+            raise HandeyeError(f"{url}: missing host (expected ur://HOST, e.g. ur://192.168.1.10)")
         if port is not None and port != RTDE_PORT:
-            raise ValueError(f"{url}: ur_rtde always connects to port {RTDE_PORT}, got port {port}")
+            raise HandeyeError(f"{url}: ur_rtde always connects to port {RTDE_PORT}, got port {port}")
         freq = _number(url, "frequency", q.get("frequency", "125"))
         if not 0 < freq <= 500:
-            raise ValueError(f"{url}: frequency must be in (0, 500] Hz, got {freq:g}")
+            raise HandeyeError(f"{url}: frequency must be in (0, 500] Hz, got {freq:g}")
         reconnect = _flag(url, "reconnect", q.get("reconnect", "1"))
         return URSource(host, frequency=freq, timeout=timeout, reconnect=reconnect, url=url)
     if scheme == "serial":
@@ -280,17 +282,17 @@ def open_source(url: str, *, timeout: float = 2.0) -> RobotSource:
 
         port = unquote(parts.netloc + parts.path)
         if not port:
-            raise ValueError(f"{url}: missing port (expected serial:///dev/ttyUSB0?... or serial://COM3?...)")
+            raise HandeyeError(f"{url}: missing port (expected serial:///dev/ttyUSB0?... or serial://COM3?...)")
         q = dict(parse_qsl(parts.query, keep_blank_values=True))
         return SerialSource.from_options(port, q, timeout=timeout, url=url)
     if scheme == "sim":
         path = unquote(parts.netloc + parts.path)
         if not path:
-            raise ValueError(f"{url}: missing path (expected sim://path/to/robot.csv)")
+            raise HandeyeError(f"{url}: missing path (expected sim://path/to/robot.csv)")
         q = _query(url, parts.query, ("speed", "loop"))
         speed = _number(url, "speed", q.get("speed", "1"))
         loop = _flag(url, "loop", q.get("loop", "0"))
         if not Path(path).is_file():
-            raise ValueError(f"{url}: robot CSV {path} not found")
+            raise HandeyeError(f"{url}: robot CSV {path} not found")
         return SimSource(path, speed=speed, loop=loop, timeout=timeout, url=url)
-    raise ValueError(f"robot URL {url!r}: unknown scheme {parts.scheme!r} (expected ur, serial or sim)")
+    raise HandeyeError(f"robot URL {url!r}: unknown scheme {parts.scheme!r} (expected ur, serial or sim)")

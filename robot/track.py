@@ -14,6 +14,8 @@ last sample) are allowed; the last such row stands for that instant, both when
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import math
 
 import numpy as np
@@ -24,7 +26,7 @@ __all__ = ["OutOfSpanError", "PoseTrack"]
 _ORTHO_TOL = 1e-6
 
 
-class OutOfSpanError(ValueError):
+class OutOfSpanError(HandeyeError):
     """A time outside the samples' span, or inside a gap longer than ``max_gap``."""
 
 
@@ -53,30 +55,30 @@ class PoseTrack:
         t = np.array(t, dtype=float)
         poses = np.array(gripper2base, dtype=float)
         if t.ndim != 1 or t.size < 1:
-            raise ValueError(f"PoseTrack: expected t of shape (n,) with n >= 1, got shape {t.shape}")
+            raise HandeyeError(f"PoseTrack: expected t of shape (n,) with n >= 1, got shape {t.shape}")
         if poses.shape != (t.size, 4, 4):
-            raise ValueError(
+            raise HandeyeError(
                 f"PoseTrack: expected gripper2base of shape ({t.size}, 4, 4), got {poses.shape}"
             )
         if not np.all(np.isfinite(t)):
-            raise ValueError("PoseTrack: t has non-finite values")
+            raise HandeyeError("PoseTrack: t has non-finite values")
         if np.any(np.diff(t) < 0):
             k = int(np.flatnonzero(np.diff(t) < 0)[0])
-            raise ValueError(f"PoseTrack: t must be non-decreasing, t[{k + 1}]={t[k + 1]!r} < t[{k}]={t[k]!r}")
+            raise HandeyeError(f"PoseTrack: t must be non-decreasing, t[{k + 1}]={t[k + 1]!r} < t[{k}]={t[k]!r}")
         if not np.all(np.isfinite(poses)):
-            raise ValueError("PoseTrack: gripper2base has non-finite values")
+            raise HandeyeError("PoseTrack: gripper2base has non-finite values")
         if not np.allclose(poses[:, 3, :], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-            raise ValueError("PoseTrack: gripper2base last rows must be [0, 0, 0, 1]")
+            raise HandeyeError("PoseTrack: gripper2base last rows must be [0, 0, 0, 1]")
         R = poses[:, :3, :3]
         RtR = np.einsum("nji,njk->nik", R, R)
         bad = ~np.all(np.isclose(RtR, np.eye(3), atol=_ORTHO_TOL), axis=(1, 2)) | (np.linalg.det(R) < 0)
         if np.any(bad):
-            raise ValueError(
+            raise HandeyeError(
                 f"PoseTrack: gripper2base[{int(np.flatnonzero(bad)[0])}] is not a proper rotation"
             )
         max_gap = float(max_gap)
         if not max_gap > 0:
-            raise ValueError(f"PoseTrack: max_gap must be > 0 seconds, got {max_gap!r}")
+            raise HandeyeError(f"PoseTrack: max_gap must be > 0 seconds, got {max_gap!r}")
 
         self._t = t
         self._poses = poses

@@ -21,6 +21,8 @@ Why a child process
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import time
 
 import numpy as np
@@ -76,11 +78,11 @@ class URSource(RobotSource):
     def __init__(self, host: str, *, frequency: float = 125.0, timeout: float = 2.0, reconnect: bool = True,
                  url: str | None = None, motion: MotionDetector | None = None):
         if not host or not isinstance(host, str):
-            raise ValueError(f"UR source: expected a host name or address, got {host!r}")
+            raise HandeyeError(f"UR source: expected a host name or address, got {host!r}")
         if not 0 < float(frequency) <= 500:
-            raise ValueError(f"UR source: frequency must be in (0, 500] Hz, got {frequency!r}")
+            raise HandeyeError(f"UR source: frequency must be in (0, 500] Hz, got {frequency!r}")
         if not float(timeout) > 0:
-            raise ValueError(f"UR source: timeout must be > 0 s, got {timeout!r}")
+            raise HandeyeError(f"UR source: timeout must be > 0 s, got {timeout!r}")
         self.host = host
         self.url = url or f"ur://{host}"
         self.frequency = float(frequency)
@@ -285,7 +287,7 @@ class URSource(RobotSource):
             The connection was lost and ``reconnect`` is off.
         """
         if self._closed:
-            raise ValueError(f"{self.url}: source is closed")
+            raise HandeyeError(f"{self.url}: source is closed")
         timeout = self.timeout if timeout is None else float(timeout)
         if self._pending is not None:
             first, self._pending = self._pending, None

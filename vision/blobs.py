@@ -36,6 +36,8 @@ are rejected (their centre would be biased).
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,7 +188,7 @@ def _detect(image, cfg: BlobConfig, compiled: bool) -> Blobs:
 
     img = image
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
-        raise ValueError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
+        raise HandeyeError(f"image: expected a 2-D uint8 or uint16 array, got {img.dtype} shape {img.shape}")
     if compiled:
         return _detect_compiled(img, cfg)
     H, W = img.shape

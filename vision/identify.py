@@ -11,6 +11,8 @@ is refused, and so is a layout that fits only as a mirror image.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,7 +123,7 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     li = np.arange(m) if left_index is None else np.asarray(left_index, dtype=np.int64).reshape(-1)
     ri = np.arange(m) if right_index is None else np.asarray(right_index, dtype=np.int64).reshape(-1)
     if len(li) != m or len(ri) != m:
-        raise ValueError(f"left_index, right_index: expected {m} entries each, got {len(li)} and {len(ri)}")
+        raise HandeyeError(f"left_index, right_index: expected {m} entries each, got {len(li)} and {len(ri)}")
     code, found = _search(P, li, ri, Dm, tol, need, int(cfg.max_missing), _MAX_SOLUTIONS)
     if code != 0:
         return _fail(f"no {need} points match the marker's distances")

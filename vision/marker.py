@@ -12,6 +12,8 @@ that triangulated points can be matched to the model by distances alone.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,33 +87,33 @@ def make_marker(points, name: str = "", source: str = "marker") -> MarkerModel:
     try:
         p = np.array(points, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{source}: points must be a list of [x, y, z] in metres") from None
+        raise HandeyeError(f"{source}: points must be a list of [x, y, z] in metres") from None
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"{source}: points must be a list of [x, y, z] in metres, got shape {p.shape}")
+        raise HandeyeError(f"{source}: points must be a list of [x, y, z] in metres, got shape {p.shape}")
     if len(p) < 4:
-        raise ValueError(f"{source}: points must hold at least 4 LEDs, got {len(p)}")
+        raise HandeyeError(f"{source}: points must hold at least 4 LEDs, got {len(p)}")
     if not np.all(np.isfinite(p)):
-        raise ValueError(f"{source}: points has non-finite values")
+        raise HandeyeError(f"{source}: points has non-finite values")
     model = MarkerModel(name=str(name), points=p)
     d = model.distances
     iu = np.triu_indices(len(p), 1)
     pd = d[iu]
     if pd.min() < MIN_SEPARATION_M:
         i = int(np.argmin(pd))
-        raise ValueError(
+        raise HandeyeError(
             f"{source}: points {iu[0][i]} and {iu[1][i]} are {pd[i] * 1e3:.1f} mm apart, at least "
             f"{MIN_SEPARATION_M * 1e3:.0f} mm expected (points are in metres)"
         )
     if pd.max() > 5.0:
-        raise ValueError(f"{source}: points span {pd.max():g} m; coordinates must be in metres")
+        raise HandeyeError(f"{source}: points span {pd.max():g} m; coordinates must be in metres")
     c = p - p.mean(0)
     if np.linalg.svd(c, compute_uv=False)[1] < 1e-3 * np.linalg.svd(c, compute_uv=False)[0]:
-        raise ValueError(f"{source}: points are collinear; a marker needs a 2-D or 3-D layout")
+        raise HandeyeError(f"{source}: points are collinear; a marker needs a 2-D or 3-D layout")
     s = np.sort(pd)
     gaps = np.diff(s)
     if len(gaps) and gaps.min() < MIN_DISTANCE_GAP_M:
         k = int(np.argmin(gaps))
-        raise ValueError(
+        raise HandeyeError(
             f"{source}: pairwise distances must differ by at least {MIN_DISTANCE_GAP_M * 1e3:.0f} mm, "
             f"got {s[k] * 1e3:.2f} mm and {s[k + 1] * 1e3:.2f} mm"
         )
@@ -132,15 +134,15 @@ def load_marker(path) -> MarkerModel:
     path = Path(path)
     src = str(path)
     if not path.is_file():
-        raise ValueError(f"{src}: file not found")
+        raise HandeyeError(f"{src}: file not found")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{src}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
+        raise HandeyeError(f"{src}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{src}: expected a mapping with 'points', got {type(data).__name__}")
+        raise HandeyeError(f"{src}: expected a mapping with 'points', got {type(data).__name__}")
     if "points" not in data:
-        raise ValueError(f"{src}: missing points")
+        raise HandeyeError(f"{src}: missing points")
     return make_marker(data["points"], name=data.get("name") or "", source=src)
 
 

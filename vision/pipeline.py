@@ -21,6 +21,8 @@ replaces (``vision.stereo.plausible_pairs``, ``vision.triangulation``,
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -142,14 +144,14 @@ class MarkerTracker:
     def check_image(self, image, name: str = "image") -> None:
         """Raise ValueError unless ``image`` is a 2-D uint8/uint16 array of the rig's size."""
         if not isinstance(image, np.ndarray):
-            raise ValueError(f"{name}: not an image")
+            raise HandeyeError(f"{name}: not an image")
         if image.ndim != 2:
-            raise ValueError(f"{name}: expected a single-channel image, got shape {image.shape}")
+            raise HandeyeError(f"{name}: expected a single-channel image, got shape {image.shape}")
         if image.dtype not in (np.uint8, np.uint16):
-            raise ValueError(f"{name}: expected 8-bit or 16-bit pixels, got {image.dtype}")
+            raise HandeyeError(f"{name}: expected 8-bit or 16-bit pixels, got {image.dtype}")
         w, h = self.rig.image_size
         if image.shape != (h, w):
-            raise ValueError(f"{name}: expected {w}x{h} pixels, got {image.shape[1]}x{image.shape[0]}")
+            raise HandeyeError(f"{name}: expected {w}x{h} pixels, got {image.shape[1]}x{image.shape[0]}")
 
     def warm_up(self, bit_depths=(8, 16)) -> bool:
         """Compile the per-frame kernels now, on rendered frames of this rig and marker.

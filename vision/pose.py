@@ -14,6 +14,8 @@ the left and ``(fx Y1 + t2)/Y3 + cx2`` on the right, with ``t1, t2 = P1[0,3], P2
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,7 +68,7 @@ def kabsch(model, observed) -> KabschFit:
     A = np.asarray(model, dtype=float).reshape(-1, 3)
     B = np.asarray(observed, dtype=float).reshape(-1, 3)
     if len(A) != len(B) or len(A) < 3:
-        raise ValueError(f"kabsch: need k >= 3 matching points, got {len(A)} and {len(B)}")
+        raise HandeyeError(f"kabsch: need k >= 3 matching points, got {len(A)} and {len(B)}")
     R, t, rms, rms_improper = kabsch_arrays(A, B)
     return KabschFit(R=R, t=t, rms=rms, rms_improper=rms_improper)
 
@@ -192,7 +194,7 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
     X = np.array(model, dtype=float, order="C").reshape(-1, 3)
     o = np.array(obs, dtype=float, order="C").reshape(-1, 4)
     if len(X) != len(o):
-        raise ValueError(f"refine_pose: {len(X)} model points but {len(o)} observations")
+        raise HandeyeError(f"refine_pose: {len(X)} model points but {len(o)} observations")
     R, t, res, it, converged = _gauss_newton(
         R0, t0, X, o, float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
         float(P1[0, 3]), float(P2[0, 3]), int(iterations), float(tol))

@@ -23,6 +23,8 @@ Output is deterministic given the seed: the same call writes the same bytes.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import csv
 import os
 from dataclasses import asdict, dataclass
@@ -101,23 +103,23 @@ class RenderConfig:
 
     def __post_init__(self):
         if self.bit_depth not in FULL_SCALE:
-            raise ValueError(f"bit depth must be 8 or 16, got {self.bit_depth}")
+            raise HandeyeError(f"bit depth must be 8 or 16, got {self.bit_depth}")
         for name in ("led_radius_m", "psf_sigma_px", "led_flux", "halo_scale"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
+                raise HandeyeError(f"{name} must be a positive number, got {v!r}")
         for name in ("led_flux_spread", "halo_fraction", "dark_level", "read_noise", "shot_gain"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+                raise HandeyeError(f"{name} must be a number >= 0, got {v!r}")
         for name in ("hidden_prob", "stray_presence", "halo_fraction"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+                raise HandeyeError(f"{name} must be in [0, 1], got {v!r}")
         if int(self.strays) != self.strays or self.strays < 0:
-            raise ValueError(f"strays must be an integer >= 0, got {self.strays!r}")
+            raise HandeyeError(f"strays must be an integer >= 0, got {self.strays!r}")
         if not 0 <= int(self.png_compression) <= 9:
-            raise ValueError(f"png_compression must be 0..9, got {self.png_compression!r}")
+            raise HandeyeError(f"png_compression must be 0..9, got {self.png_compression!r}")
 
 
 # ---------------------------------------------------------------------------
@@ -159,11 +161,11 @@ def default_rig(
 
     w, h = int(width), int(height)
     if w < 64 or h < 48:
-        raise ValueError(f"image size must be at least 64x48, got {width}x{height}")
+        raise HandeyeError(f"image size must be at least 64x48, got {width}x{height}")
     if not 0.01 <= baseline_m <= 1.0:
-        raise ValueError(f"baseline must be 0.01-1 m, got {baseline_m}")
+        raise HandeyeError(f"baseline must be 0.01-1 m, got {baseline_m}")
     if not -20.0 <= toe_in_deg <= 20.0:
-        raise ValueError(f"toe-in must be within +-20 degrees, got {toe_in_deg}")
+        raise HandeyeError(f"toe-in must be within +-20 degrees, got {toe_in_deg}")
     s = w / 752.0 * float(focal_scale)
     # Non-square CCIR pixels (8.6 x 8.3 um), slightly different lenses and principal points.
     K1 = np.array([[930.0 * s, 0.0, (w - 1) / 2 + 3.2 * w / 752], [0.0, 963.5 * s, (h - 1) / 2 - 2.1 * h / 582],
@@ -198,7 +200,7 @@ def default_marker(n: int = 4):
         return make_marker(_MARKER4, name="ir-marker-4 (rendered)")
     if n == 5:
         return make_marker(_MARKER4 + (_MARKER5_EXTRA,), name="ir-marker-5 (rendered, non-coplanar)")
-    raise ValueError(f"marker: 4 or 5 LEDs expected, got {n}")
+    raise HandeyeError(f"marker: 4 or 5 LEDs expected, got {n}")
 
 
 # ---------------------------------------------------------------------------
@@ -474,7 +476,7 @@ def _interpolate(t, poses, ts) -> np.ndarray:
     if len(t) == 1:
         return np.repeat(poses, len(ts), axis=0)
     if np.any(ts < t[0]) or np.any(ts > t[-1]):
-        raise ValueError("frame times must lie within the robot samples' span")
+        raise HandeyeError("frame times must lie within the robot samples' span")
     slerp = Slerp(t, Rotation.from_matrix(poses[:, :3, :3]))
     out = np.tile(np.eye(4), (len(ts), 1, 1))
     out[:, :3, :3] = slerp(ts).as_matrix()
@@ -567,29 +569,29 @@ def render_session(
     rig = default_rig() if rig is None else rig
     marker = default_marker() if marker is None else marker
     if mode not in ("stopgo", "continuous", "approach"):
-        raise ValueError(f"mode must be stopgo, continuous or approach, got {mode!r}")
+        raise HandeyeError(f"mode must be stopgo, continuous or approach, got {mode!r}")
     X = as_transform(cam2gripper, "cam2gripper")
     M = as_transform(marker2base, "marker2base")
     Q = np.asarray(gripper2base_path, dtype=float)
     t = np.asarray(t, dtype=float).reshape(-1)
     if Q.ndim != 3 or Q.shape[1:] != (4, 4) or len(Q) != len(t) or len(t) < 1:
-        raise ValueError(f"gripper2base_path: expected (n, 4, 4) with n = len(t) >= 1, got {Q.shape} and {t.shape}")
+        raise HandeyeError(f"gripper2base_path: expected (n, 4, 4) with n = len(t) >= 1, got {Q.shape} and {t.shape}")
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
-        raise ValueError("t: robot times must be finite and non-decreasing")
+        raise HandeyeError("t: robot times must be finite and non-decreasing")
     for i in range(len(Q)):
         as_transform(Q[i], f"gripper2base_path[{i}]")
     same_times = frame_t is None
     if same_times and mode == "continuous":
-        raise ValueError("continuous mode needs frame_t (the camera times)")
+        raise HandeyeError("continuous mode needs frame_t (the camera times)")
     ft = t.copy() if same_times else np.asarray(frame_t, dtype=float).reshape(-1)
     if len(ft) < 1 or not np.all(np.isfinite(ft)) or np.any(np.diff(ft) <= 0):
-        raise ValueError("frame times must be finite and increase")
+        raise HandeyeError("frame times must be finite and increase")
     if frame_gripper2base is None:
         FQ = Q.copy() if same_times else _interpolate(t, Q, ft)
     else:
         FQ = np.asarray(frame_gripper2base, dtype=float)
         if FQ.shape != (len(ft), 4, 4):
-            raise ValueError(f"frame_gripper2base: expected ({len(ft)}, 4, 4), got {FQ.shape}")
+            raise HandeyeError(f"frame_gripper2base: expected ({len(ft)}, 4, 4), got {FQ.shape}")
     cam2marker = invert(M) @ FQ @ X  # cam2marker = base2marker @ gripper2base @ cam2gripper
 
     out = Path(out_dir)

@@ -15,6 +15,8 @@ left/right images. The camera frame of the whole system is the left camera's.
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -123,7 +125,7 @@ class StereoRig:
         elif side == "right":
             K, D, Rr, P = self.K2, self.D2, self.R2, self.P2
         else:
-            raise ValueError(f"side must be 'left' or 'right', got {side!r}")
+            raise HandeyeError(f"side must be 'left' or 'right', got {side!r}")
         crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, _UNDISTORT_ITERATIONS, _UNDISTORT_EPS)
         out = cv2.undistortPoints(p.reshape(-1, 1, 2), K, D if D.size else None, R=Rr, P=P, criteria=crit)
         return out.reshape(-1, 2)
@@ -168,25 +170,25 @@ class StereoRig:
 def _check_camera_matrix(K, where: str) -> np.ndarray:
     K = np.asarray(K, dtype=float)
     if K.shape != (3, 3):
-        raise ValueError(f"{where} must be a 3x3 matrix, got shape {K.shape}")
+        raise HandeyeError(f"{where} must be a 3x3 matrix, got shape {K.shape}")
     if not np.all(np.isfinite(K)):
-        raise ValueError(f"{where} has non-finite values")
+        raise HandeyeError(f"{where} has non-finite values")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"{where} must have positive focal lengths, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+        raise HandeyeError(f"{where} must have positive focal lengths, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
     if not np.allclose(K[2], [0.0, 0.0, 1.0]) or abs(K[1, 0]) > 0 or abs(K[2, 0]) > 0:
-        raise ValueError(f"{where} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
+        raise HandeyeError(f"{where} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
     return K
 
 
 def _check_dist(D, where: str) -> np.ndarray:
     D = np.asarray(D, dtype=float)
     if D.ndim > 2 or (D.ndim == 2 and min(D.shape) > 1):
-        raise ValueError(f"{where} must be a row or column of distortion coefficients, got shape {D.shape}")
+        raise HandeyeError(f"{where} must be a row or column of distortion coefficients, got shape {D.shape}")
     D = D.reshape(-1)
     if D.size not in _DIST_LENGTHS:
-        raise ValueError(f"{where} must have 4, 5, 8, 12 or 14 coefficients, got {D.size}")
+        raise HandeyeError(f"{where} must have 4, 5, 8, 12 or 14 coefficients, got {D.size}")
     if not np.all(np.isfinite(D)):
-        raise ValueError(f"{where} has non-finite values")
+        raise HandeyeError(f"{where} has non-finite values")
     return D
 
 
@@ -197,35 +199,35 @@ def _check_rotation(Rm, where: str) -> np.ndarray:
 
         Rm, _ = cv2.Rodrigues(Rm.reshape(3, 1))
     if Rm.shape != (3, 3):
-        raise ValueError(f"{where} must be a 3x3 rotation matrix, got shape {Rm.shape}")
+        raise HandeyeError(f"{where} must be a 3x3 rotation matrix, got shape {Rm.shape}")
     if not np.all(np.isfinite(Rm)):
-        raise ValueError(f"{where} has non-finite values")
+        raise HandeyeError(f"{where} has non-finite values")
     if not np.allclose(Rm.T @ Rm, np.eye(3), atol=1e-6) or np.linalg.det(Rm) < 0:
-        raise ValueError(f"{where} must be a proper rotation matrix (orthonormal, det +1)")
+        raise HandeyeError(f"{where} must be a proper rotation matrix (orthonormal, det +1)")
     return Rm
 
 
 def _check_translation(T, where: str) -> np.ndarray:
     T = np.asarray(T, dtype=float)
     if T.size != 3:
-        raise ValueError(f"{where} must have 3 values, got shape {T.shape}")
+        raise HandeyeError(f"{where} must have 3 values, got shape {T.shape}")
     T = T.reshape(3)
     if not np.all(np.isfinite(T)):
-        raise ValueError(f"{where} has non-finite values")
+        raise HandeyeError(f"{where} has non-finite values")
     n = float(np.linalg.norm(T))
     if not 1e-4 < n < 10.0:
-        raise ValueError(f"{where} must be the baseline in metres (0.1 mm to 10 m), got |T| = {n:g}")
+        raise HandeyeError(f"{where} must be the baseline in metres (0.1 mm to 10 m), got |T| = {n:g}")
     return T
 
 
 def _check_projection(P, where: str) -> np.ndarray:
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 4):
-        raise ValueError(f"{where} must be a 3x4 matrix, got shape {P.shape}")
+        raise HandeyeError(f"{where} must be a 3x4 matrix, got shape {P.shape}")
     if not np.all(np.isfinite(P)):
-        raise ValueError(f"{where} has non-finite values")
+        raise HandeyeError(f"{where} has non-finite values")
     if P[0, 0] <= 0 or P[1, 1] <= 0 or not np.allclose(P[2], [0.0, 0.0, 1.0, 0.0]):
-        raise ValueError(f"{where} must be a rectified projection [f 0 cx tx; 0 f cy ty; 0 0 1 0], got {P.tolist()}")
+        raise HandeyeError(f"{where} must be a rectified projection [f 0 cx tx; 0 f cy ty; 0 0 1 0], got {P.tolist()}")
     return P
 
 
@@ -282,9 +284,9 @@ def make_rig(
     try:
         w, h = (int(v) for v in image_size)
     except (TypeError, ValueError):
-        raise ValueError(f"{key('image_width/image_height')} must be two positive integers, got {image_size!r}") from None
+        raise HandeyeError(f"{key('image_width/image_height')} must be two positive integers, got {image_size!r}") from None
     if w <= 0 or h <= 0 or w != float(image_size[0]) or h != float(image_size[1]):
-        raise ValueError(f"{key('image_width/image_height')} must be positive integers, got {tuple(image_size)!r}")
+        raise HandeyeError(f"{key('image_width/image_height')} must be positive integers, got {tuple(image_size)!r}")
     K1 = _check_camera_matrix(K1, key("K1"))
     K2 = _check_camera_matrix(K2, key("K2"))
     D1 = _check_dist(D1, key("D1"))
@@ -294,7 +296,7 @@ def make_rig(
 
     if R1 is None and P1 is None and P2 is None:
         if rectified:
-            raise ValueError(f"{key('R1')} missing: frames_rectified sessions need R1, P1 and P2 in the rig file")
+            raise HandeyeError(f"{key('R1')} missing: frames_rectified sessions need R1, P1 and P2 in the rig file")
         R1c, R2c, P1c, P2c, Qc, _, _ = cv2.stereoRectify(
             K1, D1 if D1.size else None, K2, D2 if D2.size else None, (w, h), R, T.reshape(3, 1),
             flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1,
@@ -303,7 +305,7 @@ def make_rig(
     else:
         for name, val in (("R1", R1), ("P1", P1), ("P2", P2)):
             if val is None:
-                raise ValueError(f"{key(name)} missing: R1, P1 and P2 go together")
+                raise HandeyeError(f"{key(name)} missing: R1, P1 and P2 go together")
         R1 = _check_rotation(R1, key("R1"))
         P1 = _check_projection(P1, key("P1"))
         P2 = _check_projection(P2, key("P2"))
@@ -313,11 +315,11 @@ def make_rig(
     P1 = np.asarray(P1, dtype=float)
     P2 = np.asarray(P2, dtype=float)
     if abs(P2[1, 3]) > 1e-9 * max(1.0, abs(P2[0, 3])) and abs(P2[1, 3]) > abs(P2[0, 3]):
-        raise ValueError(f"{key('P2')}: the cameras are stacked vertically; only side-by-side rigs are supported")
+        raise HandeyeError(f"{key('P2')}: the cameras are stacked vertically; only side-by-side rigs are supported")
     if abs(P2[0, 3] - P1[0, 3]) < 1e-9:
-        raise ValueError(f"{key('P2')} has no horizontal baseline (P2[0,3] = {P2[0, 3]:g})")
+        raise HandeyeError(f"{key('P2')} has no horizontal baseline (P2[0,3] = {P2[0, 3]:g})")
     if not np.isclose(P1[0, 0], P2[0, 0]) or not np.isclose(P1[1, 1], P2[1, 1]) or not np.isclose(P1[1, 2], P2[1, 2]):
-        raise ValueError(f"{key('P1/P2')} do not describe rectified views (same f and cy expected)")
+        raise HandeyeError(f"{key('P1/P2')} do not describe rectified views (same f and cy expected)")
     if Q is None:
         Q = _q_from_projections(P1, P2)
     return StereoRig(
@@ -349,12 +351,12 @@ def _node_matrix(node, where: str) -> np.ndarray:
         try:
             return np.array(vals, dtype=float)
         except ValueError:
-            raise ValueError(f"{where} must be a matrix, got ragged rows") from None
+            raise HandeyeError(f"{where} must be a matrix, got ragged rows") from None
     if node.isReal() or node.isInt():
         return np.array(node.real(), dtype=float)
     m = node.mat()
     if m is None:
-        raise ValueError(f"{where} must be an opencv-matrix or a list of numbers")
+        raise HandeyeError(f"{where} must be an opencv-matrix or a list of numbers")
     return np.asarray(m, dtype=float)
 
 
@@ -380,14 +382,14 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
     path = Path(path)
     src = str(path)
     if not path.is_file():
-        raise ValueError(f"{src}: file not found")
+        raise HandeyeError(f"{src}: file not found")
     try:
         fs = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_YAML)
     except Exception as exc:  # cv2 raises SystemError/cv2.error on a parse failure
         msg = " ".join(str(exc).split())[-160:]
-        raise ValueError(f"{src}: not readable as OpenCV FileStorage YAML ({msg})") from None
+        raise HandeyeError(f"{src}: not readable as OpenCV FileStorage YAML ({msg})") from None
     if not fs.isOpened():
-        raise ValueError(f"{src}: not readable as OpenCV FileStorage YAML")
+        raise HandeyeError(f"{src}: not readable as OpenCV FileStorage YAML")
     try:
         values = {}
         for canon, names in (
@@ -400,15 +402,15 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
                     values[canon] = None
                     continue
                 alt = " (or " + "/".join(names[1:]) + ")" if len(names) > 1 else ""
-                raise ValueError(f"{src}: missing {canon}{alt}")
+                raise HandeyeError(f"{src}: missing {canon}{alt}")
             values[canon] = _node_matrix(node, f"{src}: {name}")
         size = []
         for k in ("image_width", "image_height"):
             node = fs.getNode(k)
             if node.empty() or node.isNone():
-                raise ValueError(f"{src}: missing {k}")
+                raise HandeyeError(f"{src}: missing {k}")
             if not (node.isInt() or node.isReal()):
-                raise ValueError(f"{src}: {k} must be an integer")
+                raise HandeyeError(f"{src}: {k} must be an integer")
             size.append(node.real())
     finally:
         fs.release()

@@ -24,6 +24,8 @@ Three kinds of path:
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -211,7 +213,7 @@ class _Sampler:
                 if self.acceptable(pose, prev, step):
                     break
             else:
-                raise ValueError("cannot place the stations: the marker does not fit in both views at "
+                raise HandeyeError("cannot place the stations: the marker does not fit in both views at "
                                  f"{self.limits.distance[0]}-{self.limits.distance[1]} m with this rig")
             poses.append(pose)
             roll, prev = r, pose
@@ -245,7 +247,7 @@ def stopgo_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 50, 
     """
     X, M = _check_truth(cam2gripper, marker2base)
     if n < 2:
-        raise ValueError(f"stations: at least 2 expected, got {n}")
+        raise HandeyeError(f"stations: at least 2 expected, got {n}")
     cams = np.stack(_Sampler(rng, rig, marker_points, limits, rectified).stations(n, max_tries=max_tries))
     t = 1.0 + dwell_s * np.arange(n)
     Q = _to_gripper(cams, X, M)
@@ -266,10 +268,10 @@ def approach_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 35
     """
     X, M = _check_truth(cam2gripper, marker2base)
     if n < 2:
-        raise ValueError(f"stations: at least 2 expected, got {n}")
+        raise HandeyeError(f"stations: at least 2 expected, got {n}")
     far, near = float(distance[0]), float(distance[1])
     if not far > near > 0:
-        raise ValueError(f"distance: expected (far, near) with far > near > 0, got {distance}")
+        raise HandeyeError(f"distance: expected (far, near) with far > near > 0, got {distance}")
     lim = ViewLimits(**{**limits.__dict__, "distance": (min(near, limits.distance[0]) - 0.01,
                                                         max(far, limits.distance[1]) + 0.01)})
     sampler = _Sampler(rng, rig, marker_points, lim, rectified)
@@ -291,7 +293,7 @@ def approach_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 35
                     continue
             break
         else:
-            raise ValueError(f"cannot place approach station {k}: no pose {schedule[k]:.2f} m away "
+            raise HandeyeError(f"cannot place approach station {k}: no pose {schedule[k]:.2f} m away "
                              "keeps the marker in both views with the asked moves")
         poses.append(pose)
         roll, prev, prev_d = r, pose, d
@@ -325,9 +327,9 @@ def continuous_path(rng, rig, marker_points, cam2gripper, marker2base, n_frames:
 
     X, M = _check_truth(cam2gripper, marker2base)
     if n_frames < 2:
-        raise ValueError(f"frames: at least 2 expected, got {n_frames}")
+        raise HandeyeError(f"frames: at least 2 expected, got {n_frames}")
     if not (frame_rate > 0 and robot_rate > 0 and segment_s > 0):
-        raise ValueError("frame_rate, robot_rate and segment_s must be positive")
+        raise HandeyeError("frame_rate, robot_rate and segment_s must be positive")
     t0 = 0.2 + 0.37 / robot_rate
     t_end_frames = t0 + (n_frames - 1) / frame_rate
     n_way = int(np.ceil((t_end_frames + 0.2) / segment_s)) + 1
@@ -352,7 +354,7 @@ def continuous_path(rng, rig, marker_points, cam2gripper, marker2base, n_frames:
                and limits.distance[0] - 0.05 <= sampler.distance(c) <= limits.distance[1] + 0.05 for c in cams):
             break
     else:
-        raise ValueError("cannot draw a continuous path that keeps the marker in view; fewer frames may help")
+        raise HandeyeError("cannot draw a continuous path that keeps the marker in view; fewer frames may help")
     t = np.arange(int(np.floor(tw[-1] * robot_rate)) + 1) / robot_rate
     Q = _to_gripper(cams_at(t), X, M)
     return StationPath("continuous", t, Q, ft, _to_gripper(cams, X, M), cams, X, M)
@@ -370,4 +372,4 @@ def make_path(mode: str, rng, rig, marker_points, cam2gripper, marker2base, n: i
     if mode == "approach":
         return approach_path(rng, rig, marker_points, cam2gripper, marker2base, 35 if n is None else n,
                              rectified=rectified, **kwargs)
-    raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    raise HandeyeError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")

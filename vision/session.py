@@ -11,6 +11,8 @@ one line naming the file; a damaged ``frames.csv`` row is skipped, counted in
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import csv
 import math
 from dataclasses import dataclass
@@ -83,11 +85,11 @@ def _read_yaml(path: Path):
     import yaml
 
     if not path.is_file():
-        raise ValueError(f"{path}: file not found")
+        raise HandeyeError(f"{path}: file not found")
     try:
         return yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
+        raise HandeyeError(f"{path}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
 
 
 def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
@@ -111,7 +113,7 @@ def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
     path = Path(path)
     root = Path(root) if root is not None else path.parent
     if not path.is_file():
-        raise ValueError(f"{path}: file not found")
+        raise HandeyeError(f"{path}: file not found")
     frames, warnings = [], []
     skipped = 0
     with open(path, newline="", encoding="utf-8-sig") as fh:  # -sig: a spreadsheet's BOM is not part of "t"
@@ -119,7 +121,7 @@ def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
         header = next(reader, None)
         names = [h.strip() for h in header] if header else []
         if names[:3] != ["t", "left", "right"]:
-            raise ValueError(f"{path}: expected header t,left,right, got {','.join(names) or 'an empty file'}")
+            raise HandeyeError(f"{path}: expected header t,left,right, got {','.join(names) or 'an empty file'}")
         last_t = -math.inf
         for line_no, row in enumerate(reader, start=2):
             if not row or (len(row) == 1 and not row[0].strip()):
@@ -154,15 +156,15 @@ def _truth(path: Path) -> dict | None:
 
     data = _read_yaml(path)
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping with cam2gripper and marker2base")
+        raise HandeyeError(f"{path}: expected a mapping with cam2gripper and marker2base")
     out = {}
     for k in ("cam2gripper", "marker2base"):
         if k not in data:
-            raise ValueError(f"{path}: missing {k}")
+            raise HandeyeError(f"{path}: missing {k}")
         try:
             out[k] = as_transform(data[k], name=f"{path}: {k}")
         except (TypeError, ValueError) as exc:
-            raise ValueError(str(exc) if str(path) in str(exc) else f"{path}: {k}: {exc}") from None
+            raise HandeyeError(str(exc) if str(path) in str(exc) else f"{path}: {k}: {exc}") from None
     for k, v in data.items():  # extra keys are kept when they are transforms
         if k not in out and isinstance(v, list):
             try:
@@ -186,26 +188,26 @@ def load_session(path) -> Session:
     if path.is_file() and path.name == "session.yaml":
         path = path.parent
     if not path.is_dir():
-        raise ValueError(f"{path}: session directory not found")
+        raise HandeyeError(f"{path}: session directory not found")
     meta_path = path / "session.yaml"
     meta = _read_yaml(meta_path)
     if not isinstance(meta, dict):
-        raise ValueError(f"{meta_path}: expected a mapping with format: {FORMAT}")
+        raise HandeyeError(f"{meta_path}: expected a mapping with format: {FORMAT}")
     fmt = meta.get("format")
     if fmt != FORMAT:
-        raise ValueError(f"{meta_path}: format must be {FORMAT!r}, got {fmt!r}")
+        raise HandeyeError(f"{meta_path}: format must be {FORMAT!r}, got {fmt!r}")
     rectified = meta.get("frames_rectified", False)
     if not isinstance(rectified, bool):
-        raise ValueError(f"{meta_path}: frames_rectified must be true or false, got {rectified!r}")
+        raise HandeyeError(f"{meta_path}: frames_rectified must be true or false, got {rectified!r}")
     setup = meta.get("setup", "eye-in-hand")
     if setup != "eye-in-hand":
-        raise ValueError(f"{meta_path}: setup must be 'eye-in-hand' (the only setup of version 1), got {setup!r}")
+        raise HandeyeError(f"{meta_path}: setup must be 'eye-in-hand' (the only setup of version 1), got {setup!r}")
     description = meta.get("description") or ""
     rig = load_rig(path / "rig.yaml", rectified=rectified)
     marker = load_marker(path / "marker.yaml")
     robot_csv = path / "robot.csv"
     if not robot_csv.is_file():
-        raise ValueError(f"{robot_csv}: file not found")
+        raise HandeyeError(f"{robot_csv}: file not found")
     frames, skipped, warnings = read_frames_csv(path / "frames.csv", root=path)
     truth = _truth(path / "truth.yaml")
     return Session(

@@ -9,6 +9,8 @@ reader left out count as skipped too. The output is the spec's track CSV,
 
 from __future__ import annotations
 
+from calib.errors import HandeyeError
+
 import csv
 import os
 import sys
@@ -68,23 +70,23 @@ def read_frame_image(path) -> np.ndarray:
     try:
         data = np.fromfile(os.fspath(path), dtype=np.uint8)
     except FileNotFoundError:
-        raise ValueError(f"{path}: missing image") from None
+        raise HandeyeError(f"{path}: missing image") from None
     except OSError as exc:
-        raise ValueError(f"{path}: unreadable image ({exc.strerror or exc})") from None
+        raise HandeyeError(f"{path}: unreadable image ({exc.strerror or exc})") from None
     head = data[:26].tobytes()
     if head[:8] == _PNG_SIGNATURE and len(head) >= 26 and head[12:16] == b"IHDR":
         depth, colour = head[24], head[25]
         if colour not in (0,):
-            raise ValueError(f"{path}: expected a single-channel (grey) PNG, got colour type {colour}")
+            raise HandeyeError(f"{path}: expected a single-channel (grey) PNG, got colour type {colour}")
         if depth not in (8, 16):
-            raise ValueError(f"{path}: wrong bit depth {depth}, expected 8 or 16")
+            raise HandeyeError(f"{path}: wrong bit depth {depth}, expected 8 or 16")
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
-        raise ValueError(f"{path}: unreadable image")
+        raise HandeyeError(f"{path}: unreadable image")
     if img.ndim != 2:
-        raise ValueError(f"{path}: expected a single-channel image, got shape {img.shape}")
+        raise HandeyeError(f"{path}: expected a single-channel image, got shape {img.shape}")
     if img.dtype not in (np.uint8, np.uint16):
-        raise ValueError(f"{path}: wrong bit depth ({img.dtype}), expected 8 or 16-bit")
+        raise HandeyeError(f"{path}: wrong bit depth ({img.dtype}), expected 8 or 16-bit")
     return img
 
 
@@ -127,11 +129,11 @@ def track_session(session, *, progress=None, warn=None, config=None) -> TrackLog
             tracker.check_image(left, str(f.left))
             tracker.check_image(right, str(f.right))
             if left.dtype != right.dtype:
-                raise ValueError(f"{f.right}: wrong bit depth ({right.dtype}, left image is {left.dtype})")
+                raise HandeyeError(f"{f.right}: wrong bit depth ({right.dtype}, left image is {left.dtype})")
             if depth is None:
                 depth = left.dtype
             elif left.dtype != depth:
-                raise ValueError(f"{f.left}: wrong bit depth ({left.dtype}, the session's frames are {depth})")
+                raise HandeyeError(f"{f.left}: wrong bit depth ({left.dtype}, the session's frames are {depth})")
         except ValueError as exc:
             skipped += 1
             line = f"frame t={f.t:g} skipped: {exc}"
