@@ -53,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot-noise-deg", type=float, default=0.0, help="noise added to robot.csv rotations, degrees")
     p.add_argument("--fps", type=float, default=10.0, help="camera rate of the continuous mode (default 10 Hz)")
     p.add_argument("--robot-rate", type=float, default=125.0, help="robot rate of the continuous mode (default 125 Hz)")
+    p.add_argument("--time-offset", type=float, default=0.0, metavar="SECONDS",
+                   help="continuous mode: the camera clock runs ahead of the robot's by SECONDS "
+                        "(robot_t = frame_t - SECONDS; truth.yaml gets time_offset_s; default 0)")
     p.add_argument("--truth", choices=("random", "default"), default="random",
                    help="X and the marker pose drawn from the seed (default) or the fixed defaults")
     p.add_argument("--force", action="store_true", help="write into OUT even if it is not empty")
@@ -76,6 +79,12 @@ def run(args) -> int:
         raise HandeyeError(f"--strays: expected an integer >= 0, got {args.strays}")
     if min(args.robot_noise_mm, args.robot_noise_deg) < 0:
         raise HandeyeError("--robot-noise-mm/--robot-noise-deg must be >= 0")
+    if not np.isfinite(args.time_offset) or abs(args.time_offset) > 0.19:
+        raise HandeyeError(f"--time-offset: expected seconds within +-0.19 (the robot path runs 0.2 s past "
+                           f"the frames), got {args.time_offset!r}")
+    if args.time_offset != 0.0 and args.mode != "continuous":
+        raise HandeyeError(f"--time-offset: needs --mode continuous (a {args.mode} session pairs each frame "
+                           f"with the robot row of its own t), got --mode {args.mode}")
 
     rig = render.default_rig(*args.size, baseline_m=args.baseline, toe_in_deg=args.toe_in,
                              distortion=args.distortion)
@@ -97,12 +106,15 @@ def run(args) -> int:
     description = (f"synthetic {args.mode} session rendered by handeye render (seed {args.seed}): "
                    f"{len(path.frame_t)} frames, {args.size[0]}x{args.size[1]} {view}, "
                    f"{args.marker}-LED marker, {args.strays} strays, hidden LED probability {args.hidden_prob:g}")
+    if args.time_offset != 0.0:
+        description += f", camera clock {1e3 * args.time_offset:g} ms ahead of the robot's"
     render.render_session(
         out, rig=rig, marker=marker, cam2gripper=X, marker2base=M, gripper2base_path=path.gripper2base,
         t=path.t, mode=args.mode, rectified=args.rectified, seed=args.seed, frame_t=path.frame_t,
         frame_gripper2base=path.frame_gripper2base, config=config, robot_noise_mm=args.robot_noise_mm,
         robot_noise_deg=args.robot_noise_deg, description=description,
         progress=lambda line: print(f"handeye render: {line}", file=sys.stderr),
+        time_offset_s=args.time_offset,
     )
     print(f"{out}: {description}")
     return 0

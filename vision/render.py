@@ -516,6 +516,7 @@ def render_session(
     robot_noise_deg: float = 0.0,
     description: str = "",
     progress=None,
+    time_offset_s: float = 0.0,
 ) -> Path:
     """Render a synthetic session in the ``handeye-session/1`` format, with its truth.
 
@@ -553,6 +554,15 @@ def render_session(
         Free text for ``session.yaml``.
     progress : callable(str), optional
         Called with a short progress line now and then.
+    time_offset_s : float, seconds, optional
+        The camera clock runs ahead of the robot's by this much (continuous
+        mode only): a frame taken at robot time ``tau`` (``frame_t``, the
+        robot's clock) is stamped ``tau + time_offset_s`` in ``frames.csv``,
+        ``truth_frames.csv`` and ``truth_blobs.csv``, so that
+        robot_t = frame_t - time_offset_s (session format, ``truth.yaml``).
+        The images are those of the same session without an offset, bit for
+        bit. A non-zero offset is written to ``truth.yaml`` and ``render.yaml``
+        as ``time_offset_s``. Default 0.
 
     Returns
     -------
@@ -586,6 +596,12 @@ def render_session(
     ft = t.copy() if same_times else np.asarray(frame_t, dtype=float).reshape(-1)
     if len(ft) < 1 or not np.all(np.isfinite(ft)) or np.any(np.diff(ft) <= 0):
         raise HandeyeError("frame times must be finite and increase")
+    offset = float(time_offset_s)
+    if not np.isfinite(offset):
+        raise HandeyeError(f"time_offset_s: expected a finite number of seconds, got {time_offset_s!r}")
+    if offset != 0.0 and mode != "continuous":
+        raise HandeyeError(f"time_offset_s: a camera-robot time offset needs the continuous mode "
+                           f"(a {mode} session pairs each frame with the robot row of its own t), got {offset!r}")
     if frame_gripper2base is None:
         FQ = Q.copy() if same_times else _interpolate(t, Q, ft)
     else:
@@ -603,7 +619,9 @@ def render_session(
               cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
 
     frame_rows, truth_rows, blob_rows = [], [], []
-    for k, (tk, P) in enumerate(zip(ft, cam2marker)):
+    # the camera's stamps: robot_t = frame_t - offset (the same floats as ft when offset is 0)
+    stamps = ft + offset if offset != 0.0 else ft
+    for k, (tk, P) in enumerate(zip(stamps, cam2marker)):
         rng = np.random.default_rng([int(seed), 2, k])
         left, right, blobs = render_views(rig, points, P, rng, config=config, rectified=rectified, scene=scene)
         names = (f"frames/{k:06d}_left.png", f"frames/{k:06d}_right.png")
@@ -627,7 +645,8 @@ def render_session(
     write_marker_yaml(out / "marker.yaml", marker)
     _write_csv(out / "robot.csv", ["t", "x", "y", "z", "rx", "ry", "rz"], robot_rows)
     write_frames_csv(out / "frames.csv", frame_rows)
-    write_truth_yaml(out / "truth.yaml", cam2gripper=X, marker2base=M)
+    write_truth_yaml(out / "truth.yaml", cam2gripper=X, marker2base=M,
+                     time_offset_s=offset if offset != 0.0 else None)
     _write_csv(out / "truth_frames.csv", ["t", "x", "y", "z", "rx", "ry", "rz"], truth_rows)
     _write_csv(out / "truth_blobs.csv", ["t", "cam", "led", "stray", "u", "v", "visible"], blob_rows)
     settings = {
@@ -640,6 +659,7 @@ def render_session(
         "robot_samples": len(t),
         "robot_noise_mm": float(robot_noise_mm),
         "robot_noise_deg": float(robot_noise_deg),
+        **({"time_offset_s": offset} if offset != 0.0 else {}),
         "config": {k: (float(v) if isinstance(v, float) else v) for k, v in asdict(config).items()},
     }
     (out / "render.yaml").write_text(yaml.safe_dump(settings, sort_keys=False), encoding="utf-8")

@@ -64,7 +64,8 @@ class Session:
         Rows of ``frames.csv`` that were damaged and left out.
     robot_csv : Path
     truth : dict or None
-        ``{"cam2gripper": (4, 4), "marker2base": (4, 4)}`` from ``truth.yaml``.
+        ``{"cam2gripper": (4, 4), "marker2base": (4, 4)}`` from ``truth.yaml`` (plus
+        ``time_offset_s``, seconds, when it gives one).
     warnings : tuple of str
         One line per skipped ``frames.csv`` row.
     """
@@ -165,8 +166,10 @@ def _truth(path: Path) -> dict | None:
             out[k] = as_transform(data[k], name=f"{path}: {k}")
         except (TypeError, ValueError) as exc:
             raise HandeyeError(str(exc) if str(path) in str(exc) else f"{path}: {k}: {exc}") from None
-    for k, v in data.items():  # extra keys are kept when they are transforms
-        if k not in out and isinstance(v, list):
+    for k, v in data.items():  # extra keys are kept when they are transforms or numbers (time_offset_s)
+        if k not in out and isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[k] = float(v)
+        elif k not in out and isinstance(v, list):
             try:
                 out[k] = np.array(v, dtype=float)
             except (TypeError, ValueError):
@@ -243,13 +246,15 @@ def write_frames_csv(path, rows) -> Path:
     return path
 
 
-def write_truth_yaml(path, *, cam2gripper, marker2base) -> Path:
-    """Write ``truth.yaml`` with the two transforms (exact float repr)."""
+def write_truth_yaml(path, *, cam2gripper, marker2base, time_offset_s: float | None = None) -> Path:
+    """Write ``truth.yaml`` with the two transforms (exact float repr) and, if given, ``time_offset_s``."""
     path = Path(path)
     lines = []
     for name, T in (("cam2gripper", cam2gripper), ("marker2base", marker2base)):
         T = np.asarray(T, dtype=float).reshape(4, 4)
         rows = ", ".join("[" + ", ".join(repr(float(v)) for v in r) + "]" for r in T)
         lines.append(f"{name}: [{rows}]")
+    if time_offset_s is not None:
+        lines.append(f"time_offset_s: {float(time_offset_s)!r}")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
