@@ -18,17 +18,35 @@ import csv
 import json
 import math
 import os
+import re
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from calib.transforms import pose_vector_to_matrix
 
-__all__ = ["POSE_COLUMNS", "PoseLog", "read_csv_rows", "read_poses_csv", "write_result_json"]
+__all__ = [
+    "POSE_COLUMNS",
+    "POSE_LAYOUTS",
+    "QUATERNION_COLUMNS",
+    "ROBOT_VECTOR_COLUMNS",
+    "MAX_ABS_TRANSLATION",
+    "QUATERNION_NORM_TOL",
+    "PoseFile",
+    "PoseLog",
+    "detect_pose_layout",
+    "read_csv_rows",
+    "read_matrix_text",
+    "read_pose_file",
+    "read_poses_csv",
+    "read_quaternion_csv",
+    "write_result_json",
+]
 
 #: Required leading columns of the pose CSV, in this order.
 POSE_COLUMNS = ("t", "ok", "x", "y", "z", "rx", "ry", "rz")
@@ -50,6 +68,11 @@ class PoseLog:
         One line per skipped row.
     rows_without_marker : int
         Rows with ``ok = 0`` (not used, not damaged).
+    rows_duplicate : int
+        Rows with a pose whose ``t`` an earlier pose row already has: skipped, the first kept
+        (one line in ``warnings`` names them all).
+    lines : (n,) int ndarray or None
+        Line number (from 1) of each pose in the file.
     """
 
     t: np.ndarray
@@ -57,6 +80,8 @@ class PoseLog:
     rows_skipped: int
     warnings: tuple[str, ...]
     rows_without_marker: int = 0
+    rows_duplicate: int = 0
+    lines: np.ndarray | None = field(default=None, repr=False)
 
 
 def _default_warn(line: str) -> None:
@@ -152,6 +177,8 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
                                          header_text=",".join(POSE_COLUMNS) + "[,residual_m]", warn=warn)
     t_list: list[float] = []
     poses: list[list[float]] = []
+    line_list: list[int] = []
+    duplicates: list[int] = []
     no_marker = 0
     last_t = -math.inf
     for lineno, fields in rows:
@@ -184,12 +211,394 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
         if not all(math.isfinite(v) for v in values):
             skip(lineno, f"expected 6 finite numbers x,y,z,rx,ry,rz, got {','.join(fields[2:8])[:60]!r}")
             continue
+        absurd = _absurd_translation(values[:3])
+        if absurd:
+            skip(lineno, absurd)
+            continue
+        if t_list and t == t_list[-1]:
+            duplicates.append(lineno)
+            continue
         t_list.append(t)
         poses.append(values)
+        line_list.append(lineno)
 
+    rows_skipped = len(warnings)
+    if duplicates:
+        shown = ", ".join(str(k) for k in duplicates[:10]) + (", ..." if len(duplicates) > 10 else "")
+        msg = (f"{path}: skipped {len(duplicates)} pose row(s) whose t an earlier row already has (the first kept): "
+               f"line(s) {shown}")
+        warnings.append(msg)
+        (warn or _default_warn)(msg)
     P = pose_vector_to_matrix(np.array(poses)) if poses else np.zeros((0, 4, 4))
-    return PoseLog(t=np.array(t_list, dtype=float), cam2marker=P.reshape(-1, 4, 4), rows_skipped=len(warnings),
-                   warnings=tuple(warnings), rows_without_marker=no_marker)
+    return PoseLog(t=np.array(t_list, dtype=float), cam2marker=P.reshape(-1, 4, 4), rows_skipped=rows_skipped,
+                   warnings=tuple(warnings), rows_without_marker=no_marker, rows_duplicate=len(duplicates),
+                   lines=np.array(line_list, dtype=int))
+
+
+# --------------------------------------------------------------------------- other pose layouts
+#
+# The layouts a pose file of `handeye solve` can have (session format, "Calibration from pose
+# pairs"). Each reader returns the poses as written: no direction or unit is assumed (what
+# they mean is calib.conventions' business). One reader per layout, one dispatcher.
+
+#: Layouts :func:`detect_pose_layout` recognises: the track CSV, robot.csv, a quaternion CSV, 4x4 matrix text.
+POSE_LAYOUTS = ("track", "robot", "quaternion", "matrix")
+#: Columns a quaternion CSV must name (any order, more allowed); ``qx..qw`` scalar-last.
+QUATERNION_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+#: Leading columns of robot.csv (``robot.replay.ROBOT_COLUMNS``; calib does not import robot).
+ROBOT_VECTOR_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
+#: A row whose translation is longer than this (in the file's units, metres or millimetres) is
+#: damaged: no robot or tracker reaches 1000 km, so such a value is a corrupted field.
+MAX_ABS_TRANSLATION = 1e6
+#: Largest | |q| - 1 | of a quaternion row: quaternions written with 3 decimals stay well inside,
+#: a corrupted component does not. Rows inside are normalised (SciPy), rows outside are damaged.
+QUATERNION_NORM_TOL = 1e-2
+#: Largest |R^T R - I| (elementwise) and |last row - [0, 0, 0, 1]| of a matrix row: 4x4 matrices
+#: written with 4 decimals stay inside. Rows inside get the nearest rotation (SVD).
+MATRIX_RIGID_TOL = 1e-3
+
+
+@dataclass(frozen=True)
+class PoseFile:
+    """What :func:`read_pose_file` read: timestamped rigid poses as written in the file.
+
+    Attributes
+    ----------
+    t : (n,) float ndarray
+        Times, seconds, strictly increasing (line index for the matrix layout).
+    poses : (n, 4, 4) float ndarray
+        The poses, in the file's direction and translation unit.
+    layout : str
+        One of :data:`POSE_LAYOUTS`.
+    lines : (n,) int ndarray
+        Line number (from 1) of each pose in the file.
+    rows_skipped : int
+        Damaged rows skipped (each one named in ``warnings``).
+    rows_without_pose : int
+        Rows with ``ok = 0`` (not used, not damaged).
+    rows_duplicate : int
+        Rows whose ``t`` an earlier row already had: skipped, the first kept (one line in
+        ``warnings`` names them all). ``n + rows_skipped + rows_without_pose + rows_duplicate``
+        is the number of data rows.
+    warnings : tuple of str
+    """
+
+    t: np.ndarray
+    poses: np.ndarray
+    layout: str
+    lines: np.ndarray
+    rows_skipped: int
+    rows_without_pose: int
+    rows_duplicate: int
+    warnings: tuple[str, ...]
+
+
+def _absurd_translation(xyz) -> str:
+    """Why a finite translation is absurd (longer than :data:`MAX_ABS_TRANSLATION`), or ''."""
+    norm = math.sqrt(sum(float(v) ** 2 for v in xyz))
+    if norm > MAX_ABS_TRANSLATION:
+        return f"translation {norm:.3g} is absurd (more than {MAX_ABS_TRANSLATION:g} in the file's units)"
+    return ""
+
+
+def _read_text(path, what: str) -> str:
+    """The file as text (UTF-8, an optional BOM), or one line naming the file."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise HandeyeError(f"{path}: {what} file not found") from None
+    except OSError as exc:
+        raise HandeyeError(f"{path}: cannot read {what} file: {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise HandeyeError(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}): "
+                           f"expected a {what} file (CSV or text)") from None
+
+
+def _first_line(text: str) -> str:
+    for line in text.splitlines():
+        if line.strip() and not line.lstrip().startswith("#"):
+            return line
+    return ""
+
+
+def _floats(tokens) -> list[float] | None:
+    try:
+        return [float(v) for v in tokens]
+    except ValueError:
+        return None
+
+
+_SEPARATORS = re.compile(r"[\s,]+")
+
+
+def detect_pose_layout(path, what: str = "pose") -> str:
+    """The layout of a pose file, from its content: one of :data:`POSE_LAYOUTS`.
+
+    ``"matrix"``: the first line that is not blank or a ``#`` comment holds 16 numbers.
+    Otherwise the first line is a CSV header: ``t,ok,x,y,z,rx,ry,rz,...`` is ``"track"``,
+    ``t,x,y,z,rx,ry,rz,...`` is ``"robot"``, a header naming all of
+    :data:`QUATERNION_COLUMNS` (any order) is ``"quaternion"``.
+
+    Raises
+    ------
+    HandeyeError
+        Missing or unreadable file, not UTF-8, empty, or no layout recognised.
+    """
+    text = _read_text(path, what)
+    line = _first_line(text)
+    if not line:
+        raise HandeyeError(f"{path}: expected a {what} file, got an empty file")
+    tokens = [v for v in _SEPARATORS.split(line.strip()) if v]
+    if len(tokens) == 16 and _floats(tokens) is not None:
+        return "matrix"
+    header = [h.strip() for h in next(csv.reader([line]))]
+    if tuple(header[:len(POSE_COLUMNS)]) == POSE_COLUMNS:
+        return "track"
+    if tuple(header[:len(ROBOT_VECTOR_COLUMNS)]) == ROBOT_VECTOR_COLUMNS:
+        return "robot"
+    if set(QUATERNION_COLUMNS) <= {h.lower() for h in header}:
+        return "quaternion"
+    if _floats(tokens) is not None:
+        got = f"a line of {len(tokens)} numbers"
+    else:
+        got = f"header {line.strip()[:80]}"
+    raise HandeyeError(f"{path}: expected a {what} file with header {','.join(POSE_COLUMNS)} (track), "
+                       f"{','.join(ROBOT_VECTOR_COLUMNS)} (robot), t,x,y,z,qx,qy,qz,qw in any order (quaternions), "
+                       f"or lines of 16 numbers (row-major 4x4 matrices); got {got}")
+
+
+class _Collector:
+    """The rows a reader keeps, and the ones it skips: one rule for every layout.
+
+    Damaged rows are named one line each; rows whose ``t`` was already seen are skipped (the
+    first kept) and named together in one line at the end; ``t`` going back is damage.
+    """
+
+    def __init__(self, path, what: str, warn):
+        self.path = Path(path)
+        self.what = what
+        self.warn = _default_warn if warn is None else warn
+        self.t: list[float] = []
+        self.poses: list[np.ndarray] = []
+        self.lines: list[int] = []
+        self.warnings: list[str] = []
+        self.skipped = 0
+        self.without_pose = 0
+        self.duplicates: list[int] = []
+        self._last_t = -math.inf
+
+    def skip(self, lineno: int, why: str) -> None:
+        msg = f"{self.path}: line {lineno}: skipped {self.what} row: {why}"
+        self.skipped += 1
+        self.warnings.append(msg)
+        self.warn(msg)
+
+    def time(self, lineno: int, t: float) -> bool:
+        """Check a row's ``t``: True if the row may be used (it is then the newest time)."""
+        if not math.isfinite(t):
+            self.skip(lineno, f"t: expected a finite number, got {t!r}")
+            return False
+        if t == self._last_t:
+            self.duplicates.append(lineno)
+            return False
+        if t < self._last_t:
+            self.skip(lineno, f"t={t!r} goes back in time (previous row t={self._last_t!r})")
+            return False
+        self._last_t = t
+        return True
+
+    def add(self, lineno: int, t: float, pose: np.ndarray) -> None:
+        self.t.append(t)
+        self.poses.append(pose)
+        self.lines.append(lineno)
+
+    def result(self, layout: str) -> PoseFile:
+        if self.duplicates:
+            shown = ", ".join(str(k) for k in self.duplicates[:10]) + (", ..." if len(self.duplicates) > 10 else "")
+            msg = (f"{self.path}: skipped {len(self.duplicates)} {self.what} row(s) whose t an earlier row already "
+                   f"has (the first kept): line(s) {shown}")
+            self.warnings.append(msg)
+            self.warn(msg)
+        poses = np.array(self.poses, dtype=float).reshape(-1, 4, 4)
+        return PoseFile(t=np.array(self.t, dtype=float), poses=poses, layout=layout,
+                        lines=np.array(self.lines, dtype=int), rows_skipped=self.skipped,
+                        rows_without_pose=self.without_pose, rows_duplicate=len(self.duplicates),
+                        warnings=tuple(self.warnings))
+
+
+def read_quaternion_csv(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
+    """Read a CSV of poses as translation and quaternion: header naming ``t,x,y,z,qx,qy,qz,qw`` in any order.
+
+    Quaternions are scalar-last ``(x, y, z, w)`` (SciPy's and ROS's order) and converted once,
+    by ``scipy.spatial.transform.Rotation.from_quat`` (which normalises). A quaternion whose norm
+    is off 1 by more than :data:`QUATERNION_NORM_TOL` is a damaged row. An ``ok`` column, if
+    present, works as in the track CSV (0: no pose). Other columns are ignored; column names
+    are matched without regard to case.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file holds, for the messages ("pose", "robot").
+    warn : callable(str), optional
+        Receives one line per skipped row (default: print it to stderr).
+
+    Returns
+    -------
+    PoseFile
+        ``layout = "quaternion"``; ``poses`` as written (direction and unit of the file).
+    """
+    text = _read_text(path, what)
+    rows = list(csv.reader(text.splitlines()))
+    head = next((k for k, r in enumerate(rows) if r and any(f.strip() for f in r)), None)
+    if head is None:
+        raise HandeyeError(f"{path}: expected a {what} CSV with header t,x,y,z,qx,qy,qz,qw, got an empty file")
+    header = [h.strip().lower() for h in rows[head]]
+    missing = [c for c in QUATERNION_COLUMNS if c not in header]
+    if missing:
+        raise HandeyeError(f"{path}: expected a {what} CSV whose header names t,x,y,z,qx,qy,qz,qw (any order), "
+                           f"got {','.join(header)[:80]} (missing {','.join(missing)})")
+    col = {c: header.index(c) for c in QUATERNION_COLUMNS}
+    ok_col = header.index("ok") if "ok" in header else None
+    width = len(header)
+    out = _Collector(path, what, warn)
+    for lineno, fields in enumerate(rows[head + 1:], start=head + 2):
+        if not fields or all(not f.strip() for f in fields):
+            continue
+        if len(fields) != width:
+            out.skip(lineno, f"expected {width} fields, got {len(fields)}")
+            continue
+        t_field = fields[col["t"]].strip()
+        t = (_floats([t_field]) or [math.nan])[0]
+        if not math.isfinite(t):
+            out.skip(lineno, f"t: expected a finite number, got {t_field[:30]!r}")
+            continue
+        if ok_col is not None:
+            ok_field = fields[ok_col].strip()
+            ok = (_floats([ok_field]) or [math.nan])[0]
+            if ok not in (0.0, 1.0):
+                out.skip(lineno, f"ok: expected 0 or 1, got {ok_field[:30]!r}")
+                continue
+            if ok == 0.0:
+                out.without_pose += 1
+                continue
+        names = QUATERNION_COLUMNS[1:]
+        values = _floats([fields[col[c]] for c in names])
+        if values is None or not all(math.isfinite(v) for v in values):
+            got = ",".join(fields[col[c]].strip() for c in names)
+            out.skip(lineno, f"expected 7 finite numbers x,y,z,qx,qy,qz,qw, got {got[:60]!r}")
+            continue
+        absurd = _absurd_translation(values[:3])
+        if absurd:
+            out.skip(lineno, absurd)
+            continue
+        norm = math.sqrt(sum(v * v for v in values[3:]))
+        if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+            out.skip(lineno, f"quaternion norm {norm:.6g}: expected a unit quaternion (within {QUATERNION_NORM_TOL:g})")
+            continue
+        if not out.time(lineno, t):
+            continue
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_quat(values[3:]).as_matrix()
+        T[:3, 3] = values[:3]
+        out.add(lineno, t, T)
+    return out.result("quaternion")
+
+
+def read_matrix_text(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
+    """Read a text file of row-major 4x4 matrices: 16 numbers a line, separated by spaces or commas.
+
+    No header. Line k (from 0, counting every line of the file) is station k and its ``t = k``
+    seconds; blank lines and ``#`` comments carry no station but keep their number, so that
+    a camera file and a robot file written line by line stay paired. A row that is not 16
+    finite numbers, whose last row is not ``[0, 0, 0, 1]`` or whose rotation block is not a
+    rotation (within :data:`MATRIX_RIGID_TOL`), or whose translation is absurd, is damaged.
+    Rotation blocks are replaced by the nearest rotation (SVD), so that rounded matrices
+    pass the strict checks downstream.
+
+    Returns
+    -------
+    PoseFile
+        ``layout = "matrix"``; ``poses`` as written (direction and unit of the file).
+    """
+    text = _read_text(path, what)
+    out = _Collector(path, what, warn)
+    for k, line in enumerate(text.splitlines()):
+        lineno = k + 1
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        tokens = [v for v in _SEPARATORS.split(line.strip()) if v]
+        if len(tokens) != 16:
+            out.skip(lineno, f"expected 16 numbers (a row-major 4x4 matrix), got {len(tokens)}")
+            continue
+        values = _floats(tokens)
+        if values is None or not all(math.isfinite(v) for v in values):
+            out.skip(lineno, f"expected 16 finite numbers, got {line.strip()[:60]!r}")
+            continue
+        T = np.array(values, dtype=float).reshape(4, 4)
+        R = T[:3, :3]
+        last = float(np.max(np.abs(T[3] - [0.0, 0.0, 0.0, 1.0])))
+        ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
+        if last > MATRIX_RIGID_TOL or ortho > MATRIX_RIGID_TOL or np.linalg.det(R) <= 0:
+            why = (f"last row {T[3].tolist()}" if last > MATRIX_RIGID_TOL else
+                   f"rotation block off orthonormal by {ortho:.3g}" if ortho > MATRIX_RIGID_TOL else
+                   "rotation block is a reflection (determinant < 0)")
+            out.skip(lineno, f"not a rigid transform: {why}")
+            continue
+        absurd = _absurd_translation(T[:3, 3])
+        if absurd:
+            out.skip(lineno, absurd)
+            continue
+        if not out.time(lineno, float(k)):
+            continue
+        U, _, Vt = np.linalg.svd(R)
+        T[:3, :3] = U @ Vt
+        T[3] = [0.0, 0.0, 0.0, 1.0]
+        out.add(lineno, float(k), T)
+    return out.result("matrix")
+
+
+def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
+    """Read a pose file in any layout but robot.csv's: the dispatcher of :func:`detect_pose_layout`.
+
+    ``"track"`` goes to :func:`read_poses_csv`, ``"quaternion"`` to :func:`read_quaternion_csv`,
+    ``"matrix"`` to :func:`read_matrix_text`. The robot.csv layout (``t,x,y,z,rx,ry,rz``) has its
+    own reader, ``robot.replay.read_robot_csv``, which a robot file in that layout goes to (calib
+    does not import robot): asked to read one here, this raises, naming the file (with
+    ``what="pose"`` it is likely the two files swapped). A track CSV given as the robot file is
+    refused the same way.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        ``"pose"`` (camera poses) or ``"robot"``: for the messages and the layout checks.
+    warn : callable(str), optional
+        Receives one line per skipped row (default: print it to stderr).
+
+    Returns
+    -------
+    PoseFile
+    """
+    layout = detect_pose_layout(path, what)
+    if layout == "robot":
+        hint = "; are the camera and robot files swapped?" if what == "pose" else ""
+        raise HandeyeError(f"{path}: header {','.join(ROBOT_VECTOR_COLUMNS)} is robot.csv's layout: read it "
+                           f"with robot.replay.read_robot_csv{hint}")
+    if layout == "track":
+        if what == "robot":
+            raise HandeyeError(f"{path}: header {','.join(POSE_COLUMNS)} is the camera poses' track CSV, "
+                               f"expected robot poses; are the camera and robot files swapped?")
+        log = read_poses_csv(path, warn=warn)
+        return PoseFile(t=log.t, poses=log.cam2marker, layout="track", lines=log.lines,
+                        rows_skipped=log.rows_skipped, rows_without_pose=log.rows_without_marker,
+                        rows_duplicate=log.rows_duplicate, warnings=log.warnings)
+    if layout == "quaternion":
+        return read_quaternion_csv(path, what=what, warn=warn)
+    return read_matrix_text(path, what=what, warn=warn)
 
 
 def _jsonable(obj):

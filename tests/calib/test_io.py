@@ -73,3 +73,148 @@ def test_write_result_json_is_atomic_and_plain_json(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["r.json"]
     with pytest.raises(ValueError, match="does not exist"):
         write_result_json(tmp_path / "nodir" / "r.json", {})
+
+
+# --------------------------------------------------------------------------- other pose layouts
+
+from calib.io import (MAX_ABS_TRANSLATION, detect_pose_layout, read_matrix_text, read_pose_file,  # noqa: E402
+                      read_quaternion_csv)
+from calib.synthetic import simulate_stream  # noqa: E402
+from calib.transforms import matrix_to_pose_vector  # noqa: E402
+
+
+def _poses(seed=3, n=6):
+    s = simulate_stream(seed, n, rot_noise=0.0, trans_noise=0.0)
+    return s.t, s.cam2marker
+
+
+def test_quaternion_csv_any_column_order_is_the_same_poses(tmp_path):
+    t, P = _poses()
+    q = Rotation.from_matrix(P[:, :3, :3]).as_quat()             # SciPy: scalar-last, the file's order
+    p = tmp_path / "q.csv"
+    with open(p, "w") as f:
+        f.write("qw, t ,z,qy,x,QX,y,qz,extra\n")
+        for ti, Pi, qi in zip(t, P, q):
+            x, y, z = Pi[:3, 3]
+            f.write(",".join(repr(float(v)) for v in (qi[3], ti, z, qi[1], x, qi[0], y, qi[2])) + ",abc\n")
+    assert detect_pose_layout(p) == "quaternion"
+    got = read_pose_file(p, warn=lambda s: None)
+    assert got.layout == "quaternion" and got.rows_skipped == 0 and got.lines.tolist() == list(range(2, 2 + len(t)))
+    np.testing.assert_allclose(got.t, t)
+    np.testing.assert_allclose(got.poses, P, atol=1e-12)
+
+
+def test_quaternion_csv_scalar_last_is_pinned(tmp_path):
+    # 90 deg about z written scalar-last: (0, 0, sin 45, cos 45); read scalar-first it would be another rotation
+    p = tmp_path / "q.csv"
+    c = math.sqrt(0.5)
+    p.write_text(f"t,x,y,z,qx,qy,qz,qw\n0,1,2,3,0,0,{c},{c}\n")
+    T = read_quaternion_csv(p).poses[0]
+    np.testing.assert_allclose(T @ [1, 0, 0, 1], [1, 3, 3, 1], atol=1e-12)
+
+
+def test_quaternion_damaged_rows_and_duplicates(tmp_path):
+    p = tmp_path / "q.csv"
+    p.write_text("t,ok,x,y,z,qx,qy,qz,qw\n"
+                 "0,1,0,0,0.5,0,0,0,1\n"
+                 "1,1,0,0,0.5,0,0,0,1.2\n"            # not a unit quaternion
+                 "2,1,0,0,0.5,0,0,0,1.005\n"          # within the tolerance: normalised
+                 "2,1,0,0,0.7,0,0,0,1\n"              # duplicate t: the first is kept
+                 "3,0,,,,,,,\n"                       # no pose
+                 "4,1,2e6,0,0,0,0,0,1\n"              # absurd translation
+                 "5,1,0,0,0.5,0,0,nan,1\n"            # non-finite
+                 "6,1,0,0,0.5,0,0,0,1\n"
+                 "6,1,0,0,0.5,0,0,0,1\n")             # duplicate again
+    lines = []
+    got = read_quaternion_csv(p, warn=lines.append)
+    assert got.t.tolist() == [0.0, 2.0, 6.0]
+    assert got.poses[1][2, 3] == 0.5
+    assert (got.rows_skipped, got.rows_without_pose, got.rows_duplicate) == (3, 1, 2)
+    assert len(lines) == 4 and str(p) in lines[0] and "line 3" in lines[0] and "quaternion norm 1.2" in lines[0]
+    assert "line 7" in lines[1] and "absurd" in lines[1] and "line 8" in lines[2]
+    assert "2 pose row(s)" in lines[3] and "5, 10" in lines[3]
+    assert len(got.t) + got.rows_skipped + got.rows_without_pose + got.rows_duplicate == 9
+
+
+def test_matrix_text_spaces_or_commas_line_k_is_station_k(tmp_path):
+    t, P = _poses()
+    p = tmp_path / "m.txt"
+    rows = [" ".join(repr(float(v)) for v in Pi.ravel()) for Pi in P]
+    rows[2] = ", ".join(f"{v:.6f}" for v in P[2].ravel())        # commas, rounded to 6 decimals
+    rows[4] = "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0"                    # 15 numbers: damaged, keeps its number
+    p.write_text("\n".join(rows) + "\n")
+    assert detect_pose_layout(p) == "matrix"
+    lines = []
+    got = read_pose_file(p, what="robot", warn=lines.append)
+    assert got.layout == "matrix" and got.t.tolist() == [0.0, 1.0, 2.0, 3.0, 5.0]
+    np.testing.assert_allclose(got.poses[[0, 1, 3, 4]], P[[0, 1, 3, 5]], atol=1e-12)
+    np.testing.assert_allclose(got.poses[2], P[2], atol=2e-6)
+    R = got.poses[2][:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)   # rounded rotation made exact
+    assert len(lines) == 1 and "line 5" in lines[0] and "16 numbers" in lines[0] and "robot row" in lines[0]
+
+
+def test_matrix_text_row_major_is_pinned(tmp_path):
+    # translation is the 4th, 8th, 12th number of a row-major line; column-major would put it in the last row
+    p = tmp_path / "m.txt"
+    p.write_text("0 -1 0 0.1 1 0 0 0.2 0 0 1 0.3 0 0 0 1\n")
+    T = read_matrix_text(p).poses[0]
+    np.testing.assert_allclose(T[:3, 3], [0.1, 0.2, 0.3])
+    np.testing.assert_allclose(T @ [1, 0, 0, 1], [0.1, 1.2, 0.3, 1], atol=1e-12)
+
+
+def test_matrix_text_non_rigid_and_absurd_rows(tmp_path):
+    p = tmp_path / "m.txt"
+    p.write_text("1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n"
+                 "2 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n"              # scaled: not a rotation
+                 "-1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n"             # a reflection
+                 "1 0 0 0 0 1 0 0 0 0 1 0 0.5 0 0 1\n"            # last row not 0 0 0 1
+                 f"1 0 0 {2 * MAX_ABS_TRANSLATION} 0 1 0 0 0 0 1 0 0 0 0 1\n"
+                 "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n")
+    lines = []
+    got = read_matrix_text(p, warn=lines.append)
+    assert got.t.tolist() == [0.0, 5.0] and got.rows_skipped == 4
+    assert ["line 2" in lines[0], "line 3" in lines[1], "line 4" in lines[2], "line 5" in lines[3]] == [True] * 4
+    assert "orthonormal" in lines[0] and "reflection" in lines[1] and "last row" in lines[2] and "absurd" in lines[3]
+
+
+def test_track_csv_absurd_rows_and_duplicates(tmp_path):
+    p = tmp_path / "poses.csv"
+    write_poses(p, [[0.0, 1, 0, 0, 0.5, 0, 0, 0, 0],
+                    [0.0, 1, 0, 0, 0.6, 0, 0, 0, 0],             # duplicate t
+                    [1.0, 1, 0, 3e6, 0.5, 0, 0, 0, 0],           # absurd
+                    [2.0, 1, 0, 0, 0.5, 0, 0, 0, 0]])
+    lines = []
+    got = read_pose_file(p, warn=lines.append)
+    assert got.layout == "track" and got.t.tolist() == [0.0, 2.0] and got.poses[0][2, 3] == 0.5
+    assert got.rows_skipped == 1 and got.rows_duplicate == 1 and got.lines.tolist() == [2, 5]
+    assert "line 4" in lines[0] and "absurd" in lines[0] and "line(s) 3" in lines[1]
+
+
+def test_layout_detection_and_one_line_errors(tmp_path):
+    p = tmp_path / "f"
+    p.write_text("t,x,y,z,rx,ry,rz\n0,0,0,0,0,0,0\n")
+    assert detect_pose_layout(p) == "robot"
+    with pytest.raises(ValueError, match="swapped"):
+        read_pose_file(p, what="pose")
+    write_poses(p, [[0.0, 1, 0, 0, 0.5, 0, 0, 0, 0]])
+    with pytest.raises(ValueError, match="swapped"):
+        read_pose_file(p, what="robot")
+    p.write_bytes(b"t,x,y,z,qx,qy,qz,qw\n0,1,2,3,0,0,0,\xff\n")
+    with pytest.raises(ValueError, match=r"f: not UTF-8 text \(byte 0xff at offset 34\)") as e:
+        read_pose_file(p)
+    assert "\n" not in str(e.value)
+    p.write_text("time,a,b\n1,2,3\n")
+    with pytest.raises(ValueError, match=r"f: expected a pose file .* got header time,a,b"):
+        read_pose_file(p)
+    p.write_text("1 2 3 4 5 6 7 8 9 10 11 12\n")
+    with pytest.raises(ValueError, match="got a line of 12 numbers"):
+        detect_pose_layout(p)
+    p.write_text("\n\n")
+    with pytest.raises(ValueError, match="empty file"):
+        read_pose_file(p)
+    with pytest.raises(ValueError, match="not found"):
+        read_pose_file(tmp_path / "missing")
+    p.write_text("t,x,y,z,qx,qy,qw\n")
+    with pytest.raises(ValueError, match="expected a pose file"):
+        read_pose_file(p)
