@@ -1,0 +1,864 @@
+"""The camera-robot time offset: robot_t = frame_t - time_offset, estimated from the data with X.
+
+In continuous motion every frame is paired with the robot pose interpolated at
+the frame's time stamp. When the camera's clock runs ahead of the robot's by
+``tau`` (exposure, transfer and driver latency, the network delay of the
+robot's stream), the right pose is the robot's at ``t_i - tau``:
+
+    Q(t_i - tau) X = M P_i,     Q = gripper2base (the robot track),
+                                P_i = cam2marker, X = cam2gripper, M = marker2base.
+
+Three steps, after ETH's hand_eye_calibration (angular-velocity correlation,
+then a batch refinement), here with the fused estimator's noise model and
+uncertainty:
+
+1. :func:`coarse_time_offset`: the rotation angle between two frames is the
+   same for the camera and the gripper, whatever X (``R_Qi^T R_Qj = R_X
+   R_Pi^T R_Pj R_X^T``). The camera's angles between neighbouring frames are
+   correlated (Pearson) with the gripper's at the shifted times over a grid of
+   offsets (default +-0.2 s in 1 ms steps) and the peak is refined by a
+   parabola through its three neighbours.
+2. :func:`estimate_time_offset`: the offset becomes the 13th unknown with X
+   and M in a Gauss-Newton refinement over the stations, started from the
+   coarse offset and the fused X at it (``calib.fused.FusedEstimator``), with
+   the residuals of :func:`calib.fused.batch_optimum` (geodesic rotation,
+   translation in the base frame with the fitted weights
+   ``b_i = 1 / (a + c (|t_Qi|^2 + |t_Pi|^2))``, the same chi-square gate). The
+   offset's derivative uses the robot track's velocity at each frame:
+   ``d Q(t - tau) / d tau = -Q [omega]x`` (rotation) and ``-v`` (translation).
+   Its standard deviation comes from the information matrix, never below the
+   cluster-robust sandwich (one cluster per station), the rule of
+   ``calib.fused`` for X; X's standard deviation is the marginal one, which
+   includes the offset's uncertainty.
+3. Observability: where the robot log has no samples around the frames'
+   times (stop-and-go: one row per frame), or the robot stands (almost) still
+   at them, or the offset's std exceeds ``TimeOffsetConfig.max_std_s``, the
+   estimate carries ``time_offset_s = None`` and the reason, never a number.
+
+:class:`OnlineTimeOffset` is the streaming form: frames and robot samples are
+appended as they come (O(1) each) and the estimate is redone on a doubling
+schedule (n = 16, 32, 64, ... frames; O(n) each, hence O(1) amortised per
+frame), the last one kept between.
+
+The algorithm imports numpy and scipy only (and ``calib.fused``); the robot
+track is taken as arrays of sample times and ``gripper2base`` poses and
+interpolated here (linear translation, ``scipy.spatial.transform.Slerp``), the
+rule of ``robot.csv``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import nnls
+from scipy.spatial.transform import Rotation, Slerp
+
+from calib.errors import HandeyeError
+
+__all__ = [
+    "TimeOffsetConfig",
+    "CoarseOffset",
+    "TimeOffsetEstimate",
+    "RobotTrack",
+    "coarse_time_offset",
+    "estimate_time_offset",
+    "OnlineTimeOffset",
+    "x_std_with_offset",
+]
+
+# Median of the chi distribution with 3 degrees of freedom (as in calib.fused).
+_CHI3_MEDIAN = 1.5381722544550522
+_I3 = np.eye(3)
+
+
+@dataclass(frozen=True)
+class TimeOffsetConfig:
+    """Settings of the time-offset estimate.
+
+    Attributes
+    ----------
+    search_s : float
+        The coarse search covers offsets in ``[-search_s, +search_s]``
+        seconds (0.2 s: five frames at 25 Hz, more than any camera driver or
+        network latency seen, and the renderer's margin of robot path past the
+        frames).
+    step_s : float
+        Grid step of the coarse search, seconds (1 ms; the parabola and the
+        refinement go below it).
+    max_pair_s : float
+        Two frames farther apart than this give no rotation-rate sample to the
+        coarse search (0.5 s: a gap of missed frames).
+    max_sample_gap_s : float
+        A frame whose robot time falls between two robot samples farther apart
+        than this has no robot velocity and takes no part (0.12 s: a 125 Hz
+        log that missed 0.1 s, as ``ur://`` does under load; a stop-and-go log,
+        one row per frame, is seconds apart).
+    min_frames : int
+        Frames with a robot velocity needed for an estimate (10).
+    min_correlation : float
+        The coarse peak's Pearson correlation must reach this (0.5), else
+        camera and gripper rates do not match.
+    still_deg_s, still_mm_s : float
+        The robot "stands still at the frames' times" when the RMS of its
+        angular speed (deg/s) and of its linear speed (mm/s) over the frames
+        are both below these (0.5 deg/s, 2 mm/s: a 1 ms offset then moves a
+        pose by 0.0005 deg and 0.002 mm, far below any pose noise).
+    max_std_s : float
+        An estimate whose std exceeds this is reported as not observable
+        (5 ms).
+    outlier_chi2 : float
+        Chi-square gate (6 dof) on a station's normalised residual, as
+        ``calib.fused.FusedConfig.outlier_chi2`` (40).
+    iterations : int
+        Gauss-Newton iterations per weight round (20).
+    robust_uncertainty : bool
+        True (default): the stds are never below the cluster-robust sandwich's.
+    """
+
+    search_s: float = 0.2
+    step_s: float = 0.001
+    max_pair_s: float = 0.5
+    max_sample_gap_s: float = 0.12
+    min_frames: int = 10
+    min_correlation: float = 0.5
+    still_deg_s: float = 0.5
+    still_mm_s: float = 2.0
+    max_std_s: float = 0.005
+    outlier_chi2: float = 40.0
+    iterations: int = 20
+    robust_uncertainty: bool = True
+
+    def __post_init__(self):
+        for name in ("search_s", "step_s", "max_pair_s", "max_sample_gap_s", "min_correlation", "still_deg_s",
+                     "still_mm_s", "max_std_s", "outlier_chi2"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise HandeyeError(f"TimeOffsetConfig.{name}: expected a positive number, got {value!r}")
+        if self.step_s > self.search_s:
+            raise HandeyeError(f"TimeOffsetConfig.step_s: expected at most search_s={self.search_s}, "
+                               f"got {self.step_s!r}")
+        for name in ("min_frames", "iterations"):
+            value = getattr(self, name)
+            if int(value) != value or value < 1:
+                raise HandeyeError(f"TimeOffsetConfig.{name}: expected an integer >= 1, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CoarseOffset:
+    """The coarse offset from the rotation rates (step 1).
+
+    Attributes
+    ----------
+    time_offset_s : float or None
+        Offset at the correlation peak, seconds; None with ``reason``.
+    correlation : float
+        Pearson correlation at the peak (nan when not computed).
+    offsets_s, score : (k,) float ndarrays
+        The grid of offsets and the correlation at each (empty when not computed).
+    reason : str
+        Why there is no offset ("" when there is one).
+    pairs : int
+        Frame pairs that gave a rotation-rate sample.
+    """
+
+    time_offset_s: float | None
+    correlation: float
+    offsets_s: np.ndarray
+    score: np.ndarray
+    reason: str
+    pairs: int
+
+
+@dataclass(frozen=True)
+class TimeOffsetEstimate:
+    """The time offset with X and M from the joint refinement (steps 2 and 3).
+
+    Attributes
+    ----------
+    time_offset_s : float or None
+        robot_t = frame_t - time_offset_s, seconds; None when not observable.
+    time_offset_std_s : float or None
+        Its standard deviation, seconds (information matrix, never below the
+        cluster-robust sandwich).
+    reason : str
+        Why the offset is None ("" when it is a number).
+    coarse : CoarseOffset
+        Step 1.
+    cam2gripper, marker2base : (4, 4) float ndarray or None
+        X and M of the joint fit (None when the offset is not observable).
+    std_rotation_deg, std_translation_mm : float or None
+        X's standard deviations from the joint fit, marginal over the offset
+        (they include its uncertainty): deg (sqrt of the trace of the 3x3
+        rotation covariance) and mm.
+    offset_std_rotation_deg, offset_std_translation_mm : float or None
+        The part of those due to the offset's uncertainty alone:
+        ``sqrt(marginal^2 - conditional^2)``; :func:`x_std_with_offset` adds it
+        to another estimator's std at a fixed offset.
+    stations_used, stations_rejected : int
+        Stations in the joint fit and rejected by the gate.
+    residual_rotation_deg, residual_translation_mm : float or None
+        RMS residuals per station at the optimum.
+    rms_speed_deg_s, rms_speed_mm_s : float
+        RMS angular and linear speed of the gripper at the frames' robot times.
+    curve_offsets_s, curve_cost : (k,) float ndarrays
+        The cost curve: offsets around the estimate and the minimum over X, M
+        of the normalised cost (chi-square per station, about 6 at the
+        optimum) at each (empty when not computed).
+    """
+
+    time_offset_s: float | None
+    time_offset_std_s: float | None
+    reason: str
+    coarse: CoarseOffset
+    cam2gripper: np.ndarray | None = None
+    marker2base: np.ndarray | None = None
+    std_rotation_deg: float | None = None
+    std_translation_mm: float | None = None
+    offset_std_rotation_deg: float | None = None
+    offset_std_translation_mm: float | None = None
+    stations_used: int = 0
+    stations_rejected: int = 0
+    residual_rotation_deg: float | None = None
+    residual_translation_mm: float | None = None
+    rms_speed_deg_s: float = float("nan")
+    rms_speed_mm_s: float = float("nan")
+    curve_offsets_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    curve_cost: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def x_std_with_offset(std_rotation_deg: float, std_translation_mm: float,
+                      estimate: TimeOffsetEstimate | None) -> tuple[float, float]:
+    """X's std at a fixed offset (e.g. the fused estimate's) with the offset's uncertainty added.
+
+    ``sqrt(std^2 + offset_std^2)`` per block, with ``offset_std`` the part of
+    the joint fit's marginal std due to the offset
+    (:attr:`TimeOffsetEstimate.offset_std_rotation_deg`, ``..._translation_mm``).
+    Without an estimated offset the stds come back unchanged.
+    """
+    if estimate is None or estimate.time_offset_s is None or estimate.offset_std_rotation_deg is None:
+        return float(std_rotation_deg), float(std_translation_mm)
+    return (float(math.hypot(std_rotation_deg, estimate.offset_std_rotation_deg)),
+            float(math.hypot(std_translation_mm, estimate.offset_std_translation_mm)))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_times(t, name: str) -> np.ndarray:
+    arr = np.asarray(t, dtype=float)
+    if arr.ndim != 1:
+        raise HandeyeError(f"{name}: expected (n,) times in seconds, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise HandeyeError(f"{name}: non-finite times")
+    return arr
+
+
+def _check_stack(a, name: str, n: int) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.shape != (n, 4, 4):
+        raise HandeyeError(f"{name}: expected ({n}, 4, 4) transforms, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise HandeyeError(f"{name}: non-finite values")
+    R = arr[:, :3, :3]
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - _I3).max(axis=(1, 2)) if n else np.zeros(0)
+    bad = (err > 1e-5) | (np.linalg.det(R) <= 0) if n else np.zeros(0, dtype=bool)
+    if np.any(bad):
+        raise HandeyeError(f"{name}[{int(np.flatnonzero(bad)[0])}]: rotation block is not a proper rotation matrix")
+    return arr
+
+
+# --------------------------------------------------------------------------- the robot track
+
+
+class RobotTrack:
+    """``gripper2base`` samples with the pose and velocity at any time between them.
+
+    Interpolation: linear in translation, ``Slerp`` in rotation (the rule of
+    ``robot.csv``); of a run of equal times the last row stands (as
+    ``robot.track.PoseTrack``). The velocity at a time is that of its
+    interpolation segment: ``omega`` the body angular velocity (rad/s, in the
+    gripper frame: ``dR/dt = R [omega]x``), ``v`` the linear one (m/s, base frame).
+
+    Parameters
+    ----------
+    t : (m,) float, seconds, non-decreasing
+    gripper2base : (m, 4, 4) float, metres
+    max_sample_gap_s : float
+        A time inside a segment longer than this has no pose here (``ok`` False).
+    """
+
+    def __init__(self, t, gripper2base, max_sample_gap_s: float = 0.12):
+        t = _check_times(t, "robot_t")
+        Q = _check_stack(gripper2base, "gripper2base", len(t))
+        if len(t) and np.any(np.diff(t) < 0):
+            raise HandeyeError("robot_t: expected non-decreasing robot sample times")
+        keep = np.r_[t[1:] != t[:-1], True] if len(t) else np.zeros(0, dtype=bool)
+        self.t = t[keep]
+        self._R = Q[keep, :3, :3]
+        self._p = Q[keep, :3, 3]
+        self.max_sample_gap_s = float(max_sample_gap_s)
+        if len(self.t) >= 2:
+            rot = Rotation.from_matrix(self._R)
+            self._slerp = Slerp(self.t, rot)
+            dt = np.diff(self.t)
+            self._omega = (rot[:-1].inv() * rot[1:]).as_rotvec() / dt[:, None]
+            self._v = np.diff(self._p, axis=0) / dt[:, None]
+            self._dt = dt
+        else:
+            self._slerp = None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def segment(self, ts) -> tuple[np.ndarray, np.ndarray]:
+        """Segment index (m,) int of each time and ``ok`` (m,) bool: inside the span, in a short segment."""
+        ts = np.asarray(ts, dtype=float)
+        if self._slerp is None:
+            return np.zeros(ts.shape, dtype=int), np.zeros(ts.shape, dtype=bool)
+        k = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, len(self.t) - 2)
+        ok = (ts >= self.t[0]) & (ts <= self.t[-1]) & (self._dt[k] <= self.max_sample_gap_s)
+        return k, ok
+
+    def rotations_at(self, ts) -> Rotation:
+        """Interpolated rotations (``Slerp``) at times inside the span (clipped to it)."""
+        return self._slerp(np.clip(np.asarray(ts, dtype=float), self.t[0], self.t[-1]))
+
+    def at(self, ts):
+        """Poses and velocities at times ``ts`` (m,).
+
+        Returns
+        -------
+        R (m, 3, 3), p (m, 3) metres, omega (m, 3) rad/s (body), v (m, 3) m/s, ok (m,) bool.
+        Rows that are not ``ok`` hold clipped (meaningless) values.
+        """
+        ts = np.asarray(ts, dtype=float)
+        k, ok = self.segment(ts)
+        tc = np.clip(ts, self.t[0], self.t[-1])
+        R = self._slerp(tc).as_matrix()
+        s = ((tc - self.t[k]) / self._dt[k])[:, None]
+        p = (1.0 - s) * self._p[k] + s * self._p[k + 1]
+        return R, p, self._omega[k], self._v[k], ok
+
+
+# --------------------------------------------------------------------------- step 1: coarse
+
+
+def _frame_pairs(ft: np.ndarray, max_pair_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, i+1) and (i, i+2) of time-sorted frames at most ``max_pair_s`` apart."""
+    i1 = np.arange(len(ft) - 1)
+    i2 = np.arange(len(ft) - 2) if len(ft) > 2 else np.zeros(0, dtype=int)
+    i = np.r_[i1, i2]
+    j = np.r_[i1 + 1, i2 + 2]
+    keep = (ft[j] - ft[i]) <= max_pair_s
+    return i[keep], j[keep]
+
+
+def _pearson_rows(G: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Pearson correlation of each row of G (k, m) with a (m,)."""
+    a0 = a - a.mean()
+    G0 = G - G.mean(axis=1, keepdims=True)
+    den = np.sqrt((G0**2).sum(axis=1) * (a0 @ a0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, G0 @ a0 / den, np.nan)
+
+
+def _stopgo(ft: np.ndarray, track: RobotTrack) -> bool:
+    """A stop-and-go log: about one robot row per frame, most frames at a robot row's own time."""
+    if len(ft) == 0 or len(track) > 1.5 * len(ft):
+        return False
+    k = np.clip(np.searchsorted(track.t, ft), 0, len(track) - 1)
+    k0 = np.clip(k - 1, 0, len(track) - 1)
+    hit = (np.abs(track.t[k] - ft) <= 1e-9) | (np.abs(track.t[k0] - ft) <= 1e-9)
+    return bool(hit.sum() >= 0.5 * len(ft))
+
+
+def _ranks(a: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.argsort(np.argsort(a, axis=axis, kind="stable"), axis=axis, kind="stable").astype(float)
+
+
+def _gripper_angles(track: RobotTrack, ts_i, ts_j, grid) -> np.ndarray:
+    """angle(R_Q(t_i - tau)^T R_Q(t_j - tau)) (k, m) at every offset of the grid, in chunks."""
+    G = np.empty((len(grid), len(ts_i)))
+    chunk = max(1, (1 << 20) // max(1, 2 * len(ts_i)))
+    for s in range(0, len(grid), chunk):
+        g = grid[s:s + chunk, None]
+        qi = track.rotations_at((ts_i[None, :] - g).ravel()).as_quat().reshape(len(g), len(ts_i), 4)
+        qj = track.rotations_at((ts_j[None, :] - g).ravel()).as_quat().reshape(len(g), len(ts_i), 4)
+        dot = np.abs(np.einsum("gnk,gnk->gn", qi, qj))
+        G[s:s + chunk] = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    return G
+
+
+def _coarse(ft, P, track: RobotTrack, cfg: TimeOffsetConfig) -> CoarseOffset:
+    empty = np.zeros(0)
+    if len(track) < 2:
+        return CoarseOffset(None, math.nan, empty, empty, "the robot log has fewer than 2 samples", 0)
+    if _stopgo(ft, track):
+        return CoarseOffset(None, math.nan, empty, empty, "one robot row per frame at the frame's own time "
+                            "(stop-and-go): the offset is not observable", 0)
+    k = int(round(cfg.search_s / cfg.step_s))
+    grid = np.arange(-k, k + 1) * cfg.step_s
+    # frames whose robot times lie in short segments over the whole search range
+    dense = np.ones(len(ft), dtype=bool)
+    for tau in np.r_[grid[:: max(1, k // 10)], grid[-1]]:
+        dense &= track.segment(ft - tau)[1]
+    if dense.sum() < cfg.min_frames:
+        return CoarseOffset(None, math.nan, empty, empty,
+                            f"the robot log has samples around {int(dense.sum())} frames' times only, at least "
+                            f"{cfg.min_frames} needed (a stop-and-go log?): the offset is not observable", 0)
+    idx = np.flatnonzero(dense)
+    i, j = _frame_pairs(ft[idx], cfg.max_pair_s)
+    i, j = idx[i], idx[j]
+    if len(i) < cfg.min_frames:
+        return CoarseOffset(None, math.nan, empty, empty,
+                            f"{len(i)} pairs of frames within {cfg.max_pair_s:g} s of each other, at least "
+                            f"{cfg.min_frames} needed: the offset is not observable", int(len(i)))
+    RP = Rotation.from_matrix(P[:, :3, :3])
+    a = (RP[i].inv() * RP[j]).magnitude()
+    G = _gripper_angles(track, ft[i], ft[j], grid)
+    # pass 1, robust to outlier poses: rank (Spearman) correlation
+    rank = _pearson_rows(_ranks(G, axis=1), _ranks(a))
+    if not np.any(np.isfinite(rank)):
+        return CoarseOffset(None, math.nan, grid, rank, "the rotation rates do not vary: the offset is not "
+                            "observable", int(len(i)))
+    b = int(np.nanargmax(rank))
+    # pass 2, on the pairs that fit a line at that offset (4 robust sigmas): Pearson, refined by a parabola
+    A = np.column_stack([np.ones_like(a), G[b]])
+    res = a - A @ np.linalg.lstsq(A, a, rcond=None)[0]
+    mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+    keep = np.abs(res) <= 4.0 * max(mad, 1e-12)
+    if keep.sum() >= cfg.min_frames:
+        score = _pearson_rows(G[:, keep], a[keep])
+    else:
+        score = rank
+    if not np.any(np.isfinite(score)):
+        score = rank
+    b = int(np.nanargmax(score))
+    best = float(score[b])
+    if best < cfg.min_correlation:
+        return CoarseOffset(None, best, grid, score,
+                            f"camera and gripper rotation rates do not match (best correlation {best:.2f} < "
+                            f"{cfg.min_correlation:g}): the offset is not observable", int(len(i)))
+    if b == 0 or b == len(grid) - 1:
+        return CoarseOffset(None, best, grid, score,
+                            f"the best offset lies at the edge of the search range (+-{cfg.search_s:g} s)",
+                            int(len(i)))
+    y0, y1, y2 = score[b - 1], score[b], score[b + 1]
+    den = y0 - 2.0 * y1 + y2
+    frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return CoarseOffset(float(grid[b] + np.clip(frac, -1.0, 1.0) * cfg.step_s), best, grid, score, "",
+                        int(len(i)))
+
+
+def coarse_time_offset(frame_t, cam2marker, robot_t, gripper2base,
+                       config: TimeOffsetConfig | None = None) -> CoarseOffset:
+    """Coarse offset from the rotation-rate magnitudes of camera and gripper (invariant to X).
+
+    Parameters
+    ----------
+    frame_t : (n,) float, seconds
+        Frame times on the camera's clock.
+    cam2marker : (n, 4, 4) float
+        P_i at each frame.
+    robot_t : (m,) float, seconds, non-decreasing
+        Robot sample times on the robot's clock.
+    gripper2base : (m, 4, 4) float
+        Q at each robot sample, metres.
+    config : TimeOffsetConfig, optional
+
+    Returns
+    -------
+    CoarseOffset
+        robot_t = frame_t - ``time_offset_s`` at the peak of the correlation
+        of ``angle(R_Pi^T R_Pj)`` with ``angle(R_Q(t_i - tau)^T R_Q(t_j - tau))``
+        over neighbouring frames i, j; or None and the reason.
+    """
+    cfg = config or TimeOffsetConfig()
+    ft, P, track = _inputs(frame_t, cam2marker, robot_t, gripper2base, cfg)
+    return _coarse(ft, P, track, cfg)
+
+
+def _inputs(frame_t, cam2marker, robot_t, gripper2base, cfg):
+    if not isinstance(cfg, TimeOffsetConfig):
+        raise HandeyeError(f"config: expected a TimeOffsetConfig, got {type(cfg).__name__}")
+    ft = _check_times(frame_t, "frame_t")
+    P = _check_stack(cam2marker, "cam2marker", len(ft))
+    order = np.argsort(ft, kind="stable")
+    track = robot_t if isinstance(robot_t, RobotTrack) and gripper2base is None else \
+        RobotTrack(robot_t, gripper2base, cfg.max_sample_gap_s)
+    return ft[order], P[order], track
+
+
+# --------------------------------------------------------------------------- step 2: joint refinement
+
+
+@dataclass
+class _State:
+    RX: np.ndarray
+    tX: np.ndarray
+    RM: np.ndarray
+    tM: np.ndarray
+    tau: float
+
+
+def _residuals(st: _State, ft, RP, tP, track: RobotTrack, jac: bool = False):
+    """Rotation (n, 3) and translation (n, 3) residuals at ``st``, and the Jacobian (n, 6, 13) if asked.
+
+    Unknowns of the Jacobian: (dX_rot, dX_t, dM_rot, dM_t, dtau) with R_X <- R_X exp(dx),
+    R_M <- exp(dm) R_M, tau <- tau + dtau (the small-residual Jacobian of calib.fused).
+    """
+    RQ, tQ, omega, v, ok = track.at(ft - st.tau)
+    RQX = RQ @ st.RX
+    er = Rotation.from_matrix(np.swapaxes(RQX, 1, 2) @ st.RM @ RP).as_rotvec()
+    y = tP @ st.RM.T
+    rt = RQ @ st.tX + tQ - y - st.tM
+    if not jac:
+        return er, rt, ok, None
+    n = len(ft)
+    J = np.zeros((n, 6, 13))
+    J[:, 0:3, 0:3] = -_I3
+    J[:, 0:3, 6:9] = np.swapaxes(RQX, 1, 2)
+    J[:, 0:3, 12] = omega @ st.RX  # R_X^T omega
+    J[:, 3:6, 3:6] = RQ
+    J[:, 3, 7], J[:, 3, 8] = -y[:, 2], y[:, 1]
+    J[:, 4, 6], J[:, 4, 8] = y[:, 2], -y[:, 0]
+    J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
+    J[:, 3:6, 9:12] = -_I3
+    J[:, 3:6, 12] = -np.einsum("nij,nj->ni", RQ, np.cross(omega, st.tX)) - v
+    return er, rt, ok, J
+
+
+def _step(st: _State, d: np.ndarray) -> _State:
+    dRX, dRM = Rotation.from_rotvec(np.stack([d[0:3], d[6:9]])).as_matrix()
+    return _State(st.RX @ dRX, st.tX + d[3:6], dRM @ st.RM, st.tM + d[9:12], st.tau + float(d[12]))
+
+
+def _gauss_newton(st: _State, ft, RP, tP, track, wr: float, wt: np.ndarray, iterations: int,
+                  free_tau: bool = True) -> _State:
+    """Minimise wr sum |e_i|^2 + sum wt_i |r_i|^2 over X, M (and tau)."""
+    k = 13 if free_tau else 12
+
+    def cost(s):
+        er, rt, _, _ = _residuals(s, ft, RP, tP, track)
+        return wr * np.sum(er**2) + np.sum(wt * np.sum(rt**2, axis=1))
+
+    total = cost(st)
+    for _ in range(iterations):
+        er, rt, _, J = _residuals(st, ft, RP, tP, track, jac=True)
+        J = J[:, :, :k]
+        wv = np.empty((len(ft), 6))
+        wv[:, :3] = wr
+        wv[:, 3:] = wt[:, None]
+        WJ = J * wv[:, :, None]
+        H = np.einsum("nji,njk->ik", J, WJ)
+        g = np.einsum("nji,nj->i", WJ, np.concatenate([er, rt], axis=1))
+        try:
+            d = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            d = -np.linalg.lstsq(H, g, rcond=None)[0]
+        if not free_tau:
+            d = np.r_[d, 0.0]
+        for _half in range(8):
+            cand = _step(st, d)
+            c2 = cost(cand)
+            if c2 <= total * (1 + 1e-12):
+                break
+            d = d / 2.0
+        else:
+            break
+        dec = total - c2
+        st, total = cand, c2
+        if dec < 1e-9 * max(total, 1e-300) or np.max(np.abs(d)) < 1e-13:
+            break
+    return st
+
+
+def _noise_weights(Q_t, tP, rt2) -> np.ndarray:
+    """Translation weights b (n,) from |r_t|^2 ~ a + c (|t_Q|^2 + |t_P|^2) (non-negative least squares), mean 1."""
+    u = np.einsum("ni,ni->n", Q_t, Q_t) + np.einsum("ni,ni->n", tP, tP)
+    coef, _ = nnls(np.column_stack([np.ones_like(u), u]), rt2)
+    a, c = float(coef[0]), float(coef[1])
+    if not (a + c * u.mean() > 0) or c <= 0.0:
+        return np.ones(len(u))
+    a = max(a, 1e-3 * c * float(u.mean()))
+    b = 1.0 / (a + c * u)
+    return b / b.mean()
+
+
+def _information(st, ft, RP, tP, track, b):
+    """Scales, H (13, 13), the per-station scores g (n, 13) and the residuals at ``st``."""
+    er, rt, ok, J = _residuals(st, ft, RP, tP, track, jac=True)
+    n = len(ft)
+    dof = max(3 * n - 6.5, 1.0)
+    s_r2 = max(np.sum(er**2) / dof, 1e-300)
+    s_t2 = max(np.sum(rt**2 * b[:, None]) / dof, 1e-300)
+    wv = np.empty((n, 6))
+    wv[:, :3] = 1.0 / s_r2
+    wv[:, 3:] = (b / s_t2)[:, None]
+    WJ = J * wv[:, :, None]
+    H = np.einsum("nji,njk->ik", J, WJ)
+    g = np.einsum("nji,nj->ni", WJ, np.concatenate([er, rt], axis=1))
+    return s_r2, s_t2, H, g, er, rt
+
+
+def _uncertainty(H, g, robust: bool):
+    """(var_tau, X marginal (rot, trans) traces, X conditional traces), the fused rule for the sandwich."""
+    n = len(g)
+    Hi = np.linalg.pinv(H)
+    Hc = np.linalg.pinv(H[:12, :12])  # the offset fixed
+    if robust and n >= 16:
+        N, K = 6 * n, 13
+        C = Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - K))
+    else:
+        C = Hi
+    var_tau = max(Hi[12, 12], C[12, 12])
+    marg, cond = [], []
+    for blk in (slice(0, 3), slice(3, 6)):
+        model = np.trace(Hi[blk, blk])
+        ratio = max(np.trace(C[blk, blk]) / model, 1.0) if model > 0 else 1.0
+        marg.append(max(model, 0.0) * ratio)
+        cond.append(max(np.trace(Hc[blk, blk]), 0.0) * ratio)
+    return float(var_tau), marg, cond
+
+
+def _profile(st, ft, RP, tP, track, wr, wt, offsets) -> np.ndarray:
+    """Minimum over X, M of the weighted cost per station at each fixed offset (warm-started)."""
+    out = np.empty(len(offsets))
+    order = np.argsort(np.abs(offsets - st.tau))
+    warm = {}
+    for idx in order:
+        s0 = warm.get("last", st)
+        s = _gauss_newton(_State(s0.RX, s0.tX, s0.RM, s0.tM, float(offsets[idx])), ft, RP, tP, track, wr, wt,
+                          4, free_tau=False)
+        er, rt, _, _ = _residuals(s, ft, RP, tP, track)
+        out[idx] = (wr * np.sum(er**2) + np.sum(wt * np.sum(rt**2, axis=1))) / len(ft)
+    return out
+
+
+def _not_observable(coarse: CoarseOffset, reason: str, **kw) -> TimeOffsetEstimate:
+    return TimeOffsetEstimate(None, None, reason, coarse, **kw)
+
+
+def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config: TimeOffsetConfig | None = None,
+                         *, curve: bool = True) -> TimeOffsetEstimate:
+    """The camera-robot time offset with X and M (coarse search, then joint refinement).
+
+    Parameters
+    ----------
+    frame_t : (n,) float, seconds
+        Frame times on the camera's clock.
+    cam2marker : (n, 4, 4) float
+        P_i at each frame, metres.
+    robot_t : (m,) float, seconds, or a :class:`RobotTrack`
+        Robot sample times on the robot's clock (non-decreasing); or a
+        ready track (then ``gripper2base`` is None).
+    gripper2base : (m, 4, 4) float, optional
+        Q at each robot sample, metres.
+    config : TimeOffsetConfig, optional
+    curve : bool
+        Also compute the cost curve (the minimum of the cost over X and M at
+        25 offsets around the estimate; 25 small solves, O(n) each).
+
+    Returns
+    -------
+    TimeOffsetEstimate
+        robot_t = frame_t - ``time_offset_s``; None with the reason where the
+        data do not show it (stop-and-go, a still robot, too few frames, X not
+        determined, a std above ``config.max_std_s``).
+    """
+    from calib.fused import FusedConfig, FusedEstimator
+
+    cfg = config or TimeOffsetConfig()
+    ft, P, track = _inputs(frame_t, cam2marker, robot_t, gripper2base, cfg)
+    coarse = _coarse(ft, P, track, cfg)
+    if coarse.time_offset_s is None:
+        return _not_observable(coarse, coarse.reason)
+    tau0 = coarse.time_offset_s
+    # frames whose robot time stays in short segments near the coarse offset
+    ok = np.ones(len(ft), dtype=bool)
+    for d in (-0.02, 0.0, 0.02):
+        ok &= track.segment(ft - tau0 - d)[1]
+    ft, P = ft[ok], P[ok]
+    RQ, tQ, omega, v, _ = track.at(ft - tau0)
+    speed_deg = float(np.degrees(np.sqrt(np.mean(np.sum(omega**2, axis=1))))) if len(ft) else 0.0
+    speed_mm = float(1e3 * np.sqrt(np.mean(np.sum(v**2, axis=1)))) if len(ft) else 0.0
+    motion = {"rms_speed_deg_s": speed_deg, "rms_speed_mm_s": speed_mm}
+    if len(ft) < cfg.min_frames:
+        return _not_observable(coarse, f"{len(ft)} frames with robot samples around them, at least "
+                                       f"{cfg.min_frames} needed: the offset is not observable", **motion)
+    if speed_deg < cfg.still_deg_s and speed_mm < cfg.still_mm_s:
+        return _not_observable(coarse, f"the robot stands still at the frames' times (RMS speed {speed_deg:.3g} "
+                                       f"deg/s, {speed_mm:.3g} mm/s): the offset is not observable", **motion)
+    # start: the fused X and M at the coarse offset
+    Q0 = np.tile(np.eye(4), (len(ft), 1, 1))
+    Q0[:, :3, :3], Q0[:, :3, 3] = RQ, tQ
+    fused = FusedEstimator(FusedConfig(rescreen_first=max(len(ft), 3)))
+    for p, q in zip(P, Q0):
+        fused.add(p, q)
+    start = fused.estimate()
+    if start is None:
+        return _not_observable(coarse, f"X is not determined: {fused.why_not()}", **motion)
+    X0, M0 = start.cam2gripper, start.marker2base
+    st = _State(X0[:3, :3], X0[:3, 3], M0[:3, :3], M0[:3, 3], tau0)
+    RP, tP = P[:, :3, :3], P[:, :3, 3]
+    # robust gate and noise model at the start, as calib.fused does at a re-screen
+    er, rt, _, _ = _residuals(st, ft, RP, tP, track)
+    theta, rn = np.linalg.norm(er, axis=1), np.linalg.norm(rt, axis=1)
+    s_r = max(np.median(theta) / _CHI3_MEDIAN, 1e-12)
+    s_t = max(np.median(rn) / _CHI3_MEDIAN, 1e-12)
+    inl = (theta / s_r) ** 2 + (rn / s_t) ** 2 <= cfg.outlier_chi2
+    if inl.sum() < cfg.min_frames:
+        return _not_observable(coarse, f"{int(inl.sum())} stations pass the outlier gate, at least "
+                                       f"{cfg.min_frames} needed", **motion)
+    b = np.ones(len(ft))
+    if inl.sum() >= 8:
+        b_in = _noise_weights(tQ[inl], tP[inl], rn[inl] ** 2)
+        b = np.ones(len(ft))
+        b[inl] = b_in
+    ft_i, RP_i, tP_i, b_i = ft[inl], RP[inl], tP[inl], b[inl]
+    for _round in range(3):
+        s_r2, s_t2, _, _, _, _ = _information(st, ft_i, RP_i, tP_i, track, b_i)
+        st = _gauss_newton(st, ft_i, RP_i, tP_i, track, 1.0 / s_r2, b_i / s_t2, int(cfg.iterations))
+    s_r2, s_t2, H, g, er, rt = _information(st, ft_i, RP_i, tP_i, track, b_i)
+    var_tau, marg, cond = _uncertainty(H, g, cfg.robust_uncertainty)
+    std_tau = math.sqrt(max(var_tau, 0.0))
+    n = len(ft_i)
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = st.RX, st.tX
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = st.RM, st.tM
+    fit = dict(
+        cam2gripper=X, marker2base=M,
+        std_rotation_deg=float(np.degrees(math.sqrt(marg[0]))), std_translation_mm=float(1e3 * math.sqrt(marg[1])),
+        offset_std_rotation_deg=float(np.degrees(math.sqrt(max(marg[0] - cond[0], 0.0)))),
+        offset_std_translation_mm=float(1e3 * math.sqrt(max(marg[1] - cond[1], 0.0))),
+        stations_used=int(n), stations_rejected=int(len(ft) - n),
+        residual_rotation_deg=float(np.degrees(np.sqrt(np.sum(er**2) / n))),
+        residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2 * b_i[:, None]) / np.sum(b_i))),
+        **motion,
+    )
+    if not (std_tau <= cfg.max_std_s) or abs(st.tau) > cfg.search_s + 0.02:
+        return _not_observable(coarse, f"the offset is not observable: its std {std_tau * 1e3:.3g} ms exceeds "
+                                       f"{cfg.max_std_s * 1e3:g} ms (the robot barely moves at the frames' times)",
+                               **fit)
+    if curve:
+        half = max(10.0 * std_tau, 0.01)
+        offsets = st.tau + np.linspace(-half, half, 25)
+        fit["curve_offsets_s"] = offsets
+        fit["curve_cost"] = _profile(st, ft_i, RP_i, tP_i, track, 1.0 / s_r2, b_i / s_t2, offsets)
+    return TimeOffsetEstimate(float(st.tau), std_tau, "", coarse, **fit)
+
+
+# --------------------------------------------------------------------------- online
+
+
+class OnlineTimeOffset:
+    """The time offset estimated as frames arrive (amortised O(1) per frame).
+
+    Frames (``add_frame``) and robot samples (``add_robot``) are appended to
+    buffers that double (O(1) amortised each). The estimate
+    (:func:`estimate_time_offset`, O(n)) is redone when the number of frames
+    reaches ``first``, ``2 first``, ``4 first``, ...; between, the last one is
+    kept. A caller that pairs frames with robot poses at ``t - offset_s``
+    re-pairs its stations when :meth:`add_frame` returns True
+    (:meth:`stations` gives them), at the same doubling schedule.
+
+    Parameters
+    ----------
+    config : TimeOffsetConfig, optional
+    first : int
+        Frames at the first estimate (16).
+    """
+
+    def __init__(self, config: TimeOffsetConfig | None = None, first: int = 16):
+        self.config = config or TimeOffsetConfig()
+        if not isinstance(self.config, TimeOffsetConfig):
+            raise HandeyeError(f"config: expected a TimeOffsetConfig, got {type(self.config).__name__}")
+        if int(first) != first or first < 3:
+            raise HandeyeError(f"first: expected an integer >= 3, got {first!r}")
+        self._next = int(first)
+        self._ft = np.empty(64)
+        self._P = np.empty((64, 4, 4))
+        self._n = 0
+        self._rt = np.empty(1024)
+        self._Q = np.empty((1024, 4, 4))
+        self._m = 0
+        self._estimate: TimeOffsetEstimate | None = None
+        self._estimated_at = 0
+
+    @property
+    def n_frames(self) -> int:
+        return self._n
+
+    @property
+    def estimate(self) -> TimeOffsetEstimate | None:
+        """The last estimate (None before the first)."""
+        return self._estimate
+
+    @property
+    def offset_s(self) -> float:
+        """The offset to pair frames with: the last estimated number, else 0."""
+        e = self._estimate
+        return 0.0 if e is None or e.time_offset_s is None else float(e.time_offset_s)
+
+    def add_robot(self, t: float, gripper2base) -> None:
+        """Append one robot sample (robot clock, non-decreasing ``t``; ``gripper2base`` (4, 4), metres)."""
+        t = float(t)
+        if not math.isfinite(t) or (self._m and t < self._rt[self._m - 1]):
+            raise HandeyeError(f"robot t: expected a finite time not before the last sample, got {t!r}")
+        Q = np.asarray(gripper2base, dtype=float)
+        if Q.shape != (4, 4) or not np.all(np.isfinite(Q)):
+            raise HandeyeError(f"gripper2base: expected a finite (4, 4) transform, got shape {Q.shape}")
+        if self._m == len(self._rt):
+            self._rt = np.concatenate([self._rt, np.empty_like(self._rt)])
+            self._Q = np.concatenate([self._Q, np.empty_like(self._Q)])
+        self._rt[self._m] = t
+        self._Q[self._m] = Q
+        self._m += 1
+
+    def add_frame(self, t: float, cam2marker) -> bool:
+        """Append one frame (camera clock); True when the offset was re-estimated now."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise HandeyeError(f"frame t: expected a finite time, got {t!r}")
+        P = np.asarray(cam2marker, dtype=float)
+        if P.shape != (4, 4) or not np.all(np.isfinite(P)):
+            raise HandeyeError(f"cam2marker: expected a finite (4, 4) transform, got shape {P.shape}")
+        if self._n == len(self._ft):
+            self._ft = np.concatenate([self._ft, np.empty_like(self._ft)])
+            self._P = np.concatenate([self._P, np.empty_like(self._P)])
+        self._ft[self._n] = t
+        self._P[self._n] = P
+        self._n += 1
+        if self._n >= self._next:
+            self._next *= 2
+            self.refresh()
+            return True
+        return False
+
+    def refresh(self) -> TimeOffsetEstimate:
+        """Estimate now from everything so far (O(n)); the schedule calls it."""
+        track = RobotTrack(self._rt[:self._m], self._Q[:self._m], self.config.max_sample_gap_s)
+        self._estimate = estimate_time_offset(self._ft[:self._n], self._P[:self._n], track, None, self.config,
+                                              curve=False)
+        self._estimated_at = self._n
+        return self._estimate
+
+    def stations(self):
+        """Every frame so far paired with the robot pose at ``t - offset_s``.
+
+        Returns
+        -------
+        t (n,) camera clock, cam2marker (n, 4, 4), gripper2base (n, 4, 4), ok (n,) bool
+        (False: no robot pose at that time; the pose rows are then meaningless).
+        """
+        ft, P = self._ft[:self._n].copy(), self._P[:self._n].copy()
+        Q = np.tile(np.eye(4), (self._n, 1, 1))
+        if self._m < 2:
+            return ft, P, Q, np.zeros(self._n, dtype=bool)
+        track = RobotTrack(self._rt[:self._m], self._Q[:self._m], math.inf)
+        R, p, _, _, ok = track.at(ft - self.offset_s)
+        Q[:, :3, :3], Q[:, :3, 3] = R, p
+        return ft, P, Q, ok

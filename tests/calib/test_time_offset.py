@@ -1,0 +1,233 @@
+"""The camera-robot time offset (calib.time_offset) on seeded synthetic continuous motion, against the truth.
+
+Ground truth: the robot follows a smooth path Q(s) on its own clock s; a frame taken at robot time s_i
+is stamped t_i = s_i + tau (the camera clock runs ahead by tau), and P_i = inv(M) Q(s_i) X (+ noise).
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib.errors import HandeyeError
+from calib.fused import batch_optimum
+from calib.time_offset import (OnlineTimeOffset, RobotTrack, TimeOffsetConfig, coarse_time_offset,
+                               estimate_time_offset, x_std_with_offset)
+from calib.transforms import make_transform, rotation_error_deg, translation_error
+
+
+def robot_path(rng, duration=9.0):
+    """A smooth gripper2base path Q(s): sums of sines in position (m) and rotation vector (rad)."""
+    w = rng.uniform(0.6, 1.6, (2, 3, 2))
+    ph = rng.uniform(0, 2 * np.pi, (2, 3, 2))
+    amp_p = rng.uniform(0.05, 0.12, (3, 2))
+    amp_r = rng.uniform(0.15, 0.35, (3, 2))
+    R0 = Rotation.from_rotvec([np.pi, 0.0, 0.0])
+    p0 = np.array([0.5, 0.0, 0.6])
+
+    def Q(s):
+        s = np.asarray(s, dtype=float)[:, None, None]
+        pos = p0 + (amp_p * np.sin(w[0] * s + ph[0])).sum(-1)
+        rv = (amp_r * np.sin(w[1] * s + ph[1])).sum(-1)
+        out = np.tile(np.eye(4), (len(s), 1, 1))
+        out[:, :3, :3] = (R0 * Rotation.from_rotvec(rv)).as_matrix()
+        out[:, :3, 3] = pos
+        return out
+
+    return Q, duration
+
+
+def setup(rng):
+    X = make_transform(Rotation.random(random_state=int(rng.integers(1 << 31))).as_matrix(),
+                       rng.uniform(-0.1, 0.1, 3))
+    M = make_transform(Rotation.from_rotvec(rng.normal(0, 0.2, 3)).as_matrix(), [0.6, 0.1, 0.0])
+    return X, M
+
+
+def noisy_pose(rng, T, rot_deg, trans_mm):
+    out = T.copy()
+    out[:3, :3] = T[:3, :3] @ Rotation.from_rotvec(rng.normal(0, np.radians(rot_deg), 3)).as_matrix()
+    out[:3, 3] = T[:3, 3] + rng.normal(0, trans_mm * 1e-3, 3)
+    return out
+
+
+def session(seed, tau, *, frames=90, fps=15.0, robot_rate=125.0, rot_deg=0.05, trans_mm=0.3):
+    """(frame_t, cam2marker, robot_t, gripper2base, X, M, robot times of the frames)."""
+    rng = np.random.default_rng(seed)
+    Q, duration = robot_path(rng)
+    X, M = setup(rng)
+    robot_t = np.arange(0.0, duration, 1.0 / robot_rate)
+    s = 0.3 + 0.0037 + np.arange(frames) / fps  # off the robot's grid
+    P = np.linalg.inv(M) @ Q(s) @ X
+    P = np.stack([noisy_pose(rng, p, rot_deg, trans_mm) for p in P])
+    return s + tau, P, robot_t, Q(robot_t), X, M, s
+
+
+@pytest.mark.parametrize("seed, tau", [(1, 0.0), (2, 0.025), (3, -0.08), (4, 0.08), (5, -0.013)])
+def test_offset_is_found_within_half_a_millisecond_and_x_as_with_the_true_offset(seed, tau):
+    ft, P, rt, Q, X, M, s = session(seed, tau)
+    coarse = coarse_time_offset(ft, P, rt, Q)
+    assert coarse.reason == "" and abs(coarse.time_offset_s - tau) < 0.002
+    est = estimate_time_offset(ft, P, rt, Q)
+    assert est.reason == ""
+    assert abs(est.time_offset_s - tau) < 5e-4
+    assert 0 < est.time_offset_std_s < 5e-4
+    # X as good as with the true pairing (the reference: batch optimum on poses at the true robot times)
+    track = RobotTrack(rt, Q)
+    R, p, _, _, ok = track.at(s)
+    Qs = np.tile(np.eye(4), (len(s), 1, 1))
+    Qs[:, :3, :3], Qs[:, :3, 3] = R, p
+    ref = batch_optimum(P, Qs)
+    err_ref = rotation_error_deg(ref.cam2gripper, X), translation_error(ref.cam2gripper, X)
+    err = rotation_error_deg(est.cam2gripper, X), translation_error(est.cam2gripper, X)
+    assert err[0] <= 1.2 * err_ref[0] + 0.003 and err[1] <= 1.2 * err_ref[1] + 3e-5
+    # X's std includes the offset's: marginal >= the part due to the offset, and both positive
+    assert est.std_rotation_deg >= est.offset_std_rotation_deg > 0
+    assert est.std_translation_mm >= est.offset_std_translation_mm > 0
+    # the cost curve has its minimum at the estimate
+    assert len(est.curve_offsets_s) == 25
+    assert abs(est.curve_offsets_s[np.argmin(est.curve_cost)] - est.time_offset_s) < 1e-3
+
+
+def test_sign_convention_robot_time_is_frame_time_minus_offset():
+    # frames stamped 30 ms late: the estimate is +30 ms; stamping them early gives -30 ms
+    ft, P, rt, Q, *_ = session(7, 0.0)
+    late = estimate_time_offset(ft + 0.03, P, rt, Q, curve=False)
+    early = estimate_time_offset(ft - 0.03, P, rt, Q, curve=False)
+    assert abs(late.time_offset_s - 0.03) < 5e-4 and abs(early.time_offset_s + 0.03) < 5e-4
+
+
+def test_offset_std_matches_the_scatter_over_seeds():
+    z = []
+    for seed in range(20):
+        ft, P, rt, Q, *_ = session(100 + seed, 0.02, frames=60)
+        est = estimate_time_offset(ft, P, rt, Q, curve=False)
+        z.append((est.time_offset_s - 0.02) / est.time_offset_std_s)
+    rms = math.sqrt(np.mean(np.square(z)))
+    assert 0.5 < rms < 1.6, rms
+
+
+def test_outlier_frames_do_not_move_the_offset():
+    ft, P, rt, Q, X, M, s = session(8, 0.04)
+    rng = np.random.default_rng(0)
+    P = P.copy()
+    for k in rng.choice(len(P), 5, replace=False):
+        P[k] = noisy_pose(rng, P[k], 5.0, 30.0)
+    est = estimate_time_offset(ft, P, rt, Q, curve=False)
+    assert abs(est.time_offset_s - 0.04) < 5e-4 and est.stations_rejected >= 5
+
+
+@pytest.mark.parametrize("spacing", [1.5, 0.1])
+def test_stop_and_go_log_gives_no_offset_and_says_why(spacing):
+    # one robot row per frame at the frame's own time (the stop-and-go session format)
+    rng = np.random.default_rng(9)
+    Q, _ = robot_path(rng, 9.0)
+    X, M = setup(rng)
+    ft = 0.2 + spacing * np.arange(40)
+    P = np.stack([noisy_pose(rng, p, 0.05, 0.3) for p in np.linalg.inv(M) @ Q(ft) @ X])
+    est = estimate_time_offset(ft, P, ft, Q(ft))
+    assert est.time_offset_s is None and est.time_offset_std_s is None
+    assert "stop-and-go" in est.reason and "not observable" in est.reason
+
+
+def test_robot_standing_still_at_the_frames_gives_no_offset():
+    # a continuous 125 Hz log, but the robot holds still for 0.6 s around every frame and moves between
+    rng = np.random.default_rng(10)
+    X, M = setup(rng)
+    stations = [make_transform(Rotation.from_rotvec(rng.normal(0, 0.3, 3)).as_matrix(),
+                               [0.5, 0.0, 0.6] + rng.normal(0, 0.05, 3)) for _ in range(20)]
+    rt, Q, ft = [], [], []
+    for k, T in enumerate(stations):
+        t0 = 1.0 * k
+        ft.extend([t0 + 0.15, t0 + 0.3, t0 + 0.45])  # three frames during each hold
+        for s in np.arange(t0, t0 + 0.6, 0.008):
+            rt.append(s)
+            Q.append(T)
+        if k + 1 < len(stations):  # the move: a jump sampled at 125 Hz
+            nxt = stations[k + 1]
+            for a, s in zip(np.linspace(0, 1, 50)[1:-1], np.arange(t0 + 0.6, t0 + 1.0, 0.008)):
+                q = np.eye(4)
+                q[:3, :3] = Rotation.from_matrix([T[:3, :3], nxt[:3, :3]]).mean([1 - a, a]).as_matrix()
+                q[:3, 3] = (1 - a) * T[:3, 3] + a * nxt[:3, 3]
+                rt.append(s)
+                Q.append(q)
+    order = np.argsort(rt, kind="stable")
+    rt, Q = np.asarray(rt)[order], np.asarray(Q)[order]
+    ft = np.asarray(ft)
+    P = np.stack([noisy_pose(rng, np.linalg.inv(M) @ stations[k // 3] @ X, 0.05, 0.3) for k in range(len(ft))])
+    est = estimate_time_offset(ft, P, rt, Q)
+    assert est.time_offset_s is None and "not observable" in est.reason
+    assert "still" in est.reason or "do not vary" in est.reason or "do not match" in est.reason
+
+
+def test_offset_with_too_large_a_std_is_not_invented():
+    ft, P, rt, Q, *_ = session(11, 0.01)
+    est = estimate_time_offset(ft, P, rt, Q, TimeOffsetConfig(max_std_s=1e-7))
+    assert est.time_offset_s is None and "std" in est.reason and est.cam2gripper is not None
+
+
+def test_robot_track_velocity_is_the_derivative_of_its_interpolation():
+    ft, P, rt, Q, *_ = session(12, 0.0)
+    track = RobotTrack(rt, Q)
+    ts = np.array([1.0013, 2.5071, 4.2])
+    h = 1e-6
+    R0, p0, omega, v, ok = track.at(ts)
+    R1, p1, *_ = track.at(ts + h)
+    assert ok.all()
+    np.testing.assert_allclose((p1 - p0) / h, v, atol=1e-6)
+    body = Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R1).as_rotvec() / h  # R(t+h) = R(t) exp(omega h)
+    np.testing.assert_allclose(body, omega, atol=1e-5)
+    world = Rotation.from_matrix(R1 @ np.swapaxes(R0, 1, 2)).as_rotvec() / h
+    assert np.abs(world - omega).max() > 1e-3  # the body rate, not the base-frame one
+
+
+def test_online_estimate_on_a_doubling_schedule_settles():
+    ft, P, rt, Q, X, M, s = session(13, -0.035, frames=130)
+    online = OnlineTimeOffset()
+    j = 0
+    refreshed = []
+    for k in range(len(ft)):
+        while j < len(rt) and rt[j] <= ft[k] + 0.3:  # the robot's stream runs ahead of the frames
+            online.add_robot(rt[j], Q[j])
+            j += 1
+        if online.add_frame(ft[k], P[k]):
+            refreshed.append(k + 1)
+    assert refreshed == [16, 32, 64, 128]
+    assert abs(online.offset_s + 0.035) < 5e-4
+    t, P2, Q2, ok = online.stations()
+    assert ok.all() and np.array_equal(P2, P)
+    # the stations are paired at t - offset: the chain closes to the noise
+    D = Q2 @ X - M @ P2
+    assert 1e3 * np.abs(D[:, :3, 3]).max() < 2.0
+
+
+def test_online_before_any_estimate_pairs_at_zero():
+    online = OnlineTimeOffset()
+    assert online.estimate is None and online.offset_s == 0.0
+
+
+def test_x_std_with_offset_adds_in_quadrature():
+    ft, P, rt, Q, *_ = session(14, 0.0)
+    est = estimate_time_offset(ft, P, rt, Q, curve=False)
+    r, t = x_std_with_offset(0.01, 0.2, est)
+    assert r == pytest.approx(math.hypot(0.01, est.offset_std_rotation_deg))
+    assert t == pytest.approx(math.hypot(0.2, est.offset_std_translation_mm))
+    assert x_std_with_offset(0.01, 0.2, None) == (0.01, 0.2)
+
+
+@pytest.mark.parametrize("bad, word", [
+    (dict(frame_t=np.zeros((3, 2))), "frame_t"),
+    (dict(cam2marker=np.zeros((2, 4, 4))), "cam2marker"),
+    (dict(robot_t=np.array([0.0, 2.0, 1.0])), "robot_t"),
+])
+def test_bad_input_is_a_one_line_handeye_error(bad, word):
+    ft, P, rt, Q, *_ = session(15, 0.0, frames=20)
+    args = dict(frame_t=ft, cam2marker=P, robot_t=rt, gripper2base=Q)
+    if "robot_t" in bad:
+        args["gripper2base"] = Q[:3]
+    args.update(bad)
+    with pytest.raises(HandeyeError, match=word):
+        estimate_time_offset(**args)
+    with pytest.raises(HandeyeError, match="step_s"):
+        TimeOffsetConfig(step_s=1.0)
