@@ -50,7 +50,7 @@ def run(args) -> int:
     from handeye.cmd_record import (check_image_size, close_inputs, install_stop_handlers, loop_config,
                                     open_inputs, stop_reason)
     from handeye.cmd_replay import StreamSolver, format_summary, write_result
-    from handeye.live import StopFlag, capture_frames
+    from handeye.capture import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
     from vision.pipeline import prepare_pipeline
 

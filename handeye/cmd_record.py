@@ -63,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def loop_config(args):
-    from handeye.live import LoopConfig
+    from handeye.capture import LoopConfig
 
     return LoopConfig(mode=args.mode, still_time=args.still_time, still_tol_mm=args.still_tol_mm,
                       still_tol_deg=args.still_tol_deg, rate=args.rate,
@@ -105,7 +105,8 @@ def open_inputs(args, prepare=None):
     ``prepare(rig, marker)``, if given, runs before cameras and robot are opened
     (work that must not hold up the first frames).
     """
-    from handeye.live import RobotFeed, StereoCameras
+    from handeye.cameras import StereoCameras
+    from handeye.robot_feed import RobotFeed
     from robot.sources import open_source
     from vision.marker import load_marker
     from vision.rig import load_rig
@@ -148,7 +149,7 @@ def check_image_size(frame, rig, index: int) -> None:
 
 
 def run(args) -> int:
-    from handeye.live import StopFlag, capture_frames
+    from handeye.capture import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
 
     cfg = loop_config(args)

@@ -48,8 +48,6 @@ waits for the server, so a server thread in the client's process never runs.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
-
 import math
 import socket
 import struct
@@ -60,6 +58,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from calib.errors import HandeyeError
+from calib.transforms import matrix_to_pose_vector
+from robot.replay import read_robot_csv
 
 __all__ = [
     "OUTPUT_TYPES",
@@ -223,9 +225,6 @@ class ServedTrajectory:
         pose before the gap is held. Optional columns ``safety_mode``,
         ``robot_mode`` and ``q0..q5`` are served too (rows mode only).
         """
-        from robot.replay import read_robot_csv
-        from calib.transforms import matrix_to_pose_vector
-
         log = read_robot_csv(path, warn=warn, max_gap=max_gap)
         track = log.track
         if rate is None:

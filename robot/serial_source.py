@@ -45,8 +45,6 @@ also works as the port).
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
-
 import math
 import re
 import sys
@@ -56,7 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.sources import MotionDetector, RobotSample, RobotSource
+from calib.errors import HandeyeError
+from robot.base import MotionDetector, RobotSample, RobotSource
 
 __all__ = ["LineFormat", "SerialSource", "nmea_checksum", "parse_pose_line"]
 

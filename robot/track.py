@@ -14,12 +14,12 @@ last sample) are allowed; the last such row stands for that instant, both when
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
-
 import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
+
+from calib.errors import HandeyeError
 
 __all__ = ["OutOfSpanError", "PoseTrack"]
 

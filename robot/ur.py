@@ -21,13 +21,18 @@ Why a child process
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
-
+import json
+import os
+import subprocess
+import sys
 import time
+from multiprocessing.connection import Connection
 
 import numpy as np
 
-from robot.sources import MotionDetector, RobotSample, RobotSource
+from calib.errors import HandeyeError
+from calib.transforms import pose_vector_to_matrix
+from robot.base import MotionDetector, RobotSample, RobotSource
 
 __all__ = ["RTDE_PORT", "UR_VARIABLES", "URSource", "SAFETY_MODES"]
 
@@ -114,12 +119,6 @@ class URSource(RobotSource):
 
     # ------------------------------------------------------------ the child
     def _spawn(self) -> None:
-        import json
-        import os
-        import subprocess
-        import sys
-        from multiprocessing.connection import Connection
-
         # A fresh interpreter (not multiprocessing's spawn, which re-imports
         # the caller's main module) that only imports the stdlib and ur_rtde.
         # The child imports robot._ur_client from where this package lives.
@@ -169,8 +168,6 @@ class URSource(RobotSource):
                         pass
 
     def _sample(self, msg) -> RobotSample:
-        from calib.transforms import pose_vector_to_matrix
-
         _, t, received, pose6, robot_mode, safety_mode = msg
         pose = pose_vector_to_matrix(np.asarray(pose6, dtype=float))
         ok, reason = True, ""

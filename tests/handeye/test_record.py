@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from handeye.live import LoopConfig, RobotFeed, StereoCameras, StopFlag, capture_frames, open_camera
+from handeye.cameras import StereoCameras, open_camera
+from handeye.capture import LoopConfig, StopFlag, capture_frames
+from handeye.robot_feed import RobotFeed
 
 
 def _write_sequence(tmp_path, n, dtype):
@@ -175,13 +177,13 @@ RATE = 125.0
 
 def _hold_trajectory(robot_csv: Path, **kw):
     """Stations held 0.4 s: long enough to be seen still on a loaded machine (stillness takes ~0.15 s)."""
-    from handeye.live import hold_trajectory
+    from handeye.dry_run import hold_trajectory
 
     return hold_trajectory(robot_csv, rate=RATE, **{"hold": 0.4, **kw})
 
 
 def test_hold_trajectory_holds_each_station_exactly():
-    from handeye.live import hold_trajectory
+    from handeye.dry_run import hold_trajectory
 
     fixture = ROOT / "fixtures" / "stopgo-raw"
     vec = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)[:, 1:7]

@@ -6,7 +6,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from robot.replay import write_robot_csv
-from robot.sources import EndOfStream, MotionDetector, RobotSample, SimSource, open_source
+from robot.base import EndOfStream, MotionDetector, RobotSample
+from robot.sim_source import SimSource
+from robot.sources import open_source
 
 
 def make_csv(path, n=20, rate=50.0, t0=3.0):

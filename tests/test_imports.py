@@ -1,0 +1,165 @@
+"""The import graph of the product packages: no cycle, the stages' layering, and each module imports alone.
+
+The graph is built from the source (every ``import`` statement, at module
+level and inside functions, since a function-level import only hides a cycle
+until the function runs), not from what one run happens to import.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("calib", "vision", "robot", "handeye")
+#: The packages whose modules are imported one by one in a fresh interpreter.
+FRESH = ("robot", "handeye")
+#: Modules that run something when imported (``python -m handeye``).
+NOT_IMPORTED = {"handeye.__main__"}
+
+
+def _modules(root: Path = ROOT, packages=PACKAGES) -> dict[str, Path]:
+    out = {}
+    for pkg in packages:
+        for path in sorted((root / pkg).rglob("*.py")):
+            parts = path.relative_to(root).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            out[name] = path
+    return out
+
+
+def _resolve(name: str, modules: dict[str, Path]) -> str | None:
+    """The project module an imported dotted name lands in (``a.b.func`` -> ``a.b``), or None."""
+    parts = name.split(".")
+    while parts:
+        candidate = ".".join(parts)
+        if candidate in modules:
+            return candidate
+        parts.pop()
+    return None
+
+
+def import_graph(root: Path = ROOT, packages=PACKAGES) -> dict[str, set[str]]:
+    """module -> the project modules it imports (anywhere in its source), parent packages included."""
+    modules = _modules(root, packages)
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for mod, path in modules.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")
+                    anchor = anchor[: len(anchor) - (node.level - 1)]
+                    base = ".".join([*anchor, base] if base else anchor)
+                names = [f"{base}.{a.name}" if base else a.name for a in node.names] + [base]
+            for name in names:
+                target = _resolve(name, modules)
+                while target:  # importing a.b.c runs a/__init__ and a/b/__init__ too
+                    if target != mod:
+                        targets.add(target)
+                    target = target.rpartition(".")[0] if "." in target else None
+        graph[mod] = targets
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as ``[a, b, ..., a]``, or None (iterative depth-first search)."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    for start in sorted(graph):
+        if state.get(start):
+            continue
+        path = [start]
+        stack = [iter(sorted(graph[start]))]
+        state[start] = 1
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                state[path.pop()] = 2
+                stack.pop()
+                continue
+            if state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            if not state.get(nxt):
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(sorted(graph.get(nxt, ()))))
+    return None
+
+
+def test_find_cycle_finds_a_planted_cycle():
+    """The checker itself: a cycle hidden two levels deep is found, an acyclic graph passes."""
+    graph = {"a": {"b"}, "b": {"c", "d"}, "c": set(), "d": {"e"}, "e": {"b"}}
+    assert find_cycle(graph) == ["b", "d", "e", "b"]
+    graph["e"] = {"c"}
+    assert find_cycle(graph) is None
+
+
+def test_function_level_and_relative_imports_are_edges(tmp_path):
+    """An import inside a function counts: it is how the old sources <-> ur cycle hid."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sources.py").write_text("def open_source():\n    from pkg.ur import URSource\n")
+    (pkg / "ur.py").write_text("from .sources import open_source\nclass URSource: pass\n")
+    graph = import_graph(tmp_path, ("pkg",))
+    assert graph["pkg.sources"] == {"pkg", "pkg.ur"} and graph["pkg.ur"] == {"pkg", "pkg.sources"}
+    assert find_cycle(graph) == ["pkg.sources", "pkg.ur", "pkg.sources"]
+    assert "robot.ur" in import_graph()["robot.sources"]  # the factory imports every source
+
+
+def test_no_import_cycle():
+    cycle = find_cycle(import_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_stages_import_one_way():
+    """calib imports neither vision nor robot; no stage imports the command line; a source never
+    imports the URL factory that opens it."""
+    graph = import_graph()
+    for mod, targets in graph.items():
+        top = {t.split(".")[0] for t in targets}
+        if mod.startswith("calib"):
+            assert not top & {"vision", "robot", "handeye"}, (mod, sorted(targets))
+        if mod.startswith(("vision", "robot")):
+            assert "handeye" not in top, (mod, sorted(targets))
+        if mod.startswith("robot.") and mod != "robot.sources":
+            assert "robot.sources" not in targets, (mod, sorted(targets))
+
+
+def test_each_module_imports_on_its_own_in_a_fresh_interpreter():
+    """Every module of robot/ and handeye/ imports first, alone (the project's modules are dropped
+    from ``sys.modules`` before each one, so none rides on another's import order)."""
+    names = [m for m in sorted(_modules()) if m.split(".")[0] in FRESH and m not in NOT_IMPORTED]
+    assert "robot.base" in names and "handeye.capture" in names
+    script = (
+        "import importlib, sys\n"
+        f"pkgs = {PACKAGES!r}\n"
+        "bad = []\n"
+        "for name in sys.argv[1:]:\n"
+        "    for m in [m for m in sys.modules if m.split('.')[0] in pkgs]:\n"
+        "        del sys.modules[m]\n"
+        "    try:\n"
+        "        importlib.import_module(name)\n"
+        "    except Exception as exc:\n"
+        "        bad.append(f'{name}: {type(exc).__name__}: {exc}')\n"
+        "print('\\n'.join(bad))\n"
+        "sys.exit(1 if bad else 0)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", script, *names], capture_output=True, text=True, timeout=120,
+                       cwd=ROOT)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+@pytest.mark.parametrize("mod", ["robot.ur", "robot.serial_source", "robot.sim_source"])
+def test_each_source_imports_only_the_base_of_robot(mod):
+    graph = import_graph()
+    assert {t for t in graph[mod] if t.startswith("robot.")} <= {"robot.base", "robot.replay", "robot.track"}
