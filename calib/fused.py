@@ -566,7 +566,7 @@ class FusedEstimator:
         self._cache: dict[bool, FusedEstimate | None] = {}
         self._why = "too few stations: 0 (at least 3 needed)"
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
-        self._robust: tuple[int, tuple[float, float]] | None = None  # (inliers, sandwich ratios)
+        self._ratios = (1.0, 1.0)  # sandwich-to-model variance ratios of the last re-screen
 
     @property
     def n_stations(self) -> int:
@@ -684,6 +684,8 @@ class FusedEstimator:
         self._gate = sol if determined else None
         self._gate_scales = scales if determined else None
         self._warm = (sol.X, sol.M) if determined else None
+        if determined and self.config.robust_uncertainty:
+            self._ratios = _sandwich_ratios(*self.inlier_stations(), sol.X, sol.M)
 
     def _determined(self, sums: _Sums, sol: _Solution | None) -> str | None:
         """None if the data determine X, else the reason."""
@@ -734,28 +736,46 @@ class FusedEstimator:
             self._cache[refine] = None
             return None
         self._why = ""
-        if refine:
-            self._warm = (sol.X, sol.M)
-        est = self._to_estimate(sol, self._robust_ratios(sol))
+        est = self._to_estimate(sol, self._ratios)
         self._cache[refine] = est
         return est
 
-    def _robust_ratios(self, sol: _Solution) -> tuple[float, float]:
-        """Sandwich-to-model variance ratios of X (see :func:`_sandwich_ratios`).
+    def batch_estimate(self) -> FusedEstimate | None:
+        """The estimate of every station taken as one batch, whatever their order and the queries.
 
-        O(n), so recomputed only when the inliers have grown by a quarter (or
-        shrunk) since the last time: amortised O(1) per station even when the
-        estimate is asked for at every station.
+        Re-screens all stations from the closed-form start with the noise model
+        refitted from scratch (O(n), once: for the final result of a run, not
+        per station), so that a file gives the same X and std whatever its row
+        order, and ``replay``, ``solve`` and ``calibrate`` the same result for
+        the same stations. Later :meth:`add` calls go on from this state.
         """
-        if not self.config.robust_uncertainty:
-            return 1.0, 1.0
-        n = sol.n
-        last = self._robust
-        if last is None or n >= 1.25 * last[0] or n < last[0]:
-            last = self._robust = (n, _sandwich_ratios(*self._inlier_stations(), sol.X, sol.M))
-        return last[1]
+        if self._n == 0:
+            return self.estimate()
+        self._noise_model = (1.0, 0.0)
+        self._gate = None
+        self._warm = None
+        self._ratios = (1.0, 1.0)
+        self._rescreen()
+        self._cache.clear()
+        return self.estimate()
 
-    def _inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def dropped(self) -> list[tuple[int, float, float]]:
+        """The stations the estimate leaves out: (index from 0, rotation residual deg, translation residual mm).
+
+        Residuals are against the current fit (the last re-screen's when the
+        data do not determine X); empty when there is no fit.
+        """
+        self._flush()
+        out = [k for k, ok in enumerate(self._inlier) if not ok]
+        fit = self._warm if self._warm is not None else (
+            (self._gate.X, self._gate.M) if self._gate is not None else None)
+        if not out or fit is None:
+            return [(k, math.nan, math.nan) for k in out]
+        idx = np.asarray(out)
+        theta, rt = _station_residuals(self._Qbuf[idx], self._Pbuf[idx], fit[0], fit[1])
+        return [(int(k), float(np.degrees(a)), float(1e3 * r)) for k, a, r in zip(idx, theta, rt)]
+
+    def inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Q, P, b) of the inlier stations flushed so far: (m, 4, 4), (m, 4, 4), (m,) translation weights."""
         inl = np.asarray(self._inlier, dtype=bool)
         return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], np.asarray(self._b)[inl]
@@ -831,7 +851,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     if start is None:
         raise HandeyeError(f"batch_optimum: the data do not determine X: {est.why_not()}")
     est._flush()
-    Qi, Pi, b = est._inlier_stations()
+    Qi, Pi, b = est.inlier_stations()
     sqrt_b = np.sqrt(b)[:, None]
     X0, M0 = start.cam2gripper, start.marker2base
     n = len(Qi)

@@ -96,6 +96,58 @@ def test_estimate_is_the_same_whether_asked_every_station_or_once():
     assert d_rot < 0.2 * once.std_rotation_deg and d_mm < 0.2 * once.std_translation_mm
 
 
+def test_reported_std_is_a_function_of_the_data_not_of_the_queries():
+    # The robust std ratio used to be recomputed when the inliers grew by 25 % since the last
+    # query: asking at every station and asking once gave different std for the same data.
+    s = simulate_stream(np.random.default_rng(16), 60, motion="random-walk", rot_noise=0.004, trans_noise=0.01)
+    once = feed(s).estimate()
+    every = FusedEstimator()
+    for p, q in zip(s.cam2marker, s.gripper2base):
+        every.add(p, q)
+        every.estimate()
+    last = every.estimate()
+    assert once is not None and last is not None
+    assert last.std_rotation_deg == pytest.approx(once.std_rotation_deg, rel=1e-9)
+    assert last.std_translation_mm == pytest.approx(once.std_translation_mm, rel=1e-9)
+    np.testing.assert_allclose(last.cam2gripper, once.cam2gripper, atol=1e-12)
+
+
+def test_batch_estimate_does_not_depend_on_the_order_of_the_stations():
+    # A file is a batch: shuffled rows give the same X within a small fraction of its std,
+    # with the fitted translation noise model (which the streaming order used to change).
+    s = simulate_stream(np.random.default_rng(17), 90, motion="random-walk")
+    ordered = feed(s).batch_estimate()
+    perm = np.random.default_rng(1).permutation(90)
+    shuffled = FusedEstimator()
+    for k in perm:
+        shuffled.add(s.cam2marker[k], s.gripper2base[k])
+    other = shuffled.batch_estimate()
+    d_rot, d_mm = errors(other.cam2gripper, ordered.cam2gripper)
+    assert d_rot < 0.01 * ordered.std_rotation_deg and d_mm < 0.01 * ordered.std_translation_mm
+    assert other.std_rotation_deg == pytest.approx(ordered.std_rotation_deg, rel=1e-3)
+    # and it is the batch optimum (scipy least_squares on every station), near the truth
+    b = batch_optimum(s.cam2marker, s.gripper2base)
+    d_rot, d_mm = errors(ordered.cam2gripper, b.cam2gripper)
+    assert d_rot < 0.05 * ordered.std_rotation_deg and d_mm < 0.05 * ordered.std_translation_mm
+
+
+def test_dropped_names_the_outlier_stations_with_their_residuals():
+    rng = np.random.default_rng(18)
+    s = simulate_stream(rng, 60, motion="random-walk")
+    P = s.cam2marker.copy()
+    bad = [13, 41]
+    for k in bad:  # 5 deg and 40 mm off: far outside the 0.1 % / 1 % noise
+        P[k, :3, :3] = P[k, :3, :3] @ Rotation.from_rotvec([0.0, np.radians(5.0), 0.0]).as_matrix()
+        P[k, :3, 3] += [0.04, 0.0, 0.0]
+    est = feed(s, cam2marker=P)
+    e = est.batch_estimate()
+    dropped = est.dropped()
+    assert [k for k, _, _ in dropped] == bad
+    assert e.stations_used == 60 - len(bad)
+    for _, rot_deg, _ in dropped:
+        assert 3.0 < rot_deg < 7.0
+
+
 def test_reported_std_is_honest():
     # Over seeded trials the actual error should be of the order of the reported std:
     # E[err^2] = std^2 (std = sqrt(trace of the covariance)), so RMS z ~ 1.
