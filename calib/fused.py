@@ -199,6 +199,8 @@ class FusedEstimate:
         RMS rotation residual per station, degrees.
     residual_translation_mm : float
         RMS norm of the translation residual per station, millimetres.
+    std_marker_rotation_deg, std_marker_translation_mm : float
+        The same standard deviations for M (``marker2base``).
     """
 
     cam2gripper: np.ndarray
@@ -210,6 +212,8 @@ class FusedEstimate:
     converged: bool
     residual_rotation_deg: float
     residual_translation_mm: float
+    std_marker_rotation_deg: float = math.nan
+    std_marker_translation_mm: float = math.nan
 
 
 # --------------------------------------------------------------------------- helpers
@@ -297,7 +301,7 @@ def _station_residuals(Q, P, X, M):
     return theta, np.linalg.norm(rt, axis=1)
 
 
-def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float]:
+def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float, float, float]:
     """How much the data's own scatter exceeds the noise model, per block of X.
 
     The information-matrix covariance ``H^-1`` is right when the residuals
@@ -308,12 +312,12 @@ def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float]:
     station, ``g_i`` its 6-dof score, small-sample factor
     ``G/(G-1) (N-1)/(N-K)`` with G stations, N = 6G residuals, K = 12) stays
     right when the model is wrong. Returns the ratios of its rotation and
-    translation traces of X to those of ``H^-1`` (about 1 when the model
-    holds). O(n), vectorised.
+    translation traces of X, then of M, to those of ``H^-1`` (about 1 when the
+    model holds). O(n), vectorised.
     """
     n = len(Q)
     if n < 16:  # too few clusters for a stable sandwich: the model alone
-        return 1.0, 1.0
+        return _NO_RATIOS
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     RP, tP = P[:, :3, :3], P[:, :3, 3]
     RX, tX, RM, tM = X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3]
@@ -342,23 +346,33 @@ def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float]:
     try:
         Hi = np.linalg.inv(H)
     except np.linalg.LinAlgError:
-        return 1.0, 1.0
+        return _NO_RATIOS
     N, K = 6 * n, 12
     C = Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - K))
     ratios = []
-    for blk in (slice(0, 3), slice(3, 6)):
+    for k in range(4):
+        blk = slice(3 * k, 3 * k + 3)
         model = np.trace(Hi[blk, blk])
         ratios.append(float(np.trace(C[blk, blk]) / model) if model > 0 else 1.0)
-    return ratios[0], ratios[1]
+    return tuple(ratios)
 
 
-def _x_stds(cov: np.ndarray, ratios: tuple[float, float]) -> tuple[float, float]:
-    """Reported (rotation deg, translation mm) standard deviations of X from the model covariance (12, 12)
-    and the sandwich ratios: never less than the noise model says, more when the residuals' own scatter
-    says so."""
-    std_rot = float(np.degrees(np.sqrt(max(np.trace(cov[0:3, 0:3]), 0.0) * max(ratios[0], 1.0))))
-    std_t = float(1e3 * np.sqrt(max(np.trace(cov[3:6, 3:6]), 0.0) * max(ratios[1], 1.0)))
-    return std_rot, std_t
+_NO_RATIOS = (1.0, 1.0, 1.0, 1.0)
+
+
+def _x_stds(cov: np.ndarray, ratios) -> tuple[float, float, float, float]:
+    """Reported standard deviations from the model covariance (12, 12) and the sandwich ratios.
+
+    Returns (X rotation deg, X translation mm, M rotation deg, M translation
+    mm): never less than the noise model says, more when the residuals' own
+    scatter says so.
+    """
+    out = []
+    for k in range(4):
+        blk = slice(3 * k, 3 * k + 3)
+        var = max(np.trace(cov[blk, blk]), 0.0) * max(ratios[k], 1.0)
+        out.append(float(np.degrees(np.sqrt(var))) if k % 2 == 0 else float(1e3 * np.sqrt(var)))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -566,7 +580,7 @@ class FusedEstimator:
         self._cache: dict[bool, FusedEstimate | None] = {}
         self._why = "too few stations: 0 (at least 3 needed)"
         self._warm: tuple[np.ndarray, np.ndarray] | None = None
-        self._ratios = (1.0, 1.0)  # sandwich-to-model variance ratios of the last re-screen
+        self._ratios = _NO_RATIOS  # sandwich-to-model variance ratios of the last re-screen
 
     @property
     def n_stations(self) -> int:
@@ -752,10 +766,9 @@ class FusedEstimator:
         if self._n == 0:
             return self.estimate()
         self._noise_model = (1.0, 0.0)
-        self._gate = None
         self._warm = None
-        self._ratios = (1.0, 1.0)
-        self._rescreen()
+        self._ratios = _NO_RATIOS
+        self._rescreen()  # from the closed-form start; the last fit stays the reference of `converged`
         self._cache.clear()
         return self.estimate()
 
@@ -776,13 +789,14 @@ class FusedEstimator:
         return [(int(k), float(np.degrees(a)), float(1e3 * r)) for k, a, r in zip(idx, theta, rt)]
 
     def inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Q, P, b) of the inlier stations flushed so far: (m, 4, 4), (m, 4, 4), (m,) translation weights."""
+        """(Q, P, b) of the inlier stations: (m, 4, 4), (m, 4, 4), (m,) translation weights."""
+        self._flush()
         inl = np.asarray(self._inlier, dtype=bool)
         return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], np.asarray(self._b)[inl]
 
-    def _to_estimate(self, sol: _Solution, ratios: tuple[float, float]) -> FusedEstimate:
+    def _to_estimate(self, sol: _Solution, ratios) -> FusedEstimate:
         cfg = self.config
-        std_rot, std_t = _x_stds(sol.cov, ratios)
+        std_rot, std_t, std_mrot, std_mt = _x_stds(sol.cov, ratios)
         converged = std_rot <= cfg.target_std_rotation_deg and std_t <= cfg.target_std_translation_mm
         if converged:
             ref = self._previous
@@ -805,6 +819,8 @@ class FusedEstimator:
             converged=bool(converged),
             residual_rotation_deg=float(np.degrees(np.sqrt(sol.cost_rot / (2.0 * n)))),
             residual_translation_mm=float(1e3 * np.sqrt(sol.cost_trans / max(sol.wsum, 1e-300))),
+            std_marker_rotation_deg=std_mrot,
+            std_marker_translation_mm=std_mt,
         )
 
 
@@ -850,7 +866,6 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     start = est.estimate(refine=False)
     if start is None:
         raise HandeyeError(f"batch_optimum: the data do not determine X: {est.why_not()}")
-    est._flush()
     Qi, Pi, b = est.inlier_stations()
     sqrt_b = np.sqrt(b)[:, None]
     X0, M0 = start.cam2gripper, start.marker2base
@@ -891,7 +906,8 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     J = sol.jac  # residuals scaled by the scales of the last solve: cov = (J^T J)^-1
     cov = np.linalg.pinv(J.T @ J)
     X, M = unpack(p)
-    std_rot, std_t = _x_stds(cov, _sandwich_ratios(Qi, Pi, b, X, M) if cfg.robust_uncertainty else (1.0, 1.0))
+    std_rot, std_t, std_mrot, std_mt = _x_stds(cov, _sandwich_ratios(Qi, Pi, b, X, M) if cfg.robust_uncertainty
+                                               else _NO_RATIOS)
     return FusedEstimate(
         cam2gripper=X,
         marker2base=M,
@@ -902,4 +918,6 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         converged=bool(sol.success),
         residual_rotation_deg=float(np.degrees(np.sqrt(np.sum(rr**2) / n))),
         residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2) / np.sum(sqrt_b**2))),
+        std_marker_rotation_deg=std_mrot,
+        std_marker_translation_mm=std_mt,
     )

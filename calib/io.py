@@ -1,7 +1,8 @@
-"""Files of the calibration stage: the per-frame pose CSV in, the result JSON out.
+"""Pose files: the per-frame pose CSV (the track format) with its reader and writer, and the other
+pose layouts ``solve`` reads.
 
 Formats: ``shared/spec/session-format.md`` ("Per-frame marker poses",
-"Calibration result"). The pose CSV has the header
+"Calibration from pose pairs"). The pose CSV has the header
 ``t,ok,x,y,z,rx,ry,rz[,residual_m]`` (more columns allowed after these):
 ``x..rz`` is P_i = ``cam2marker`` as translation (metres) and rotation vector
 (radians). Rows with ``ok = 0`` carry no pose: they are not used and are not
@@ -15,12 +16,9 @@ from __future__ import annotations
 from calib.errors import HandeyeError
 
 import csv
-import json
 import math
-import os
 import re
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -28,6 +26,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from calib.files import atomic_write
 from calib.transforms import pose_vector_to_matrix
 
 __all__ = [
@@ -45,11 +44,14 @@ __all__ = [
     "read_pose_file",
     "read_poses_csv",
     "read_quaternion_csv",
-    "write_result_json",
+    "write_track_csv",
+    "TRACK_HEADER",
 ]
 
 #: Required leading columns of the pose CSV, in this order.
 POSE_COLUMNS = ("t", "ok", "x", "y", "z", "rx", "ry", "rz")
+#: The header ``handeye track`` writes.
+TRACK_HEADER = POSE_COLUMNS + ("residual_m",)
 
 
 @dataclass(frozen=True)
@@ -601,57 +603,26 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
     return read_matrix_text(path, what=what, warn=warn)
 
 
-def _jsonable(obj):
-    """Plain JSON types: arrays to lists, numpy scalars to Python, non-finite floats to null."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    raise HandeyeError(f"result JSON: cannot write a value of type {type(obj).__name__}")
+def write_track_csv(path, rows, what: str = "--out") -> Path:
+    """Write the track CSV ``t,ok,x,y,z,rx,ry,rz,residual_m`` (pose columns empty where not ok).
 
+    Parameters
+    ----------
+    path : str or Path
+    rows : iterable of objects with ``t``, ``ok``, ``cam2marker`` ((4, 4) or None) and ``residual_m``
+        One per frame pair (``vision.track.TrackRow``).
 
-def write_result_json(path, result: dict) -> Path:
-    """Write the result JSON atomically: a temporary file in the same directory, then ``os.replace``.
-
-    Non-finite numbers are written as ``null`` (JSON has no NaN). A reader
-    never sees a half-written file, and an existing file is replaced only
-    once the new one is complete.
-
-    Returns
-    -------
-    Path of the written file.
+    Written atomically (``calib.files.atomic_write``).
     """
-    path = Path(path)
-    text = json.dumps(_jsonable(result), indent=2, allow_nan=False) + "\n"
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise HandeyeError(f"{path}: directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        # mkstemp creates the file 0600; give it the mode a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    from calib.transforms import matrix_to_pose_vector
+
+    with atomic_write(path, what, newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(TRACK_HEADER)
+        for r in rows:
+            if r.ok and r.cam2marker is not None:
+                v = matrix_to_pose_vector(r.cam2marker)
+                w.writerow([repr(float(r.t)), 1, *(f"{x:.9g}" for x in v), f"{r.residual_m:.6g}"])
+            else:
+                w.writerow([repr(float(r.t)), 0, "", "", "", "", "", "", ""])
+    return Path(path)

@@ -206,6 +206,8 @@ class OnlineCalibrator:
             from calib.fused import FusedEstimator
             self._fused_est = FusedEstimator(fused_config)
         self._fused_cache = (-1, None)
+        self._fused_t: list[float] = []       # time of each station given to the fused estimator
+        self._rejected: list[tuple[float, str]] = []  # (t, why) of each station the check rejected
         self._history: list[dict] = []
         self._calibrations: list[Calibration] = []
         self._n_added = 0
@@ -258,6 +260,41 @@ class OnlineCalibrator:
         if self._fused_cache[0] != n:
             self._fused_cache = (n, self._fused_est.estimate())
         return self._fused_cache[1]
+
+    def finish(self):
+        """End of a run: the stream diagnosis in the history, and the fused estimate of every station
+        as one batch (``FusedEstimator.batch_estimate``), or None.
+
+        O(n) once, independent of the stations' order. Stations may still be
+        added afterwards (a live run that writes intermediate results).
+        """
+        self._update_diagnosis(self._history[-1]["t"] if self._history else 0.0)
+        if self._fused_est is None:
+            return None
+        est = self._fused_est.batch_estimate()
+        self._fused_cache = (self._fused_est.n_stations, est)
+        return est
+
+    def fused_why_not(self) -> str:
+        """Why there is no fused estimate (empty when there is one, or when fusing is off)."""
+        return "" if self._fused_est is None else self._fused_est.why_not()
+
+    def stations_dropped(self) -> list[dict]:
+        """Every station left out of the fused estimate, in time order.
+
+        Each is ``{"t", "reason", "rotation_deg", "translation_mm"}``: rejected
+        by the station check (non-rigid pose, gripper and camera rotating by
+        different angles; no residual, ``None``) or by the fused estimate's
+        outlier gate (its residual against the fit, degrees and millimetres).
+        """
+        out = [{"t": t, "reason": f"station check: {why}", "rotation_deg": None, "translation_mm": None}
+               for t, why in self._rejected]
+        if self._fused_est is not None:
+            for k, rot_deg, trans_mm in self._fused_est.dropped():
+                out.append({"t": self._fused_t[k], "reason": "outlier: residual beyond the chi-square gate",
+                            "rotation_deg": _finite_or_none(rot_deg), "translation_mm": _finite_or_none(trans_mm)})
+        out.sort(key=lambda d: d["t"])
+        return out
 
     def diagnosis(self) -> str | None:
         """Why the stream so far cannot determine X, or None when its rotations can (see ``_diagnose``)."""
@@ -385,6 +422,7 @@ class OnlineCalibrator:
             self._update_diagnosis(t)
         if self._fused_est is not None:
             self._fused_est.add(P, Q)
+            self._fused_t.append(t)
         cand = self._selector.push(label, Q, P)
         self._drain_events(t)
         if cand is None:
@@ -416,6 +454,7 @@ class OnlineCalibrator:
 
     def _reject_station(self, t, label, why, reason) -> None:
         self._n_rejected += 1
+        self._rejected.append((t, why))
         self._append(self._entry("station_rejected", why, t, station=label), ("station_rejected", reason))
         return None
 
@@ -520,54 +559,3 @@ class OnlineCalibrator:
                                  rms_rotation=rr, rms_translation=rt, **extra))
         self._drain_events(t)
         return cal
-
-    # -- result ------------------------------------------------------------------------------
-    def result(self) -> dict:
-        """The result-JSON fields the calibrator knows (session format, "Calibration result").
-
-        ``cam2gripper`` is the fused X when there is one, else the last
-        calibration's. The caller adds ``frames_used`` and ``frames_skipped``.
-
-        Raises
-        ------
-        ValueError
-            "no calibration: <why>" when neither exists.
-        """
-        from calib.transforms import matrix_to_quaternion_xyzw
-
-        self._update_diagnosis(self._history[-1]["t"] if self._history else 0.0)
-        fused = self.fused
-        if fused is not None:
-            X = np.asarray(fused.cam2gripper, dtype=float)
-            source = "fused"
-        elif self._calibrations:
-            X = self._calibrations[-1].cam2gripper
-            source = "last calibration"
-        else:
-            why = self.why_not()
-            if self._fused_est is not None:
-                why_f = self._fused_est.why_not()
-                if why_f and why_f not in why:
-                    why = f"{why}; fused estimate: {why_f}"
-            raise HandeyeError(f"no calibration: {why}")
-        fused_block = {"std_rotation_deg": None, "std_translation_mm": None, "converged": None,
-                       "stations_used": None}
-        if fused is not None:
-            fused_block = {"std_rotation_deg": _finite_or_none(fused.std_rotation_deg),
-                           "std_translation_mm": _finite_or_none(fused.std_translation_mm),
-                           "converged": bool(fused.converged), "stations_used": int(fused.stations_used)}
-        elif self._fused_est is not None:
-            fused_block["why_not"] = self._fused_est.why_not()
-        return {
-            "format": "handeye-result/1",
-            "cam2gripper": X.tolist(),
-            "translation_m": X[:3, 3].tolist(),
-            "quaternion_xyzw": matrix_to_quaternion_xyzw(X).tolist(),
-            "cam2gripper_source": source,
-            "policy": self.policy,
-            "rms": self.rms,
-            "calibrations": len(self._calibrations),
-            "stations_rejected": self._n_rejected,
-            "history": self.history,
-            "fused": fused_block,
-        }

@@ -23,7 +23,7 @@ HELP = "calibrate live: record, track and calibrate each frame until the uncerta
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from handeye.cmd_record import add_capture_arguments
-    from handeye.cmd_replay import add_solve_arguments
+    from handeye.options import add_solve_arguments
 
     parser.add_argument("--out", required=True, metavar="RESULT.json", help="result file to write")
     parser.add_argument("--session", metavar="DIR", help="also record the session into DIR (new or empty)")
@@ -49,7 +49,9 @@ def run(args) -> int:
     from calib.transforms import matrix_to_pose_vector
     from handeye.cmd_record import (check_image_size, close_inputs, install_stop_handlers, loop_config,
                                     open_inputs, stop_reason)
-    from handeye.cmd_replay import StreamSolver, format_summary, write_result
+    from calib.files import check_output_path
+    from handeye.result_json import write_result
+    from handeye.solving import StreamSolver, format_summary, reason_key
     from handeye.capture import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
     from vision.pipeline import prepare_pipeline
@@ -57,7 +59,8 @@ def run(args) -> int:
     for name in ("target_rotation_deg", "target_translation_mm"):
         if not getattr(args, name) > 0:
             raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
-    solver = StreamSolver(args.policy, args.rms)
+    check_output_path(args.out, "--out")  # before the robot and the cameras are opened
+    solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse)
     cfg = loop_config(args)
     tracker = None
 
@@ -70,12 +73,11 @@ def run(args) -> int:
     stop = StopFlag()
     old = install_stop_handlers(stop, "calibrate")
     rec = None
-    used, skipped, n_frames = 0, {}, 0
+    used, n_frames = 0, 0
     written = False
 
-    def result():
-        return solver.result(frames_used=used, unused=skipped,
-                             extra={"session": args.session, "robot": args.robot})
+    def result(final=True):
+        return solver.result({"session": args.session, "robot": args.robot}, final=final)
 
     try:
         if args.session:
@@ -90,8 +92,7 @@ def run(args) -> int:
                 rec.add_frame(frame.t, frame.left, frame.right, robot=frame.robot_rows)
             fr = tracker.process(frame.left, frame.right)
             if not fr.ok:
-                key = (fr.reason or "marker not found").split(":")[0].split("(")[0].strip()
-                skipped[key] = skipped.get(key, 0) + 1
+                solver.count_unused(reason_key(fr.reason))
                 _say(f"frame {frame.index + 1}: no marker ({fr.reason})")
                 continue
             used += 1
@@ -108,7 +109,7 @@ def run(args) -> int:
                 print(f"fused after {used} stations: t = [{', '.join(f'{v * 1000:.2f}' for v in p[:3])}] mm, "
                       f"std {fused.std_rotation_deg:.4f} deg {fused.std_translation_mm:.3f} mm"
                       f"{' converged' if fused.converged else ''}", flush=True)
-                write_result(args.out, result())
+                write_result(args.out, result(final=False))
                 written = True
                 if (fused.converged and fused.std_rotation_deg <= args.target_rotation_deg
                         and fused.std_translation_mm <= args.target_translation_mm
@@ -120,7 +121,7 @@ def run(args) -> int:
     _say(f"stopped: {why} after {n_frames} frames")
     try:
         res = result()
-    except ValueError as exc:  # no calibration at all
+    except HandeyeError as exc:  # no calibration at all
         if written:
             raise
         raise HandeyeError(f"{exc} (after {n_frames} frames; nothing written to {args.out})") from None

@@ -5,7 +5,6 @@ from __future__ import annotations
 from calib.errors import HandeyeError
 
 import argparse
-import json
 import sys
 
 HELP = "plot a result: thresholds, RMS per calibration and the fused estimate (needs matplotlib)"
@@ -17,23 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--title", default=None, help="figure title (default: the result file name)")
 
 
-def read_result(path) -> dict:
-    """Read and check a result JSON (one-line ValueError naming the file)."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            res = json.load(fh)
-    except FileNotFoundError:
-        raise HandeyeError(f"{path}: file not found") from None
-    except json.JSONDecodeError as exc:
-        raise HandeyeError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(res, dict) or res.get("format") != "handeye-result/1":
-        raise HandeyeError(f"{path}: expected a handeye-result/1 JSON object")
-    if not isinstance(res.get("history", []), list):
-        raise HandeyeError(f"{path}: history must be a list")
-    return res
-
-
 def run(args) -> int:
+    from handeye.result_json import read_result
+
     res = read_result(args.result)
     try:
         from handeye.plot import plot_result, import_pyplot

@@ -19,8 +19,11 @@ def run(args) -> int:
     from handeye.cmd_replay import quiet_opencv
     from vision.session import load_session
     from vision.pipeline import prepare_pipeline
-    from vision.track import track_session, write_track_csv
+    from calib.files import check_output_path
+    from calib.io import write_track_csv
+    from vision.track import track_session
 
+    check_output_path(args.out, "--out")
     quiet_opencv()  # a damaged PNG is reported once, by us, not again by OpenCV's own log
     session = load_session(args.session)
     total = len(session.frames)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from calib.errors import HandeyeError
 
-import csv
 import os
 import sys
 from dataclasses import dataclass
@@ -19,9 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrackRow", "TrackLog", "read_frame_image", "track_session", "write_track_csv", "TRACK_HEADER"]
-
-TRACK_HEADER = ("t", "ok", "x", "y", "z", "rx", "ry", "rz", "residual_m")
+__all__ = ["TrackRow", "TrackLog", "read_frame_image", "track_session"]
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
@@ -146,29 +143,3 @@ def track_session(session, *, progress=None, warn=None, config=None) -> TrackLog
         if progress is not None:
             progress(i + 1, total, row)
     return TrackLog(tuple(rows), skipped, tuple(warnings))
-
-
-def write_track_csv(path, rows) -> Path:
-    """Write the track CSV ``t,ok,x,y,z,rx,ry,rz,residual_m`` (pose columns empty where not ok).
-
-    Written to a temporary file in the same directory and renamed into place.
-    """
-    from calib.transforms import matrix_to_pose_vector
-
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh, lineterminator="\n")
-            w.writerow(TRACK_HEADER)
-            for r in rows:
-                if r.ok and r.cam2marker is not None:
-                    v = matrix_to_pose_vector(r.cam2marker)
-                    w.writerow([repr(float(r.t)), 1, *(f"{x:.9g}" for x in v), f"{r.residual_m:.6g}"])
-                else:
-                    w.writerow([repr(float(r.t)), 0, "", "", "", "", "", "", ""])
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.io import read_poses_csv, write_result_json
+from calib.io import read_poses_csv
 
 
 def write_poses(path, rows, header="t,ok,x,y,z,rx,ry,rz,residual_m"):
@@ -57,22 +57,6 @@ def test_bad_files(tmp_path):
     p.write_text("")
     with pytest.raises(ValueError, match="empty file"):
         read_poses_csv(p)
-
-
-def test_write_result_json_is_atomic_and_plain_json(tmp_path):
-    out = tmp_path / "r.json"
-    out.write_text("old")
-    write_result_json(out, {"a": np.eye(2), "b": np.float64(1.5), "c": float("nan"), "d": np.int64(3),
-                            "e": (True, None)})
-    assert json.loads(out.read_text()) == {"a": [[1.0, 0.0], [0.0, 1.0]], "b": 1.5, "c": None, "d": 3,
-                                           "e": [True, None]}
-    assert sorted(os.listdir(tmp_path)) == ["r.json"]           # no temporary left behind
-    with pytest.raises(ValueError, match="cannot write"):
-        write_result_json(out, {"x": object()})
-    assert json.loads(out.read_text())["b"] == 1.5             # the old file survives a failed write
-    assert sorted(os.listdir(tmp_path)) == ["r.json"]
-    with pytest.raises(ValueError, match="does not exist"):
-        write_result_json(tmp_path / "nodir" / "r.json", {})
 
 
 # --------------------------------------------------------------------------- other pose layouts

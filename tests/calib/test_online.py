@@ -88,8 +88,7 @@ def test_degenerate_streams_never_calibrate_and_say_why(policy, source, motion, 
     words = {"pure-translation": "pure translations", "single-axis": "single axis",
              "no-motion": "does not move"}[code.split("|")[0]]
     assert words in stream[0]["why"]
-    with pytest.raises(ValueError, match="no calibration: .*" + words):
-        cal.result()
+    assert words in cal.why_not()
     for h in cal.history:
         if h["event"] == "rejected":      # candidates the guard refused, with the reason
             assert h["reason"] in ("pure-translation", "single-axis", "no-motion", "small-rotation",
@@ -126,29 +125,6 @@ def test_outlier_and_non_finite_stations_are_rejected_and_counted():
     assert cal.calibrations and max(c.rotation_error_deg for c in cal.calibrations) < 0.5
 
 
-def test_result_uses_the_fused_estimate_when_there_is_one():
-    s = simulate_stream(np.random.default_rng(10), 300)
-    cal = run(OnlineCalibrator("adaptive", fuse=True), s.cam2marker, s.gripper2base, s.t)
-    r = cal.result()
-    assert r["format"] == "handeye-result/1" and r["cam2gripper_source"] == "fused"
-    X = np.array(r["cam2gripper"])
-    np.testing.assert_allclose(X, cal.fused.cam2gripper)
-    np.testing.assert_allclose(r["translation_m"], X[:3, 3])
-    np.testing.assert_allclose(tf.quaternion_xyzw_to_matrix(r["quaternion_xyzw"]), X[:3, :3], atol=1e-12)
-    assert r["calibrations"] == len(cal.calibrations)
-    assert r["fused"]["std_rotation_deg"] > 0 and r["fused"]["stations_used"] > 100
-    assert tf.rotation_error_deg(X, s.cam2gripper) < 0.1
-
-
-def test_result_falls_back_to_the_last_calibration_without_fusion():
-    s = make_stream(np.random.default_rng(11), 300)
-    cal = run(OnlineCalibrator("adaptive", rms="paper", fuse=False), s["P"], s["Q"])
-    r = cal.result()
-    assert r["cam2gripper_source"] == "last calibration"
-    np.testing.assert_allclose(r["cam2gripper"], cal.calibrations[-1].cam2gripper)
-    assert r["fused"]["converged"] is None
-
-
 def test_bad_arguments():
     with pytest.raises(ValueError, match="policy"):
         OnlineCalibrator("greedy", fuse=False)
@@ -158,8 +134,7 @@ def test_bad_arguments():
         OnlineCalibrator("adaptive", rms="truth", fuse=False)
     with pytest.raises(ValueError, match="4, 4"):
         OnlineCalibrator("adaptive", fuse=False).add(0.0, np.eye(3), np.eye(4))
-    with pytest.raises(ValueError, match="no calibration: no usable stations"):
-        OnlineCalibrator("adaptive", fuse=False).result()
+    assert OnlineCalibrator("adaptive", fuse=False).why_not() == "no usable stations"
 
 
 def test_a_bad_first_reference_is_dropped_after_three_mismatches():

@@ -102,7 +102,7 @@ def _track(ts):
 
 
 def test_join_stop_and_go_never_interpolates_a_missing_station():
-    from handeye.cmd_replay import join_robot
+    from handeye.solving import join_robot
 
     frames = [1.0, 1.2, 1.4, 1.6]
     robot = _track([1.0, 1.2, 1.6])  # the row of the frame at 1.4 was damaged
@@ -115,7 +115,7 @@ def test_join_stop_and_go_never_interpolates_a_missing_station():
 
 
 def test_join_continuous_interpolates_even_where_times_coincide():
-    from handeye.cmd_replay import join_robot
+    from handeye.solving import join_robot
 
     robot = _track(np.arange(0, 126) / 125.0)  # 125 Hz for a second
     frames = sorted([0.04 * k for k in range(1, 10)] + [0.05])  # all but one are also robot times

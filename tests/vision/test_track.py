@@ -8,7 +8,8 @@ import pytest
 
 from calib.transforms import pose_vector_to_matrix, rotation_error_deg
 from vision.session import load_session
-from vision.track import read_frame_image, track_session, write_track_csv
+from calib.io import write_track_csv
+from vision.track import read_frame_image, track_session
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,373 @@
+"""One way to make a result: stations joined, frames accounted for, the calibrator run, the result built.
+
+``replay`` (track + solve on a session), ``solve`` (pose files) and
+``calibrate`` (live) all go through this module, so that the same stations
+give the same result JSON with the same keys, whichever command made it:
+
+* :func:`join_robot` pairs each marker pose with the gripper pose at its time
+  (interpolated in a continuous robot log, never between two stations of a
+  stop-and-go log);
+* :class:`StreamSolver` feeds the stations to ``calib.online.OnlineCalibrator``,
+  counts every frame not used under one reason, records ``fused_history``,
+  and :meth:`StreamSolver.result` builds the result dict (session format,
+  "Calibration result"), with the fused estimate of all stations as one batch;
+* :func:`format_summary` is the summary every command prints.
+
+Every frame not used is counted once, with its reason in
+``frames_unused_by_reason``, and in one of three totals: ``frames_skipped``
+(damaged: a bad ``frames.csv`` or pose row, an unreadable, missing, wrong-size
+or wrong-depth image, or -- in a stop-and-go session, where every frame has a
+robot row of its own ``t`` -- a frame whose robot row was damaged),
+``frames_without_marker`` (no sure marker pose) and
+``frames_outside_robot_span`` (no robot pose at the frame's time: outside the
+robot log or inside a gap). ``frames_used`` plus the three is the number of
+frames. Of the frames used, ``fused.stations_used`` are in the fused estimate
+and the others are listed in ``stations_dropped``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from calib.errors import HandeyeError
+
+__all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
+           "check_names", "reason_key", "join_robot", "fused_entry", "StreamSolver", "format_summary"]
+
+STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
+OUTSIDE_KEY = "no robot pose at the frame time (outside the log or in a gap)"
+FRAMES_ROW_KEY = "damaged frames.csv row"
+IMAGE_KEY = "damaged image (unreadable, missing, wrong size or depth)"
+POSE_ROW_KEY = "damaged pose row"
+WITHOUT_MARKER_KEY = "marker not found"
+DAMAGED_KEYS = (STOPGO_KEY, FRAMES_ROW_KEY, IMAGE_KEY, POSE_ROW_KEY)
+
+
+def check_names(policy: str, rms: str) -> None:
+    """One-line HandeyeError for an unknown policy or RMS signal name."""
+    from calib.online import POLICIES
+    from calib.residuals import RMS_SIGNALS
+
+    if policy not in POLICIES:
+        raise HandeyeError(f"--policy: expected one of {', '.join(POLICIES)}, got {policy!r}")
+    if rms not in RMS_SIGNALS:
+        raise HandeyeError(f"--rms: expected one of {', '.join(RMS_SIGNALS)}, got {rms!r}")
+
+
+def reason_key(reason: str) -> str:
+    """Group reasons: the part before the first ':' or '(' (numbers vary per frame)."""
+    key = (reason or "").split(":")[0].split("(")[0].strip()
+    return key or WITHOUT_MARKER_KEY
+
+
+def join_robot(rows, robot_track, *, stopgo: bool | None = None):
+    """Pair marker poses with gripper poses by time.
+
+    Parameters
+    ----------
+    rows : sequence of objects with ``t``, ``ok``, ``cam2marker``, ``reason``
+    robot_track : robot.track.PoseTrack
+    stopgo : bool, optional
+        Require an exact robot row at each frame's ``t`` (stop-and-go). None:
+        decide from the data: stop-and-go when the robot log has about one row
+        per frame (at most 1.5 per frame) and at least half of the frame times
+        equal a robot row's time. A continuous log (robot sampled faster than
+        the cameras) is interpolated even where some times happen to coincide.
+
+    Returns
+    -------
+    (pairs, skipped) : list of (t, cam2marker, gripper2base) and dict reason -> count.
+    """
+    from robot.track import OutOfSpanError
+
+    robot_t = np.asarray(robot_track.t)
+    frame_t = np.array([r.t for r in rows], dtype=float)
+
+    def exact(t):
+        k = np.searchsorted(robot_t, t)
+        return any(0 <= j < len(robot_t) and abs(robot_t[j] - t) <= 1e-9 for j in (k - 1, k))
+
+    if stopgo is None:
+        hits = sum(exact(t) for t in frame_t)
+        stopgo = (len(frame_t) > 0 and len(robot_t) <= 1.5 * len(frame_t)
+                  and hits >= 0.5 * len(frame_t))
+    pairs, skipped = [], {}
+    for r in rows:
+        if not r.ok:
+            key = reason_key(r.reason)
+            skipped[key] = skipped.get(key, 0) + 1
+            continue
+        if stopgo and not exact(r.t):
+            skipped[STOPGO_KEY] = skipped.get(STOPGO_KEY, 0) + 1
+            continue
+        try:
+            pose = robot_track.pose_at(r.t)
+        except OutOfSpanError:
+            skipped[OUTSIDE_KEY] = skipped.get(OUTSIDE_KEY, 0) + 1
+            continue
+        pairs.append((r.t, r.cam2marker, pose))
+    return pairs, skipped
+
+
+def fused_entry(station: int, fused, cam2gripper_true=None) -> dict:
+    """One ``fused_history`` entry: the fused X once station ``station`` (0-based) was added.
+
+    With ``cam2gripper_true`` (a synthetic session's truth) the entry also
+    holds the error against it, ``error_rotation_deg`` and ``error_translation_mm``.
+    """
+    from calib.transforms import (matrix_to_pose_vector, matrix_to_quaternion_xyzw, rotation_error_deg,
+                                  translation_error)
+
+    pose = matrix_to_pose_vector(fused.cam2gripper)
+    extra = {}
+    if cam2gripper_true is not None:
+        extra = {"error_rotation_deg": float(rotation_error_deg(fused.cam2gripper, cam2gripper_true)),
+                 "error_translation_mm": float(1000.0 * translation_error(fused.cam2gripper, cam2gripper_true))}
+    return {
+        "station": int(station),
+        "translation_m": [float(v) for v in pose[:3]],
+        "rotation_vector": [float(v) for v in pose[3:]],
+        "quaternion_xyzw": [float(v) for v in matrix_to_quaternion_xyzw(fused.cam2gripper)],
+        "std_rotation_deg": float(fused.std_rotation_deg),
+        "std_translation_mm": float(fused.std_translation_mm),
+        "stations_used": int(fused.stations_used),
+        "converged": bool(fused.converged),
+        **extra,
+    }
+
+
+def _finite(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+class StreamSolver:
+    """Stations in, the result dict out: the one result path of ``replay``, ``solve`` and ``calibrate``.
+
+    Parameters
+    ----------
+    policy, rms : str
+        The motion selection policy and its RMS signal (``calib.online``).
+    cam2gripper_true : (4, 4), optional
+        A synthetic session's truth: per-calibration errors, ``--rms truth``
+        and ``error_vs_truth`` in the result.
+    use_fused : bool
+        True (default): ``cam2gripper`` is the fused estimate. False (the
+        paper's per-calibration path, ``--no-fuse``): the last calibration's;
+        the fused estimate is still made, to be compared with it.
+    """
+
+    def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None,
+                 use_fused: bool = True) -> None:
+        from calib.online import OnlineCalibrator
+
+        check_names(policy, rms)
+        if rms == "truth" and cam2gripper_true is None:
+            raise HandeyeError("--rms truth needs the true cam2gripper (a synthetic session's truth.yaml, "
+                               "or --truth)")
+        self.policy = policy
+        self.rms = rms
+        self.use_fused = bool(use_fused)
+        self.cam2gripper_true = None if cam2gripper_true is None else np.asarray(cam2gripper_true, dtype=float)
+        self.calibrator = OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true)
+        self.stations = 0
+        self.unused: dict[str, int] = {}
+        self.fused_history: list[dict] = []
+        self._last_fused = None
+
+    # -- input ---------------------------------------------------------------------------------
+    def add(self, t: float, cam2marker, gripper2base):
+        """Add one station; return ``(new_calibration_or_None, fused_changed: bool)``."""
+        cal = self.calibrator.add(t, cam2marker, gripper2base)
+        self.stations += 1
+        fused = self.calibrator.fused
+        changed = fused is not None and fused is not self._last_fused
+        if changed:
+            self.fused_history.append(fused_entry(self.stations - 1, fused, self.cam2gripper_true))
+            self._last_fused = fused
+        return cal, changed
+
+    def count_unused(self, reason: str, n: int = 1) -> None:
+        """Count ``n`` frames not used, under ``reason`` (one of the ``*_KEY`` or a vision reason)."""
+        if n:
+            self.unused[reason] = self.unused.get(reason, 0) + int(n)
+
+    def count_unused_from(self, skipped: dict) -> None:
+        """Count every reason of a ``{reason: n}`` dict (as :func:`join_robot` returns)."""
+        for reason, n in skipped.items():
+            self.count_unused(reason, n)
+
+    # -- output --------------------------------------------------------------------------------
+    def result(self, extra: dict | None = None, *, final: bool = True) -> dict:
+        """The result dict (session format, "Calibration result"), the same keys from every command.
+
+        ``final`` (default): the end of a run; the fused estimate is that of
+        every station as one batch (O(n) once). ``final=False``: an
+        intermediate result of a live run, from the running estimate (O(1)).
+
+        Raises
+        ------
+        HandeyeError
+            "no calibration: <why>" when there is neither a fused estimate nor a calibration.
+        """
+        from calib.transforms import (matrix_to_quaternion_xyzw, rotation_error_deg, translation_error)
+        from handeye.result_json import FORMAT
+
+        cal = self.calibrator
+        fused = cal.finish() if final else cal.fused
+        if final and fused is not None:
+            # the history ends with the reported estimate (the batch one, of the same stations)
+            entry = fused_entry(self.stations - 1, fused, self.cam2gripper_true)
+            if self.fused_history and self.fused_history[-1]["station"] == entry["station"]:
+                self.fused_history[-1] = entry
+            else:
+                self.fused_history.append(entry)
+            self._last_fused = fused
+        calibrations = cal.calibrations
+        if self.use_fused and fused is not None:
+            X = np.asarray(fused.cam2gripper, dtype=float)
+            source = "fused"
+        elif calibrations:
+            X = np.asarray(calibrations[-1].cam2gripper, dtype=float)
+            source = "last calibration"
+        else:
+            why = cal.why_not()
+            why_f = cal.fused_why_not()
+            if self.use_fused and why_f and why_f not in why:
+                why = f"{why}; fused estimate: {why_f}"
+            raise HandeyeError(f"no calibration: {why}")
+        unused = self.unused
+        fused_block = {"std_rotation_deg": None, "std_translation_mm": None, "converged": None,
+                       "stations_used": None}
+        if fused is not None:
+            fused_block = {"std_rotation_deg": _finite(fused.std_rotation_deg),
+                           "std_translation_mm": _finite(fused.std_translation_mm),
+                           "converged": bool(fused.converged), "stations_used": int(fused.stations_used),
+                           "std_marker_rotation_deg": _finite(fused.std_marker_rotation_deg),
+                           "std_marker_translation_mm": _finite(fused.std_marker_translation_mm),
+                           "residual_rotation_deg": _finite(fused.residual_rotation_deg),
+                           "residual_translation_mm": _finite(fused.residual_translation_mm)}
+        else:
+            fused_block["why_not"] = cal.fused_why_not()
+        res = {
+            "format": FORMAT,
+            "setup": "eye-in-hand",
+            "cam2gripper": X.tolist(),
+            "translation_m": X[:3, 3].tolist(),
+            "quaternion_xyzw": matrix_to_quaternion_xyzw(X).tolist(),
+            "cam2gripper_source": source,
+            "marker2base": None if fused is None else np.asarray(fused.marker2base).tolist(),
+            "policy": self.policy,
+            "rms": self.rms,
+            "calibrations": len(calibrations),
+            "frames_used": int(self.stations),
+            "frames_skipped": int(sum(unused.get(k, 0) for k in DAMAGED_KEYS)),
+            "frames_without_marker": int(sum(v for k, v in unused.items()
+                                             if k not in DAMAGED_KEYS and k != OUTSIDE_KEY)),
+            "frames_outside_robot_span": int(unused.get(OUTSIDE_KEY, 0)),
+            "frames_unused_by_reason": {k: int(v) for k, v in sorted(unused.items())},
+            "stations_rejected": cal.n_rejected,
+            "stations_dropped": cal.stations_dropped() if fused is not None else [],
+            "fused": fused_block,
+            "fused_history": self.fused_history,
+            "history": cal.history,
+        }
+        if source == "last calibration":
+            res["last_calibration"] = self._last_calibration_check(calibrations[-1], fused)
+        if self.cam2gripper_true is not None:
+            res["error_vs_truth"] = {"rotation_deg": rotation_error_deg(X, self.cam2gripper_true),
+                                     "translation_mm": 1000.0 * translation_error(X, self.cam2gripper_true)}
+        if extra:
+            res.update(extra)
+        return res
+
+    @staticmethod
+    def _last_calibration_check(c, fused) -> dict:
+        """The per-calibration X's own A X = X B residual and its distance from the fused X."""
+        from calib.transforms import rotation_error_deg, translation_error
+
+        block = {"number": c.number, "stations": [c.station_i, c.station_j, c.station_k],
+                 "motions": len(c.motions), "rms_rotation": _finite(c.rms_rotation),
+                 "rms_translation": _finite(c.rms_translation),
+                 "vs_fused_rotation_deg": None, "vs_fused_translation_mm": None, "vs_fused_sigmas": None}
+        if fused is not None:
+            dr = rotation_error_deg(c.cam2gripper, fused.cam2gripper)
+            dt = 1000.0 * translation_error(c.cam2gripper, fused.cam2gripper)
+            sig = max(dr / max(fused.std_rotation_deg, 1e-12), dt / max(fused.std_translation_mm, 1e-12))
+            block.update(vs_fused_rotation_deg=dr, vs_fused_translation_mm=dt, vs_fused_sigmas=sig)
+        return block
+
+
+def format_summary(res: dict) -> str:
+    """The human summary every command prints on stdout, from a result dict."""
+    from calib.transforms import matrix_to_pose_vector
+
+    X = np.asarray(res["cam2gripper"], dtype=float)
+    pose = matrix_to_pose_vector(X)
+    q = res.get("quaternion_xyzw")
+    lines = []
+    without = res.get("frames_without_marker", 0)
+    outside = res.get("frames_outside_robot_span", 0)
+    total = res["frames_used"] + res["frames_skipped"] + without + outside
+    lines.append(f"frames used   {res['frames_used']} of {total}: {without} without the marker, "
+                 f"{res['frames_skipped']} damaged (skipped), {outside} outside the robot log")
+    for reason, n in res.get("frames_unused_by_reason", {}).items():
+        lines.append(f"  not used    {n:4d}  {reason}")
+    fused = res.get("fused") or {}
+    dropped = res.get("stations_dropped") or []
+    if fused.get("stations_used") is not None:
+        line = f"stations      {fused['stations_used']} in the fused estimate, {len(dropped)} dropped"
+        worst = [d for d in dropped if d.get("rotation_deg") is not None]
+        if worst:
+            w = max(worst, key=lambda d: (d["rotation_deg"], d["translation_mm"] or 0.0))
+            line += (f" (worst at t = {w['t']:g} s: {w['rotation_deg']:.3g} deg, "
+                     f"{w['translation_mm']:.3g} mm)")
+        elif dropped:
+            line += f" ({dropped[0]['reason']})"
+        lines.append(line)
+    lines.append(f"policy        {res.get('policy', '?')}")
+    lines.append(f"calibrations  {res.get('calibrations', 0)}")
+    has_fused = fused.get("std_rotation_deg") is not None or fused.get("converged") is not None
+    source = res.get("cam2gripper_source") or ("fused" if has_fused else "last calibration")
+    lines.append(f"cam2gripper   ({'fused estimate' if source == 'fused' else source})")
+    t_mm = pose[:3] * 1000.0
+    lines.append(f"  translation [{t_mm[0]:.3f}, {t_mm[1]:.3f}, {t_mm[2]:.3f}] mm")
+    lines.append(f"  rotvec      [{pose[3]:.6f}, {pose[4]:.6f}, {pose[5]:.6f}] rad "
+                 f"({np.degrees(np.linalg.norm(pose[3:])):.4f} deg)")
+    if q is not None:
+        lines.append(f"  quat xyzw   [{q[0]:.6f}, {q[1]:.6f}, {q[2]:.6f}, {q[3]:.6f}]")
+
+    def num(v, fmt):
+        return "n/a" if v is None else format(v, fmt)
+
+    if has_fused:
+        label = "std" if source == "fused" else "fused std"
+        lines.append(f"  {label:<11} {num(fused.get('std_rotation_deg'), '.4f')} deg, "
+                     f"{num(fused.get('std_translation_mm'), '.3f')} mm "
+                     f"({fused.get('stations_used', '?')} stations)")
+        lines.append(f"  converged   {'yes' if fused.get('converged') else 'no'}")
+    last = res.get("last_calibration")
+    if last:
+        lines.append(f"  A X = X B   rms rotation {num(last.get('rms_rotation'), '.3g')}, "
+                     f"rms translation {num(last.get('rms_translation'), '.3g')} m "
+                     f"(calibration {last.get('number')}, {last.get('motions')} motions)")
+        if last.get("vs_fused_sigmas") is not None:
+            lines.append(f"  vs fused    {last['vs_fused_rotation_deg']:.4f} deg, "
+                         f"{last['vs_fused_translation_mm']:.3f} mm ({last['vs_fused_sigmas']:.1f} fused std)")
+            if last["vs_fused_sigmas"] > 3.0:
+                lines.append(f"warning       the last calibration is {last['vs_fused_sigmas']:.1f} fused std from "
+                             f"the fused X: two motions are a poor estimate; drop --no-fuse to use every station")
+    M = res.get("marker2base")
+    if M is not None:
+        tm = np.asarray(M, dtype=float)[:3, 3] * 1000.0
+        lines.append(f"marker2base   translation [{tm[0]:.3f}, {tm[1]:.3f}, {tm[2]:.3f}] mm, std "
+                     f"{num(fused.get('std_marker_rotation_deg'), '.4f')} deg, "
+                     f"{num(fused.get('std_marker_translation_mm'), '.3f')} mm")
+    err = res.get("error_vs_truth")
+    if err:
+        lines.append(f"error vs truth {err['rotation_deg']:.4f} deg, {err['translation_mm']:.3f} mm")
+    return "\n".join(lines)
