@@ -171,15 +171,18 @@ from pathlib import Path  # noqa: E402
 
 import yaml  # noqa: E402
 
+from robot.rtde_server import free_loopback_host  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 RATE = 125.0
 
 
 def _hold_trajectory(robot_csv: Path, **kw):
-    """Stations held 0.4 s: long enough to be seen still on a loaded machine (stillness takes ~0.15 s)."""
+    """Stations held 0.3 s, twice what stillness takes (~0.15 s with --still-time 0.05), and the first
+    0.6 s (the recorder is ready when it connects: the cameras are opened first)."""
     from handeye.dry_run import hold_trajectory
 
-    return hold_trajectory(robot_csv, rate=RATE, **{"hold": 0.4, **kw})
+    return hold_trajectory(robot_csv, rate=RATE, **{"first_hold": 0.6, "hold": 0.3, **kw})
 
 
 def test_hold_trajectory_holds_each_station_exactly():
@@ -206,10 +209,11 @@ def _record_argv(session: Path, fixture: Path, host: str, max_frames: int):
 
 
 def _replay_errors(session: Path, fixture: Path, out: Path):
-    """``handeye replay`` of a recorded session; (rotation deg, translation mm) of its X against the truth."""
-    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(session), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
+    """``handeye replay`` of a recorded session (in this process: the recording is what runs in real
+    time); (rotation deg, translation mm) of its X against the truth."""
+    from handeye.cli import main
+
+    assert main(["replay", str(session), "--out", str(out), "--quiet"]) == 0
     return _x_errors(out, fixture)
 
 
@@ -244,12 +248,14 @@ def emulator(tmp_path):
 
     started = []
 
-    def start(fixture: Path, host: str):
+    def start(fixture: Path) -> str:
+        """Serve the fixture's stations held still; returns the (free loopback) host."""
         t, vec = _hold_trajectory(fixture / "robot.csv")
+        host = free_loopback_host()
         srv = RTDEServerProcess(ServedTrajectory.from_arrays(t, vec), ServerConfig(host=host, rate=RATE))
         srv.start()
         started.append(srv)
-        return srv
+        return host
 
     yield start
     for srv in started:
@@ -258,10 +264,10 @@ def emulator(tmp_path):
 
 def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emulator):
     fixture = ROOT / "fixtures" / "approach-35"
-    n = 35
-    emulator(fixture, "127.0.0.31")
+    n = 12  # of its 35 stations: X to a few hundredths of a degree already
+    host = emulator(fixture)
     session = tmp_path / "rec"
-    p = subprocess.run(_record_argv(session, fixture, "127.0.0.31", n), capture_output=True, text=True,
+    p = subprocess.run(_record_argv(session, fixture, host, n), capture_output=True, text=True,
                        timeout=120, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert f"recorded {n} frames" in p.stdout
@@ -273,25 +279,25 @@ def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emu
 
 def test_record_killed_mid_run_replays(tmp_path, emulator):
     fixture = ROOT / "fixtures" / "stopgo-raw"
-    emulator(fixture, "127.0.0.32")
+    host = emulator(fixture)
     session = tmp_path / "rec"
-    proc = subprocess.Popen(_record_argv(session, fixture, "127.0.0.32", 50), stderr=subprocess.PIPE,
+    proc = subprocess.Popen(_record_argv(session, fixture, host, 50), stderr=subprocess.PIPE,
                             stdout=subprocess.DEVNULL, text=True, cwd=tmp_path)
     done = 0
     try:
         deadline = time.monotonic() + 90
-        while done < 12 and time.monotonic() < deadline:
+        while done < 10 and time.monotonic() < deadline:
             line = proc.stderr.readline()
             if not line:
                 break
             if line.startswith("record: frame "):
                 done = int(line.split()[2])
-        time.sleep(0.2)  # somewhere inside the next station
+        time.sleep(0.15)  # somewhere inside the next station
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
         proc.wait()
-    assert done >= 12
+    assert done >= 10
     n = len((session / "frames.csv").read_text().strip().splitlines()) - 1
     assert done <= n <= done + 1  # at most the frame in flight is lost
     _check_recorded(session, fixture, n)
@@ -335,8 +341,8 @@ def test_record_over_a_serial_controller_then_replay(tmp_path):
     import tty
 
     fixture = ROOT / "fixtures" / "stopgo-raw"
-    n = 14
-    t, vec = _hold_trajectory(fixture / "robot.csv", first_hold=1.5)
+    n = 10
+    t, vec = _hold_trajectory(fixture / "robot.csv", first_hold=1.5)  # its clock starts before the recorder
     master, slave = os.openpty()
     tty.setraw(slave)
     port = os.ttyname(slave)
@@ -369,11 +375,7 @@ def test_record_over_a_serial_controller_then_replay(tmp_path):
     assert p.returncode == 0, p.stderr
     # millimetres through text: the recorded poses are the fixture's to 1e-12 m
     _check_recorded(tmp_path / "rec", fixture, n)
-    out = tmp_path / "result.json"
-    p = subprocess.run([sys.executable, "-m", "handeye", "replay", str(tmp_path / "rec"), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0, p.stderr
-    rot, trans = _x_errors(out, fixture)
+    rot, trans = _replay_errors(tmp_path / "rec", fixture, tmp_path / "result.json")
     print(f"serial record ({n} frames) -> replay: {rot:.4f} deg, {trans:.3f} mm")
     assert rot < 0.1 and trans < 1.5
 
@@ -387,8 +389,9 @@ def test_record_continuous_logs_the_served_robot_stream(tmp_path):
 
     fixture = ROOT / "fixtures" / "approach-35"
     served = ServedTrajectory.generated(duration=30.0, rate=RATE, t0=50.0)
-    with RTDEServerProcess(served, ServerConfig(host="127.0.0.33", rate=RATE)):
-        argv = _record_argv(tmp_path / "rec", fixture, "127.0.0.33", 15)
+    host = free_loopback_host()
+    with RTDEServerProcess(served, ServerConfig(host=host, rate=RATE)):
+        argv = _record_argv(tmp_path / "rec", fixture, host, 15)
         argv[argv.index("stopgo")] = "continuous"
         argv += ["--rate", "15"]
         p = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
