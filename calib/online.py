@@ -519,7 +519,7 @@ class OnlineCalibrator:
             bad = self._guard_reason(cand, sol)
         if bad is not None:
             why, code = bad
-            self._selector.feedback(False)
+            self._selector.feedback(False, reason=why)
             self._last_reason = why
             self._append(self._entry("rejected", why, t, station_i=i, station_j=j, station_k=k,
                                      th=cand.thresholds, reason=code), ("rejected", code))

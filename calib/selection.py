@@ -40,11 +40,28 @@ online hand-eye calibration"), where its text is ambiguous or mistyped
 * Step 15's factor 1.2 may push sin_alpha0 above 1; it is left so (faithful):
   the next failures relax it by 0.8 again (step 13).
 * Shi's Rule 1 (Sec. 2) reads ``angle(k'_a, k''_a) <= alpha0``; a *minimal*
-  threshold on an angle to make *large* means ``>=``. The ``shi`` policy
-  uses the angle alpha (radians, in [0, pi]) with alpha0 the mean of the
-  first N motions, as Shi did; the adaptive one uses sin(alpha) (Sec. 3.1).
+  threshold on an angle to make *large* means ``>=``. The angle is the one
+  between the *lines* of the two axes, in [0, pi/2]: rotations about k and
+  about -k turn about the same line (the degenerate case of one axis), and
+  Observation 1 ties the rotation error to the sine of that angle, which is
+  the same for k and -k. So the ``shi`` policy tests
+  ``atan2(|k' x k''|, |k' . k''|) >= alpha0`` (equivalently the sine), with
+  alpha0 the mean line angle of the first N motions' consecutive axes;
+  ``sin_alpha0`` in its history is sin(alpha0). (The directed angle, pi for
+  antiparallel axes, would pass exactly the degenerate pairs.) The adaptive
+  policy uses sin(alpha) throughout (Sec. 3.1).
+* Shi's A' search starts from the first station (Sec. 2: "(A', B') is first
+  recovered from (P_1, Q_1) and (P_2, Q_2)"), not after the stations that set
+  the thresholds: online, those N + 1 stations are still at hand when the
+  thresholds are set, so they are searched then (a candidate they complete
+  is proposed on the push that ended the initialisation, or on the next ones).
+  The adaptive policy starts at Q_N, as its step 3 writes.
 * Shi's search never relaxes: with fixed thresholds it can wait forever
   (the paper reports no calibration in 29 of 100 trials).
+
+Why no calibration came: :func:`diagnose_selection` reads a selector's state
+(Eq. 1's inputs, the current search and how its candidates failed) and says
+it in terms of the data.
 """
 
 from __future__ import annotations
@@ -58,6 +75,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.thresholds import ThresholdConfig, Thresholds, initial_thresholds, predict_thresholds
+from calib.transforms import angle_axis_unchecked, axes_sin_cos_unchecked
 
 __all__ = [
     "Candidate",
@@ -68,6 +86,7 @@ __all__ = [
     "AdaptivePlusConfig",
     "AdaptivePlusSelector",
     "make_selector",
+    "diagnose_selection",
 ]
 
 
@@ -92,63 +111,40 @@ def _inv_mul(Ti, Tj) -> np.ndarray:
 
 def motion_features(T) -> MotionFeatures:
     """Angle, axis and translation length of a motion (4, 4): the quantities of Rules 1-3."""
-    (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz) = T[:3].tolist()
-    vx, vy, vz = r21 - r12, r02 - r20, r10 - r01
-    s2 = math.sqrt(vx * vx + vy * vy + vz * vz)          # 2 sin(theta)
-    c = 0.5 * (r00 + r11 + r22 - 1.0)                    # cos(theta)
-    theta = math.atan2(0.5 * s2, c)
-    if theta < 1e-12:
-        axis = (0.0, 0.0, 0.0)
-    elif s2 > 1e-6:                                      # sin(theta) > 5e-7: the skew part is accurate
-        axis = (vx / s2, vy / s2, vz / s2)
-    else:                                                # at pi: k k^T = (sym(R) - cos I) / (1 - cos)
-        S = (np.array(((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)))
-             + np.array(((r00, r10, r20), (r01, r11, r21), (r02, r12, r22)))) * 0.5 - c * np.eye(3)
-        col = S[:, int(np.argmax(np.diag(S)))]
-        col = col / np.linalg.norm(col)
-        if col[0] * vx + col[1] * vy + col[2] * vz < 0:
-            col = -col
-        axis = (float(col[0]), float(col[1]), float(col[2]))
+    rows = T[:3].tolist()
+    theta, axis = angle_axis_unchecked(rows)
+    tx, ty, tz = rows[0][3], rows[1][3], rows[2][3]
     return MotionFeatures(theta, axis, math.sqrt(tx * tx + ty * ty + tz * tz))
 
 
 def features_between(Ti, Tj) -> MotionFeatures:
-    """``motion_features(inv(Ti) @ Tj)`` without forming the motion (pure Python; O(1), a few microseconds)."""
+    """``motion_features(inv(Ti) @ Tj)`` without the 4x4 products (pure Python; O(1), a few microseconds)."""
     (a00, a01, a02, ax), (a10, a11, a12, ay), (a20, a21, a22, az) = Ti[:3].tolist()
     (b00, b01, b02, bx), (b10, b11, b12, by), (b20, b21, b22, bz) = Tj[:3].tolist()
-    # R = Ri^T Rj: R[r][c] = sum_m Ri[m][r] Rj[m][c]; only the trace and the skew part are needed.
-    tr = (a00 * b00 + a01 * b01 + a02 * b02 + a10 * b10 + a11 * b11 + a12 * b12
-          + a20 * b20 + a21 * b21 + a22 * b22)
-    vx = (a02 * b01 + a12 * b11 + a22 * b21) - (a01 * b02 + a11 * b12 + a21 * b22)   # R21 - R12
-    vy = (a00 * b02 + a10 * b12 + a20 * b22) - (a02 * b00 + a12 * b10 + a22 * b20)   # R02 - R20
-    vz = (a01 * b00 + a11 * b10 + a21 * b20) - (a00 * b01 + a10 * b11 + a20 * b21)   # R10 - R01
-    s2 = math.sqrt(vx * vx + vy * vy + vz * vz)
-    theta = math.atan2(0.5 * s2, 0.5 * (tr - 1.0))
+    # R = Ri^T Rj: R[r][c] = sum_m Ri[m][r] Rj[m][c]
+    R = ((a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21, a00 * b02 + a10 * b12 + a20 * b22),
+         (a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21, a01 * b02 + a11 * b12 + a21 * b22),
+         (a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21, a02 * b02 + a12 * b12 + a22 * b22))
+    theta, axis = angle_axis_unchecked(R)
     dx, dy, dz = bx - ax, by - ay, bz - az          # ||Ri^T (tj - ti)|| = ||tj - ti||
-    d = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if theta < 1e-12:
-        return MotionFeatures(theta, (0.0, 0.0, 0.0), d)
-    if s2 > 1e-6:
-        return MotionFeatures(theta, (vx / s2, vy / s2, vz / s2), d)
-    return motion_features(_inv_mul(Ti, Tj))
-
-
-def _cross_dot(k1, k2) -> tuple[float, float]:
-    a0, a1, a2 = k1
-    b0, b1, b2 = k2
-    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-    return math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2
+    return MotionFeatures(theta, axis, math.sqrt(dx * dx + dy * dy + dz * dz))
 
 
 def _sin_between(k1, k2) -> float:
     """Sine of the angle between two unit axes (0 if either is zero): ``||k1 x k2||``."""
-    return _cross_dot(k1, k2)[0]
+    return axes_sin_cos_unchecked(k1, k2)[0]
 
 
-def _angle_between(k1, k2) -> float:
-    """Angle in [0, pi] between two axes (0 if either is zero)."""
-    s, c = _cross_dot(k1, k2)
-    return math.atan2(s, c)
+def _line_angle(k1, k2) -> float:
+    """Angle in [0, pi/2] between the *lines* of two rotation axes (0 if either is zero).
+
+    Rotations about k and about -k turn about the same line: that is Rule 1's
+    degenerate case, so the directed angle (pi for antiparallel axes) is not
+    the quantity of Rule 1; the line angle is ``atan2(|k1 x k2|, |k1 . k2|)``,
+    monotone in the sine that Observation 1 ties the error to.
+    """
+    s, c = axes_sin_cos_unchecked(k1, k2)
+    return math.atan2(s, abs(c))
 
 
 @dataclass(frozen=True)
@@ -201,7 +197,8 @@ class PaperSelector:
     ----------
     adaptive : bool
         True: Main Algorithm steps 1-17 with Algorithms I-III. False: Shi's
-        fixed thresholds from the first N motions, Rules 1-3, no relaxation.
+        fixed thresholds from the first N motions, Rules 1-3, no relaxation,
+        the A' search starting from the first station (P_1, Q_1).
     config : ThresholdConfig
     """
 
@@ -211,9 +208,10 @@ class PaperSelector:
         self.name = "adaptive" if self.adaptive else "shi"
         self.events: list[dict] = []
         self.thresholds: Thresholds | None = None
-        self.alpha0: float | None = None          # Shi's angle threshold (radians)
+        self.alpha0: float | None = None          # Shi's line-angle threshold (radians, [0, pi/2])
         self._n = -1                              # algorithm's station counter
         self._init: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self._backlog: deque = deque()            # stations seen but not yet searched (Shi's start at P_1)
         self._phase = "init"
         self._base = None                         # (label, Q, P) of the start station of the motion sought
         self._first = None                        # (label, A', B', features) of the accepted A'
@@ -221,6 +219,10 @@ class PaperSelector:
         self._pending = None
         self._saved: deque = deque(maxlen=self.config.n_regression)   # (Thresholds, rmsR, rmsT)
         self.calib_no = 0
+        self.n_seen = 0                           # stations pushed
+        # What diagnose_selection() reads: Eq. 1's inputs, and the search since the last progress.
+        self.init_summary: dict | None = None
+        self.search: dict = {}
 
     # -- the stream -------------------------------------------------------------------------
     def push(self, label: int, gripper2base: np.ndarray, cam2marker: np.ndarray) -> Candidate | None:
@@ -228,34 +230,76 @@ class PaperSelector:
         if self._pending is not None:
             raise RuntimeError("feedback() must follow a candidate before the next push()")
         self._n += 1
-        n = self._n
+        self.n_seen += 1
         if self._phase == "init":
-            self._init.append((label, gripper2base, cam2marker))
+            self._init.append((self._n, label, gripper2base, cam2marker))
             if len(self._init) == self.config.n_initial + 1:
                 self._initialise()
+                return self._drain()
             return None
-        if self._phase == "first":
-            return self._seek_first(n, label, gripper2base, cam2marker)
-        return self._seek_second(n, label, gripper2base, cam2marker)
+        self._backlog.append((self._n, label, gripper2base, cam2marker))
+        return self._drain()
+
+    def _drain(self) -> Candidate | None:
+        """Search the stations not searched yet, oldest first, until one completes a candidate."""
+        while self._backlog:
+            n, label, Q, P = self._backlog.popleft()
+            if self._phase == "first":
+                cand = self._seek_first(n, label, Q, P)
+            else:
+                cand = self._seek_second(n, label, Q, P)
+            if cand is not None:
+                return cand
+        return None
+
+    def _new_search(self, what: str) -> None:
+        self.search = {"what": what, "base": self._base[0], "tried": 0, "fail_alpha": 0, "fail_beta": 0,
+                       "fail_d": 0, "refused": 0, "max_theta": 0.0, "max_theta_d": float("nan"),
+                       "min_d": float("inf"), "max_line_angle": 0.0, "relaxed": 0}
+
+    def _note(self, f, ok_beta, ok_d, ok_a=True, line_angle=None) -> None:
+        s = self.search
+        s["tried"] += 1
+        s["fail_beta"] += not ok_beta
+        s["fail_d"] += not ok_d
+        s["fail_alpha"] += not ok_a
+        if f.theta > s["max_theta"]:
+            s["max_theta"], s["max_theta_d"] = f.theta, f.d
+        s["min_d"] = min(s["min_d"], f.d)
+        if line_angle is not None:
+            s["max_line_angle"] = max(s["max_line_angle"], line_angle)
 
     def _initialise(self) -> None:
-        """Step 1 (Eq. 1) and step 2."""
-        feats = [motion_features(_inv_mul(self._init[m - 1][1], self._init[m][1]))
-                 for m in range(1, len(self._init))]
+        """Step 1 (Eq. 1) and step 2; Shi: the A' search from the first station."""
+        Qs = [s[2] for s in self._init]
+        feats = [features_between(Qs[m - 1], Qs[m]) for m in range(1, len(Qs))]
         sins = [_sin_between(a.axis, b.axis) for a, b in zip(feats, feats[1:])]
-        angles = [_angle_between(a.axis, b.axis) for a, b in zip(feats, feats[1:])]
-        self.thresholds = initial_thresholds(sins, [f.theta for f in feats], [f.d for f in feats])
-        label = self._init[-1][0]
+        lines = [_line_angle(a.axis, b.axis) for a, b in zip(feats, feats[1:])]
+        th = initial_thresholds(sins, [f.theta for f in feats], [f.d for f in feats])
+        label = self._init[-1][1]
         extra = {}
+        self.init_summary = {"motions": len(feats), "stations": (self._init[0][1], label),
+                             "max_theta": max(f.theta for f in feats), "beta0": th.beta0, "d0": th.d0,
+                             "max_d": max(f.d for f in feats), "sin_alpha0": th.sin_alpha0}
         if not self.adaptive:
-            self.alpha0 = float(np.mean(angles))
+            # Shi's Rule 1 on the angle between the axes' lines; its threshold, the mean of the
+            # first N motions', is stored as its sine so that the history shows the test applied.
+            self.alpha0 = float(np.mean(lines))
+            th = Thresholds(math.sin(self.alpha0), th.beta0, th.d0)
             extra["alpha0"] = self.alpha0
+        self.thresholds = th
         self.events.append(_th_event("thresholds", f"initial thresholds: means over the first "
                                      f"{self.config.n_initial} motions (Eq. 1)", self.thresholds, label, **extra))
-        self._base = self._init[-1]               # step 3: Q_N (the text's Q_5)
+        if self.adaptive:
+            self._base = self._init[-1][1:]       # step 3: Q_N (the text's Q_5)
+            self._start = self._n + 1             # step 2: i <- N + 1, start <- i
+        else:
+            self._base = self._init[0][1:]        # Shi (Sec. 2): A' from (P_1, Q_1) and (P_i, Q_i), i = 2, 3, ...
+            self._backlog.extend(self._init[1:])  # the stations that set the thresholds are still at hand
+            self._start = 1
         self._init = []
         self._phase = "first"
-        self._start = self._n + 1                 # step 2: i <- N + 1, start <- i
+        self._new_search("A'")
 
     def _seek_first(self, i, label, Q, P) -> None:
         """Steps 3-7 (or Shi's search for A')."""
@@ -263,6 +307,7 @@ class PaperSelector:
         f = features_between(self._base[1], Q)
         ok_beta = f.theta >= th.beta0
         ok_d = f.d <= th.d0
+        self._note(f, ok_beta, ok_d)
         if ok_beta and ok_d:                      # step 5 (theta read as theta')
             A = _inv_mul(self._base[1], Q)
             B = _inv_mul(self._base[2], P)
@@ -273,11 +318,13 @@ class PaperSelector:
             self._base = (label, Q, P)
             self._phase = "second"
             self._start = i + 1                   # step 8
+            self._new_search("A''")
             return None
         if not self.adaptive or i - self._start <= self.config.interval:   # step 6
             return None
         # step 7
         self.thresholds = th.relaxed(self.config, sin_alpha=False, beta=not ok_beta, d=not ok_d)
+        self.search["relaxed"] += 1
         why = []
         if not ok_beta:
             why.append(f"theta' {f.theta:.4g} < beta0")
@@ -294,12 +341,14 @@ class PaperSelector:
         f2 = features_between(self._base[1], Q)
         f1 = self._first[4]
         s = _sin_between(f1.axis, f2.axis)
+        line = _line_angle(f1.axis, f2.axis)
         if self.adaptive:
             ok_a = s >= th.sin_alpha0
         else:
-            ok_a = _angle_between(f1.axis, f2.axis) >= self.alpha0
+            ok_a = line >= self.alpha0            # Rule 1 on the lines of the axes
         ok_beta = f2.theta >= th.beta0
         ok_d = f2.d <= th.d0
+        self._note(f2, ok_beta, ok_d, ok_a, line)
         if ok_a and ok_beta and ok_d:             # step 11 (theta' read as theta'')
             A2 = _inv_mul(self._base[1], Q)
             B2 = _inv_mul(self._base[2], P)
@@ -319,6 +368,7 @@ class PaperSelector:
         th = self.thresholds
         if not (ok_a and ok_beta and ok_d):
             self.thresholds = th.relaxed(self.config, sin_alpha=not ok_a, beta=not ok_beta, d=not ok_d)
+            self.search["relaxed"] += 1
             why = []
             if not ok_a:
                 why.append(f"sin(alpha) {s:.4g} < sin_alpha0")
@@ -331,14 +381,20 @@ class PaperSelector:
         self._start = j + 1
 
     def feedback(self, accepted: bool, rms_rotation: float = float("nan"),
-                 rms_translation: float = float("nan")) -> None:
-        """Report on the last candidate: calibrated (steps 14-17) or rejected by the calibrator's guard."""
+                 rms_translation: float = float("nan"), reason: str | None = None) -> None:
+        """Report on the last candidate: calibrated (steps 14-17) or rejected by the calibrator's guard.
+
+        ``reason`` (optional): the guard's words for a rejection, kept for :func:`diagnose_selection`.
+        """
         if self._pending is None:
             raise RuntimeError("feedback() without a candidate")
         j, label, Q, P, A2, B2, f2, oks = self._pending
         self._pending = None
         if not accepted:
             # Treated as a failed candidate A'': keep A', go on with the next station (step 12).
+            self.search["refused"] += 1
+            if reason:
+                self.search["refused_why"] = reason
             self._fail_second(j, label, f2, 0.0, oks)
             return
         th = self.thresholds
@@ -358,6 +414,7 @@ class PaperSelector:
         self._first = (self._first[1], label, A2, B2, f2)         # step 16: A' <- A''
         self._base = (label, Q, P)                                # step 17: i <- j
         self._start = j + 1                                       # (start <- j, see module docstring)
+        self._new_search("A''")
 
 
 @dataclass(frozen=True)
@@ -384,6 +441,12 @@ class AdaptivePlusConfig:
         0 (default): the score is the rotation angle theta. > 0: theta times
         ``min(1, d_scale * d_ref / d)``, penalising translations longer than
         ``d_scale`` times the mean single step (Tsai-Lenz Observation 4).
+    min_rotation : float
+        Absolute floor of the gate, radians (1 deg, the calibrator's guard):
+        a motion rotating less is never selected, whatever the stream's mean.
+        Without it a start of pure translations (mean rotation ~ the noise,
+        1e-5 rad) lets noise motions into the pool, whose axes are noise, and
+        every calibration is refused until 20 real motions have pushed them out.
     min_gap : int
         Stations from one calibration to the next, at least (each selected
         motion still joins the pool). A calibration (Andreff on ``n_motions``
@@ -421,6 +484,7 @@ class AdaptivePlusConfig:
     quality: float = 1.5
     d_scale: float = 0.0
     min_gap: int = 4
+    min_rotation: float = math.radians(1.0)
 
     def __post_init__(self):
         if self.min_motions < 2 or self.n_motions < self.min_motions:
@@ -431,6 +495,8 @@ class AdaptivePlusConfig:
             raise HandeyeError(f"adaptive+: min_gap must be >= 1, got {self.min_gap}")
         if not 0 < self.ema <= 1:
             raise HandeyeError(f"adaptive+: ema must be in (0, 1], got {self.ema}")
+        if not self.min_rotation >= 0:
+            raise HandeyeError(f"adaptive+: min_rotation must be >= 0 radians, got {self.min_rotation}")
 
 
 class AdaptivePlusSelector:
@@ -472,12 +538,17 @@ class AdaptivePlusSelector:
         self._n_pushed = 0
         self._last_calibration = -(10 ** 9)
         self.thresholds: Thresholds | None = None
+        self.best_score = 0.0                    # largest candidate score seen (radians), for diagnose_selection
+        self.n_seen = 0
+        self.refused = 0
+        self.refused_why = None
 
     def push(self, label: int, gripper2base: np.ndarray, cam2marker: np.ndarray) -> Candidate | None:
         if self._pending is not None:
             raise RuntimeError("feedback() must follow a candidate before the next push()")
         cfg = self.config
         self._n_pushed += 1
+        self.n_seen = self._n_pushed
         if self._prev is not None:
             f = features_between(self._prev[1], gripper2base)
             if self._theta_ref is None:
@@ -511,8 +582,10 @@ class AdaptivePlusSelector:
                 sc *= min(1.0, cfg.d_scale * max(self._d_ref, 1e-9) / f.d)
             if sc > best_score:
                 best_score, w = sc, slot
-        self.thresholds = Thresholds(float("nan"), cfg.quality * self._theta_ref, float("nan"))
-        if best_score < cfg.quality * self._theta_ref:
+        gate = max(cfg.quality * self._theta_ref, cfg.min_rotation)
+        self.thresholds = Thresholds(float("nan"), gate, float("nan"))
+        self.best_score = max(self.best_score, best_score)
+        if best_score < gate:
             return None
         s_label, Qs_w, Ps_w = self._labels[w], self._Qs[w], self._Ps[w]
         A = _inv_mul(Qs_w, Q)
@@ -544,9 +617,12 @@ class AdaptivePlusSelector:
         self._count = 1
 
     def feedback(self, accepted: bool, rms_rotation: float = float("nan"),
-                 rms_translation: float = float("nan")) -> None:
+                 rms_translation: float = float("nan"), reason: str | None = None) -> None:
         if self._pending is None:
             raise RuntimeError("feedback() without a candidate")
+        if not accepted:
+            self.refused += 1
+            self.refused_why = reason or self.refused_why
         # Kept either way: a rejected pool (e.g. one rotation axis so far) becomes usable
         # as soon as a motion about another axis joins it.
         if accepted:
@@ -563,3 +639,104 @@ def make_selector(policy: str, config=None):
     if policy == "adaptive+":
         return AdaptivePlusSelector(config=config)
     raise HandeyeError(f"policy: expected one of shi, adaptive, adaptive+, got {policy!r}")
+
+
+def _deg(x: float) -> str:
+    return f"{math.degrees(x):.2g} deg"
+
+
+def _mm(x: float) -> str:
+    return f"{1000 * x:.3g} mm"
+
+
+def diagnose_selection(selector, min_rotation: float = math.radians(1.0)) -> str:
+    """Why a selector has made no calibration, in terms of the data (one line, for the user).
+
+    Reads the selector's state: for ``shi`` and ``adaptive`` Eq. 1's inputs
+    (``init_summary``) and the current search (``search``: the motions tried
+    since A' was taken or the search restarted, which of Rules 1-3 they
+    failed, and candidates the calibrator's guard refused); for ``adaptive+``
+    its gate and the largest rotation it saw. ``min_rotation`` (radians) is
+    the rotation below which a motion's axis is noise (the guard's 1 deg).
+
+    Examples of the output::
+
+        the first 5 motions rotate at most 0.0004 deg: shi's thresholds start at zero (beta0 2e-05 deg) ...
+        A' = stations 0 -> 7 (12 deg); none of the 40 motions from station 7 since passes: 31 turn about
+        an axis within alpha0 = 38 deg of A''s (Rule 1), ...
+    """
+    name = getattr(selector, "name", "?")
+    n_seen = getattr(selector, "n_seen", 0)
+    if isinstance(selector, AdaptivePlusSelector):
+        gate = selector.thresholds.beta0 if selector.thresholds is not None else selector.config.min_rotation
+        if n_seen < 2:
+            return f"only {n_seen} station(s): adaptive+ needs motions"
+        if selector.best_score < gate:
+            return (f"no motion in {n_seen} stations rotates {_deg(gate)} or more (the largest "
+                    f"{_deg(selector.best_score)}): adaptive+ needs rotations of at least "
+                    f"{_deg(selector.config.min_rotation)}; move the robot's wrist")
+        if selector._last_calibration >= 0:
+            return f"adaptive+ made calibrations (the last at its station {selector._last_calibration - 1})"
+        n_pool = len(selector._pool) + (selector._pending is not None)
+        if n_pool < selector.config.min_motions:
+            return (f"only {n_pool} motion(s) rotating {_deg(gate)} or more so far: adaptive+ calibrates from "
+                    f"{selector.config.min_motions}; go on moving the wrist about other axes")
+        why = f" ({selector.refused_why})" if selector.refused_why else ""
+        return (f"the calibrator refused all {selector.refused} calibration(s) from the {n_pool} selected motions"
+                f"{why}: rotate the wrist about at least two different axes")
+    cfg = selector.config
+    if selector.thresholds is None:
+        return (f"only {n_seen} station(s): {name}'s thresholds are set from the first "
+                f"{cfg.n_initial} motions ({cfg.n_initial + 1} stations)")
+    init = selector.init_summary
+    parts = []
+    th = selector.thresholds
+    small_start = init["max_theta"] < min_rotation
+    if small_start:
+        parts.append(f"the first {init['motions']} motions rotate at most {_deg(init['max_theta'])}: "
+                     f"{name}'s thresholds start at zero (beta0 {_deg(init['beta0'])}"
+                     + (", never changed by shi" if name == "shi" else "") + ")")
+    s = selector.search
+    if s.get("what") == "A'":
+        if s["tried"] == 0:
+            parts.append(f"no motion after the initial stations yet to take as A'")
+        else:
+            fails = []
+            if s["fail_beta"]:
+                fails.append(f"{s['fail_beta']} rotate less than beta0 = {_deg(th.beta0)} (Rule 2; the largest "
+                             f"{_deg(s['max_theta'])}, moving {_mm(s['max_theta_d'])})")
+            if s["fail_d"]:
+                fails.append(f"{s['fail_d']} translate more than d0 = {_mm(th.d0)} (Rule 3; the shortest "
+                             f"{_mm(s['min_d'])})")
+            parts.append(f"no A' from station {s['base']}: of the {s['tried']} motions tried, " + ", ".join(fails))
+    else:
+        i0, i1 = selector._first[0], selector._first[1]
+        th1 = selector._first[4].theta
+        head = f"A' = stations {i0} -> {i1} rotates {_deg(th1)}"
+        if th1 < min_rotation:
+            head += f", too little to give an axis (its axis is noise), and it is kept while A'' is sought"
+        if s["tried"] == 0:
+            parts.append(head + "; no motion after it yet")
+        else:
+            fails = []
+            if s["fail_alpha"]:
+                lim = (f"alpha0 = {_deg(selector.alpha0)}" if selector.alpha0 is not None
+                       else f"sin(alpha0) = {th.sin_alpha0:.2g}")
+                fails.append(f"{s['fail_alpha']} turn about an axis too close to A''s ({lim}; Rule 1; the "
+                             f"widest {_deg(s['max_line_angle'])})")
+            if s["fail_beta"]:
+                fails.append(f"{s['fail_beta']} rotate less than beta0 = {_deg(th.beta0)} (Rule 2; the largest "
+                             f"{_deg(s['max_theta'])})")
+            if s["fail_d"]:
+                fails.append(f"{s['fail_d']} translate more than d0 = {_mm(th.d0)} (Rule 3; the shortest "
+                             f"{_mm(s['min_d'])})")
+            if s["refused"]:
+                fails.append(f"{s['refused']} passed but were refused by the calibrator"
+                             + (f" ({s['refused_why']})" if s.get("refused_why") else ""))
+            parts.append(head + f"; of the {s['tried']} motions from station {s['base']} tried as A'': "
+                         + ", ".join(fails))
+    if small_start:
+        parts.append("move the robot's wrist in the first stations")
+    elif name == "shi":
+        parts.append("Shi's thresholds are fixed: try --policy adaptive or adaptive+")
+    return "; ".join(parts)

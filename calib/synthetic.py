@@ -5,14 +5,30 @@ stations Q_i", uniformly distributed noise of relative amplitude 0.1% on the
 rotation matrices and 1% on the translation vectors, on both the robot poses
 Q_i = ``gripper2base`` and the camera poses P_i = ``cam2marker``.
 
-The paper gives no motion model. The camera must keep the static marker in
-view, so every model here moves the *camera* around the marker and derives the
-gripper pose from the hand-eye chain ``Q_i = M P_i X^-1`` (M = ``marker2base``,
-X = ``cam2gripper``).
+The paper gives no motion model. ``"paper"`` (the default of ``handeye
+simulate``; ``simulate_stream``'s default stays ``"random-walk"``) is one that
+reproduces Shi's published figures; the others move the *camera* around the
+marker and derive the gripper pose from the hand-eye chain ``Q_i = M P_i X^-1``
+(M = ``marker2base``, X = ``cam2gripper``).
 
 Motion models (``motion=``)
 ---------------------------
-``"random-walk"`` (default, the Sec. 4.1 experiment)
+``"paper"`` (the Sec. 4.1 experiment of ``handeye simulate``)
+    A confined Gaussian random walk of the *gripper* about a nominal pose
+    (the camera 400 mm above the marker, looking straight down): each step a
+    body-frame rotation ``Exp(6 deg * g + 0.05 Log(R^T R_c))`` and a
+    base-frame translation ``30 mm * h + 0.03 (p_c - p)``, with g, h ~ N(0,
+    I/3) (so 5.5 deg and 28 mm per step on average) and (R_c, p_c) the
+    nominal gripper pose; then ``P_i = inv(M) Q_i X``. Why: rotation and
+    translation of a step are independent (correlation about 0, against 0.44
+    for ``random-walk``, where the camera orbits the marker), as in an
+    unplanned motion of the arm, and with Sec. 4.1's noise and Shi's fixed
+    thresholds from the first five motions it gives Shi's figures of the
+    paper: 3.12 calibrations per trial, none in 29 of 100 trials (measured:
+    see ``handeye simulate``). The pull back (5 % of the offset per step)
+    keeps the walk within about 20 deg and 0.1 m of the nominal pose; the
+    camera is not checked to see the marker.
+``"random-walk"``
     A consecutive random walk of the camera on a shell 0.4-1.2 m around the
     marker, in the half-space in front of it (elevation 20-85 degrees above
     the marker plane), looking at the marker with a random roll and a small
@@ -66,7 +82,7 @@ __all__ = [
     "random_cam2gripper",
 ]
 
-MOTIONS = ("random-walk", "bench-sweep", "jumpy")
+MOTIONS = ("paper", "random-walk", "bench-sweep", "jumpy")
 DEGENERATE_MOTIONS = ("pure-translation", "single-axis", "static")
 
 
@@ -181,6 +197,35 @@ def _reflect(x: float, lo: float, hi: float) -> float:
     return x
 
 
+#: ``paper`` model: rotation and translation step scales, pull back to the nominal pose, camera height.
+_PAPER_ROT_STEP = np.radians(6.0)
+_PAPER_TRANS_STEP = 0.030
+_PAPER_PULL_ROT = 0.05
+_PAPER_PULL_TRANS = 0.03
+_PAPER_HEIGHT = 0.400
+
+
+def _paper_gripper_path(rng: np.random.Generator, n: int, X: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """True gripper2base poses (n, 4, 4) of the ``paper`` model (see the module docstring)."""
+    cam_c = np.eye(4)                                    # camera 0.4 m above the marker, optical axis down
+    cam_c[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+    cam_c[:3, 3] = [0.0, 0.0, _PAPER_HEIGHT]
+    Qc = M @ cam_c @ np.linalg.inv(X)
+    Rc, pc = Qc[:3, :3], Qc[:3, 3]
+    Q = np.tile(np.eye(4), (n, 1, 1))
+    R, p = Rc.copy(), pc.copy()
+    sd = 1.0 / np.sqrt(3.0)
+    for i in range(n):
+        Q[i, :3, :3] = R
+        Q[i, :3, 3] = p
+        g = rng.normal(0.0, sd, 3)
+        h = rng.normal(0.0, sd, 3)
+        pull = Rotation.from_matrix(R.T @ Rc).as_rotvec()
+        R = R @ Rotation.from_rotvec(_PAPER_ROT_STEP * g + _PAPER_PULL_ROT * pull).as_matrix()
+        p = p + _PAPER_TRANS_STEP * h + _PAPER_PULL_TRANS * (pc - p)
+    return Q
+
+
 def _camera_path(rng: np.random.Generator, n: int, motion: str) -> np.ndarray:
     """True cam2marker poses (n, 4, 4) for a motion model."""
     P = np.tile(np.eye(4), (n, 1, 1))
@@ -286,10 +331,15 @@ def simulate_stream(
     for name, T in (("cam2gripper", X), ("marker2base", M)):
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise HandeyeError(f"{name}: expected a finite (4, 4) transform, got shape {T.shape}")
-    P_true = _camera_path(rng, n, motion)
     Xinv = np.linalg.inv(X)
-    Q_true = M @ P_true @ Xinv
-    Q_true[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    if motion == "paper":
+        Q_true = _paper_gripper_path(rng, n, X, M)
+        P_true = np.linalg.inv(M) @ Q_true @ X
+        P_true[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    else:
+        P_true = _camera_path(rng, n, motion)
+        Q_true = M @ P_true @ Xinv
+        Q_true[:, 3] = [0.0, 0.0, 0.0, 1.0]
     Q = add_pose_noise(rng, Q_true, rot_noise, trans_noise)
     P = add_pose_noise(rng, P_true, rot_noise, trans_noise)
     return SyntheticStream(

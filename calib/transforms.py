@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from calib.errors import HandeyeError
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -32,6 +34,8 @@ __all__ = [
     "rotation_angle",
     "rotation_axis",
     "angle_between_axes",
+    "angle_axis_unchecked",
+    "axes_sin_cos_unchecked",
     "rotation_error_deg",
     "translation_error",
 ]
@@ -192,6 +196,47 @@ def angle_between_axes(k1, k2) -> float:
         return 0.0
     # atan2 of |cross| and dot: accurate at every angle, unlike arccos.
     return float(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
+
+
+def angle_axis_unchecked(R) -> tuple[float, tuple]:
+    """Fast :func:`rotation_angle` and :func:`rotation_axis` of one rotation, for hot loops (no checks).
+
+    ``R`` is a rotation given as three rows (nested lists or tuples, or the
+    first three rows of a transform): pure Python, a few microseconds. The
+    angle is ``atan2(||skew||, trace - 1)`` (accurate everywhere, unlike
+    ``arccos``); the axis is the skew part, or near pi (where it vanishes) the
+    dominant column of ``(R + R^T) / 2 - cos(theta) I``, signed like the skew
+    part. Returns ``(theta, (kx, ky, kz))``, zeros for the identity.
+    """
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (row[:3] for row in R[:3])
+    vx, vy, vz = r21 - r12, r02 - r20, r10 - r01
+    s2 = math.sqrt(vx * vx + vy * vy + vz * vz)          # 2 sin(theta)
+    c = 0.5 * (r00 + r11 + r22 - 1.0)                    # cos(theta)
+    theta = math.atan2(0.5 * s2, c)
+    if theta < 1e-12:
+        return theta, (0.0, 0.0, 0.0)
+    if s2 > 1e-6:                                        # sin(theta) > 5e-7: the skew part is accurate
+        return theta, (vx / s2, vy / s2, vz / s2)
+    S = ((r00 - c, 0.5 * (r01 + r10), 0.5 * (r02 + r20)),   # k k^T (1 - cos) near pi
+         (0.5 * (r01 + r10), r11 - c, 0.5 * (r12 + r21)),
+         (0.5 * (r02 + r20), 0.5 * (r12 + r21), r22 - c))
+    m = max(range(3), key=lambda i: S[i][i])
+    col = (S[0][m], S[1][m], S[2][m])
+    n = math.sqrt(col[0] ** 2 + col[1] ** 2 + col[2] ** 2)
+    sign = -1.0 if col[0] * vx + col[1] * vy + col[2] * vz < 0 else 1.0
+    return theta, (sign * col[0] / n, sign * col[1] / n, sign * col[2] / n)
+
+
+def axes_sin_cos_unchecked(k1, k2) -> tuple[float, float]:
+    """``(||k1 x k2||, k1 . k2)`` of two unit 3-vectors, pure Python (no checks; zeros give (0, 0)).
+
+    The directed angle of :func:`angle_between_axes` is ``atan2(sin, cos)``;
+    the angle between the *lines* of two rotation axes is ``atan2(sin, |cos|)``.
+    """
+    a0, a1, a2 = k1
+    b0, b1, b2 = k2
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2
 
 
 def rotation_error_deg(T_est, T_true) -> float:

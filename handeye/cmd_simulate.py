@@ -39,7 +39,7 @@ HELP = "simulate the paper's Sec. 4.1 experiment: selection policies, the fused 
 
 PAPER = {"adaptive": 36.43, "shi": 3.12, "shi_trials_without": 29}
 OPENCV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
-MOTIONS = ("random-walk", "bench-sweep", "jumpy")
+MOTIONS = ("paper", "random-walk", "bench-sweep", "jumpy")   # calib.synthetic.MOTIONS
 DEGENERATE = ("pure-translation", "single-axis", "static")
 
 
@@ -53,16 +53,24 @@ def add_arguments(parser) -> None:
                         help="trials on which the OpenCV anchors run (default 10; 0 = none)")
     parser.add_argument("--policy", action="append", metavar="NAME",
                         help="selection policy to run (repeatable; default: every policy of calib.online.POLICIES)")
-    parser.add_argument("--motion", default="random-walk", choices=MOTIONS + DEGENERATE,
-                        help="motion model of calib.synthetic (default random-walk, the Sec. 4.1 experiment; "
-                             "the last three are degenerate and must yield nothing)")
+    parser.add_argument("--motion", default="paper", choices=MOTIONS + DEGENERATE,
+                        help="motion model of calib.synthetic (default paper: the gripper's confined random walk "
+                             "that reproduces Shi's published figures; random-walk, bench-sweep, jumpy: camera "
+                             "paths around the marker; the last three are degenerate and must yield nothing)")
     parser.add_argument("--rot-noise", type=float, default=0.001, help="relative rotation noise (default 0.001)")
     parser.add_argument("--trans-noise", type=float, default=0.01, help="relative translation noise (default 0.01)")
     parser.add_argument("--random-x", action="store_true", help="draw a random true X per trial")
     parser.add_argument("--rms", default="truth", choices=("truth", "paper", "residual"),
                         help="RMS signal of the adaptive algorithms (default truth, as in the paper's simulation)")
     parser.add_argument("--jobs", type=int, default=0,
-                        help="worker processes over trials (default: the number of CPUs, at most 2)")
+                        help="workers: local processes, or CPUs of a local Ray instance, or tasks in flight on "
+                             "a Ray cluster (default 0: every CPU here; no bound on a cluster)")
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="run the trials in a local process pool (default) or as Ray tasks "
+                             "(pip install 'handeye[ray]'); the results are the same")
+    parser.add_argument("--address", metavar="ADDR",
+                        help="Ray cluster address, as Ray's own (auto, ray://HOST:10001, HOST:6379); "
+                             "default: start a local Ray instance")
 
 
 # --------------------------------------------------------------------------- one trial
@@ -95,19 +103,43 @@ def opencv_anchor(method: str, cam2marker, gripper2base):
     return X
 
 
+def trial_stream(task: dict):
+    """The seeded stream of one trial: a function of (seed, trial) only, whichever worker draws it."""
+    import numpy as np
+
+    from calib.synthetic import random_cam2gripper, simulate_stream
+
+    rng = np.random.default_rng(np.random.SeedSequence([task["seed"], task["trial"]]))
+    X = random_cam2gripper(rng) if task["random_x"] else None
+    return simulate_stream(rng, task["stations"], motion=task["motion"], rot_noise=task["rot_noise"],
+                           trans_noise=task["trans_noise"], cam2gripper=X)
+
+
+def run_task(task: dict) -> dict:
+    """One unit of work for the executor: a trial's policies (``kind`` "trial") or one OpenCV anchor ("anchor")."""
+    if task.get("kind") == "anchor":
+        import cv2
+
+        cv2.setNumThreads(1)
+        stream = trial_stream(task)
+        try:
+            Xa = opencv_anchor(task["method"], stream.cam2marker, stream.gripper2base)
+            err = _errors(Xa, stream.cam2gripper)[:2]
+        except cv2.error:
+            err = None
+        return {"trial": task["trial"], "methods": {}, "anchors": {f"opencv-{task['method']}": err}, "fig3": {}}
+    return run_trial({**task, "anchors": False})
+
+
 def run_trial(task: dict) -> dict:
     """Run every method on one seeded trial; returns plain numbers (picklable)."""
     import numpy as np
 
     from calib.fused import batch_optimum
     from calib.online import OnlineCalibrator
-    from calib.synthetic import random_cam2gripper, simulate_stream
 
     trial = task["trial"]
-    rng = np.random.default_rng(np.random.SeedSequence([task["seed"], trial]))
-    X = random_cam2gripper(rng) if task["random_x"] else None
-    stream = simulate_stream(rng, task["stations"], motion=task["motion"], rot_noise=task["rot_noise"],
-                             trans_noise=task["trans_noise"], cam2gripper=X)
+    stream = trial_stream(task)
     X_true = stream.cam2gripper
     out = {"trial": trial, "methods": {}, "anchors": {}, "fig3": {}}
     t_norm = float(np.linalg.norm(X_true[:3, 3]))
@@ -124,6 +156,7 @@ def run_trial(task: dict) -> dict:
         errs = [_errors(c.cam2gripper, X_true) for c in cal.calibrations]
         out["methods"][policy] = {
             "n": len(errs),
+            "pairs": [len(c.motions) for c in cal.calibrations],
             "median": (float(np.median([e[0] for e in errs])), float(np.median([e[1] for e in errs])))
             if errs else None,
             "final": errs[-1][:2] if errs else None,
@@ -138,6 +171,7 @@ def run_trial(task: dict) -> dict:
                 out["why_not"] = cal.why_not()
             out["methods"]["adaptive-fused"] = {
                 "n": len(errs),
+                "pairs": [],
                 "median": (float(np.median([e[0] for e in fused_err])), float(np.median([e[1] for e in fused_err])))
                 if fused_err else None,
                 "final": _errors(f.cam2gripper, X_true)[:2] if f is not None else None,
@@ -182,12 +216,55 @@ def summarise(results: list[dict], method_names: list[str], anchor_names: list[s
             "median_translation_mm": med([r["median"][1] if r["median"] else None for r in rows]),
             "final_rotation_deg": med([r["final"][0] if r["final"] else None for r in rows]),
             "final_translation_mm": med([r["final"][1] if r["final"] else None for r in rows]),
+            "motion_pairs_per_calibration": _pairs([p for r in rows for p in r.get("pairs", [])]),
         }
     anchors = {}
     for name in anchor_names:
         vals = [r["anchors"][name] for r in results if r["anchors"].get(name) is not None]
         anchors[name] = {"rotation_deg": med([v[0] for v in vals]), "translation_mm": med([v[1] for v in vals])}
-    return {"methods": methods, "anchors": anchors, "seconds": round(seconds, 2)}
+    per_trial = [{"trial": r["trial"],
+                  "calibrations": {k: v["n"] for k, v in r["methods"].items()},
+                  "final": {k: v["final"] for k, v in r["methods"].items()},
+                  "anchors": dict(r["anchors"])} for r in results]
+    return {"methods": methods, "anchors": anchors, "opencv_criterion": opencv_criterion(results),
+            "per_trial": per_trial, "seconds": round(seconds, 2)}
+
+
+def _pairs(counts):
+    """min / median / max of the motion pairs pooled per calibration, or None."""
+    if not counts:
+        return None
+    import numpy as np
+
+    return {"min": int(min(counts)), "median": float(np.median(counts)), "max": int(max(counts))}
+
+
+def opencv_criterion(results: list[dict]) -> dict | None:
+    """Issue 9's criterion on the trials with every OpenCV anchor: the fused X's RMS error no larger than the best
+    anchor's, its median within 1.02 times the best anchor's median (rotation and translation each)."""
+    import numpy as np
+
+    names = [f"opencv-{m}" for m in OPENCV_METHODS]
+    rows = [r for r in results if r["methods"].get("adaptive-fused", {}).get("final") is not None
+            and all(r["anchors"].get(n) is not None for n in names)]
+    if not rows:
+        return None
+    out = {"trials": len(rows)}
+    for axis, unit in ((0, "deg"), (1, "mm")):
+        f = np.array([r["methods"]["adaptive-fused"]["final"][axis] for r in rows])
+        a = {n: np.array([r["anchors"][n][axis] for r in rows]) for n in names}
+        rms = {n: float(np.sqrt(np.mean(v ** 2))) for n, v in a.items()}
+        med = {n: float(np.median(v)) for n, v in a.items()}
+        best_rms = min(rms, key=rms.get)
+        best_med = min(med, key=med.get)
+        f_rms, f_med = float(np.sqrt(np.mean(f ** 2))), float(np.median(f))
+        key = "rotation" if axis == 0 else "translation"
+        out[key] = {"unit": unit, "fused_rms": f_rms, "fused_median": f_med,
+                    "anchors_rms": rms, "anchors_median": med,
+                    "best_rms_anchor": best_rms, "best_median_anchor": best_med,
+                    "rms_ok": f_rms <= rms[best_rms], "median_ok": f_med <= 1.02 * med[best_med]}
+    out["met"] = all(out[k]["rms_ok"] and out[k]["median_ok"] for k in ("rotation", "translation"))
+    return out
 
 
 def _fmt(v, spec):
@@ -248,6 +325,22 @@ def _print_table(summary: dict, n_trials: int, n_anchor: int, n_batch: int, out=
         print("adaptive-fused final X against each anchor on the same trials (fused / anchor):", file=out)
         for line in paired:
             print(line, file=out)
+    crit = summary.get("opencv_criterion")
+    if crit:
+        print(f"fused X against OpenCV over the {crit['trials']} trials with every anchor (RMS | median):", file=out)
+        for key in ("rotation", "translation"):
+            c = crit[key]
+            spec = ".5f" if key == "rotation" else ".3f"
+            cols = "  ".join(f"{n[7:]} {c['anchors_rms'][n]:{spec}} | {c['anchors_median'][n]:{spec}}"
+                             for n in c["anchors_rms"])
+            print(f"  {key:<12}fused {c['fused_rms']:{spec}} | {c['fused_median']:{spec}} {c['unit']};  {cols}", file=out)
+        verdict = "met" if crit["met"] else "NOT met"
+        print(f"  criterion (RMS <= best anchor's, median <= 1.02 x best anchor's median): {verdict}", file=out)
+    pooled = [f"{name} {r['motion_pairs_per_calibration']['median']:g} "
+              f"({r['motion_pairs_per_calibration']['min']}-{r['motion_pairs_per_calibration']['max']})"
+              for name, r in m.items() if r.get("motion_pairs_per_calibration") and name != "adaptive-fused"]
+    if pooled:
+        print("motion pairs per calibration, median (min-max): " + ", ".join(pooled), file=out)
     paper = [f"paper, 100 trials: adaptive {PAPER['adaptive']} calibrations/trial, shi {PAPER['shi']}, "
              f"shi none in {PAPER['shi_trials_without']}/100"]
     ours = []
@@ -325,35 +418,38 @@ def run(args) -> int:
             import matplotlib  # noqa: F401
         except ImportError as exc:
             raise HandeyeError(f"--plot {args.plot}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
-    jobs = args.jobs if args.jobs > 0 else min(2, os.cpu_count() or 1)
+    from handeye.executor import default_jobs, map_tasks
+
+    if args.jobs < 0:
+        raise HandeyeError(f"--jobs: expected an integer >= 0, got {args.jobs}")
+    if args.address is not None and args.executor != "ray":
+        raise HandeyeError("--address: only with --executor ray")
     n_anchor = min(args.anchor_trials, args.trials)
-    tasks = [{"trial": k, "seed": args.seed, "stations": args.stations, "motion": args.motion,
-              "rot_noise": args.rot_noise, "trans_noise": args.trans_noise, "random_x": args.random_x,
-              "rms": args.rms, "policies": policies, "anchors": k < n_anchor, "fig3_trial": 0}
+    base = {"seed": args.seed, "stations": args.stations, "motion": args.motion, "rot_noise": args.rot_noise,
+            "trans_noise": args.trans_noise, "random_x": args.random_x}
+    # One task per trial (policies, fused X, batch optimum) and one per OpenCV anchor call (1-9 s each):
+    # every task draws its trial's stream from (seed, trial), so the results do not depend on the executor.
+    tasks = [{**base, "kind": "trial", "trial": k, "rms": args.rms, "policies": policies, "fig3_trial": 0}
              for k in range(args.trials)]
+    tasks += [{**base, "kind": "anchor", "trial": k, "method": m} for k in range(n_anchor) for m in OPENCV_METHODS]
+    weights = [1.0 if t["kind"] == "trial" else 20.0 for t in tasks]
     t0 = time.perf_counter()
-    results = []
 
-    def progress(r):
-        results.append(r)
-        k = len(results)
-        if k == len(tasks) or k % max(1, len(tasks) // 20) == 0:
-            print(f"simulate: {k}/{len(tasks)} trials ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    def progress(done, total):
+        if done == total or done % max(1, total // 20) == 0:
+            print(f"simulate: {done}/{total} tasks ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
 
+    where = (f"Ray at {args.address}" if args.address else "a local Ray instance") if args.executor == "ray" \
+        else "local processes"
+    workers = args.jobs or (default_jobs() if args.executor == "local" or args.address is None else 0)
     print(f"simulate: {args.trials} trials x {args.stations} stations, motion {args.motion}, "
-          f"policies {', '.join(policies)}, OpenCV anchors on {n_anchor} trials, {jobs} process(es)",
-          file=sys.stderr)
-    if jobs == 1:
-        for task in tasks:
-            progress(run_trial(task))
-    else:
-        import multiprocessing as mp
-
-        # heavy (anchor) trials first so that the two processes finish together
-        order = sorted(tasks, key=lambda t: not t["anchors"])
-        with mp.get_context("spawn" if sys.platform == "darwin" else "fork").Pool(jobs) as pool:
-            for r in pool.imap_unordered(run_trial, order, chunksize=1):
-                progress(r)
+          f"policies {', '.join(policies)}, OpenCV anchors on {n_anchor} trials, "
+          f"{len(tasks)} tasks on {where}, {workers or 'all'} worker(s)", file=sys.stderr)
+    parts = map_tasks(run_task, tasks, executor=args.executor, jobs=args.jobs, address=args.address,
+                      weights=weights, on_result=progress)
+    results = parts[:args.trials]
+    for part in parts[args.trials:]:
+        results[part["trial"]]["anchors"].update(part["anchors"])
     results.sort(key=lambda r: r["trial"])
     seconds = time.perf_counter() - t0
     method_names = []

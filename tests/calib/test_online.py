@@ -24,12 +24,19 @@ def test_policies_are_exported():
 
 @pytest.mark.parametrize("policy", POLICIES)
 def test_noise_free_calibrations_are_exact(policy):
-    s = make_stream(np.random.default_rng(4), 200)
-    cal = run(OnlineCalibrator(policy, rms="paper", fuse=False), s["P"], s["Q"])
-    if policy != "shi":
-        assert len(cal.calibrations) >= 1
+    # the paper's motion model, noise-free, on a seed where Shi's fixed thresholds let it calibrate (9 times)
+    s = simulate_stream(np.random.default_rng(2), 200, motion="paper", rot_noise=0.0, trans_noise=0.0)
+    cal = run(OnlineCalibrator(policy, rms="paper", fuse=False), s.cam2marker, s.gripper2base)
+    assert len(cal.calibrations) >= 5
     for c in cal.calibrations:
-        np.testing.assert_allclose(c.cam2gripper, s["X"], atol=1e-8)
+        np.testing.assert_allclose(c.cam2gripper, s.cam2gripper, atol=1e-8)
+        assert c.rotation_error_deg is None
+    # the calibrations are the selector's: motions chain (A' ends where A'' starts), Shi's from station 0 on
+    if policy != "adaptive+":
+        for c in cal.calibrations:
+            assert c.motions == ((c.station_i, c.station_j), (c.station_j, c.station_k))
+    if policy == "shi":
+        assert cal.calibrations[0].station_i == 0
 
 
 def test_convention_swapped_poses_give_the_inverse():
@@ -39,6 +46,72 @@ def test_convention_swapped_poses_give_the_inverse():
     X = cal.calibrations[-1].cam2gripper
     np.testing.assert_allclose(X, tf.invert(s["X"]), atol=1e-8)
     assert tf.rotation_error_deg(X, s["X"]) > 1.0
+
+
+def translation_then_rotation_stream(n_translation=12, n=120, seed=0):
+    """Q: the first stations translate only (rotation noise 1e-5 rad), then random rotations; P from a true X.
+
+    The gripper stays within a 4 cm box: no translation test fails for long.
+    """
+    rng = np.random.default_rng(seed)
+    X = tf.make_transform(Rotation.from_rotvec([0.3, -0.2, 1.2]).as_matrix(), [0.05, -0.03, 0.11])
+    M = tf.make_transform(Rotation.from_rotvec([0.0, 0.0, 0.5]).as_matrix(), [0.7, 0.1, 0.0])
+    R = np.eye(3)
+    Q = []
+    for k in range(n):
+        Q.append(tf.make_transform(R, np.array([0.4, 0.0, 0.4]) + rng.uniform(-0.02, 0.02, 3)))
+        rv = rng.normal(0, 1e-5, 3) if k < n_translation else rng.normal(0, 0.12, 3)
+        R = R @ Rotation.from_rotvec(rv).as_matrix()
+    Q = np.array(Q)
+    P = tf.invert(M) @ Q @ X
+    return Q, P, X
+
+
+def test_adaptive_plus_recovers_from_a_start_of_pure_translations():
+    from calib.selection import AdaptivePlusConfig
+    Q, P, X = translation_then_rotation_stream()
+    first = {}
+    for name, cfg in (("floor", None), ("no floor", AdaptivePlusConfig(min_rotation=0.0))):
+        cal = run(OnlineCalibrator("adaptive+", config=cfg, rms="paper", cam2gripper_true=X, fuse=False), P, Q)
+        first[name] = cal.calibrations[0].station_k if cal.calibrations else None
+        if name == "floor":
+            # no motion within the translation-only start (stations 0-12) is ever selected
+            assert all(b > 12 for c in cal.calibrations for _, b in c.motions)
+            assert len(cal.calibrations) >= 10
+            assert max(c.rotation_error_deg for c in cal.calibrations) < 1e-6
+    # with the 1-deg floor the first calibration comes a few stations after the wrist starts turning;
+    # without it, noise motions sit in the pool and every calibration is refused for a long while
+    assert first["floor"] <= 12 + 10
+    assert first["no floor"] is None or first["no floor"] > first["floor"] + 10
+
+
+@pytest.mark.parametrize("policy", ["shi", "adaptive"])
+def test_the_papers_policies_say_why_a_start_of_pure_translations_makes_nothing(policy):
+    from calib.selection import diagnose_selection
+    Q, P, X = translation_then_rotation_stream()
+    cal = run(OnlineCalibrator(policy, rms="paper", fuse=False), P, Q)
+    assert cal.calibrations == []           # faithful: thresholds from noise, a noise A' kept for ever
+    why = diagnose_selection(cal._selector)
+    assert why.startswith("the first 5 motions rotate at most 0.00")
+    assert "thresholds start at zero" in why and why.endswith("move the robot's wrist in the first stations")
+    assert "too little to give an axis" in why and "refused by the calibrator" in why
+
+
+def test_diagnosis_of_shis_fixed_thresholds_names_the_rules_that_fail():
+    from calib.selection import diagnose_selection
+    s = simulate_stream(np.random.default_rng(0), 200, motion="paper", rot_noise=0.0, trans_noise=0.0)
+    cal = run(OnlineCalibrator("shi", rms="paper", fuse=False), s.cam2marker, s.gripper2base)
+    assert cal.calibrations == []
+    why = diagnose_selection(cal._selector)
+    assert "Rule" in why and why.endswith("Shi's thresholds are fixed: try --policy adaptive or adaptive+")
+    assert "thresholds start at zero" not in why
+    few = OnlineCalibrator("shi", fuse=False)
+    run(few, s.cam2marker[:3], s.gripper2base[:3])
+    assert diagnose_selection(few._selector) == ("only 3 station(s): shi's thresholds are set from the first "
+                                                 "5 motions (6 stations)")
+    still = OnlineCalibrator("adaptive+", fuse=False)
+    run(still, np.repeat(s.cam2marker[:1], 30, axis=0), np.repeat(s.gripper2base[:1], 30, axis=0))
+    assert diagnose_selection(still._selector).startswith("no motion in 30 stations rotates 1 deg or more")
 
 
 def test_seeded_trials_adaptive_always_calibrates_shi_sometimes_not_and_adaptive_plus_wins():

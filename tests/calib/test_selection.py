@@ -98,6 +98,58 @@ def test_shi_never_relaxes():
     assert (sel.thresholds.sin_alpha0, sel.thresholds.beta0, sel.thresholds.d0) == pytest.approx((0.3, 0.3, 0.03))
 
 
+def shi_with_a_first_motion():
+    """Shi after five motions of mean 0.3 rad, 30 mm, axes 17.46 deg apart; A' = station 0 -> 1 about x."""
+    sel = PaperSelector(adaptive=False)
+    angles = [0.4, 0.2, 0.3, 0.3, 0.3]
+    trans = [0.01, 0.05, 0.03, 0.03, 0.03]
+    axes = [AX_A, AX_B, AX_A, AX_B, AX_A]
+    init = stations_from_steps([step(ax, a, [0.0, 0.0, d]) for ax, a, d in zip(axes, angles, trans)])
+    assert all(c is None for c in feed(sel, init, 0))
+    assert sel.alpha0 == pytest.approx(PHI, abs=1e-12)
+    sel_events = [e for e in sel.events if e["event"] == "select"]
+    # Shi starts from (P_1, Q_1): A' = station 0 -> 1 (0.4 rad >= beta0, 10 mm <= d0), found among the
+    # stations that set the thresholds
+    assert [(e["station_i"], e["station_j"]) for e in sel_events] == [(0, 1)]
+    return sel, init[1]
+
+
+@pytest.mark.parametrize("deg,passes", [(0.0, False), (180.0, False), (170.0, False), (10.0, False),
+                                        (60.0, True), (120.0, True), (90.0, True)])
+def test_shi_rule_1_is_on_the_line_of_the_axes(deg, passes):
+    # A'' about an axis `deg` from A''s (x): antiparallel axes (180) turn about the same line, the
+    # degenerate case; 170 deg apart is a line 10 deg off, below alpha0 = 17.46 deg; 120 deg is 60 deg.
+    sel, q1 = shi_with_a_first_motion()
+    a = math.radians(deg)
+    axis = [math.cos(a), math.sin(a), 0.0]
+    q = q1 @ step(axis, 0.5, [0.0, 0.0, 0.002])
+    cand = sel.push(6, q, q)
+    assert (cand is not None) is passes
+    if passes:
+        assert cand.stations == (0, 1, 6)
+        assert cand.sin_alpha == pytest.approx(abs(math.sin(a)), abs=1e-9)
+        # the threshold in the history is the sine of Shi's alpha0
+        assert cand.thresholds.sin_alpha0 == pytest.approx(math.sin(PHI), abs=1e-12)
+
+
+def test_shi_proposes_a_calibration_the_initial_stations_complete():
+    # A' = 0 -> 1 and A'' = 1 -> 2 pass among the stations that set the thresholds: the push that ends the
+    # initialisation (station 5) proposes (0, 1, 2); the next candidate of those stations, (1, 2, 3), comes
+    # on the next push, one candidate at a time.
+    sel = PaperSelector(adaptive=False)
+    axes = [AX_A, [0.0, 1.0, 0.0], AX_A, AX_B, AX_A]          # line angles 90, 90, 17.5, 17.5: alpha0 53.7 deg
+    angles = [0.4, 0.4, 0.4, 0.4, 0.2]                         # beta0 0.36 rad
+    trans = [0.01, 0.01, 0.01, 0.01, 0.03]                     # d0 14 mm
+    init = stations_from_steps([step(ax, a, [0.0, 0.0, d]) for ax, a, d in zip(axes, angles, trans)])
+    got = []
+    for n, q in enumerate(init + [init[-1]]):
+        c = sel.push(n, q, q)
+        if c is not None:
+            got.append((n, c.stations))
+            sel.feedback(True, 0.1, 0.1)
+    assert got == [(5, (0, 1, 2)), (6, (1, 2, 3))]
+
+
 def run_main_algorithm(n_calibrations, rms_r, rms_t):
     """Init as above, then one-step motions of 0.5 rad, 1 mm, about x and y alternately; every A'' qualifies."""
     sel = PaperSelector(adaptive=True)

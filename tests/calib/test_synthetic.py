@@ -27,7 +27,10 @@ def test_true_poses_close_the_hand_eye_chain(model):
         np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("model", MOTIONS + DEGENERATE_MOTIONS)
+CAMERA_MODELS = tuple(m for m in MOTIONS if m != "paper")    # "paper" walks the gripper, not the camera
+
+
+@pytest.mark.parametrize("model", CAMERA_MODELS + DEGENERATE_MOTIONS)
 def test_camera_keeps_the_marker_in_view(model):
     s = simulate_stream(np.random.default_rng(2), 300, motion=model)
     P = s.cam2marker_true
@@ -36,10 +39,33 @@ def test_camera_keeps_the_marker_in_view(model):
     off = np.degrees(np.arccos(np.clip(np.sum(to_marker * optical_axis, axis=1), -1, 1)))
     # gaze offset up to 8 deg per axis for the motion models; the degenerate ones translate at a
     # fixed orientation, the marker drifting off-centre: within 20 deg (a 50-deg field of view)
-    assert off.max() < (12.0 if model in MOTIONS else 20.0)
+    assert off.max() < (12.0 if model in CAMERA_MODELS else 20.0)
     dist = np.linalg.norm(P[:, :3, 3], axis=1)
     assert dist.min() >= 0.4 - 1e-9 and dist.max() <= 1.3
     assert np.all(P[:, 2, 3] > 0)  # in front of the marker plane
+
+
+def test_paper_model_steps_are_shis_and_uncorrelated():
+    # per step 6 deg x |g| and 30 mm x |h|, g, h ~ N(0, I/3): E|g| = sqrt(8 / (3 pi)) = 0.921
+    e_norm = np.sqrt(8.0 / (3.0 * np.pi))
+    angles, moves = [], []
+    for seed in range(4):
+        s = simulate_stream(np.random.default_rng(seed), 500, motion="paper")
+        A = motion(s.gripper2base_true[:-1], s.gripper2base_true[1:])
+        angles.append(np.degrees(rotation_angle(A)))
+        moves.append(1e3 * np.linalg.norm(A[:, :3, 3], axis=1))
+        # confined: the camera stays in front of the marker, 0.1-0.8 m from it (nominal 0.4 m above)
+        P = s.cam2marker_true
+        d = np.linalg.norm(P[:, :3, 3], axis=1)
+        assert d.min() > 0.1 and d.max() < 0.8 and np.all(P[:, 2, 3] > 0)
+        # and near the nominal orientation, looking down: optical axis within 60 deg of -z on the median
+        tilt = np.degrees(np.arccos(np.clip(-P[:, 2, 2], -1, 1)))
+        assert np.median(tilt) < 30.0
+    a, m = np.concatenate(angles), np.concatenate(moves)
+    # the pull back adds a little rotation: 5.5-5.8 deg measured
+    assert 6.0 * e_norm * 0.95 < a.mean() < 6.0 * e_norm * 1.1
+    assert 30.0 * e_norm * 0.95 < m.mean() < 30.0 * e_norm * 1.05
+    assert abs(np.corrcoef(a, m)[0, 1]) < 0.1          # rotation and translation of a step independent
 
 
 def test_random_walk_has_small_consecutive_motions_and_jumpy_large_ones():
