@@ -1,0 +1,719 @@
+"""What the pose files mean, checked against the data: directions, units and the setup.
+
+Users bring poses from elsewhere, and two conventions are easy to get wrong:
+the direction of each pose (OpenCV's ``target2cam`` is ``marker2cam``, the
+inverse of our P_i = ``cam2marker``; some robots log ``base2gripper``) and the
+unit of the translations (metres or millimetres). :class:`Reading` is what the
+user says the files hold; :func:`estimator_inputs` turns the files' poses into
+the estimator's P_i, Q_i under a reading, and :func:`result_frames` names the
+estimator's X, M for the setup. :func:`check_reading` tries every reading on
+the stations at hand and says whether the stated one is contradicted.
+
+Setups
+------
+Eye-in-hand (the camera rides on the gripper, the marker is static)::
+
+    Q_i X = M P_i,    Q_i = gripper2base, P_i = cam2marker, X = cam2gripper, M = marker2base.
+
+Eye-to-hand (the camera is static, the marker rides on the gripper)::
+
+    Q_i Z = Y inv(P_i),    Y = cam2base, Z = marker2gripper,
+
+which is the eye-in-hand problem with ``inv(P_i)`` (``marker2cam``) as the
+camera pose: X' = Z = ``marker2gripper``, M' = Y = ``cam2base``. The same
+fused estimator, uncertainty and outlier handling then serve both.
+
+What the data can tell
+----------------------
+* Rotation consistency (``R_Qi R_X = R_M R_Pi`` after a fit of R_X, R_M) tells
+  the directions apart; it does not depend on the units. Translation
+  consistency (``R_Qi t_X + t_Qi = R_M t_Pi + t_M`` after a fit of t_X, t_M)
+  tells the *ratio* of the two files' units; it cannot tell "both in mm" from
+  "both in m" (the relation is homogeneous in the translations): that is what
+  the plausibility of X's translation (``max_offset_m``) is for.
+* The relation is symmetric under ``(Q, P, X, M) -> (inv Q, inv P, M, X)``:
+  inverting *both* files fits exactly as well, with X and M exchanged; and a
+  wrong camera direction fits as well fixed by inverting the robot poses
+  instead (again with X and M exchanged), or, for the camera, by the other
+  setup. No data can tell these apart. The check proposes the reading that
+  changes fewest options and, among equals, whose X is the nearer to the
+  flange (the camera or marker rides on the gripper; the other unknown is
+  across the cell), and names the alternative in the message.
+* The noise levels are estimated from the data themselves. Rotation: the
+  rotation angle of A = inv(Q_i) Q_j equals that of B = inv(P_i) P_j under
+  every reading (an inverse or a conjugate has the same angle), so the robust
+  spread of their differences over the motion pairs is the rotation noise,
+  whatever the directions; with isotropic noise a consistent reading's
+  per-station residual RMS is sqrt(3/2) times it. Translation: a fit with a
+  free ratio between the two files' units (one unknown more than any reading
+  has) leaves the residual of the noise alone, whatever the units; its ratio
+  is ``ConventionCheck.unit_ratio``. (The screw pitch, the other invariant of
+  AX = XB, is no use here: a camera that orbits a marker it looks at makes
+  motions of almost no pitch.)
+
+Decision rule: a reading is *consistent* when its robust RMS residuals, in
+rotation and in translation, are within ``ConventionConfig.consistent_factor``
+times the predicted noise levels. The stated reading is refused only when it
+is not consistent, another reading is consistent and plausible, and that one
+fits at least ``ConventionConfig.min_factor`` times better. A consistent
+stated reading whose camera transform (X eye-in-hand, ``cam2base``
+eye-to-hand) is longer than ``max_offset_m`` is refused with a line naming
+``--units``. Data that do not rotate enough to tell directions apart are
+never refused here (the estimator says why it cannot determine X).
+"""
+
+from __future__ import annotations
+
+from calib.errors import HandeyeError
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "CAMERA_POSES",
+    "ROBOT_POSES",
+    "UNITS",
+    "SETUPS",
+    "MAX_OFFSET_M",
+    "Reading",
+    "ReadingFit",
+    "ConventionConfig",
+    "ConventionCheck",
+    "estimator_inputs",
+    "result_frames",
+    "camera_offset_m",
+    "check_reading",
+]
+
+#: ``--camera-poses`` values: what a camera pose in the file is (the first is the default).
+CAMERA_POSES = ("cam2marker", "marker2cam")
+#: ``--robot-poses`` values: what a robot pose in the file is (the first is the default).
+ROBOT_POSES = ("gripper2base", "base2gripper")
+#: Translation units of a file (``--units``, ``--camera-units``, ``--robot-units``).
+UNITS = ("m", "mm")
+#: ``--setup`` values.
+SETUPS = ("eye-in-hand", "eye-to-hand")
+#: Default ``--max-offset-m`` per setup: the camera's distance from the gripper (eye-in-hand,
+#: a camera on a flange is within an arm's reach of it) or from the base (eye-to-hand, a
+#: tracker across a robot cell).
+MAX_OFFSET_M = {"eye-in-hand": 2.0, "eye-to-hand": 10.0}
+
+_SCALE = {"m": 1.0, "mm": 1e-3}
+# Median of the chi distribution with 3 degrees of freedom (the median norm of an isotropic
+# 3-D Gaussian of unit standard deviation per axis): robust RMS of a 3-D residual = sqrt(3) * median / this.
+_CHI3_MEDIAN = 1.5381722544550522
+# Standard deviation of a Gaussian from its median absolute value.
+_MAD_TO_STD = 1.482602218505602
+
+
+@dataclass(frozen=True)
+class Reading:
+    """What the user says the pose files hold.
+
+    Attributes
+    ----------
+    camera_poses : str
+        ``"cam2marker"`` (default; P_i, the camera pose in the marker frame) or ``"marker2cam"``
+        (OpenCV's ``target2cam``).
+    robot_poses : str
+        ``"gripper2base"`` (default; the TCP pose) or ``"base2gripper"``.
+    camera_units, robot_units : str
+        ``"m"`` (default) or ``"mm"``: the unit of each file's translations.
+    setup : str
+        ``"eye-in-hand"`` (default) or ``"eye-to-hand"``.
+    """
+
+    camera_poses: str = "cam2marker"
+    robot_poses: str = "gripper2base"
+    camera_units: str = "m"
+    robot_units: str = "m"
+    setup: str = "eye-in-hand"
+
+    def __post_init__(self):
+        for name, allowed in (("camera_poses", CAMERA_POSES), ("robot_poses", ROBOT_POSES),
+                              ("camera_units", UNITS), ("robot_units", UNITS), ("setup", SETUPS)):
+            value = getattr(self, name)
+            if value not in allowed:
+                option = "--" + name.replace("_", "-")
+                raise HandeyeError(f"{option}: expected one of {', '.join(allowed)}, got {value!r}")
+
+    @property
+    def camera_inverted(self) -> bool:
+        """The estimator's camera pose is the inverse of the file's (see :func:`estimator_inputs`)."""
+        return (self.camera_poses == "marker2cam") != (self.setup == "eye-to-hand")
+
+    @property
+    def robot_inverted(self) -> bool:
+        return self.robot_poses == "base2gripper"
+
+    def options(self, relative_to: Reading | None = None) -> tuple[str, ...]:
+        """Command-line options that give this reading (those that differ from ``relative_to``, default the defaults).
+
+        Units the two files share are given as ``--units``.
+        """
+        ref = Reading() if relative_to is None else relative_to
+        out = []
+        if self.camera_poses != ref.camera_poses:
+            out.append(f"--camera-poses {self.camera_poses}")
+        if self.robot_poses != ref.robot_poses:
+            out.append(f"--robot-poses {self.robot_poses}")
+        cam, rob = self.camera_units != ref.camera_units, self.robot_units != ref.robot_units
+        if cam and rob and self.camera_units == self.robot_units:
+            out.append(f"--units {self.camera_units}")
+        else:
+            if cam:
+                out.append(f"--camera-units {self.camera_units}")
+            if rob:
+                out.append(f"--robot-units {self.robot_units}")
+        if self.setup != ref.setup:
+            out.append(f"--setup {self.setup}")
+        return tuple(out)
+
+
+def _stack(a, name: str) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise HandeyeError(f"{name}: expected (n, 4, 4) transforms, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise HandeyeError(f"{name}: non-finite values")
+    return arr
+
+
+def _invert(T: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def estimator_inputs(camera_poses, robot_poses, reading: Reading) -> tuple[np.ndarray, np.ndarray]:
+    """The estimator's stations from the files' poses under a reading.
+
+    Translations are scaled to metres; the camera poses are inverted when they are
+    ``marker2cam`` (eye-in-hand) or ``cam2marker`` (eye-to-hand: the estimator's camera pose
+    is then ``inv(P_i)``); the robot poses when they are ``base2gripper``. With these the
+    fused estimator's relation ``Q_i X = M P_i`` holds in both setups, and
+    :func:`result_frames` names its X and M.
+
+    Parameters
+    ----------
+    camera_poses, robot_poses : (n, 4, 4) float
+        The poses as read (e.g. :class:`calib.io.PoseFile` ``poses``), t-joined: station i is
+        ``camera_poses[i]`` with ``robot_poses[i]``.
+    reading : Reading
+
+    Returns
+    -------
+    cam2marker, gripper2base : (n, 4, 4) float ndarrays (new arrays), metres
+        P_i and Q_i as :class:`calib.fused.FusedEstimator` takes them.
+    """
+    if not isinstance(reading, Reading):
+        raise HandeyeError(f"reading: expected a Reading, got {type(reading).__name__}")
+    P = _stack(camera_poses, "camera poses").copy()
+    Q = _stack(robot_poses, "robot poses").copy()
+    if len(P) != len(Q):
+        raise HandeyeError(f"camera and robot poses: expected the same number of stations, got {len(P)} and {len(Q)}")
+    P[:, :3, 3] *= _SCALE[reading.camera_units]
+    Q[:, :3, 3] *= _SCALE[reading.robot_units]
+    if reading.camera_inverted:
+        P = _invert(P)
+    if reading.robot_inverted:
+        Q = _invert(Q)
+    return P, Q
+
+
+def result_frames(cam2gripper, marker2base, setup: str) -> dict[str, np.ndarray]:
+    """Name the estimator's X and M for a setup: the inverse map of :func:`estimator_inputs`.
+
+    Parameters
+    ----------
+    cam2gripper, marker2base : (4, 4) float
+        The estimator's X and M (from inputs made by :func:`estimator_inputs`).
+    setup : str
+
+    Returns
+    -------
+    dict
+        Eye-in-hand ``{"cam2gripper": X, "marker2base": M}``; eye-to-hand
+        ``{"marker2gripper": X, "cam2base": M}`` (Z and Y of ``Q_i Z = Y inv(P_i)``). The first
+        key is the main result (its translation is what ``max_offset_m`` bounds for
+        eye-in-hand; for eye-to-hand that is ``cam2base``'s, see :func:`camera_offset_m`).
+        Standard deviations of X carry over unchanged (the same matrix).
+    """
+    if setup not in SETUPS:
+        raise HandeyeError(f"--setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
+    X = np.array(cam2gripper, dtype=float)
+    M = np.array(marker2base, dtype=float)
+    if X.shape != (4, 4) or M.shape != (4, 4):
+        raise HandeyeError(f"result_frames: expected two (4, 4) transforms, got {X.shape} and {M.shape}")
+    if setup == "eye-in-hand":
+        return {"cam2gripper": X, "marker2base": M}
+    return {"marker2gripper": X, "cam2base": M}
+
+
+def camera_offset_m(cam2gripper, marker2base, setup: str) -> float:
+    """The translation ``max_offset_m`` bounds: |t| of cam2gripper (eye-in-hand) or cam2base (eye-to-hand), metres."""
+    T = cam2gripper if setup == "eye-in-hand" else marker2base
+    return float(np.linalg.norm(np.asarray(T, dtype=float)[:3, 3]))
+
+
+@dataclass(frozen=True)
+class ConventionConfig:
+    """Settings of :func:`check_reading`.
+
+    Attributes
+    ----------
+    consistent_factor : float
+        A reading is consistent when its robust RMS residuals are within this many times the
+        noise levels the motion invariants predict. 4: the prediction assumes isotropic pose
+        noise; stereo and robot noise are anisotropic by a factor of a few, and with 8
+        stations a median-based level varies by some 30 %. A wrong direction leaves residuals
+        of the order of the rotations (tens of degrees), a wrong unit ratio of the
+        translations times 999: far beyond.
+    min_factor : float
+        The stated reading is refused only if the best consistent alternative fits at least
+        this many times better (3: never on a near tie).
+    min_rotation_spread_deg : float
+        Below this RMS spread of the robot's orientations about the second-best axis the
+        directions are not judged (1 deg, as :class:`calib.fused.FusedConfig`).
+    min_spread_over_noise : float
+        Nor below this many times the rotation noise per axis (10, as the fused estimator).
+    max_pairs : int
+        Motion pairs used for the invariants (all pairs up to this; a fixed sample beyond).
+    """
+
+    consistent_factor: float = 4.0
+    min_factor: float = 3.0
+    min_rotation_spread_deg: float = 1.0
+    min_spread_over_noise: float = 10.0
+    max_pairs: int = 4000
+
+    def __post_init__(self):
+        for name in ("consistent_factor", "min_factor", "min_rotation_spread_deg", "min_spread_over_noise"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise HandeyeError(f"ConventionConfig.{name}: expected a positive number, got {value!r}")
+        if int(self.max_pairs) < 10:
+            raise HandeyeError(f"ConventionConfig.max_pairs: expected an integer >= 10, got {self.max_pairs!r}")
+
+
+@dataclass(frozen=True)
+class ReadingFit:
+    """How well one reading fits the stations.
+
+    Attributes
+    ----------
+    reading : Reading
+    rotation_deg : float
+        Robust RMS rotation residual per station of ``R_Qi R_X = R_M R_Pi`` after the fit, degrees.
+    translation_mm : float
+        Robust RMS translation residual per station after the fit, millimetres under this reading.
+    rotation_ratio, translation_ratio : float
+        The residuals over the predicted noise levels (1 = at the noise level).
+    consistent : bool
+        Both ratios within ``ConventionConfig.consistent_factor``.
+    offset_m : float
+        |t| of the camera transform of the fit (cam2gripper eye-in-hand, cam2base eye-to-hand), metres.
+    plausible : bool
+        ``offset_m <= max_offset_m``.
+    cam2gripper, marker2base : (4, 4) float ndarray
+        The fit's X and M as the estimator names them (see :func:`result_frames` for the setup's
+        names): a rough fit (rotation first, then translation), not the fused estimate.
+    """
+
+    reading: Reading
+    rotation_deg: float
+    translation_mm: float
+    rotation_ratio: float
+    translation_ratio: float
+    consistent: bool
+    offset_m: float
+    plausible: bool
+    cam2gripper: np.ndarray
+    marker2base: np.ndarray
+
+
+@dataclass(frozen=True)
+class ConventionCheck:
+    """The verdict of :func:`check_reading`.
+
+    Attributes
+    ----------
+    stated : ReadingFit
+        The user's reading.
+    best : ReadingFit
+        The best other reading (consistent and plausible first, then fewest changed options,
+        then the nearer X; see the module docstring).
+    factor : float
+        How many times better ``best`` fits than ``stated`` in the part that tells them apart
+        (rotation where the directions differ in fit, else translation); < 1 when worse.
+    refused : bool
+        The data contradict the stated reading (or its X is implausible): do not return X.
+    message : str
+        One line naming the option(s) that fix it when refused, else ''.
+    notes : tuple of str
+        Lines worth printing when not refused (no reading fits; undecidable data; the
+        exchanged reading is nearer).
+    determined : bool
+        The data rotate enough to tell directions apart.
+    noise_rotation_deg, noise_translation_mm : float
+        Predicted RMS residual per station of a consistent reading: rotation from the motion
+        angles, degrees; translation from the free-ratio fit, millimetres in the stated camera
+        unit (see the module docstring).
+    unit_ratio : float
+        The camera file's number for a length over the robot file's, as a translation fit with
+        a free ratio finds it (1: the same unit; 1000: camera in mm, robot in m; 0.001: the
+        reverse). Weakly determined when the camera keeps its distance to the marker (then only
+        the 1000x steps between m and mm are told apart, which is all the check needs).
+    fits : tuple of ReadingFit
+        Every reading tried (4 directions x 4 unit pairs).
+    """
+
+    stated: ReadingFit
+    best: ReadingFit
+    factor: float
+    refused: bool
+    message: str
+    notes: tuple[str, ...]
+    determined: bool
+    noise_rotation_deg: float
+    noise_translation_mm: float
+    unit_ratio: float
+    fits: tuple[ReadingFit, ...]
+
+
+# --------------------------------------------------------------------------- fits
+
+
+def _project(A: np.ndarray) -> np.ndarray:
+    """Nearest rotation (Frobenius) to a (3, 3) matrix."""
+    U, _, Vt = np.linalg.svd(A)
+    D = np.ones(3)
+    D[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    return (U * D) @ Vt
+
+
+def _robust_rms3(norms: np.ndarray) -> float:
+    """RMS of a 3-D isotropic residual from the median of its norms (robust to outlier stations)."""
+    return float(np.sqrt(3.0) * np.median(norms) / _CHI3_MEDIAN)
+
+
+def _rotation_fit(RQ: np.ndarray, RP: np.ndarray, iterations: int = 30):
+    """R_X, R_M minimising sum_i ||R_Qi R_X - R_M R_Pi||_F^2, and the per-station angles (rad).
+
+    Start: the top singular pair of the 9x9 matrix K of the objective's bilinear form
+    vec(R_M)^T K vec(R_X), projected onto SO(3); then alternating
+    Procrustes steps (each one lowers the cost). Stations whose angle exceeds 5 robust
+    scales are left out of a second round (one bad station must not make a reading look wrong).
+    """
+    n = len(RQ)
+    use = np.ones(n, dtype=bool)
+    for _ in range(2):
+        # objective's linear part: sum_abcd R_M[a, b] R_X[c, d] K[a, b, c, d], K = sum_n R_Q[n, a, c] R_P[n, b, d]
+        K = np.einsum("nac,nbd->abcd", RQ[use], RP[use]).reshape(9, 9)
+        u, _, vt = np.linalg.svd(K)
+        RM = u[:, 0].reshape(3, 3)
+        RX = vt[0].reshape(3, 3)
+        if np.linalg.det(RM) < 0:
+            RM, RX = -RM, -RX
+        RM, RX = _project(RM), _project(RX)
+        for _ in range(iterations):
+            RM = _project(np.einsum("nij,jk,nlk->il", RQ[use], RX, RP[use]))   # sum R_Q R_X R_P^T
+            RX = _project(np.einsum("nji,jk,nkl->il", RQ[use], RM, RP[use]))   # sum R_Q^T R_M R_P
+        E = RX.T @ np.swapaxes(RQ, 1, 2) @ RM @ RP  # R_X^T R_Q^T R_M R_P
+        theta = np.linalg.norm(Rotation.from_matrix(E).as_rotvec(), axis=1)
+        scale = max(np.median(theta[use]) / _CHI3_MEDIAN, 1e-15)
+        new = theta <= 5.0 * np.sqrt(3.0) * scale
+        if new.sum() < 3 or np.array_equal(new, use):
+            break
+        use = new
+    return RX, RM, theta
+
+
+def _translation_fit(RQ, tQ, RP, tP, RX, RM):
+    """t_X, t_M by linear least squares of R_Qi t_X - t_M = R_M t_Pi - t_Qi, and the per-station residual norms."""
+    n = len(RQ)
+    A = np.concatenate([RQ, np.broadcast_to(-np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 6)
+    b = (tP @ RM.T - tQ).reshape(3 * n)
+    use = np.ones(n, dtype=bool)
+    for _ in range(2):
+        rows = np.repeat(use, 3)
+        sol, *_ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
+        res = np.linalg.norm((A @ sol - b).reshape(n, 3), axis=1)
+        scale = max(np.median(res[use]) / _CHI3_MEDIAN, 1e-300)
+        new = res <= 5.0 * np.sqrt(3.0) * scale
+        if new.sum() < 3 or np.array_equal(new, use):
+            break
+        use = new
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = RX, sol[:3]
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = RM, sol[3:]
+    return X, M, res
+
+
+def _pairs(n: int, max_pairs: int) -> tuple[np.ndarray, np.ndarray]:
+    """Station pairs (i < j): all of them up to ``max_pairs``, else a fixed pseudo-random sample."""
+    total = n * (n - 1) // 2
+    if total <= max_pairs:
+        i, j = np.triu_indices(n, 1)
+        return i, j
+    rng = np.random.default_rng(20240917)
+    i = rng.integers(0, n, size=2 * max_pairs)
+    j = rng.integers(0, n, size=2 * max_pairs)
+    keep = i != j
+    i, j = np.minimum(i, j)[keep][:max_pairs], np.maximum(i, j)[keep][:max_pairs]
+    return i, j
+
+
+def _rotation_noise(P: np.ndarray, Q: np.ndarray, cfg: ConventionConfig) -> float:
+    """Predicted RMS rotation residual per station of a consistent reading (rad), from the data alone.
+
+    The rotation angle of the robot motion inv(Q_i) Q_j equals that of the camera motion
+    inv(P_i) P_j under every reading (an inverse or a conjugate has the same angle), so the
+    spread of their differences is the rotation noise whatever the directions. With isotropic
+    noise the per-station residual RMS is sqrt(3/2) times the standard deviation of the
+    difference (4 poses in one angle against 2 in a 3-D residual). NaN if too few pairs rotate.
+    """
+    i, j = _pairs(len(P), cfg.max_pairs)
+    aA = np.linalg.norm(Rotation.from_matrix((_invert(Q[i]) @ Q[j])[:, :3, :3]).as_rotvec(), axis=1)
+    aB = np.linalg.norm(Rotation.from_matrix((_invert(P[i]) @ P[j])[:, :3, :3]).as_rotvec(), axis=1)
+    # Angles near 0 are biased by noise (an angle is >= 0), and near 180 deg they fold back:
+    # use the pairs that rotate clearly, when there are enough of them.
+    good = (np.minimum(aA, aB) > np.radians(5.0)) & (np.maximum(aA, aB) < np.radians(175.0))
+    if good.sum() < 6:
+        good = (np.minimum(aA, aB) > 0) & (np.maximum(aA, aB) < np.pi - 1e-6)
+    if good.sum() < 3:
+        return float("nan")
+    return float(np.sqrt(1.5) * _MAD_TO_STD * np.median(np.abs(aA[good] - aB[good])))
+
+
+def _free_ratio_fit(RQ, tQ, RP, tP, RX, RM) -> tuple[float, float]:
+    """The translation relation with a free unit ratio w: R_Qi t_X + w t_Qi = R_M t_Pi + t_M.
+
+    Linear in (t_X, t_M, w) given the rotations. Returns (w, robust RMS residual per station
+    in the camera file's numbers): the noise level the translations show whatever their units
+    (one more unknown than a reading has), and the camera file's number for a length over the
+    robot file's.
+    """
+    n = len(RQ)
+    A = np.concatenate([RQ, np.broadcast_to(-np.eye(3), (n, 3, 3)), tQ[:, :, None]], axis=2).reshape(3 * n, 7)
+    b = (tP @ RM.T).reshape(3 * n)
+    use = np.ones(n, dtype=bool)
+    for _ in range(2):
+        rows = np.repeat(use, 3)
+        sol, *_ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
+        res = np.linalg.norm((A @ sol - b).reshape(n, 3), axis=1)
+        scale = max(np.median(res[use]) / _CHI3_MEDIAN, 1e-300)
+        new = res <= 5.0 * np.sqrt(3.0) * scale
+        if new.sum() < 3 or np.array_equal(new, use):
+            break
+        use = new
+    return float(sol[6]), _robust_rms3(res)
+
+
+def _rotation_spread(RQ: np.ndarray) -> np.ndarray:
+    """Eigenvalues (ascending, rad^2 for small spreads) of I - S^T S, S the mean robot rotation."""
+    S = RQ.mean(axis=0)
+    return np.sort(np.clip(np.linalg.eigvalsh(np.eye(3) - S.T @ S), 0.0, None))
+
+
+# --------------------------------------------------------------------------- the check
+
+
+def _describe(stated: Reading, other: Reading) -> str:
+    """What reading ``other`` says of the files, in the words of a message."""
+    parts = []
+    if other.camera_poses != stated.camera_poses:
+        parts.append(f"the camera poses as {other.camera_poses}")
+    if other.robot_poses != stated.robot_poses:
+        parts.append(f"the robot poses as {other.robot_poses}")
+    cam, rob = other.camera_units != stated.camera_units, other.robot_units != stated.robot_units
+    if cam and rob and other.camera_units == other.robot_units:
+        parts.append(f"both files' translations in {other.camera_units}")
+    else:
+        if cam:
+            parts.append(f"the camera translations in {other.camera_units}")
+        if rob:
+            parts.append(f"the robot translations in {other.robot_units}")
+    return " and ".join(parts) if parts else "as stated"
+
+
+def _x_name(setup: str) -> str:
+    return "cam2gripper" if setup == "eye-in-hand" else "marker2gripper"
+
+
+def _changes(a: Reading, b: Reading) -> int:
+    return sum(getattr(a, k) != getattr(b, k) for k in ("camera_poses", "robot_poses", "camera_units", "robot_units"))
+
+
+def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, max_offset_m: float | None = None,
+                  config: ConventionConfig | None = None, what: str = "") -> ConventionCheck:
+    """Try every reading of the files on the stations and judge the stated one.
+
+    Parameters
+    ----------
+    camera_poses, robot_poses : (n, 4, 4) float
+        The poses as read from the two files (directions and units as written), t-joined.
+    stated : Reading, optional
+        The user's reading (default :class:`Reading()`).
+    max_offset_m : float, optional
+        Longest plausible camera offset, metres (default :data:`MAX_OFFSET_M` of the setup).
+    config : ConventionConfig, optional
+    what : str
+        Prefix of the message (e.g. the file names), '' for none.
+
+    Returns
+    -------
+    ConventionCheck
+        ``refused`` with a one-line ``message`` naming the option that fixes the reading.
+
+    Raises
+    ------
+    HandeyeError
+        Bad shapes, non-finite values or fewer than 3 stations.
+    """
+    cfg = config or ConventionConfig()
+    stated = Reading() if stated is None else stated
+    if not isinstance(stated, Reading):
+        raise HandeyeError(f"stated: expected a Reading, got {type(stated).__name__}")
+    limit = MAX_OFFSET_M[stated.setup] if max_offset_m is None else float(max_offset_m)
+    if not np.isfinite(limit) or limit <= 0:
+        raise HandeyeError(f"--max-offset-m: expected a positive number of metres, got {max_offset_m!r}")
+    P = _stack(camera_poses, "camera poses")
+    Q = _stack(robot_poses, "robot poses")
+    if len(P) != len(Q):
+        raise HandeyeError(f"camera and robot poses: expected the same number of stations, got {len(P)} and {len(Q)}")
+    if len(P) < 3:
+        raise HandeyeError(f"conventions check: expected at least 3 stations, got {len(P)}")
+    # A canonical station order: the verdict must not depend on the rows' order.
+    order = np.lexsort(np.concatenate([P[:, :3, 3], Q[:, :3, 3]], axis=1).T[::-1])
+    P, Q = P[order], Q[order]
+
+    noise_rot = _rotation_noise(P, Q, cfg)
+    lam = _rotation_spread(Q[:, :3, :3])
+    floor = np.radians(cfg.min_rotation_spread_deg) ** 2
+    if np.isfinite(noise_rot):
+        floor = max(floor, (cfg.min_spread_over_noise * noise_rot / np.sqrt(3.0)) ** 2)
+    determined = bool(np.isfinite(noise_rot) and lam[1] >= floor)
+    rot_level = max(noise_rot if np.isfinite(noise_rot) else 0.0, 1e-9)
+
+    fits = []
+    classes = {}
+    for cam_dir in CAMERA_POSES:
+        for rob_dir in ROBOT_POSES:
+            base = replace(stated, camera_poses=cam_dir, robot_poses=rob_dir, camera_units="m", robot_units="m")
+            Pr, Qr = estimator_inputs(P, Q, base)   # the files' numbers, in this class's directions
+            RX, RM, theta = _rotation_fit(Qr[:, :3, :3], Pr[:, :3, :3])
+            rot = _robust_rms3(theta)
+            w, free = _free_ratio_fit(Qr[:, :3, :3], Qr[:, :3, 3], Pr[:, :3, :3], Pr[:, :3, 3], RX, RM)
+            classes[(cam_dir, rob_dir)] = (rot, w, free)
+            for cu in UNITS:
+                for ru in UNITS:
+                    reading = replace(base, camera_units=cu, robot_units=ru)
+                    Pu, Qu = estimator_inputs(P, Q, reading)
+                    X, M, res = _translation_fit(Qu[:, :3, :3], Qu[:, :3, 3], Pu[:, :3, :3], Pu[:, :3, 3], RX, RM)
+                    trans = _robust_rms3(res)
+                    # the free fit's level in this reading's metres, through either file's scale
+                    # (they agree for a reading at the data's unit ratio; else the smaller)
+                    via_cam = free * _SCALE[cu]
+                    via_rob = free / abs(w) * _SCALE[ru] if abs(w) > 1e-12 else via_cam
+                    t_level = max(min(via_cam, via_rob), 1e-12 * _SCALE[cu], 1e-300)
+                    rr, tr = rot / rot_level, trans / t_level
+                    offset = camera_offset_m(X, M, reading.setup)
+                    fits.append(ReadingFit(
+                        reading=reading, rotation_deg=float(np.degrees(rot)), translation_mm=1e3 * trans,
+                        rotation_ratio=float(rr), translation_ratio=float(tr),
+                        consistent=bool(rr <= cfg.consistent_factor and tr <= cfg.consistent_factor),
+                        offset_m=offset, plausible=bool(offset <= limit), cam2gripper=X, marker2base=M))
+
+    # The unit ratio and translation noise the data show, in the best-fitting direction class.
+    best_class = min(classes, key=lambda k: (classes[k][0], k != (stated.camera_poses, stated.robot_poses)))
+    _, unit_ratio, free_level = classes[best_class]
+    s_c0 = _SCALE[stated.camera_units]
+    # A unit ratio other than m/mm's shows as no reading of the best class fitting its translations.
+    unit_note = ""
+    class_fits = [f for f in fits if (f.reading.camera_poses, f.reading.robot_poses) == best_class]
+    if min(f.translation_ratio for f in class_fits) > cfg.consistent_factor:
+        unit_note = (f"the camera file's translations are {unit_ratio:.4g} times the robot file's for the "
+                     f"same length: neither m nor mm")
+    stated_fit = next(f for f in fits if f.reading == stated)
+    others = [f for f in fits if f.reading != stated]
+
+    def near(f: ReadingFit) -> float:
+        return float(np.linalg.norm(f.cam2gripper[:3, 3]))
+
+    def rank(f: ReadingFit):
+        return (not (f.consistent and f.plausible), not f.consistent, _changes(stated, f.reading), near(f),
+                f.rotation_ratio + f.translation_ratio)
+
+    others.sort(key=rank)
+    best = others[0]
+
+    def factor_of(f: ReadingFit) -> float:
+        """How many times better f fits: in rotation where the rotations tell them apart, else in translation."""
+        rot_f = stated_fit.rotation_ratio / max(f.rotation_ratio, 1e-300)
+        if max(stated_fit.rotation_ratio, f.rotation_ratio) > cfg.consistent_factor:
+            return float(rot_f)
+        return float(stated_fit.translation_ratio / max(f.translation_ratio, 1e-300))
+
+    factor = factor_of(best)
+    notes: list[str] = []
+    prefix = f"{what}: " if what else ""
+    refused, message = False, ""
+    x_name = _x_name(stated.setup)
+    offset_name = "cam2gripper" if stated.setup == "eye-in-hand" else "cam2base"
+
+    if not determined:
+        notes.append("the robot's orientations spread too little to check the pose directions against the data")
+    elif not stated_fit.consistent:
+        if best.consistent and best.plausible and factor >= cfg.min_factor:
+            refused = True
+            opts = " ".join(best.reading.options(stated))
+            message = (f"{prefix}the poses fit {factor:.3g}x better read with {_describe(stated, best.reading)}: "
+                       f"add {opts}")
+            mirror = [f for f in others[1:] if f.consistent and f.plausible
+                      and _changes(stated, f.reading) == _changes(stated, best.reading)]
+            extra = []
+            if mirror:
+                m = mirror[0]
+                extra.append(f"{' '.join(m.reading.options(stated))} fits as well, with {x_name} "
+                             f"{near(m):.3g} m from the flange instead of {near(best):.3g} m")
+            if best.reading.camera_poses != stated.camera_poses:
+                other_setup = "eye-to-hand" if stated.setup == "eye-in-hand" else "eye-in-hand"
+                extra.append(f"if the camera is {'static' if other_setup == 'eye-to-hand' else 'on the gripper'}: "
+                             f"--setup {other_setup}")
+            if extra:
+                message += " (" + "; ".join(extra) + ")"
+        else:
+            notes.append(f"no reading of the pose files fits at the noise level (stated: rotation residual "
+                         f"{stated_fit.rotation_deg:.3g} deg, translation {stated_fit.translation_mm:.3g} mm; "
+                         f"predicted noise {np.degrees(rot_level):.3g} deg)")
+    if not refused and determined and stated_fit.consistent and not stated_fit.plausible:
+        refused = True
+        fix = [f for f in others if f.consistent and f.plausible
+               and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
+        unit_fix = f": add {' '.join(fix[0].reading.options(stated))}" if fix else ""
+        message = (f"{prefix}{offset_name} translation {stated_fit.offset_m:.4g} m is implausible for "
+                   f"{stated.setup} (--max-offset-m {limit:g}): check --units (the translations' unit)"
+                   f"{unit_fix}")
+    if not refused and stated_fit.consistent and stated_fit.plausible and determined:
+        exchanged = [f for f in others if f.consistent and f.plausible and _changes(stated, f.reading) == 2
+                     and f.reading.camera_units == stated.camera_units and f.reading.robot_units == stated.robot_units]
+        if exchanged and near(exchanged[0]) < 0.5 * near(stated_fit):
+            e = exchanged[0]
+            notes.append(f"{x_name} is {near(stated_fit):.3g} m from the flange; with both files inverted "
+                         f"({' '.join(e.reading.options(stated))}) the data fit as well with {near(e):.3g} m "
+                         f"(X and the other unknown exchanged)")
+    if unit_note and not refused:
+        notes.append(unit_note)
+
+    return ConventionCheck(
+        stated=stated_fit, best=best, factor=float(factor), refused=refused, message=message, notes=tuple(notes),
+        determined=determined, noise_rotation_deg=float(np.degrees(rot_level)),
+        noise_translation_mm=float(1e3 * free_level * s_c0),
+        unit_ratio=float(unit_ratio), fits=tuple(fits))
