@@ -27,7 +27,7 @@ from pathlib import Path
 
 from calib.errors import HandeyeError
 
-__all__ = ["check_output_path", "atomic_write", "write_text_atomic"]
+__all__ = ["check_output_path", "atomic_write", "write_text_atomic", "write_bytes_atomic"]
 
 
 def check_output_path(path, what: str = "output") -> Path:
@@ -72,7 +72,7 @@ def check_output_path(path, what: str = "output") -> Path:
 
 
 @contextmanager
-def atomic_write(path, what: str = "output", *, mode: str = "w", newline: str | None = None):
+def atomic_write(path, what: str = "output", *, mode: str = "w", newline: str | None = None, fsync: bool = True):
     """Open a temporary file beside ``path`` for writing; on success it replaces ``path``.
 
     Usage: ``with atomic_write(out, "--out") as f: f.write(text)``. On an
@@ -88,6 +88,10 @@ def atomic_write(path, what: str = "output", *, mode: str = "w", newline: str | 
         ``"w"`` (text, UTF-8) or ``"wb"``.
     newline : str, optional
         As for ``open`` (``""`` for the csv module).
+    fsync : bool
+        Flush the data to the disk before the rename (default True: the new
+        file survives a power loss as a whole or not at all). False is for
+        many small files where a killed process, not a power loss, is the risk.
     """
     p = check_output_path(path, what)
     directory = p.parent if str(p.parent) else Path(".")
@@ -103,7 +107,8 @@ def atomic_write(path, what: str = "output", *, mode: str = "w", newline: str | 
         with f:
             yield f
             f.flush()
-            os.fsync(f.fileno())
+            if fsync:
+                os.fsync(f.fileno())
         os.replace(tmp, p)
     except BaseException:
         try:
@@ -117,4 +122,11 @@ def write_text_atomic(path, text: str, what: str = "output") -> Path:
     """Write ``text`` (UTF-8) to ``path`` with :func:`atomic_write`; return the path."""
     with atomic_write(path, what) as f:
         f.write(text)
+    return Path(path)
+
+
+def write_bytes_atomic(path, data: bytes, what: str = "output", *, fsync: bool = True) -> Path:
+    """Write ``data`` to ``path`` with :func:`atomic_write`; return the path."""
+    with atomic_write(path, what, mode="wb", fsync=fsync) as f:
+        f.write(data)
     return Path(path)

@@ -31,9 +31,9 @@ def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, 
     t : (n,) float, seconds, ``t0 + k / rate``
     pose_vectors : (n, 6) float, UR pose vectors (metres, rotation vector in radians)
     """
-    vec = np.loadtxt(robot_csv, delimiter=",", skiprows=1, ndmin=2)[:, 1:7]
-    if len(vec) < 1:
-        raise HandeyeError(f"{robot_csv}: no robot rows")
+    from robot.replay import read_robot_csv
+
+    vec = read_robot_csv(robot_csv).pose_vectors
     rows = []
     for k, v in enumerate(vec):
         rows += [v] * max(1, int(round((first_hold if k == 0 else hold) * rate)))
@@ -49,6 +49,7 @@ def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, 
 
 def write_hold_trajectory(robot_csv, out_csv, **kwargs) -> None:
     """Write :func:`hold_trajectory` of ``robot_csv`` as a ``robot.csv`` file ``out_csv``."""
+    from robot.replay import write_robot_csv
+
     t, vec = hold_trajectory(robot_csv, **kwargs)
-    np.savetxt(out_csv, np.column_stack([t, vec]), delimiter=",", header="t,x,y,z,rx,ry,rz",
-               comments="", fmt="%.17g")
+    write_robot_csv(out_csv, t, pose_vectors=vec)

@@ -31,11 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SessionRecorder", "SESSION_FORMAT"]
+from robot.replay import ROBOT_HEADER_LINE, robot_csv_line
+from vision.session import FRAMES_COLUMNS, frames_csv_line, session_yaml_text
 
-SESSION_FORMAT = "handeye-session/1"
-_FRAMES_HEADER = "t,left,right\n"
-_ROBOT_HEADER = "t,x,y,z,rx,ry,rz\n"
+__all__ = ["SessionRecorder"]
 
 
 def _fsync_dir(path: Path) -> None:
@@ -52,16 +51,10 @@ def _fsync_dir(path: Path) -> None:
 
 
 def _write_atomic(path: Path, data: bytes, *, durable: bool) -> None:
-    """Write ``data`` to ``path`` through a temporary name in the same directory."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        _write_all(fd, data)
-        if durable:
-            os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
+    """Write ``data`` to ``path`` through an exclusive temporary file in the same directory."""
+    from calib.files import write_bytes_atomic
+
+    write_bytes_atomic(path, data, str(path), fsync=durable)
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -69,12 +62,6 @@ def _write_all(fd: int, data: bytes) -> None:
     while view:
         n = os.write(fd, view)
         view = view[n:]
-
-
-def _yaml_quote(text: str) -> str:
-    import json
-
-    return json.dumps(str(text))  # a JSON string is a valid YAML scalar
 
 
 def _check_image(img, name: str) -> np.ndarray:
@@ -139,28 +126,14 @@ class SessionRecorder:
         self.frames_dir.mkdir(parents=True, exist_ok=True)
 
         created = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-        lines = [
-            f"format: {SESSION_FORMAT}",
-            f"frames_rectified: {'true' if rectified else 'false'}",
-            "setup: eye-in-hand",
-            f"description: {_yaml_quote(description)}",
-            f"created: {_yaml_quote(created)}",
-        ]
-        for key, value in (metadata or {}).items():
-            if isinstance(value, bool):
-                text = "true" if value else "false"
-            elif isinstance(value, (int, float)):
-                text = repr(value)
-            else:
-                text = _yaml_quote(value)
-            lines.append(f"{key}: {text}")
+        session_text = session_yaml_text(rectified=rectified, description=description,
+                                         metadata={"created": created, **(metadata or {})})
         _write_atomic(self.path / "rig.yaml", rig_bytes, durable=self.durable)
         _write_atomic(self.path / "marker.yaml", marker_bytes, durable=self.durable)
-        _write_atomic(self.path / "frames.csv", _FRAMES_HEADER.encode(), durable=self.durable)
-        _write_atomic(self.path / "robot.csv", _ROBOT_HEADER.encode(), durable=self.durable)
+        _write_atomic(self.path / "frames.csv", (",".join(FRAMES_COLUMNS) + "\n").encode(), durable=self.durable)
+        _write_atomic(self.path / "robot.csv", ROBOT_HEADER_LINE.encode(), durable=self.durable)
         # session.yaml last: a directory without it is not a session yet.
-        _write_atomic(self.path / "session.yaml", ("\n".join(lines) + "\n").encode(),
-                      durable=self.durable)
+        _write_atomic(self.path / "session.yaml", session_text.encode(), durable=self.durable)
         if self.durable:
             _fsync_dir(self.path)
 
@@ -195,7 +168,7 @@ class SessionRecorder:
                 f"robot sample: t must be non-decreasing, got {t!r} after {self._last_robot_t!r}"
             )
         pose = matrix_to_pose_vector(as_transform(gripper2base, "gripper2base"))
-        self._pending_robot.append(",".join([repr(t)] + [repr(float(v)) for v in pose]) + "\n")
+        self._pending_robot.append(robot_csv_line(t, pose))
         self._last_robot_t = t
 
     def flush_robot(self) -> None:
@@ -253,7 +226,7 @@ class SessionRecorder:
         if self.durable:
             _fsync_dir(self.frames_dir)
         self.flush_robot()
-        _write_all(self._frames_fd, f"{t!r},{names[0]},{names[1]}\n".encode())
+        _write_all(self._frames_fd, frames_csv_line(t, names[0], names[1]).encode())
         if self.durable:
             os.fsync(self._frames_fd)
         self._last_frame_t = t

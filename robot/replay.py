@@ -26,10 +26,12 @@ from calib.io import read_csv_rows
 from calib.transforms import pose_vector_to_matrix
 from robot.track import PoseTrack
 
-__all__ = ["ROBOT_COLUMNS", "RobotLog", "read_robot_csv", "write_robot_csv"]
+__all__ = ["ROBOT_COLUMNS", "ROBOT_HEADER_LINE", "RobotLog", "read_robot_csv", "robot_csv_line", "write_robot_csv"]
 
 #: Required columns of robot.csv, in this order.
 ROBOT_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
+#: The header line every writer of robot.csv writes.
+ROBOT_HEADER_LINE = ",".join(ROBOT_COLUMNS) + "\n"
 
 
 @dataclass(frozen=True)
@@ -104,28 +106,41 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
                     pose_vectors=vectors)
 
 
-def write_robot_csv(path, t, gripper2base) -> Path:
-    """Write poses as ``robot.csv`` (``t,x,y,z,rx,ry,rz``, full double precision).
+def robot_csv_line(t: float, pose_vector) -> str:
+    """One ``robot.csv`` row: ``t,x,y,z,rx,ry,rz`` at full double precision, with its newline."""
+    return ",".join(repr(float(v)) for v in (t, *pose_vector)) + "\n"
+
+
+def write_robot_csv(path, t, gripper2base=None, *, pose_vectors=None, what: str = "robot.csv") -> Path:
+    """Write poses as ``robot.csv`` (``t,x,y,z,rx,ry,rz``, full double precision), atomically.
 
     Parameters
     ----------
     path : str or Path
     t : (n,) float, seconds
-    gripper2base : (n, 4, 4) float
+    gripper2base : (n, 4, 4) float, optional
+        The poses as transforms; or
+    pose_vectors : (n, 6) float, optional
+        the poses as UR pose vectors (metres, rotation vector in radians), written as they are.
 
     Returns
     -------
     Path of the file written.
     """
+    from calib.files import atomic_write
     from calib.transforms import matrix_to_pose_vector
 
     t = np.asarray(t, dtype=float).reshape(-1)
-    poses = matrix_to_pose_vector(np.asarray(gripper2base, dtype=float).reshape(-1, 4, 4))
+    if (gripper2base is None) == (pose_vectors is None):
+        raise TypeError("write_robot_csv: give gripper2base or pose_vectors")
+    if pose_vectors is None:
+        poses = matrix_to_pose_vector(np.asarray(gripper2base, dtype=float).reshape(-1, 4, 4))
+    else:
+        poses = np.asarray(pose_vectors, dtype=float).reshape(-1, 6)
     if poses.shape[0] != t.size:
         raise HandeyeError(f"write_robot_csv: {t.size} times but {poses.shape[0]} poses")
-    path = Path(path)
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        f.write(",".join(ROBOT_COLUMNS) + "\n")
+    with atomic_write(path, what, newline="") as f:
+        f.write(ROBOT_HEADER_LINE)
         for ti, p in zip(t, poses):
-            f.write(",".join(repr(float(v)) for v in (ti, *p)) + "\n")
-    return path
+            f.write(robot_csv_line(ti, p))
+    return Path(path)

@@ -573,6 +573,7 @@ def render_session(
 
     from vision.marker import write_marker_yaml
     from vision.rig import write_rig_yaml
+    from robot.replay import write_robot_csv
     from vision.session import write_frames_csv, write_session_yaml, write_truth_yaml
 
     config = config or RenderConfig()
@@ -638,12 +639,11 @@ def render_session(
     robot_q = Q
     if robot_noise_mm > 0 or robot_noise_deg > 0:
         robot_q = _robot_noise(np.random.default_rng([int(seed), 3]), Q, robot_noise_mm, robot_noise_deg)
-    robot_rows = [[_fmt(tk), *(_fmt(v) for v in matrix_to_pose_vector(q))] for tk, q in zip(t, robot_q)]
 
     write_rig_yaml(out / "rig.yaml", image_size=(w, h), K1=rig.K1, D1=rig.D1, K2=rig.K2, D2=rig.D2, R=rig.R,
                    T=rig.T, **({"R1": rig.R1, "P1": rig.P1, "P2": rig.P2} if rectified else {}))
     write_marker_yaml(out / "marker.yaml", marker)
-    _write_csv(out / "robot.csv", ["t", "x", "y", "z", "rx", "ry", "rz"], robot_rows)
+    write_robot_csv(out / "robot.csv", t, robot_q)
     write_frames_csv(out / "frames.csv", frame_rows)
     write_truth_yaml(out / "truth.yaml", cam2gripper=X, marker2base=M,
                      time_offset_s=offset if offset != 0.0 else None)

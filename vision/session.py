@@ -12,6 +12,7 @@ one line naming the file; a damaged ``frames.csv`` row is skipped, counted in
 from __future__ import annotations
 
 from calib.errors import HandeyeError
+from calib.files import write_text_atomic
 
 import csv
 import math
@@ -29,12 +30,20 @@ __all__ = [
     "Session",
     "load_session",
     "read_frames_csv",
+    "FRAMES_COLUMNS",
+    "SETUPS",
+    "session_yaml_text",
     "write_session_yaml",
+    "frames_csv_line",
     "write_frames_csv",
     "write_truth_yaml",
 ]
 
 FORMAT = "handeye-session/1"
+#: The header of frames.csv.
+FRAMES_COLUMNS = ("t", "left", "right")
+#: The setups ``session.yaml`` may name.
+SETUPS = ("eye-in-hand", "eye-to-hand")
 
 
 @dataclass(frozen=True)
@@ -121,7 +130,7 @@ def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
         reader = csv.reader(fh)
         header = next(reader, None)
         names = [h.strip() for h in header] if header else []
-        if names[:3] != ["t", "left", "right"]:
+        if tuple(names[:3]) != FRAMES_COLUMNS:
             raise HandeyeError(f"{path}: expected header t,left,right, got {','.join(names) or 'an empty file'}")
         last_t = -math.inf
         for line_no, row in enumerate(reader, start=2):
@@ -222,28 +231,43 @@ def load_session(path) -> Session:
 # ---------------------------------------------------------------------------
 # writers (used by the renderer and the recorder)
 # ---------------------------------------------------------------------------
-def write_session_yaml(path, *, rectified: bool = False, description: str = "") -> Path:
-    """Write ``session.yaml`` (``path`` is the file or the session directory)."""
+def session_yaml_text(*, rectified: bool = False, description: str = "", setup: str = "eye-in-hand",
+                      metadata: dict | None = None) -> str:
+    """The text of a ``session.yaml``: the format line, ``frames_rectified``, ``setup``, ``description``,
+    then ``metadata``'s keys (scalars; they may not replace those four)."""
     import yaml
 
+    if setup not in SETUPS:
+        raise HandeyeError(f"setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
+    data = {"format": FORMAT, "frames_rectified": bool(rectified), "setup": setup, "description": str(description)}
+    for key, value in (metadata or {}).items():
+        if key in data:
+            raise HandeyeError(f"session.yaml: metadata may not set {key!r}")
+        data[str(key)] = value if isinstance(value, (bool, int, float)) or value is None else str(value)
+    return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+
+
+def write_session_yaml(path, *, rectified: bool = False, description: str = "", setup: str = "eye-in-hand",
+                       metadata: dict | None = None) -> Path:
+    """Write ``session.yaml`` atomically (``path`` is the file or the session directory)."""
     path = Path(path)
     if path.is_dir():
         path = path / "session.yaml"
-    data = {"format": FORMAT, "frames_rectified": bool(rectified), "setup": "eye-in-hand",
-            "description": str(description)}
-    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return path
+    return write_text_atomic(path, session_yaml_text(rectified=rectified, description=description, setup=setup,
+                                                     metadata=metadata), "session.yaml")
+
+
+def frames_csv_line(t: float, left: str, right: str) -> str:
+    """One ``frames.csv`` row with its newline (``t`` at full double precision)."""
+    if any(c in str(name) for name in (left, right) for c in ',"\n\r'):
+        raise HandeyeError(f"frames.csv: image names may not hold commas, quotes or newlines: {left!r}, {right!r}")
+    return f"{float(t)!r},{left},{right}\n"
 
 
 def write_frames_csv(path, rows) -> Path:
-    """Write ``frames.csv`` from ``(t, left, right)`` rows (paths relative to the session)."""
-    path = Path(path)
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["t", "left", "right"])
-        for t, left, right in rows:
-            w.writerow([repr(float(t)), str(left), str(right)])
-    return path
+    """Write ``frames.csv`` from ``(t, left, right)`` rows (paths relative to the session), atomically."""
+    text = ",".join(FRAMES_COLUMNS) + "\n" + "".join(frames_csv_line(t, left, right) for t, left, right in rows)
+    return write_text_atomic(path, text, "frames.csv")
 
 
 def write_truth_yaml(path, *, cam2gripper, marker2base, time_offset_s: float | None = None) -> Path:
@@ -256,5 +280,4 @@ def write_truth_yaml(path, *, cam2gripper, marker2base, time_offset_s: float | N
         lines.append(f"{name}: [{rows}]")
     if time_offset_s is not None:
         lines.append(f"time_offset_s: {float(time_offset_s)!r}")
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
+    return write_text_atomic(path, "\n".join(lines) + "\n", "truth.yaml")
