@@ -15,9 +15,10 @@ uncertainty:
 1. :func:`coarse_time_offset`: the rotation angle between two frames is the
    same for the camera and the gripper, whatever X (``R_Qi^T R_Qj = R_X
    R_Pi^T R_Pj R_X^T``). The camera's angles between neighbouring frames are
-   correlated (Pearson) with the gripper's at the shifted times over a grid of
-   offsets (default +-0.2 s in 1 ms steps) and the peak is refined by a
-   parabola through its three neighbours.
+   correlated with the gripper's at the shifted times over a grid of offsets
+   (default +-0.2 s in 4 ms steps; rank correlation first, robust to outlier
+   poses, then Pearson on the pairs that fit), then on a 1 ms grid around the
+   peak, refined by a parabola through its three best points.
 2. :func:`estimate_time_offset`: the offset becomes the 13th unknown with X
    and M in a Gauss-Newton refinement over the stations, started from the
    coarse offset and the fused X at it (``calib.fused.FusedEstimator``), with
@@ -66,6 +67,7 @@ __all__ = [
     "estimate_time_offset",
     "OnlineTimeOffset",
     "x_std_with_offset",
+    "offset_to_use",
 ]
 
 # Median of the chi distribution with 3 degrees of freedom (as in calib.fused).
@@ -108,6 +110,11 @@ class TimeOffsetConfig:
     max_std_s : float
         An estimate whose std exceeds this is reported as not observable
         (5 ms).
+    min_significance : float
+        :func:`offset_to_use` pairs at the estimated offset only when it is
+        this many stds away from 0 (3), else at 0: an offset the data cannot
+        tell from 0 leaves the pairing (and X) as without the estimate. Its
+        effect on X is then within X's own noise; X's std still includes it.
     outlier_chi2 : float
         Chi-square gate (6 dof) on a station's normalised residual, as
         ``calib.fused.FusedConfig.outlier_chi2`` (40).
@@ -121,25 +128,27 @@ class TimeOffsetConfig:
     step_s: float = 0.001
     max_pair_s: float = 0.5
     max_sample_gap_s: float = 0.12
+    max_coarse_pairs: int = 600
     min_frames: int = 10
     min_correlation: float = 0.5
     still_deg_s: float = 0.5
     still_mm_s: float = 2.0
     max_std_s: float = 0.005
+    min_significance: float = 3.0
     outlier_chi2: float = 40.0
     iterations: int = 20
     robust_uncertainty: bool = True
 
     def __post_init__(self):
         for name in ("search_s", "step_s", "max_pair_s", "max_sample_gap_s", "min_correlation", "still_deg_s",
-                     "still_mm_s", "max_std_s", "outlier_chi2"):
+                     "still_mm_s", "max_std_s", "min_significance", "outlier_chi2"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise HandeyeError(f"TimeOffsetConfig.{name}: expected a positive number, got {value!r}")
         if self.step_s > self.search_s:
             raise HandeyeError(f"TimeOffsetConfig.step_s: expected at most search_s={self.search_s}, "
                                f"got {self.step_s!r}")
-        for name in ("min_frames", "iterations"):
+        for name in ("min_frames", "iterations", "max_coarse_pairs"):
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise HandeyeError(f"TimeOffsetConfig.{name}: expected an integer >= 1, got {value!r}")
@@ -241,6 +250,22 @@ def x_std_with_offset(std_rotation_deg: float, std_translation_mm: float,
         return float(std_rotation_deg), float(std_translation_mm)
     return (float(math.hypot(std_rotation_deg, estimate.offset_std_rotation_deg)),
             float(math.hypot(std_translation_mm, estimate.offset_std_translation_mm)))
+
+
+def offset_to_use(estimate: TimeOffsetEstimate | None, config: TimeOffsetConfig | None = None) -> float:
+    """The offset to pair frames with (seconds): the estimate where it is observable and significant, else 0.
+
+    Significant: ``|time_offset_s| >= config.min_significance * time_offset_std_s``
+    (3 stds). Not observable (``time_offset_s`` None) or not significant: 0,
+    so that stop-and-go sessions and sessions without an offset pair as they
+    would without the estimate.
+    """
+    cfg = config or TimeOffsetConfig()
+    if estimate is None or estimate.time_offset_s is None:
+        return 0.0
+    if abs(estimate.time_offset_s) < cfg.min_significance * (estimate.time_offset_std_s or 0.0):
+        return 0.0
+    return float(estimate.time_offset_s)
 
 
 # --------------------------------------------------------------------------- validation
@@ -415,40 +440,48 @@ def _coarse(ft, P, track: RobotTrack, cfg: TimeOffsetConfig) -> CoarseOffset:
         return CoarseOffset(None, math.nan, empty, empty,
                             f"{len(i)} pairs of frames within {cfg.max_pair_s:g} s of each other, at least "
                             f"{cfg.min_frames} needed: the offset is not observable", int(len(i)))
+    if len(i) > cfg.max_coarse_pairs:  # evenly spread over the run: the cost stays flat in n
+        pick = np.unique(np.linspace(0, len(i) - 1, int(cfg.max_coarse_pairs)).round().astype(int))
+        i, j = i[pick], j[pick]
     RP = Rotation.from_matrix(P[:, :3, :3])
     a = (RP[i].inv() * RP[j]).magnitude()
-    G = _gripper_angles(track, ft[i], ft[j], grid)
+    # level 1: the whole range on a grid 4 steps wide
+    wide = np.arange(-(k // 4), k // 4 + 1) * 4 * cfg.step_s
+    G = _gripper_angles(track, ft[i], ft[j], wide)
     # pass 1, robust to outlier poses: rank (Spearman) correlation
     rank = _pearson_rows(_ranks(G, axis=1), _ranks(a))
     if not np.any(np.isfinite(rank)):
-        return CoarseOffset(None, math.nan, grid, rank, "the rotation rates do not vary: the offset is not "
+        return CoarseOffset(None, math.nan, wide, rank, "the rotation rates do not vary: the offset is not "
                             "observable", int(len(i)))
     b = int(np.nanargmax(rank))
-    # pass 2, on the pairs that fit a line at that offset (4 robust sigmas): Pearson, refined by a parabola
+    # pass 2, on the pairs that fit a line at that offset (4 robust sigmas): Pearson
     A = np.column_stack([np.ones_like(a), G[b]])
     res = a - A @ np.linalg.lstsq(A, a, rcond=None)[0]
     mad = 1.4826 * np.median(np.abs(res - np.median(res)))
     keep = np.abs(res) <= 4.0 * max(mad, 1e-12)
-    if keep.sum() >= cfg.min_frames:
-        score = _pearson_rows(G[:, keep], a[keep])
-    else:
-        score = rank
+    if keep.sum() < cfg.min_frames:
+        keep = np.ones(len(a), dtype=bool)
+    score = _pearson_rows(G[:, keep], a[keep])
     if not np.any(np.isfinite(score)):
         score = rank
     b = int(np.nanargmax(score))
     best = float(score[b])
     if best < cfg.min_correlation:
-        return CoarseOffset(None, best, grid, score,
+        return CoarseOffset(None, best, wide, score,
                             f"camera and gripper rotation rates do not match (best correlation {best:.2f} < "
                             f"{cfg.min_correlation:g}): the offset is not observable", int(len(i)))
-    if b == 0 or b == len(grid) - 1:
-        return CoarseOffset(None, best, grid, score,
+    if b == 0 or b == len(wide) - 1:
+        return CoarseOffset(None, best, wide, score,
                             f"the best offset lies at the edge of the search range (+-{cfg.search_s:g} s)",
                             int(len(i)))
-    y0, y1, y2 = score[b - 1], score[b], score[b + 1]
+    # level 2: one step wide around the peak, then a parabola through the best three
+    fine = wide[b] + np.arange(-6, 7) * cfg.step_s
+    f = _pearson_rows(_gripper_angles(track, ft[i][keep], ft[j][keep], fine), a[keep])
+    c = int(np.clip(np.nanargmax(f), 1, len(fine) - 2))
+    y0, y1, y2 = f[c - 1], f[c], f[c + 1]
     den = y0 - 2.0 * y1 + y2
     frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
-    return CoarseOffset(float(grid[b] + np.clip(frac, -1.0, 1.0) * cfg.step_s), best, grid, score, "",
+    return CoarseOffset(float(fine[c] + np.clip(frac, -1.0, 1.0) * cfg.step_s), float(f[c]), wide, score, "",
                         int(len(i)))
 
 
@@ -799,9 +832,8 @@ class OnlineTimeOffset:
 
     @property
     def offset_s(self) -> float:
-        """The offset to pair frames with: the last estimated number, else 0."""
-        e = self._estimate
-        return 0.0 if e is None or e.time_offset_s is None else float(e.time_offset_s)
+        """The offset to pair frames with: :func:`offset_to_use` of the last estimate (0 before one)."""
+        return offset_to_use(self._estimate, self.config)
 
     def add_robot(self, t: float, gripper2base) -> None:
         """Append one robot sample (robot clock, non-decreasing ``t``; ``gripper2base`` (4, 4), metres)."""

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.errors import HandeyeError
 from calib.fused import batch_optimum
-from calib.time_offset import (OnlineTimeOffset, RobotTrack, TimeOffsetConfig, coarse_time_offset,
+from calib.time_offset import (OnlineTimeOffset, RobotTrack, TimeOffsetConfig, coarse_time_offset, offset_to_use,
                                estimate_time_offset, x_std_with_offset)
 from calib.transforms import make_transform, rotation_error_deg, translation_error
 
@@ -55,7 +55,7 @@ def noisy_pose(rng, T, rot_deg, trans_mm):
 def session(seed, tau, *, frames=90, fps=15.0, robot_rate=125.0, rot_deg=0.05, trans_mm=0.3):
     """(frame_t, cam2marker, robot_t, gripper2base, X, M, robot times of the frames)."""
     rng = np.random.default_rng(seed)
-    Q, duration = robot_path(rng)
+    Q, duration = robot_path(rng, max(9.0, 0.8 + frames / fps))
     X, M = setup(rng)
     robot_t = np.arange(0.0, duration, 1.0 / robot_rate)
     s = 0.3 + 0.0037 + np.arange(frames) / fps  # off the robot's grid
@@ -231,3 +231,15 @@ def test_bad_input_is_a_one_line_handeye_error(bad, word):
         estimate_time_offset(**args)
     with pytest.raises(HandeyeError, match="step_s"):
         TimeOffsetConfig(step_s=1.0)
+
+
+def test_offset_to_use_is_zero_where_not_observable_or_not_significant():
+    ft, P, rt, Q, *_ = session(16, 0.0)
+    est = estimate_time_offset(ft, P, rt, Q, curve=False)
+    assert est.time_offset_s is not None and abs(est.time_offset_s) < 3 * est.time_offset_std_s
+    assert offset_to_use(est) == 0.0
+    ft, P, rt, Q, *_ = session(16, 0.004)
+    est = estimate_time_offset(ft, P, rt, Q, curve=False)
+    assert offset_to_use(est) == est.time_offset_s and abs(est.time_offset_s - 0.004) < 5e-4
+    assert offset_to_use(None) == 0.0
+    assert offset_to_use(estimate_time_offset(ft, P, ft, Q[:len(ft)] * 0 + np.eye(4))) == 0.0
