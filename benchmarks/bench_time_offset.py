@@ -75,7 +75,7 @@ def track(session: Path, poses: Path, skip: bool) -> tuple[np.ndarray, np.ndarra
 
 def solve(ft, P, robot, offset: float):
     """The fused X of ``handeye replay`` from the poses paired at ``ft - offset`` (None if no calibration)."""
-    from handeye.cmd_replay import StreamSolver
+    from handeye.solving import StreamSolver
 
     Q, ok = robot.track.poses_at(ft - offset)
     solver = StreamSolver("adaptive", "residual")
