@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calib.transforms import project_to_rotation
+
 __all__ = ["AndreffSolution", "DegenerateMotionError", "andreff_solution", "solve_andreff"]
 
 #: Relative size of the second-smallest eigenvalue of the rotation normal matrix
@@ -133,10 +135,7 @@ def andreff_solution(gripper_motions, cam_motions) -> AndreffSolution:
     v = V[:, 0].reshape(3, 3) * np.sqrt(3.0)
     if _det3(v) < 0:
         v = -v
-    U, _, Vt = np.linalg.svd(v)
-    if _det3(U @ Vt) < 0:
-        U[:, 2] = -U[:, 2]
-    Rx = U @ Vt
+    Rx = project_to_rotation(v)
 
     C = (Ra - np.eye(3)).reshape(3 * n, 3)
     d = (B[:, :3, 3] @ Rx.T - A[:, :3, 3]).reshape(3 * n)

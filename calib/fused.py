@@ -76,6 +76,8 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 from scipy.spatial.transform import Rotation
 
+from calib.transforms import project_to_rotation, rigid_violation_unchecked
+
 __all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
 
 # Median of the chi distribution with 3 degrees of freedom: the median norm of
@@ -219,14 +221,6 @@ class FusedEstimate:
 # --------------------------------------------------------------------------- helpers
 
 
-def _project_so3(A: np.ndarray) -> np.ndarray:
-    """Nearest rotation matrix (Frobenius) to a (3, 3) matrix."""
-    U, _, Vt = np.linalg.svd(A)
-    D = np.ones(3)
-    D[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    return (U * D) @ Vt
-
-
 def _exp(rotvec: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(rotvec).as_matrix()
 
@@ -244,16 +238,9 @@ def _check_pose(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != (4, 4):
         raise HandeyeError(f"{name}: expected a (4, 4) transform, got shape {arr.shape}")
-    # the per-station hot path: plain floats are faster than numpy on 3x3
-    (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2), _ = arr.tolist()
-    if not all(map(math.isfinite, (r00, r01, r02, t0, r10, r11, r12, t1, r20, r21, r22, t2))):
-        raise HandeyeError(f"{name}: non-finite values")
-    err = max(abs(r00 * r00 + r10 * r10 + r20 * r20 - 1.0), abs(r01 * r01 + r11 * r11 + r21 * r21 - 1.0),
-              abs(r02 * r02 + r12 * r12 + r22 * r22 - 1.0), abs(r00 * r01 + r10 * r11 + r20 * r21),
-              abs(r00 * r02 + r10 * r12 + r20 * r22), abs(r01 * r02 + r11 * r12 + r21 * r22))
-    det = r00 * (r11 * r22 - r12 * r21) - r01 * (r10 * r22 - r12 * r20) + r02 * (r10 * r21 - r11 * r20)
-    if not (err < 1e-5 and det > 0.0):
-        raise HandeyeError(f"{name}: rotation block is not a proper rotation matrix")
+    why = rigid_violation_unchecked(arr.tolist())  # the per-station hot path: plain floats
+    if why is not None:
+        raise HandeyeError(f"{name}: {why}")
     return arr
 
 
@@ -444,8 +431,8 @@ class _Sums:
             RXa, RMa = -RXa, -RMa
         X = np.eye(4)
         M = np.eye(4)
-        X[:3, :3] = _project_so3(RXa)
-        M[:3, :3] = _project_so3(RMa)
+        X[:3, :3] = project_to_rotation(RXa)
+        M[:3, :3] = project_to_rotation(RMa)
         self._solve_translation(X, M)
         return X, M
 

@@ -37,6 +37,7 @@ from calib.andreff import andreff_solution
 from calib.residuals import RMS_SIGNALS, heldout_rms, rms_ax_xb, rms_truth
 from calib.selection import features_between, make_selector
 from calib.thresholds import Thresholds
+from calib.transforms import relative_angle_unchecked, rigid_violation_unchecked, rotation_axis
 
 __all__ = ["POLICIES", "GuardConfig", "Calibration", "OnlineCalibrator"]
 
@@ -129,34 +130,6 @@ def _finite_or_none(v):
         return None
     v = float(v)
     return v if math.isfinite(v) else None
-
-
-def _check_rigid(rows) -> str | None:
-    """Why a (4, 4) transform given as nested lists is not rigid, or None (pure Python: a few microseconds)."""
-    for r in rows:
-        for v in r:
-            if not math.isfinite(v):
-                return "non-finite values"
-    r3 = rows[3]
-    if abs(r3[0]) + abs(r3[1]) + abs(r3[2]) + abs(r3[3] - 1.0) > 1e-9:
-        return "last row is not [0, 0, 0, 1]"
-    (a, b, c, _), (d, e, f, _), (g, h, i, _) = rows[0], rows[1], rows[2]
-    # columns orthonormal: R^T R = I
-    if (abs(a * a + d * d + g * g - 1.0) > 1e-6 or abs(b * b + e * e + h * h - 1.0) > 1e-6
-            or abs(c * c + f * f + i * i - 1.0) > 1e-6 or abs(a * b + d * e + g * h) > 1e-6
-            or abs(a * c + d * f + g * i) > 1e-6 or abs(b * c + e * f + h * i) > 1e-6):
-        return "rotation block is not a proper rotation"
-    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0:
-        return "rotation block is not a proper rotation"
-    return None
-
-
-def _relative_angle(r1, r2) -> float:
-    """Rotation angle (radians) of ``R1^T R2`` for rotations given as nested lists: trace = <R1, R2>_F."""
-    tr = (r1[0][0] * r2[0][0] + r1[0][1] * r2[0][1] + r1[0][2] * r2[0][2]
-          + r1[1][0] * r2[1][0] + r1[1][1] * r2[1][1] + r1[1][2] * r2[1][2]
-          + r1[2][0] * r2[2][0] + r1[2][1] * r2[2][1] + r1[2][2] * r2[2][2])
-    return math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
 class OnlineCalibrator:
@@ -376,16 +349,16 @@ class OnlineCalibrator:
         self._n_added += 1
         Pl = P.tolist()
         Ql = Q.tolist()
-        why = _check_rigid(Pl)
+        why = rigid_violation_unchecked(Pl)
         if why is not None:
             return self._reject_station(t, label, f"cam2marker: {why}", "bad-pose")
-        why = _check_rigid(Ql)
+        why = rigid_violation_unchecked(Ql)
         if why is not None:
             return self._reject_station(t, label, f"gripper2base: {why}", "bad-pose")
         if self._ref is not None:
             Qr, Pr = self._ref
-            ta = _relative_angle(Qr, Ql)
-            tb = _relative_angle(Pr, Pl)
+            ta = relative_angle_unchecked(Qr, Ql)
+            tb = relative_angle_unchecked(Pr, Pl)
             if abs(ta - tb) > self.guard.max_angle_mismatch_rad:
                 self._mismatches += 1
                 if self._mismatches < self.guard.mismatch_reset:
@@ -491,9 +464,7 @@ class OnlineCalibrator:
         if len(cand.axes) == len(thetas):
             axes = np.array(cand.axes)
         else:
-            R = A[:, :3, :3]
-            axes = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-            axes /= np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-300)
+            axes = rotation_axis(A)                         # right near pi too (the skew part vanishes there)
         G = axes @ axes.T                                   # cosines between the unit axes
         max_sin = math.sqrt(max(0.0, 1.0 - float(np.min(G * G))))
         if max_sin < g.min_sin_alpha:

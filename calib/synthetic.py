@@ -71,6 +71,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from calib.transforms import project_to_rotation
+
 __all__ = [
     "MOTIONS",
     "DEGENERATE_MOTIONS",
@@ -146,10 +148,7 @@ def add_pose_noise(rng, poses, rot_noise: float, trans_noise: float) -> np.ndarr
     T = np.array(poses, dtype=float)
     n = len(T)
     Rn = T[:, :3, :3] + rot_noise * rng.uniform(-1.0, 1.0, size=(n, 3, 3))
-    U, _, Vt = np.linalg.svd(Rn)
-    d = np.sign(np.linalg.det(U @ Vt))
-    U[:, :, 2] *= d[:, None]
-    T[:, :3, :3] = U @ Vt
+    T[:, :3, :3] = project_to_rotation(Rn)
     tn = np.linalg.norm(T[:, :3, 3], axis=1, keepdims=True)
     T[:, :3, 3] += trans_noise * tn * rng.uniform(-1.0, 1.0, size=(n, 3))
     return T

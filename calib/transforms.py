@@ -38,6 +38,9 @@ __all__ = [
     "axes_sin_cos_unchecked",
     "rotation_error_deg",
     "translation_error",
+    "project_to_rotation",
+    "rigid_violation_unchecked",
+    "relative_angle_unchecked",
 ]
 
 _ORTHO_TOL = 1e-6
@@ -251,3 +254,52 @@ def translation_error(T_est, T_true) -> float:
     A = np.asarray(T_est, dtype=float)
     B = np.asarray(T_true, dtype=float)
     return float(np.linalg.norm(A[:3, 3] - B[:3, 3]))
+
+
+def project_to_rotation(A) -> np.ndarray:
+    """Nearest rotation matrix (Frobenius norm) to a (3, 3) or (n, 3, 3) matrix, by SVD.
+
+    The one SO(3) projection of the package: Andreff's vec(R_X), the fused
+    estimator's linear start, re-orthonormalised noisy or rounded rotations.
+    """
+    a = np.asarray(A, dtype=float)
+    U, _, Vt = np.linalg.svd(a)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d = np.where(d == 0, 1.0, d)
+    U = U.copy()
+    U[..., :, 2] *= d[..., None]
+    return U @ Vt
+
+
+def rigid_violation_unchecked(rows, tol: float = _ORTHO_TOL) -> str | None:
+    """Why a (4, 4) transform given as nested lists is not rigid, or None (pure Python: a few microseconds).
+
+    The fast path of :func:`as_transform`'s check for per-station hot loops:
+    finite values, last row ``[0, 0, 0, 1]``, orthonormal columns within
+    ``tol`` and a positive determinant.
+    """
+    for r in rows:
+        for v in r:
+            if not math.isfinite(v):
+                return "non-finite values"
+    r3 = rows[3]
+    if abs(r3[0]) + abs(r3[1]) + abs(r3[2]) + abs(r3[3] - 1.0) > 1e-9:
+        return "last row is not [0, 0, 0, 1]"
+    (a, b, c, _), (d, e, f, _), (g, h, i, _) = rows[0], rows[1], rows[2]
+    if (abs(a * a + d * d + g * g - 1.0) > tol or abs(b * b + e * e + h * h - 1.0) > tol
+            or abs(c * c + f * f + i * i - 1.0) > tol or abs(a * b + d * e + g * h) > tol
+            or abs(a * c + d * f + g * i) > tol or abs(b * c + e * f + h * i) > tol):
+        return "rotation block is not a proper rotation"
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) <= 0:
+        return "rotation block is not a proper rotation"
+    return None
+
+
+def relative_angle_unchecked(r1, r2) -> float:
+    """Rotation angle in [0, pi] of ``R1^T R2`` for rotations given as rows (pure Python, no checks).
+
+    ``atan2(||skew||, trace - 1)`` of the product, accurate at every angle
+    (``arccos`` of the trace loses half the digits near 0 and near pi).
+    """
+    m = [[r1[0][i] * r2[0][j] + r1[1][i] * r2[1][j] + r1[2][i] * r2[2][j] for j in range(3)] for i in range(3)]
+    return angle_axis_unchecked(m)[0]

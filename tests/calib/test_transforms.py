@@ -78,3 +78,39 @@ def test_as_transform_rejects_bad_input():
     refl = np.diag([1.0, 1.0, -1.0, 1.0])
     with pytest.raises(ValueError, match="proper rotation"):
         tf.as_transform(refl)
+
+
+def test_project_to_rotation_is_the_nearest_rotation_for_one_and_a_stack():
+    rng = np.random.default_rng(40)
+    R = Rotation.random(5, random_state=1).as_matrix()
+    noisy = R + 1e-3 * rng.normal(size=R.shape)
+    P = tf.project_to_rotation(noisy)
+    for k in range(5):
+        U, _, Vt = np.linalg.svd(noisy[k])            # the textbook polar factor
+        np.testing.assert_allclose(P[k], U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt, atol=1e-12)
+        np.testing.assert_allclose(tf.project_to_rotation(noisy[k]), P[k], atol=1e-15)
+    assert np.all(np.linalg.det(P) > 0)
+    # a reflection goes to the nearest proper rotation, never to a det -1 matrix
+    assert np.linalg.det(tf.project_to_rotation(np.diag([1.0, 1.0, -1.0]))) > 0
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 1e-6, 0.5, 90.0, 179.9, 180.0 - 1e-7, 180.0])
+def test_relative_angle_is_accurate_near_zero_and_near_pi(angle_deg):
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    R1 = Rotation.from_rotvec([0.2, 0.1, -0.4]).as_matrix()
+    R2 = R1 @ Rotation.from_rotvec(np.radians(angle_deg) * axis).as_matrix()
+    got = tf.relative_angle_unchecked(R1.tolist(), R2.tolist())
+    assert np.degrees(got) == pytest.approx(angle_deg, abs=1e-9)
+
+
+def test_rigid_violation_names_what_is_wrong():
+    T = np.eye(4)
+    assert tf.rigid_violation_unchecked(T.tolist()) is None
+    bad = T.copy(); bad[0, 0] = np.nan
+    assert "non-finite" in tf.rigid_violation_unchecked(bad.tolist())
+    bad = T.copy(); bad[3, 0] = 1.0
+    assert "last row" in tf.rigid_violation_unchecked(bad.tolist())
+    bad = np.diag([1.0, 1.0, -1.0, 1.0])
+    assert "proper rotation" in tf.rigid_violation_unchecked(bad.tolist())
+    bad = T.copy(); bad[0, 1] = 1e-3
+    assert "proper rotation" in tf.rigid_violation_unchecked(bad.tolist())
