@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calib.errors import HandeyeError
+from handeye.cameras import DamagedFrame
 from robot.track import PoseTrack
 
 __all__ = ["CapturedFrame", "LoopConfig", "StopFlag", "capture_frames"]
@@ -51,9 +52,21 @@ class StopFlag:
         return self._event.is_set()
 
 
+#: Ranges of the capture settings, (low, high, unit, what the bound stands for). Beyond them a value
+#: is a typo or a unit slip, not a setting: a robot that must stand still for an hour before each
+#: frame, a 0.1-second exposure-to-receipt latency written as 100, a camera above 1000 frames/s.
+LOOP_LIMITS = {
+    "still_time": (0.0, 60.0, "s", "seconds the robot must stand still"),
+    "still_tol_mm": (0.0, 100.0, "mm", "millimetres"),
+    "still_tol_deg": (0.0, 90.0, "deg", "degrees"),
+    "rate": (0.0, 1000.0, "Hz", "frames per second"),
+    "camera_latency": (0.0, 10.0, "s", "seconds from exposure to receipt"),
+}
+
+
 @dataclass(frozen=True)
 class LoopConfig:
-    """Capture settings (defaults suit a UR arm at 125 Hz and 30 fps cameras)."""
+    """Capture settings (defaults suit a UR arm at 125 Hz and 30 fps cameras; ranges in :data:`LOOP_LIMITS`)."""
 
     mode: str = "stopgo"
     still_time: float = 0.5  #: seconds the robot must be still before a stop-and-go frame
@@ -67,10 +80,13 @@ class LoopConfig:
     def __post_init__(self):
         if self.mode not in ("stopgo", "continuous"):
             raise HandeyeError(f"--mode: expected stopgo or continuous, got {self.mode!r}")
-        for name in ("still_time", "still_tol_mm", "still_tol_deg", "rate"):
-            if not getattr(self, name) > 0:
-                raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, "
-                                 f"got {getattr(self, name)!r}")
+        for name, (low, high, unit, what) in LOOP_LIMITS.items():
+            value = getattr(self, name)
+            low_ok = value >= low if name == "camera_latency" else value > low
+            if not (low_ok and value <= high):  # also refuses nan and inf
+                interval = f"[{low:g}, {high:g}]" if name == "camera_latency" else f"({low:g}, {high:g}]"
+                raise HandeyeError(f"--{name.replace('_', '-')}: expected {what} in {interval} {unit}, "
+                                   f"got {value!r}")
         if self.max_frames is not None and self.max_frames < 1:
             raise HandeyeError(f"--max-frames: expected a positive integer, got {self.max_frames}")
 
@@ -135,6 +151,12 @@ def capture_frames(feed, cameras, cfg: LoopConfig, stop: StopFlag,
                    *, progress=None):
     """Yield :class:`CapturedFrame` until ``stop``, ``max_frames`` or the cameras end.
 
+    ``feed`` is a :class:`handeye.robot_feed.RobotFeed`, ``cameras`` a
+    :class:`handeye.cameras.StereoCameras`. When the cameras end, ``stop`` is
+    set to "cameras ended: " and which camera ended where. A damaged frame
+    (:class:`handeye.cameras.DamagedFrame`) is reported through ``progress``
+    and skipped (in stop-and-go it is that station's frame); the cameras count it.
+
     The end of a replayed robot log (``sim://``) is a normal end (``stop`` is
     set to "robot log ended"); any other error of the robot feed is raised (an
     ``OSError`` such as ``TimeoutError`` for a silent robot). ``progress(str)``
@@ -153,6 +175,12 @@ def capture_frames(feed, cameras, cfg: LoopConfig, stop: StopFlag,
             stop.set("robot log ended")
             return
         raise
+
+
+def _cameras_ended(cameras, stop: StopFlag, say) -> None:
+    why = getattr(cameras, "end_reason", "") or f"no more frames after {cameras.frames_read}"
+    say(f"cameras ended: {why}")
+    stop.set(f"cameras ended: {why}")
 
 
 def _first_sample(feed, cfg, stop) -> bool:
@@ -188,9 +216,15 @@ def _stopgo(feed, cameras, cfg, stop, say):
                 last_logged = time.monotonic()
             feed.wait(lambda s, n=newest: s[-1] is not n, 0.02)
             continue
-        got = cameras.read(flush=True)
+        try:
+            got = cameras.read(flush=True)
+        except DamagedFrame as exc:
+            # this station's frame is lost; the next image goes with the next station
+            say(str(exc))
+            last_pose = newest.gripper2base
+            continue
         if got is None:
-            say(f"cameras: no more frames after {cameras.frames_read}")
+            _cameras_ended(cameras, stop, say)
             return
         left, right, _ = got
         after = feed.snapshot()[-1]
@@ -222,9 +256,13 @@ def _continuous(feed, cameras, cfg, stop, say):
         if delay > 0:
             time.sleep(delay)
         next_time = max(next_time + period, time.monotonic())
-        got = cameras.read()
+        try:
+            got = cameras.read()
+        except DamagedFrame as exc:
+            say(str(exc))
+            continue
         if got is None:
-            say(f"cameras: no more frames after {cameras.frames_read}")
+            _cameras_ended(cameras, stop, say)
             return
         left, right, received = got
         received -= cfg.camera_latency

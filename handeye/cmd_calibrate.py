@@ -51,7 +51,7 @@ def run(args) -> int:
                                     open_inputs, stop_reason)
     from calib.files import check_output_path
     from handeye.result_json import write_result
-    from handeye.solving import StreamSolver, format_summary, reason_key
+    from handeye.solving import IMAGE_KEY, StreamSolver, format_summary, reason_key
     from handeye.capture import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
     from vision.pipeline import prepare_pipeline
@@ -75,8 +75,14 @@ def run(args) -> int:
     rec = None
     used, n_frames = 0, 0
     written = False
+    damaged_counted = 0
 
     def result(final=True):
+        nonlocal damaged_counted
+        new = cameras.frames_damaged - damaged_counted  # pairs the cameras skipped as damaged
+        if new:
+            solver.count_unused(IMAGE_KEY, new)
+            damaged_counted += new
         return solver.result({"session": args.session, "robot": args.robot}, final=final)
 
     try:
@@ -117,7 +123,7 @@ def run(args) -> int:
                     stop.set("target uncertainty reached")
     finally:
         close_inputs(old, rec, feed, cameras)
-    why = stop_reason(stop, cfg, n_frames)
+    why = stop_reason(stop, cfg, n_frames, cameras)
     _say(f"stopped: {why} after {n_frames} frames")
     try:
         res = result()

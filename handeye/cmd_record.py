@@ -70,10 +70,25 @@ def loop_config(args):
                       camera_latency=args.camera_latency, max_frames=args.max_frames)
 
 
+#: Largest --discard: a device buffers a handful of frames; more is a typo that would stall each capture.
+MAX_DISCARD = 100
+#: Largest --timeout, seconds: a robot silent for more than an hour is not coming back.
+MAX_TIMEOUT = 3600.0
+
+
+def check_timeout(args) -> float:
+    """``--timeout`` as seconds in (0, MAX_TIMEOUT] (HandeyeError naming the option otherwise)."""
+    t = args.timeout
+    if not (t > 0 and t <= MAX_TIMEOUT):  # also refuses nan and inf
+        raise HandeyeError(f"--timeout: expected seconds in (0, {MAX_TIMEOUT:g}] to wait for a robot sample, "
+                           f"got {t!r}")
+    return float(t)
+
+
 def default_discard(args) -> int:
     if args.discard is not None:
-        if args.discard < 0:
-            raise HandeyeError(f"--discard: expected a non-negative integer, got {args.discard}")
+        if not 0 <= args.discard <= MAX_DISCARD:
+            raise HandeyeError(f"--discard: expected a number of frames in [0, {MAX_DISCARD}], got {args.discard}")
         return args.discard
     devices = str(args.left).isdigit() or str(args.right).isdigit()
     return 2 if devices and args.mode == "stopgo" else 0
@@ -111,17 +126,19 @@ def open_inputs(args, prepare=None):
     from vision.marker import load_marker
     from vision.rig import load_rig
 
+    timeout = check_timeout(args)
+    discard = default_discard(args)
     rig = load_rig(args.rig, rectified=args.rectified)
     marker = load_marker(args.marker)
     if prepare is not None:
         prepare(rig, marker)
-    cameras = StereoCameras(args.left, args.right, discard=default_discard(args))
+    cameras = StereoCameras(args.left, args.right, discard=discard)
     try:
-        source = open_source(args.robot, timeout=args.timeout)
+        source = open_source(args.robot, timeout=timeout)
     except BaseException:
         cameras.close()
         raise
-    feed = RobotFeed(source, timeout=args.timeout)
+    feed = RobotFeed(source, timeout=timeout)
     return rig, marker, feed, cameras
 
 
@@ -134,10 +151,15 @@ def close_inputs(old_handlers, rec, feed, cameras) -> None:
     cameras.close()
 
 
-def stop_reason(stop, cfg, n_frames: int) -> str:
-    """Why a live loop ended: the stop flag's reason, the frame limit, or the cameras' end."""
-    return stop.reason or ("max frames reached" if cfg.max_frames and n_frames >= cfg.max_frames
-                           else "cameras ended")
+def stop_reason(stop, cfg, n_frames: int, cameras=None) -> str:
+    """Why a live loop ended (the stop flag's reason, the frame limit, or the cameras' end, saying which
+    camera ended where), and the damaged frames the cameras skipped."""
+    why = stop.reason or ("max frames reached" if cfg.max_frames and n_frames >= cfg.max_frames
+                          else "cameras ended")
+    damaged = getattr(cameras, "frames_damaged", 0)
+    if damaged:
+        why += f"; {damaged} damaged frame{'s' if damaged != 1 else ''} skipped"
+    return why
 
 
 def check_image_size(frame, rig, index: int) -> None:
@@ -170,6 +192,6 @@ def run(args) -> int:
                 f"({len(frame.robot_rows)} robot row{'s' if len(frame.robot_rows) != 1 else ''})")
     finally:
         close_inputs(old, rec, feed, cameras)
-    why = stop_reason(stop, cfg, rec.n_frames)
+    why = stop_reason(stop, cfg, rec.n_frames, cameras)
     print(f"recorded {rec.n_frames} frames and {rec.n_robot_rows} robot rows to {args.session} ({why})")
     return 0

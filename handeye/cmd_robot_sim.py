@@ -13,6 +13,9 @@ from calib.errors import HandeyeError
 import argparse
 import sys
 
+#: Longest --duration, seconds (11.6 days); without --duration the server runs until Ctrl-C.
+MAX_DURATION = 1e6
+
 HELP = "serve a robot.csv trajectory over RTDE like a UR controller (dry runs without a robot)"
 
 
@@ -57,10 +60,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import threading
 
-    from robot.rtde_server import RTDEServer, ServedTrajectory, ServerConfig
+    from robot.rtde_server import MAX_RATE, MAX_ROWS, RTDEServer, ServedTrajectory, ServerConfig
 
-    if not (args.rate > 0):
-        raise HandeyeError(f"--rate: expected a positive number of Hz, got {args.rate}")
+    if not (args.rate > 0 and args.rate <= MAX_RATE):  # also refuses nan and inf
+        raise HandeyeError(f"--rate: expected a controller rate in (0, {MAX_RATE:g}] Hz (125 for a CB3, "
+                           f"500 for an e-Series), got {args.rate:g}")
+    if args.generate is not None and not (args.generate > 0 and args.generate * args.rate <= MAX_ROWS):
+        raise HandeyeError(f"--generate: expected a duration in (0, {MAX_ROWS / args.rate:g}] s at --rate "
+                           f"{args.rate:g} (at most {MAX_ROWS} poses; --loop serves it for ever), "
+                           f"got {args.generate:g}")
+    if args.duration is not None and not (args.duration > 0 and args.duration <= MAX_DURATION):
+        raise HandeyeError(f"--duration: expected seconds in (0, {MAX_DURATION:g}] (leave it out to serve until "
+                           f"Ctrl-C), got {args.duration:g}")
+    if not 0 < args.port < 65536:
+        raise HandeyeError(f"--port: expected a TCP port in 1..65535, got {args.port}")
     for name in ("drop_after", "stall_after"):
         value = getattr(args, name)
         if value is not None and value < 0:
@@ -82,8 +95,6 @@ def run(args: argparse.Namespace) -> int:
                         f"1/{args.rate:g} s: its time runs faster or slower than real time at one row per tick "
                         "(--resample serves it in real time)")
     else:
-        if not args.generate > 0:
-            raise HandeyeError(f"--generate: expected a positive duration in seconds, got {args.generate}")
         trajectory = ServedTrajectory.generated(args.generate, args.rate, protective_stops=stops)
         what = f"a generated {args.generate:g} s trajectory ({len(trajectory)} poses)"
 
@@ -99,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     if note:
         print(note, file=sys.stderr, flush=True)
     if args.duration is not None:
-        timer = threading.Timer(max(0.0, args.duration), server.stop)
+        timer = threading.Timer(args.duration, server.stop)
         timer.daemon = True
         timer.start()
     try:

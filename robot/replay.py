@@ -6,9 +6,10 @@ seconds, ``x, y, z`` the TCP position in the base frame in metres and
 ``rx, ry, rz`` its rotation vector in radians (Universal Robots' pose vector,
 ``gripper2base``).
 
-A row that is not seven finite numbers, has the wrong number of fields or
-goes back in time is skipped, counted and reported in one warning line; the
-rest of the file is used.
+A row that is not seven finite numbers, holds a value beyond
+:data:`ROW_LIMITS`, has the wrong number of fields or goes back in time is
+skipped, counted and reported in one warning line; the rest of the file is
+used.
 """
 
 from __future__ import annotations
@@ -59,6 +60,27 @@ class RobotLog:
     pose_vectors: np.ndarray | None = field(default=None, repr=False)
 
 
+#: Bounds of a robot row; beyond them a finite value is a corrupted field or a unit slip, and would
+#: overflow the arithmetic downstream. |t| in seconds (UNIX time is 1.7e9 s; 1e10 keeps 2 us of
+#: resolution), |x, y, z| in metres (no robot reaches 1000 km: ``calib.io.MAX_ABS_TRANSLATION``),
+#: |rx, ry, rz| in radians (a rotation vector is at most pi, 2 pi for an equivalent axis-angle).
+ROW_LIMITS = {"t": 1e10, "translation": 1e6, "rotation": 4 * math.pi}
+
+
+def _absurd_row(values) -> str:
+    """Why a row of 7 finite numbers is out of :data:`ROW_LIMITS`, or ''."""
+    t, x, y, z, rx, ry, rz = values
+    if abs(t) > ROW_LIMITS["t"]:
+        return f"t={t:.4g} s is beyond {ROW_LIMITS['t']:g} s"
+    reach = math.hypot(x, y, z)  # hypot, not a sum of squares: no overflow
+    if reach > ROW_LIMITS["translation"]:
+        return f"translation of {reach:.4g} m is beyond {ROW_LIMITS['translation']:g} m"
+    angle = math.hypot(rx, ry, rz)
+    if angle > ROW_LIMITS["rotation"]:
+        return f"rotation vector of {angle:.4g} rad is beyond 4 pi (degrees written as radians?)"
+    return ""
+
+
 def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: float = 0.5) -> RobotLog:
     """Read ``robot.csv``.
 
@@ -91,6 +113,10 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
             continue
         if not all(math.isfinite(v) for v in values):
             skip(lineno, f"expected 7 finite numbers t,x,y,z,rx,ry,rz, got {','.join(fields[:7])[:60]!r}")
+            continue
+        absurd = _absurd_row(values)
+        if absurd:
+            skip(lineno, absurd)
             continue
         if t_list and values[0] < t_list[-1]:
             skip(lineno, f"t={values[0]!r} goes back in time (previous row t={t_list[-1]!r})")

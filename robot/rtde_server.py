@@ -73,6 +73,8 @@ __all__ = [
     "SAFETY_MODE_NORMAL",
     "SAFETY_MODE_PROTECTIVE_STOP",
     "ROBOT_MODE_RUNNING",
+    "MAX_RATE",
+    "MAX_ROWS",
     "free_loopback_host",
     "smooth_path",
 ]
@@ -96,6 +98,12 @@ RUNTIME_STATE_PLAYING = 2
 
 #: A sender further behind its schedule than this skips ticks; less, it catches up.
 _MAX_LAG = 0.25
+
+#: Highest controller rate served, Hz: a UR e-Series runs at 500 Hz, a CB3 at 125.
+MAX_RATE = 1000.0
+#: Most rows a served trajectory may hold (about 160 bytes each in memory: 160 MB): 2.2 h at 125 Hz.
+#: A longer run is a shorter trajectory served with ``loop``.
+MAX_ROWS = 1_000_000
 
 #: struct codes of the RTDE types (big-endian is added when packing).
 TYPE_CODES = {
@@ -230,8 +238,13 @@ class ServedTrajectory:
         if rate is None:
             extra = _extra_columns(path, len(track))
             return cls.from_arrays(track.t, log.pose_vectors, protective_stops=protective_stops, **extra)
+        _check_rate(rate, f"{path}: resampling rate")
         t0, t1 = track.span
-        grid = t0 + np.arange(int(math.floor((t1 - t0) * rate + 1e-9)) + 1) / float(rate)
+        n = math.floor((t1 - t0) * rate + 1e-9) + 1
+        if n > MAX_ROWS:
+            raise HandeyeError(f"{path}: resampling t={t0:.3f}..{t1:.3f} s at {rate:g} Hz gives {n} poses, "
+                               f"more than the {MAX_ROWS} served at most")
+        grid = t0 + np.arange(n) / float(rate)
         poses, ok = track.poses_at(grid)
         vec = np.empty((grid.size, 6))
         vec[ok] = matrix_to_pose_vector(poses[ok])
@@ -242,12 +255,22 @@ class ServedTrajectory:
     @classmethod
     def generated(cls, duration: float = 60.0, rate: float = 125.0, *, t0: float = 0.0,
                   protective_stops=()) -> "ServedTrajectory":
-        """The smooth path of :func:`smooth_path` sampled at ``rate`` Hz for ``duration`` seconds."""
+        """The smooth path of :func:`smooth_path` sampled at ``rate`` Hz for ``duration`` seconds
+        (at most :data:`MAX_ROWS` rows)."""
+        _check_rate(rate, "generated trajectory: rate")
+        if not (duration > 0 and duration * rate <= MAX_ROWS):  # also refuses nan and inf
+            raise HandeyeError(f"generated trajectory: expected a duration in (0, {MAX_ROWS / rate:g}] s at "
+                               f"{rate:g} Hz (at most {MAX_ROWS} poses), got {duration!r}")
         n = int(round(duration * rate))
         if n < 1:
             raise HandeyeError(f"generated trajectory: duration*rate must be >= 1, got {duration}*{rate}")
         t = t0 + np.arange(n) / float(rate)
         return cls.from_arrays(t, smooth_path(t - t0), protective_stops=protective_stops)
+
+
+def _check_rate(rate, what: str) -> None:
+    if not (rate > 0 and rate <= MAX_RATE):  # also refuses nan and inf
+        raise HandeyeError(f"{what}: expected a controller rate in (0, {MAX_RATE:g}] Hz, got {rate!r}")
 
 
 def smooth_path(t) -> np.ndarray:
@@ -346,8 +369,7 @@ class ServerConfig:
     verbose: bool = False
 
     def __post_init__(self):
-        if not (self.rate > 0 and math.isfinite(self.rate)):
-            raise HandeyeError(f"RTDE server: rate must be a positive number of Hz, got {self.rate!r}")
+        _check_rate(self.rate, "RTDE server")
         if not 0 < int(self.port) < 65536:
             raise HandeyeError(f"RTDE server: bad port {self.port!r}")
 

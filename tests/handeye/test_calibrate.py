@@ -84,3 +84,28 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_result(tmp_path):
     assert not list(tmp_path.glob(".cal.json*"))  # no temporary file left behind
     rot, trans = _errors(np.array(res["cam2gripper"]))
     assert rot < 0.1 and trans < 1.5
+
+
+@pytest.mark.parametrize("out, match", [
+    ("missing/cal.json", "directory {tmp}/missing does not exist"),
+    ("adir", "is a directory"),
+    ("fifo", "not a regular file"),
+    ("", "expected a file name"),
+])
+def test_out_is_checked_before_anything_is_opened(tmp_path, capsys, out, match):
+    """A bad --out is refused in one line at once: no session recorded, no robot waited for (the
+    robot here is an address where nothing answers, which would take --timeout to fail)."""
+    import os
+
+    from handeye.cli import main
+
+    (tmp_path / "adir").mkdir()
+    os.mkfifo(tmp_path / "fifo")
+    argv = _argv(tmp_path, "--session", str(tmp_path / "s"), "--timeout", "30")[3:]
+    argv[argv.index("--out") + 1] = str(tmp_path / out) if out else ""
+    argv[argv.index("--robot") + 1] = "ur://127.0.0.97"
+    t0 = time.monotonic()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and match.format(tmp=tmp_path) in err[0], err
+    assert time.monotonic() - t0 < 10 and not (tmp_path / "s").exists()

@@ -122,3 +122,47 @@ def test_robot_sim_address_in_use_is_one_line(tmp_path):
     assert second.returncode == 2
     assert second.stderr.strip() == (f"handeye robot-sim: error: RTDE server: cannot listen on {host}:30004: "
                                      "Address already in use")
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--generate", "1e12"], "--generate: expected a duration in (0, 8000] s at --rate 125"),
+        (["--generate", "inf"], "--generate"),
+        (["--generate", "nan"], "--generate"),
+        (["--generate", "5", "--rate", "1e7"], "--rate: expected a controller rate in (0, 1000] Hz"),
+        (["--generate", "5", "--rate", "inf"], "--rate"),
+        (["--generate", "5", "--rate", "nan"], "--rate"),
+        (["--generate", "5", "--duration", "nan"], "--duration: expected seconds in (0, 1e+06]"),
+        (["--generate", "5", "--duration", "inf"], "--duration"),
+        (["--generate", "5", "--duration", "1e300"], "--duration"),
+        (["--generate", "5", "--duration", "-1"], "--duration"),
+        (["--generate", "5", "--port", "70000"], "--port"),
+    ],
+)
+def test_robot_sim_absurd_values_are_one_line_exit_2(args, match, capsys):
+    """Absurd sizes and non-numbers: one line naming the option, exit 2, before anything is allocated
+    or served (1e12 s at 125 Hz would be 1.25e14 poses: a MemoryError before)."""
+    from handeye.cli import main
+
+    assert main(["robot-sim", *args, "--host", free_loopback_host(), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0] and "Traceback" not in err[0], err
+
+
+def test_served_trajectory_sizes_are_bounded(tmp_path):
+    """The library refuses too many rows too (generated, or a CSV resampled at a high rate)."""
+    from calib.errors import HandeyeError
+    from robot.rtde_server import MAX_ROWS, ServedTrajectory, ServerConfig
+
+    with pytest.raises(HandeyeError, match="at most 1000000 poses"):
+        ServedTrajectory.generated(1e12, 125.0)
+    with pytest.raises(HandeyeError, match="rate"):
+        ServedTrajectory.generated(5.0, 1e7)
+    with pytest.raises(HandeyeError, match="rate"):
+        ServerConfig(rate=float("nan"))
+    csv = tmp_path / "robot.csv"
+    write_csv(csv, n=3, t0=0.0, rate=1e-4)  # 2e4 s of log
+    with pytest.raises(HandeyeError, match=f"more than the {MAX_ROWS} served"):
+        ServedTrajectory.from_csv(csv, rate=125.0)
+    assert len(ServedTrajectory.generated(MAX_ROWS / 125.0 / 100, 125.0)) == MAX_ROWS // 100

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from handeye.cameras import StereoCameras, open_camera
+from handeye.cameras import DamagedFrame, StereoCameras, open_camera
 from handeye.capture import LoopConfig, StopFlag, capture_frames
 from handeye.robot_feed import RobotFeed
 
@@ -102,9 +102,9 @@ def test_stopgo_takes_one_frame_per_station_with_its_pose(tmp_path):
     n = 5
     _write_sequence(tmp_path, n + 3, np.uint8)
     stations = _stations(n)
-    robot = _ScriptedRobot(stations, hold=0.5, move=0.15)
-    feed = RobotFeed(robot)
     cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
+    robot = _ScriptedRobot(stations, hold=0.5, move=0.15)  # its clock starts now: cameras open first
+    feed = RobotFeed(robot)
     cfg = LoopConfig(mode="stopgo", still_time=0.15, max_frames=n)
     try:
         frames = list(capture_frames(feed, cams, cfg, StopFlag()))
@@ -122,9 +122,9 @@ def test_stopgo_takes_one_frame_per_station_with_its_pose(tmp_path):
 def test_continuous_brackets_each_frame_with_robot_rows(tmp_path):
     _write_sequence(tmp_path, 12, np.uint8)
     stations = _stations(3, seed=1)
+    cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     robot = _ScriptedRobot(stations, hold=0.05, move=2.0)  # about 0.15 m/s
     feed = RobotFeed(robot)
-    cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     cfg = LoopConfig(mode="continuous", rate=20.0, max_frames=10)
     try:
         frames = list(capture_frames(feed, cams, cfg, StopFlag()))
@@ -146,9 +146,9 @@ def test_continuous_brackets_each_frame_with_robot_rows(tmp_path):
 
 def test_stop_flag_ends_the_loop(tmp_path):
     _write_sequence(tmp_path, 3, np.uint8)
+    cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     robot = _ScriptedRobot(_stations(2), hold=0.4, move=10.0)  # moves for ever after the first
     feed = RobotFeed(robot)
-    cams = StereoCameras(str(tmp_path / "%06d_left.png"), str(tmp_path / "%06d_right.png"))
     stop = StopFlag()
     threading.Timer(1.0, stop.set, args=("test stop",)).start()
     try:
@@ -412,3 +412,108 @@ def test_record_continuous_logs_the_served_robot_stream(tmp_path):
     assert np.all(np.diff(ft) > 0)
     assert t[0] <= ft[0] and ft[-1] <= t[-1]  # each frame is bracketed by logged samples
     assert 0.5 / 15 < np.median(np.diff(ft)) < 2.0 / 15  # about the asked camera rate, robot clock
+
+
+# ---------------------------------------------------------------------------
+# bad input: absurd capture options, damaged images in a sequence
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("option, value, match", [
+    ("--timeout", "inf", "--timeout: expected seconds in (0, 3600]"),
+    ("--timeout", "1e300", "--timeout"),
+    ("--timeout", "nan", "--timeout"),
+    ("--timeout", "0", "--timeout"),
+    ("--still-time", "inf", "--still-time: expected seconds the robot must stand still in (0, 60] s"),
+    ("--still-tol-mm", "nan", "--still-tol-mm"),
+    ("--still-tol-deg", "1e300", "--still-tol-deg"),
+    ("--rate", "1e7", "--rate: expected frames per second in (0, 1000] Hz"),
+    ("--camera-latency", "nan", "--camera-latency"),
+    ("--camera-latency", "-0.1", "--camera-latency"),
+    ("--discard", "1000000000", "--discard: expected a number of frames in [0, 100]"),
+])
+def test_record_absurd_capture_options_are_one_line_exit_2(tmp_path, capsys, option, value, match):
+    """Named in one line, before the robot or the cameras are opened (--timeout inf used to record
+    and then fail with an OverflowError, nan named the robot URL instead of the option)."""
+    from handeye.cli import main
+
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    argv = _record_argv(tmp_path / "s", fixture, "unused", 5)[3:]  # without "python -m handeye"
+    argv[argv.index("--robot") + 1] = f"sim://{fixture / 'robot.csv'}"
+    assert main([*argv, option, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0], err
+    assert not (tmp_path / "s").exists()
+
+
+def _damage(tmp_path, n=6):
+    """n frames of the stop-and-go fixture as an image sequence: pair 2's left image truncated, pair 4's
+    right image a FIFO (which must not block the reader)."""
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    d = tmp_path / "frames"
+    d.mkdir()
+    for k in range(n):
+        for side in ("left", "right"):
+            (d / f"{k:06d}_{side}.png").write_bytes((fixture / "frames" / f"{k:06d}_{side}.png").read_bytes())
+    (d / "000002_left.png").write_bytes((d / "000002_left.png").read_bytes()[:3000])
+    (d / "000004_right.png").unlink()
+    os.mkfifo(d / "000004_right.png")
+    return fixture, d
+
+
+def test_damaged_images_are_skipped_counted_and_named(tmp_path):
+    _, d = _damage(tmp_path)
+    with StereoCameras(str(d / "%06d_left.png"), str(d / "%06d_right.png")) as cams:
+        got, damaged = [], []
+        while True:
+            try:
+                pair = cams.read()
+            except DamagedFrame as exc:
+                damaged.append(exc)
+                continue
+            if pair is None:
+                break
+            got.append(pair)
+        assert len(got) == 4 and cams.frames_read == 4 and cams.frames_damaged == 2
+        assert [e.index for e in damaged] == [2, 4]
+        assert "left camera: " + str(d / "000002_left.png") + ": not a decodable image" in str(damaged[0])
+        assert "right camera: " + str(d / "000004_right.png") + ": a FIFO" in str(damaged[1])
+        assert cams.end_reason.startswith(f"left camera: no image {d / '000006_left.png'}")
+    want = [cv2.imread(str(d / f"{k:06d}_left.png"), cv2.IMREAD_UNCHANGED) for k in (0, 1, 3, 5)]
+    for (left, _, _), w in zip(got, want):
+        np.testing.assert_array_equal(left, w)
+
+
+def test_cameras_that_only_give_damaged_frames_end(tmp_path):
+    d = tmp_path / "frames"
+    d.mkdir()
+    for k in range(15):
+        for side in ("left", "right"):
+            (d / f"{k:06d}_{side}.png").write_bytes(b"not an image")
+    with StereoCameras(str(d / "%06d_left.png"), str(d / "%06d_right.png")) as cams:
+        for _ in range(10):
+            with pytest.raises(DamagedFrame):
+                cams.read()
+        assert cams.read() is None and "10 damaged frames in a row" in cams.end_reason
+
+
+def test_record_goes_on_past_damaged_images_and_says_why_it_ended(tmp_path, capsys):
+    """A damaged image costs its station's frame; the next station gets the next image, the closing
+    line says which camera ended where and how many frames were skipped."""
+    from handeye.cli import main
+    from handeye.dry_run import write_hold_trajectory
+
+    fixture, d = _damage(tmp_path)
+    traj = tmp_path / "hold.csv"
+    write_hold_trajectory(fixture / "robot.csv", traj, first_hold=0.6, hold=0.4)  # served at speed 2
+    argv = _record_argv(tmp_path / "rec", fixture, "unused", 50)[3:]
+    argv[argv.index("--robot") + 1] = f"sim://{traj}?speed=2"
+    argv[argv.index("--left") + 1] = str(d / "%06d_left.png")
+    argv[argv.index("--right") + 1] = str(d / "%06d_right.png")
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    assert (f"recorded 4 frames and 4 robot rows to {tmp_path / 'rec'} (cameras ended: left camera: no image "
+            f"{d / '000006_left.png'}") in out and "after 4 frames; 2 damaged frames skipped)" in out
+    assert f"damaged frame skipped (camera frame 3): left camera: {d / '000002_left.png'}: not a decodable" in err
+    assert f"damaged frame skipped (camera frame 5): right camera: {d / '000004_right.png'}: a FIFO" in err
+    rec = np.loadtxt(tmp_path / "rec" / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
+    fix = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(rec[:, 1:4], fix[[0, 1, 3, 5], 1:4], atol=1e-12)  # stations 2 and 4 lost

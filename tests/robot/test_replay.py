@@ -97,3 +97,32 @@ def test_write_then_read_round_trip(tmp_path):
     log = read_robot_csv(path)
     np.testing.assert_array_equal(log.track.t, t)
     np.testing.assert_allclose(log.track.gripper2base, T, atol=1e-14)
+
+
+def test_absurd_but_finite_rows_are_skipped_without_numpy_warnings(tmp_path):
+    """x = 1e160, a rotation vector of 1e300 rad, t = 1e300: each row is skipped and named, the rest
+    is used, and nothing downstream overflows (numpy warnings are errors here)."""
+    import warnings
+
+    good = [[k * 0.008, 0.4 + 0.001 * k, -0.1, 0.3, 0.1, 2.0, -0.5] for k in range(4)]
+    bad = [
+        "0.010,1e160,-0.1,0.3,0.1,2.0,-0.5",   # position beyond 1000 km
+        "0.012,0.4,-0.1,0.3,1e300,2.0,-0.5",   # rotation vector of 1e300 rad
+        "0.013,0.4,-0.1,0.3,0.1,-1e200,1e200",  # components whose squares overflow
+        "1e300,0.4,-0.1,0.3,0.1,2.0,-0.5",      # t beyond 1e10 s
+        "0.014,0.4,-0.1,0.3,30.0,20.0,-10.0",  # degrees written as radians
+    ]
+    lines = ["t,x,y,z,rx,ry,rz", ",".join(map(repr, good[0])), ",".join(map(repr, good[1])), *bad,
+             ",".join(map(repr, good[2])), ",".join(map(repr, good[3]))]
+    path = tmp_path / "robot.csv"
+    path.write_text("\n".join(lines) + "\n")
+    seen = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        log = read_robot_csv(path, warn=seen.append)
+        poses = log.track.poses_at(np.linspace(0.0, 0.024, 7))[0]
+    assert log.rows_read == 4 and log.rows_skipped == 5
+    assert [w.split(": ")[1] for w in seen] == ["line 4", "line 5", "line 6", "line 7", "line 8"]
+    assert "1e+160 m" in seen[0] and "1e+300 rad" in seen[1] and "4 pi" in seen[4] and "t=1e+300" in seen[3]
+    np.testing.assert_allclose(log.pose_vectors, np.array(good)[:, 1:])
+    assert np.all(np.isfinite(poses))
