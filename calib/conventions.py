@@ -599,7 +599,7 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     floor = np.radians(cfg.min_rotation_spread_deg) ** 2
     if np.isfinite(noise_rot):
         floor = max(floor, (cfg.min_spread_over_noise * noise_rot / np.sqrt(3.0)) ** 2)
-    determined = bool(np.isfinite(noise_rot) and lam[1] >= floor)
+    determined = bool(np.isfinite(noise_rot) and lam[0] >= floor)
     rot_level = max(noise_rot if np.isfinite(noise_rot) else 0.0, 1e-9)
 
     fits = []
@@ -669,7 +669,7 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     offset_name = "cam2gripper" if stated.setup == "eye-in-hand" else "cam2base"
 
     if not determined:
-        notes.append("the robot's orientations spread too little to check the pose directions against the data")
+        pass   # the estimator says why such data do not determine X; nothing to add here
     elif not stated_fit.consistent:
         if best.consistent and best.plausible and factor >= cfg.min_factor:
             refused = True

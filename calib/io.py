@@ -367,9 +367,9 @@ def detect_pose_layout(path, what: str = "pose") -> str:
         got = f"a line of {len(tokens)} numbers"
     else:
         got = f"header {line.strip()[:80]}"
-    raise HandeyeError(f"{path}: expected a {what} file with header {','.join(POSE_COLUMNS)} (track), "
-                       f"{','.join(ROBOT_VECTOR_COLUMNS)} (robot), t,x,y,z,qx,qy,qz,qw in any order (quaternions), "
-                       f"or lines of 16 numbers (row-major 4x4 matrices); got {got}")
+    native = ROBOT_VECTOR_COLUMNS if what == "robot" else POSE_COLUMNS
+    raise HandeyeError(f"{path}: expected header {','.join(native)} (or t,x,y,z,qx,qy,qz,qw in any order, or "
+                       f"lines of 16 numbers: row-major 4x4 matrices) in a {what} file; got {got}")
 
 
 class _Collector:

@@ -2,10 +2,16 @@
 
 POSES.csv is the track format (``t,ok,x,y,z,rx,ry,rz[,residual_m]``, P_i =
 ``cam2marker``), ROBOT.csv the ``robot.csv`` format (``t,x,y,z,rx,ry,rz``,
-Q_i = ``gripper2base``). Each pose row is joined with the robot pose at its
-``t`` (interpolated between robot samples); rows outside the robot's time
-span are not used. The stations go through the online calibrator in time
-order and the result JSON of the session format is written atomically.
+Q_i = ``gripper2base``); either file may also be a CSV with quaternion
+columns ``qx,qy,qz,qw`` next to ``t,x,y,z`` or a text file of 4x4 matrices
+(``calib.io.detect_pose_layout``). Each pose row is joined with the robot pose
+at its ``t`` (interpolated between robot samples); rows outside the robot's
+time span are not used. What the files hold (``--camera-poses``,
+``--robot-poses``, ``--units``, ``--setup``) is checked against the joined
+stations (``calib.conventions.check_reading``): a reading the data contradict
+is refused with the option that fixes it. The stations go through the online
+calibrator in time order and the result JSON of the session format is written
+atomically.
 """
 
 from __future__ import annotations
@@ -14,16 +20,19 @@ from calib.errors import HandeyeError
 
 import sys
 
-from handeye.options import add_solve_arguments
+from handeye.options import add_reading_arguments, add_solve_arguments
 
 HELP = "calibrate cam2gripper from camera poses (track CSV) and robot poses (robot CSV)"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("poses", metavar="POSES.csv", help="camera poses: t,ok,x,y,z,rx,ry,rz[,residual_m]")
-    parser.add_argument("robot", metavar="ROBOT.csv", help="gripper poses: t,x,y,z,rx,ry,rz")
+    parser.add_argument("poses", metavar="POSES.csv",
+                        help="camera poses: t,ok,x,y,z,rx,ry,rz[,residual_m], or t,x,y,z,qx,qy,qz,qw (any order), "
+                             "or 16 numbers a line (4x4 matrices, line k = station k)")
+    parser.add_argument("robot", metavar="ROBOT.csv", help="gripper poses: t,x,y,z,rx,ry,rz, or the other two layouts")
     parser.add_argument("--out", required=True, metavar="RESULT.json", help="result JSON (handeye-result/1)")
     add_solve_arguments(parser)
+    add_reading_arguments(parser)
     parser.add_argument("--truth", metavar="TRUTH.yaml",
                         help="true cam2gripper (a session's truth.yaml): enables --rms truth and reports the error")
     parser.add_argument("--max-gap", type=float, default=0.5, metavar="SECONDS",
@@ -55,43 +64,87 @@ def _load_truth(path):
         raise HandeyeError(f"{path}: cam2gripper: expected a 4x4 rigid transform ({exc})") from None
 
 
+def _read_robot(path, max_gap: float):
+    """(PoseTrack of the robot poses as written, damaged rows) in any layout."""
+    from calib.io import detect_pose_layout, read_pose_file
+    from robot.replay import read_robot_csv
+    from robot.track import PoseTrack
+
+    if detect_pose_layout(path, "robot") == "robot":
+        robot = read_robot_csv(path, warn=_warn, max_gap=max_gap)
+        return robot.track, robot.rows_skipped
+    pf = read_pose_file(path, what="robot", warn=_warn)
+    if len(pf.t) < 2:
+        raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(pf.t)}")
+    return PoseTrack(pf.t, pf.poses, max_gap=max_gap), pf.rows_skipped + pf.rows_duplicate
+
+
 def run(args) -> int:
+    import numpy as np
+
     from types import SimpleNamespace
 
+    from calib.conventions import check_reading, estimator_inputs
     from calib.files import check_output_path
-    from calib.io import read_poses_csv
+    from calib.io import read_pose_file
+    from handeye.options import reading_from_args
     from handeye.result_json import write_result
     from handeye.solving import POSE_ROW_KEY, StreamSolver, check_names, format_summary, join_robot
-    from robot.replay import read_robot_csv
 
     check_names(args.policy, args.rms)
     check_output_path(args.out, "--out")
     if not (args.max_gap > 0 and args.max_gap < float("inf")):
         raise HandeyeError(f"--max-gap: expected a positive number of seconds, got {args.max_gap}")
+    reading = reading_from_args(args)
     truth = _load_truth(args.truth) if args.truth else None
     if args.rms == "truth" and truth is None:
         raise HandeyeError("--rms truth needs --truth TRUTH.yaml")
-    solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth, use_fused=not args.no_fuse)
+    solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth, use_fused=not args.no_fuse,
+                          setup=reading.setup)
 
-    poses = read_poses_csv(args.poses, warn=_warn)
-    robot = read_robot_csv(args.robot, warn=_warn, max_gap=args.max_gap)
+    poses = read_pose_file(args.poses, what="pose", warn=_warn)
+    track, robot_rows_skipped = _read_robot(args.robot, args.max_gap)
     if poses.t.size == 0:
         raise HandeyeError(f"{args.poses}: no usable pose rows ({poses.rows_skipped} damaged, "
-                           f"{poses.rows_without_marker} without the marker)")
+                           f"{poses.rows_without_pose} without the marker)")
+    # joined as written; the reading is applied to the joined stations
     rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="")
-            for t, P in zip(poses.t, poses.cam2marker)]
-    pairs, unused = join_robot(rows, robot.track)
+            for t, P in zip(poses.t, poses.poses)]
+    pairs, unused = join_robot(rows, track)
     if not pairs:
-        t0, t1 = robot.track.span
+        t0, t1 = track.span
         raise HandeyeError(f"{args.poses}: no pose row matches a robot pose of {args.robot} "
                            f"(robot span {t0:g}..{t1:g} s, pose rows span {poses.t[0]:g}..{poses.t[-1]:g} s)")
     solver.count_unused_from(unused)
-    solver.count_unused(POSE_ROW_KEY, poses.rows_skipped)
-    solver.count_unused("marker not found", poses.rows_without_marker)
-    for t, cam2marker, gripper2base in pairs:
+    solver.count_unused(POSE_ROW_KEY, poses.rows_skipped + poses.rows_duplicate)
+    solver.count_unused("marker not found", poses.rows_without_pose)
+    t_used = [t for t, _, _ in pairs]
+    P_raw = np.array([p for _, p, _ in pairs])
+    Q_raw = np.array([q for _, _, q in pairs])
+    conventions = None
+    if len(pairs) >= 3:
+        conventions = check_reading(P_raw, Q_raw, reading, max_offset_m=args.max_offset_m,
+                                    what=f"{args.poses} + {args.robot}")
+        if conventions.refused:
+            raise HandeyeError(conventions.message)
+        for note in conventions.notes:
+            _warn(f"warning: {note}")
+    P_est, Q_est = estimator_inputs(P_raw, Q_raw, reading)
+    for t, cam2marker, gripper2base in zip(t_used, P_est, Q_est):
         solver.add(t, cam2marker, gripper2base)
-    result = solver.result({"robot_rows_skipped": robot.rows_skipped,
-                            "inputs": {"poses": str(args.poses), "robot": str(args.robot)}})
+    extra = {"robot_rows_skipped": robot_rows_skipped,
+             "inputs": {"poses": str(args.poses), "robot": str(args.robot),
+                        "poses_layout": poses.layout, "reading": {
+                            "camera_poses": reading.camera_poses, "robot_poses": reading.robot_poses,
+                            "camera_units": reading.camera_units, "robot_units": reading.robot_units}}}
+    if conventions is not None:
+        extra["conventions"] = {"determined": conventions.determined,
+                                "rotation_residual_deg": conventions.stated.rotation_deg,
+                                "translation_residual_mm": conventions.stated.translation_mm,
+                                "noise_rotation_deg": conventions.noise_rotation_deg,
+                                "noise_translation_mm": conventions.noise_translation_mm,
+                                "notes": list(conventions.notes)}
+    result = solver.result(extra)
     write_result(args.out, result)
     print(f"handeye solve: {args.poses} + {args.robot} -> {args.out}")
     print(format_summary(result))

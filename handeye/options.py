@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["add_solve_arguments"]
+__all__ = ["add_solve_arguments", "add_reading_arguments", "reading_from_args"]
 
 
 def add_solve_arguments(parser) -> None:
@@ -16,3 +16,48 @@ def add_solve_arguments(parser) -> None:
     parser.add_argument("--no-fuse", action="store_true",
                         help="the paper's per-calibration path: cam2gripper is the last selected "
                              "calibration (compared with the fused X in the summary)")
+
+
+def add_reading_arguments(parser, *, camera: bool = True) -> None:
+    """What the pose files hold (``calib.conventions.Reading``), checked against the data before X is returned.
+
+    ``camera=False`` (``replay``: the camera poses are the tracker's own) offers the robot file's
+    options and the setup only.
+    """
+    if camera:
+        parser.add_argument("--camera-poses", default=None, metavar="DIRECTION",
+                            help="what a camera pose is: cam2marker (default; the camera in the marker frame) "
+                                 "or marker2cam (OpenCV's target2cam)")
+    parser.add_argument("--robot-poses", default=None, metavar="DIRECTION",
+                        help="what a robot pose is: gripper2base (default; the TCP pose) or base2gripper")
+    parser.add_argument("--units", default=None, metavar="UNIT",
+                        help=("translation unit of both files: m (default) or mm" if camera else
+                              "translation unit of the robot poses: m (default) or mm"))
+    if camera:
+        parser.add_argument("--camera-units", default=None, metavar="UNIT",
+                            help="translation unit of the camera poses alone (overrides --units)")
+    parser.add_argument("--robot-units", default=None, metavar="UNIT",
+                        help="translation unit of the robot poses alone (overrides --units)")
+    parser.add_argument("--setup", default=None, metavar="SETUP",
+                        help="eye-in-hand (default; the camera on the gripper, result cam2gripper) or "
+                             "eye-to-hand (a static camera watching a marker on the gripper: result "
+                             "cam2base and marker2gripper)")
+    parser.add_argument("--max-offset-m", type=float, default=None, metavar="METRES",
+                        help="refuse a result whose camera is farther than this from the gripper "
+                             "(eye-in-hand, default 2) or from the base (eye-to-hand, default 10)")
+
+
+def reading_from_args(args, setup_default: str = "eye-in-hand"):
+    """The ``calib.conventions.Reading`` the options of :func:`add_reading_arguments` give."""
+    from calib.conventions import UNITS, Reading
+    from calib.errors import HandeyeError
+
+    units = getattr(args, "units", None) or "m"
+    if units not in UNITS:
+        raise HandeyeError(f"--units: expected one of {', '.join(UNITS)}, got {units!r}")
+    camera_units = getattr(args, "camera_units", None) or (units if hasattr(args, "camera_poses") else "m")
+    return Reading(camera_poses=getattr(args, "camera_poses", None) or "cam2marker",
+                   robot_poses=getattr(args, "robot_poses", None) or "gripper2base",
+                   camera_units=camera_units,
+                   robot_units=getattr(args, "robot_units", None) or units,
+                   setup=getattr(args, "setup", None) or setup_default)

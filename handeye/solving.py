@@ -159,11 +159,21 @@ class StreamSolver:
         True (default): ``cam2gripper`` is the fused estimate. False (the
         paper's per-calibration path, ``--no-fuse``): the last calibration's;
         the fused estimate is still made, to be compared with it.
+    setup : str
+        ``"eye-in-hand"`` (default) or ``"eye-to-hand"``: the stations are then the estimator's
+        (``calib.conventions.estimator_inputs``: inv(P_i) as the camera pose), its X is
+        ``marker2gripper`` and its M ``cam2base``, and the result carries those (``cam2base``
+        the main one: ``translation_m`` and ``quaternion_xyzw`` are its).
     """
 
     def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None,
-                 use_fused: bool = True) -> None:
+                 use_fused: bool = True, setup: str = "eye-in-hand") -> None:
+        from calib.conventions import SETUPS
         from calib.online import OnlineCalibrator
+
+        if setup not in SETUPS:
+            raise HandeyeError(f"--setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
+        self.setup = setup
 
         check_names(policy, rms)
         if rms == "truth" and cam2gripper_true is None:
@@ -281,6 +291,8 @@ class StreamSolver:
         if self.cam2gripper_true is not None:
             res["error_vs_truth"] = {"rotation_deg": rotation_error_deg(X, self.cam2gripper_true),
                                      "translation_mm": 1000.0 * translation_error(X, self.cam2gripper_true)}
+        if self.setup == "eye-to-hand":
+            res = _as_eye_to_hand(res)
         if extra:
             res.update(extra)
         return res
@@ -302,13 +314,40 @@ class StreamSolver:
         return block
 
 
+def _as_eye_to_hand(res: dict) -> dict:
+    """An eye-in-hand result dict renamed for eye-to-hand: X is marker2gripper, M is cam2base (the main result)."""
+    from calib.transforms import matrix_to_quaternion_xyzw
+
+    out = {}
+    for key, value in res.items():
+        if key == "cam2gripper":
+            out["marker2gripper"] = value
+        elif key == "marker2base":
+            out["cam2base"] = value
+        elif key == "cam2gripper_source":
+            out["marker2gripper_source"] = value
+        else:
+            out[key] = value
+    out["setup"] = "eye-to-hand"
+    Y = out.get("cam2base")
+    if Y is not None:
+        Y = np.asarray(Y, dtype=float)
+        out["translation_m"] = Y[:3, 3].tolist()
+        out["quaternion_xyzw"] = matrix_to_quaternion_xyzw(Y).tolist()
+    else:
+        out["translation_m"] = out["quaternion_xyzw"] = None
+    return out
+
+
 def format_summary(res: dict) -> str:
     """The human summary every command prints on stdout, from a result dict."""
-    from calib.transforms import matrix_to_pose_vector
+    from calib.transforms import matrix_to_pose_vector, matrix_to_quaternion_xyzw
 
-    X = np.asarray(res["cam2gripper"], dtype=float)
+    eye_to_hand = res.get("setup") == "eye-to-hand"
+    x_name, m_name = ("marker2gripper", "cam2base") if eye_to_hand else ("cam2gripper", "marker2base")
+    X = np.asarray(res[x_name], dtype=float)
     pose = matrix_to_pose_vector(X)
-    q = res.get("quaternion_xyzw")
+    q = matrix_to_quaternion_xyzw(X).tolist() if eye_to_hand else res.get("quaternion_xyzw")
     lines = []
     without = res.get("frames_without_marker", 0)
     outside = res.get("frames_outside_robot_span", 0)
@@ -332,8 +371,8 @@ def format_summary(res: dict) -> str:
     lines.append(f"policy        {res.get('policy', '?')}")
     lines.append(f"calibrations  {res.get('calibrations', 0)}")
     has_fused = fused.get("std_rotation_deg") is not None or fused.get("converged") is not None
-    source = res.get("cam2gripper_source") or ("fused" if has_fused else "last calibration")
-    lines.append(f"cam2gripper   ({'fused estimate' if source == 'fused' else source})")
+    source = res.get(f"{x_name}_source") or ("fused" if has_fused else "last calibration")
+    lines.append(f"{x_name:<13} ({'fused estimate' if source == 'fused' else source})")
     t_mm = pose[:3] * 1000.0
     lines.append(f"  translation [{t_mm[0]:.3f}, {t_mm[1]:.3f}, {t_mm[2]:.3f}] mm")
     lines.append(f"  rotvec      [{pose[3]:.6f}, {pose[4]:.6f}, {pose[5]:.6f}] rad "
@@ -361,10 +400,10 @@ def format_summary(res: dict) -> str:
             if last["vs_fused_sigmas"] > 3.0:
                 lines.append(f"warning       the last calibration is {last['vs_fused_sigmas']:.1f} fused std from "
                              f"the fused X: two motions are a poor estimate; drop --no-fuse to use every station")
-    M = res.get("marker2base")
+    M = res.get(m_name)
     if M is not None:
         tm = np.asarray(M, dtype=float)[:3, 3] * 1000.0
-        lines.append(f"marker2base   translation [{tm[0]:.3f}, {tm[1]:.3f}, {tm[2]:.3f}] mm, std "
+        lines.append(f"{m_name:<13} translation [{tm[0]:.3f}, {tm[1]:.3f}, {tm[2]:.3f}] mm, std "
                      f"{num(fused.get('std_marker_rotation_deg'), '.4f')} deg, "
                      f"{num(fused.get('std_marker_translation_mm'), '.3f')} mm")
     err = res.get("error_vs_truth")

@@ -189,7 +189,7 @@ def test_layout_detection_and_one_line_errors(tmp_path):
         read_pose_file(p)
     assert "\n" not in str(e.value)
     p.write_text("time,a,b\n1,2,3\n")
-    with pytest.raises(ValueError, match=r"f: expected a pose file .* got header time,a,b"):
+    with pytest.raises(ValueError, match=r"f: expected header t,ok,x,y,z,rx,ry,rz .* got header time,a,b"):
         read_pose_file(p)
     p.write_text("1 2 3 4 5 6 7 8 9 10 11 12\n")
     with pytest.raises(ValueError, match="got a line of 12 numbers"):
@@ -200,5 +200,7 @@ def test_layout_detection_and_one_line_errors(tmp_path):
     with pytest.raises(ValueError, match="not found"):
         read_pose_file(tmp_path / "missing")
     p.write_text("t,x,y,z,qx,qy,qw\n")
-    with pytest.raises(ValueError, match="expected a pose file"):
+    with pytest.raises(ValueError, match="expected header t,x,y,z,rx,ry,rz .* in a robot file"):
+        read_pose_file(p, what="robot")
+    with pytest.raises(ValueError, match="expected header"):
         read_pose_file(p)
