@@ -17,7 +17,7 @@ from calib.errors import HandeyeError
 import argparse
 import sys
 
-from handeye.options import add_solve_arguments
+from handeye.options import add_reading_arguments, add_solve_arguments
 
 HELP = "track a recorded session and calibrate from it (track + solve)"
 
@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("session", metavar="SESSION", help="session directory (handeye-session/1)")
     parser.add_argument("--out", required=True, metavar="RESULT.json", help="result file to write")
     add_solve_arguments(parser)
+    add_reading_arguments(parser, camera=False)
     parser.add_argument("--poses", metavar="POSES.csv", help="also write the per-frame marker poses (track format)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr (warnings still)")
 
@@ -45,7 +46,9 @@ def run(args) -> int:
     from calib.files import check_output_path
     from calib.io import write_track_csv
     from handeye.result_json import write_result
-    from handeye.solving import FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, check_names, format_summary, join_robot
+    from handeye.options import reading_from_args
+    from handeye.solving import (FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, apply_reading, check_names,
+                                 format_summary, join_robot)
     from robot.replay import read_robot_csv
     from vision.pipeline import prepare_pipeline
     from vision.session import load_session
@@ -59,8 +62,10 @@ def run(args) -> int:
     session = load_session(args.session)
     if args.rms == "truth" and session.truth is None:
         raise HandeyeError(f"--rms truth: {session.path} has no truth.yaml")
-    truth_X = None if session.truth is None else session.truth["cam2gripper"]
-    solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X, use_fused=not args.no_fuse)
+    reading = reading_from_args(args, setup_default=getattr(session, "setup", None) or "eye-in-hand")
+    truth_X = None if session.truth is None else session.truth.get("cam2gripper")
+    solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X, use_fused=not args.no_fuse,
+                          setup=reading.setup)
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
     n = len(session.frames)
@@ -80,9 +85,11 @@ def run(args) -> int:
     # frames the tracker could not read have no row; its count includes damaged frames.csv rows
     solver.count_unused(FRAMES_ROW_KEY, session.frame_rows_skipped)
     solver.count_unused(IMAGE_KEY, log.frames_skipped - session.frame_rows_skipped)
-    for t, cam2marker, gripper2base in pairs:
+    stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
+                                      what=f"{session.path}", warn=_stderr)
+    for t, cam2marker, gripper2base in stations:
         solver.add(t, cam2marker, gripper2base)
-    res = solver.result({"session": str(session.path), "robot_rows_skipped": robot.rows_skipped})
+    res = solver.result({"session": str(session.path), "robot_rows_skipped": robot.rows_skipped, **checked})
     write_result(args.out, res)
     print(format_summary(res))
     print(f"result        {args.out}")

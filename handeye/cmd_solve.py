@@ -80,16 +80,14 @@ def _read_robot(path, max_gap: float):
 
 
 def run(args) -> int:
-    import numpy as np
-
     from types import SimpleNamespace
 
-    from calib.conventions import check_reading, estimator_inputs
     from calib.files import check_output_path
     from calib.io import read_pose_file
     from handeye.options import reading_from_args
     from handeye.result_json import write_result
-    from handeye.solving import POSE_ROW_KEY, StreamSolver, check_names, format_summary, join_robot
+    from handeye.solving import (POSE_ROW_KEY, StreamSolver, apply_reading, check_names, format_summary,
+                                 join_robot)
 
     check_names(args.policy, args.rms)
     check_output_path(args.out, "--out")
@@ -118,32 +116,13 @@ def run(args) -> int:
     solver.count_unused_from(unused)
     solver.count_unused(POSE_ROW_KEY, poses.rows_skipped + poses.rows_duplicate)
     solver.count_unused("marker not found", poses.rows_without_pose)
-    t_used = [t for t, _, _ in pairs]
-    P_raw = np.array([p for _, p, _ in pairs])
-    Q_raw = np.array([q for _, _, q in pairs])
-    conventions = None
-    if len(pairs) >= 3:
-        conventions = check_reading(P_raw, Q_raw, reading, max_offset_m=args.max_offset_m,
-                                    what=f"{args.poses} + {args.robot}")
-        if conventions.refused:
-            raise HandeyeError(conventions.message)
-        for note in conventions.notes:
-            _warn(f"warning: {note}")
-    P_est, Q_est = estimator_inputs(P_raw, Q_raw, reading)
-    for t, cam2marker, gripper2base in zip(t_used, P_est, Q_est):
+    stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
+                                      what=f"{args.poses} + {args.robot}", warn=_warn)
+    for t, cam2marker, gripper2base in stations:
         solver.add(t, cam2marker, gripper2base)
     extra = {"robot_rows_skipped": robot_rows_skipped,
-             "inputs": {"poses": str(args.poses), "robot": str(args.robot),
-                        "poses_layout": poses.layout, "reading": {
-                            "camera_poses": reading.camera_poses, "robot_poses": reading.robot_poses,
-                            "camera_units": reading.camera_units, "robot_units": reading.robot_units}}}
-    if conventions is not None:
-        extra["conventions"] = {"determined": conventions.determined,
-                                "rotation_residual_deg": conventions.stated.rotation_deg,
-                                "translation_residual_mm": conventions.stated.translation_mm,
-                                "noise_rotation_deg": conventions.noise_rotation_deg,
-                                "noise_translation_mm": conventions.noise_translation_mm,
-                                "notes": list(conventions.notes)}
+             "inputs": {"poses": str(args.poses), "robot": str(args.robot), "poses_layout": poses.layout},
+             **checked}
     result = solver.result(extra)
     write_result(args.out, result)
     print(f"handeye solve: {args.poses} + {args.robot} -> {args.out}")

@@ -34,7 +34,8 @@ import numpy as np
 from calib.errors import HandeyeError
 
 __all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
-           "check_names", "reason_key", "join_robot", "fused_entry", "StreamSolver", "format_summary"]
+           "check_names", "reason_key", "join_robot", "apply_reading", "fused_entry", "StreamSolver",
+           "format_summary"]
 
 STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
 OUTSIDE_KEY = "no robot pose at the frame time (outside the log or in a gap)"
@@ -109,6 +110,60 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None):
             continue
         pairs.append((r.t, r.cam2marker, pose))
     return pairs, skipped
+
+
+def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=None):
+    """The joined stations as the estimator takes them, once what the files hold is checked against them.
+
+    Parameters
+    ----------
+    pairs : list of (t, camera pose, robot pose)
+        As :func:`join_robot` returns them, with the poses as the files hold them.
+    reading : calib.conventions.Reading
+        What the user says the files hold (``handeye.options.reading_from_args``).
+    max_offset_m : float, optional
+        ``--max-offset-m`` (default: the setup's, ``calib.conventions.MAX_OFFSET_M``).
+    what : str
+        Names the files in the message.
+    warn : callable(str), optional
+        Receives the check's notes (lines worth a warning when not refused).
+
+    Returns
+    -------
+    (stations, extra) : list of (t, cam2marker, gripper2base) for :meth:`StreamSolver.add`, and the
+    result keys ``inputs_reading`` and ``conventions`` (the check's figures).
+
+    Raises
+    ------
+    HandeyeError
+        The check's one line when the data contradict the reading (it names the option that
+        fixes it) or the camera's offset is implausible (it names ``--units``).
+    """
+    from calib.conventions import check_reading, estimator_inputs
+
+    if not pairs:
+        return [], {}
+    t = [p[0] for p in pairs]
+    P = np.array([p[1] for p in pairs], dtype=float)
+    Q = np.array([p[2] for p in pairs], dtype=float)
+    extra = {"inputs_reading": {"camera_poses": reading.camera_poses, "robot_poses": reading.robot_poses,
+                                "camera_units": reading.camera_units, "robot_units": reading.robot_units,
+                                "setup": reading.setup}}
+    if len(pairs) >= 3:
+        c = check_reading(P, Q, reading, max_offset_m=max_offset_m, what=what)
+        if c.refused:
+            raise HandeyeError(c.message)
+        if warn is not None:
+            for note in c.notes:
+                warn(f"warning: {note}")
+        extra["conventions"] = {"determined": c.determined,
+                                "rotation_residual_deg": c.stated.rotation_deg,
+                                "translation_residual_mm": c.stated.translation_mm,
+                                "noise_rotation_deg": c.noise_rotation_deg,
+                                "noise_translation_mm": c.noise_translation_mm,
+                                "notes": list(c.notes)}
+    P_est, Q_est = estimator_inputs(P, Q, reading)
+    return list(zip(t, P_est, Q_est)), extra
 
 
 def fused_entry(station: int, fused, cam2gripper_true=None) -> dict:

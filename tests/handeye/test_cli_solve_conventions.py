@@ -65,7 +65,7 @@ def test_marker2cam_quaternions_refused_then_right_with_the_option(tmp_path, cap
     r = json.loads(out.read_text())
     assert tf.rotation_error_deg(np.array(r["cam2gripper"]), X) < 0.1
     assert 1e3 * tf.translation_error(np.array(r["cam2gripper"]), X) < 2.0
-    assert r["inputs"]["poses_layout"] == "quaternion" and r["inputs"]["reading"]["camera_poses"] == "marker2cam"
+    assert r["inputs"]["poses_layout"] == "quaternion" and r["inputs_reading"]["camera_poses"] == "marker2cam"
 
 
 @pytest.mark.parametrize("truth,option", [
