@@ -56,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-offset", type=float, default=0.0, metavar="SECONDS",
                    help="continuous mode: the camera clock runs ahead of the robot's by SECONDS "
                         "(robot_t = frame_t - SECONDS; truth.yaml gets time_offset_s; default 0)")
+    p.add_argument("--setup", choices=("eye-in-hand", "eye-to-hand"), default="eye-in-hand",
+                   help="eye-in-hand (default: the camera on the gripper, a static marker) or eye-to-hand "
+                        "(a static camera watching a marker on the flange; truth.yaml: cam2base, marker2gripper)")
     p.add_argument("--truth", choices=("random", "default"), default="random",
                    help="X and the marker pose drawn from the seed (default) or the fixed defaults")
     p.add_argument("--force", action="store_true", help="write into OUT even if it is not empty")
@@ -98,6 +101,14 @@ def run(args) -> int:
     extra = {"frame_rate": args.fps, "robot_rate": args.robot_rate} if args.mode == "continuous" else {}
     path = scene.make_path(args.mode, np.random.default_rng([args.seed, 0]), rig, marker.points, X, M,
                            args.frames, rectified=args.rectified, **extra)
+    gripper2base, frame_gripper2base = path.gripper2base, path.frame_gripper2base
+    if args.setup == "eye-to-hand":
+        # The same camera views of the marker, now made by moving the marker: with
+        # P = inv(M) Q X (the views), the robot holds the marker at Q' = Y inv(P) inv(Z).
+        from calib.transforms import invert
+
+        X, M, gripper2base, frame_gripper2base = _eye_to_hand(
+            np.random.default_rng([args.seed, 5]), X, M, gripper2base, frame_gripper2base, invert)
     cfg = {"strays": args.strays, "hidden_prob": args.hidden_prob, "bit_depth": args.bit_depth}
     if args.read_noise is not None:
         cfg["read_noise"] = args.read_noise
@@ -106,15 +117,45 @@ def run(args) -> int:
     description = (f"synthetic {args.mode} session rendered by handeye render (seed {args.seed}): "
                    f"{len(path.frame_t)} frames, {args.size[0]}x{args.size[1]} {view}, "
                    f"{args.marker}-LED marker, {args.strays} strays, hidden LED probability {args.hidden_prob:g}")
+    if args.setup == "eye-to-hand":
+        description += ", eye-to-hand (static camera, marker on the flange)"
     if args.time_offset != 0.0:
         description += f", camera clock {1e3 * args.time_offset:g} ms ahead of the robot's"
     render.render_session(
-        out, rig=rig, marker=marker, cam2gripper=X, marker2base=M, gripper2base_path=path.gripper2base,
+        out, rig=rig, marker=marker, cam2gripper=X, marker2base=M, gripper2base_path=gripper2base,
         t=path.t, mode=args.mode, rectified=args.rectified, seed=args.seed, frame_t=path.frame_t,
-        frame_gripper2base=path.frame_gripper2base, config=config, robot_noise_mm=args.robot_noise_mm,
+        frame_gripper2base=frame_gripper2base, config=config, setup=args.setup, robot_noise_mm=args.robot_noise_mm,
         robot_noise_deg=args.robot_noise_deg, description=description,
         progress=lambda line: print(f"handeye render: {line}", file=sys.stderr),
         time_offset_s=args.time_offset,
     )
     print(f"{out}: {description}")
     return 0
+
+
+def _eye_to_hand(rng, X, M, gripper2base, frame_gripper2base, invert):
+    """Re-express an eye-in-hand path (camera views P = inv(M) Q X) as an eye-to-hand rig.
+
+    Returns ``(marker2gripper Z, cam2base Y, robot samples, robot poses at the frames)``: a marker
+    5-12 cm off the flange, a camera 1.1-1.5 m from the base looking at the workspace, and the
+    gripper poses Q' = Y inv(P) inv(Z) that show the camera the same views.
+    """
+    from scipy.spatial.transform import Rotation
+
+    import numpy as np
+
+    Z = np.eye(4)
+    Z[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, 0.6, 3)).as_matrix()
+    Z[:3, 3] = rng.uniform(-0.05, 0.05, 3) + [0.0, 0.0, 0.08]
+    Y = np.eye(4)
+    Y[:3, :3] = Rotation.from_euler("xyz", [rng.uniform(-2.6, -2.2), rng.uniform(-0.3, 0.3),
+                                            rng.uniform(-np.pi, np.pi)]).as_matrix()
+    Y[:3, 3] = [rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 0.0] + np.array([0.9, 0.0, 0.8])
+
+    def convert(Q):
+        if Q is None:
+            return None
+        P = invert(M) @ np.asarray(Q, dtype=float) @ X
+        return Y @ invert(P) @ invert(Z)
+
+    return Z, Y, convert(gripper2base), convert(frame_gripper2base)

@@ -517,6 +517,7 @@ def render_session(
     description: str = "",
     progress=None,
     time_offset_s: float = 0.0,
+    setup: str = "eye-in-hand",
 ) -> Path:
     """Render a synthetic session in the ``handeye-session/1`` format, with its truth.
 
@@ -563,6 +564,13 @@ def render_session(
         The images are those of the same session without an offset, bit for
         bit. A non-zero offset is written to ``truth.yaml`` and ``render.yaml``
         as ``time_offset_s``. Default 0.
+    setup : {"eye-in-hand", "eye-to-hand"}
+        ``eye-in-hand`` (default): the camera rides on the gripper, ``P_i =
+        inv(M) Q_i X``. ``eye-to-hand``: the camera is static and the marker
+        rides on the gripper; then ``cam2gripper`` is read as Z =
+        ``marker2gripper`` and ``marker2base`` as Y = ``cam2base``, and
+        ``P_i = inv(Z) inv(Q_i) Y`` (from Q_i Z = Y inv(P_i)); truth.yaml
+        and session.yaml say so.
 
     Returns
     -------
@@ -609,7 +617,13 @@ def render_session(
         FQ = np.asarray(frame_gripper2base, dtype=float)
         if FQ.shape != (len(ft), 4, 4):
             raise HandeyeError(f"frame_gripper2base: expected ({len(ft)}, 4, 4), got {FQ.shape}")
-    cam2marker = invert(M) @ FQ @ X  # cam2marker = base2marker @ gripper2base @ cam2gripper
+    if setup == "eye-in-hand":
+        cam2marker = invert(M) @ FQ @ X  # cam2marker = base2marker @ gripper2base @ cam2gripper
+    elif setup == "eye-to-hand":
+        # X is marker2gripper (Z), M is cam2base (Y): cam2marker = gripper2marker @ base2gripper @ cam2base
+        cam2marker = invert(X) @ invert(FQ) @ M
+    else:
+        raise HandeyeError(f"setup: expected eye-in-hand or eye-to-hand, got {setup!r}")
 
     out = Path(out_dir)
     (out / "frames").mkdir(parents=True, exist_ok=True)
@@ -645,8 +659,8 @@ def render_session(
     write_marker_yaml(out / "marker.yaml", marker)
     write_robot_csv(out / "robot.csv", t, robot_q)
     write_frames_csv(out / "frames.csv", frame_rows)
-    write_truth_yaml(out / "truth.yaml", cam2gripper=X, marker2base=M,
-                     time_offset_s=offset if offset != 0.0 else None)
+    truth = {"cam2gripper": X, "marker2base": M} if setup == "eye-in-hand" else {"marker2gripper": X, "cam2base": M}
+    write_truth_yaml(out / "truth.yaml", **truth, time_offset_s=offset if offset != 0.0 else None)
     _write_csv(out / "truth_frames.csv", ["t", "x", "y", "z", "rx", "ry", "rz"], truth_rows)
     _write_csv(out / "truth_blobs.csv", ["t", "cam", "led", "stray", "u", "v", "visible"], blob_rows)
     settings = {
@@ -659,11 +673,12 @@ def render_session(
         "robot_samples": len(t),
         "robot_noise_mm": float(robot_noise_mm),
         "robot_noise_deg": float(robot_noise_deg),
+        "setup": setup,
         **({"time_offset_s": offset} if offset != 0.0 else {}),
         "config": {k: (float(v) if isinstance(v, float) else v) for k, v in asdict(config).items()},
     }
     (out / "render.yaml").write_text(yaml.safe_dump(settings, sort_keys=False), encoding="utf-8")
-    write_session_yaml(out, rectified=rectified, description=description or
+    write_session_yaml(out, rectified=rectified, setup=setup, description=description or
                        f"synthetic {mode} session rendered by handeye render (seed {int(seed)})")
     return out
 

@@ -73,10 +73,14 @@ class Session:
         Rows of ``frames.csv`` that were damaged and left out.
     robot_csv : Path
     truth : dict or None
-        ``{"cam2gripper": (4, 4), "marker2base": (4, 4)}`` from ``truth.yaml`` (plus
-        ``time_offset_s``, seconds, when it gives one).
+        ``{"cam2gripper": (4, 4), "marker2base": (4, 4)}`` from ``truth.yaml``
+        (eye-to-hand: ``cam2base`` and ``marker2gripper``), plus
+        ``time_offset_s``, seconds, when it gives one.
     warnings : tuple of str
         One line per skipped ``frames.csv`` row.
+    setup : str
+        ``eye-in-hand`` (the camera rides on the gripper) or ``eye-to-hand``
+        (the camera is static, the marker rides on the gripper).
     """
 
     path: Path
@@ -89,6 +93,7 @@ class Session:
     robot_csv: Path
     truth: dict | None
     warnings: tuple = ()
+    setup: str = "eye-in-hand"
 
 
 def _read_yaml(path: Path):
@@ -159,16 +164,21 @@ def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
     return tuple(frames), skipped, tuple(warnings)
 
 
-def _truth(path: Path) -> dict | None:
+#: The two unknowns truth.yaml gives, per setup.
+TRUTH_KEYS = {"eye-in-hand": ("cam2gripper", "marker2base"), "eye-to-hand": ("cam2base", "marker2gripper")}
+
+
+def _truth(path: Path, setup: str = "eye-in-hand") -> dict | None:
     if not path.exists():
         return None
     from calib.transforms import as_transform
 
+    keys = TRUTH_KEYS[setup]
     data = _read_yaml(path)
     if not isinstance(data, dict):
-        raise HandeyeError(f"{path}: expected a mapping with cam2gripper and marker2base")
+        raise HandeyeError(f"{path}: expected a mapping with {keys[0]} and {keys[1]}")
     out = {}
-    for k in ("cam2gripper", "marker2base"):
+    for k in keys:
         if k not in data:
             raise HandeyeError(f"{path}: missing {k}")
         try:
@@ -212,8 +222,8 @@ def load_session(path) -> Session:
     if not isinstance(rectified, bool):
         raise HandeyeError(f"{meta_path}: frames_rectified must be true or false, got {rectified!r}")
     setup = meta.get("setup", "eye-in-hand")
-    if setup != "eye-in-hand":
-        raise HandeyeError(f"{meta_path}: setup must be 'eye-in-hand' (the only setup of version 1), got {setup!r}")
+    if setup not in SETUPS:
+        raise HandeyeError(f"{meta_path}: setup must be one of {', '.join(SETUPS)}, got {setup!r}")
     description = meta.get("description") or ""
     rig = load_rig(path / "rig.yaml", rectified=rectified)
     marker = load_marker(path / "marker.yaml")
@@ -221,10 +231,11 @@ def load_session(path) -> Session:
     if not robot_csv.is_file():
         raise HandeyeError(f"{robot_csv}: file not found")
     frames, skipped, warnings = read_frames_csv(path / "frames.csv", root=path)
-    truth = _truth(path / "truth.yaml")
+    truth = _truth(path / "truth.yaml", setup)
     return Session(
         path=path, description=str(description), rectified=rectified, rig=rig, marker=marker,
         frames=frames, frame_rows_skipped=skipped, robot_csv=robot_csv, truth=truth, warnings=warnings,
+        setup=setup,
     )
 
 
@@ -270,11 +281,19 @@ def write_frames_csv(path, rows) -> Path:
     return write_text_atomic(path, text, "frames.csv")
 
 
-def write_truth_yaml(path, *, cam2gripper, marker2base, time_offset_s: float | None = None) -> Path:
-    """Write ``truth.yaml`` with the two transforms (exact float repr) and, if given, ``time_offset_s``."""
+def write_truth_yaml(path, *, cam2gripper=None, marker2base=None, cam2base=None, marker2gripper=None,
+                     time_offset_s: float | None = None) -> Path:
+    """Write ``truth.yaml`` with the two transforms (exact float repr) and, if given, ``time_offset_s``.
+
+    Eye-in-hand: ``cam2gripper`` and ``marker2base``; eye-to-hand: ``cam2base`` and ``marker2gripper``.
+    """
     path = Path(path)
     lines = []
-    for name, T in (("cam2gripper", cam2gripper), ("marker2base", marker2base)):
+    given = [(k, v) for k, v in (("cam2gripper", cam2gripper), ("marker2base", marker2base),
+                                 ("cam2base", cam2base), ("marker2gripper", marker2gripper)) if v is not None]
+    if tuple(k for k, _ in given) not in TRUTH_KEYS.values():
+        raise TypeError("write_truth_yaml: give cam2gripper and marker2base, or cam2base and marker2gripper")
+    for name, T in given:
         T = np.asarray(T, dtype=float).reshape(4, 4)
         rows = ", ".join("[" + ", ".join(repr(float(v)) for v in r) + "]" for r in T)
         lines.append(f"{name}: [{rows}]")
