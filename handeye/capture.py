@@ -23,6 +23,7 @@ Modes
 from __future__ import annotations
 
 import bisect
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calib.errors import HandeyeError
+from calib.transforms import relative_angle_unchecked
 from handeye.cameras import DamagedFrame
 from robot.track import PoseTrack
 
@@ -117,10 +119,10 @@ class CapturedFrame:
 
 
 def _pose_delta(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Translation (mm) and rotation (deg) between two poses."""
+    """Translation (mm) and rotation (deg) between two poses (the stillness test runs it per sample:
+    the pure-Python angle of calib.transforms, accurate near 0 where arccos is not)."""
     dt = float(np.linalg.norm(a[:3, 3] - b[:3, 3])) * 1000.0
-    c = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
-    return dt, float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return dt, math.degrees(relative_angle_unchecked(a[:3, :3].tolist(), b[:3, :3].tolist()))
 
 
 def _still_for(samples, cfg: LoopConfig, now: float) -> float:
