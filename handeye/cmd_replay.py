@@ -63,7 +63,9 @@ def run(args) -> int:
     if args.rms == "truth" and session.truth is None:
         raise HandeyeError(f"--rms truth: {session.path} has no truth.yaml")
     reading = reading_from_args(args, setup_default=getattr(session, "setup", None) or "eye-in-hand")
-    truth_X = None if session.truth is None else session.truth.get("cam2gripper")
+    # the truth of the estimator's X: cam2gripper, or eye-to-hand marker2gripper (calib.conventions)
+    truth_X = None if session.truth is None else session.truth.get(
+        "marker2gripper" if reading.setup == "eye-to-hand" else "cam2gripper")
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X, use_fused=not args.no_fuse,
                           setup=reading.setup)
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
