@@ -3,7 +3,10 @@
 One frame, one read of the image, no full-image work in Python:
 
 1. background level and noise from a regular subsample of ~1,700 pixels
-   (median and half the 16-84 % spread);
+   (median and half the 16-84 % spread), and the intensity quantum (the gcd
+   of the sample and the peak): every threshold and weight below is a
+   multiple of these, so an 8-bit image and its 16-bit copy (x 257), or any
+   copy scaled by an integer gain, give the same blobs (:func:`frame_thresholds`);
 2. the maximum of every band of 8 rows (one read of the image, nothing
    written): the frame's peak and the few bands holding pixels above
    ``T_0 = bg + k_detect * noise``; the pixels above ``T_0`` in those bands
@@ -27,7 +30,7 @@ Steps 1-4 run as one compiled kernel (:func:`_frame_regions`, numba; the
 background sample is taken in the same sweep as the band maxima). The same
 steps by OpenCV and numpy calls (``cv2.threshold``/``cv2.compare``,
 ``cv2.findNonZero``, ``cv2.connectedComponents``, the windows' moments as one
-float32 matrix product) stay as the reference the kernel is tested against
+float64 matrix product) stay as the reference the kernel is tested against
 (``_detect(..., compiled=False)``); both give the same blobs.
 
 Filters: area, elongation, compactness, and regions touching the image border
@@ -44,7 +47,7 @@ import numpy as np
 
 from vision.jit import njit
 
-__all__ = ["BlobConfig", "Blobs", "detect_blobs", "background_noise", "frame_statistics", "render_spots"]
+__all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_levels", "frame_thresholds", "render_spots"]
 
 
 @dataclass(frozen=True)
@@ -137,30 +140,38 @@ def _empty(bg, noise, thr, rejected=0, flooded=False) -> Blobs:
                  rejected, flooded)
 
 
-def frame_statistics(image: np.ndarray) -> tuple[float, float, float]:
-    """Background level, noise sigma and peak of a dark IR frame.
+def frame_levels(image: np.ndarray) -> tuple[float, float, int]:
+    """Background level, noise sigma and intensity quantum of a dark IR frame.
 
-    From every 16th pixel of every 16th row: the median, and half the 16-84 %
-    spread (robust to the few blob pixels); the peak is the full-image maximum
-    (``cv2.minMaxLoc``).
+    Median and half the 16-84 % spread of a regular subsample of ~1,700 pixels
+    (every 16th pixel of every 16th row at 752x582), and the quantum: the
+    greatest common divisor of the sample and the frame's peak (1 for a native
+    image, 257 for an 8-bit image stored as 16-bit, ``g`` for one scaled by an
+    integer gain ``g``; 1 when everything is 0). Every threshold of
+    :func:`detect_blobs` is a multiple of these, so images that differ by an
+    integer gain give the same blobs.
     """
-    import cv2
-
-    bg, noise = background_noise(image)
-    _, peak, _, _ = cv2.minMaxLoc(image)
-    return bg, noise, float(peak)
-
-
-def background_noise(image: np.ndarray) -> tuple[float, float]:
-    """Background level and noise sigma: median and half the 16-84 % spread of a
-    regular subsample of ~1,700 pixels (every 16th pixel of every 16th row at 752x582)."""
     h, w = image.shape
     step = max(16, int(np.sqrt(h * w / 1700.0)))
     sub = image[::step, ::step].ravel()
     n = sub.size
     k16, k50, k84 = int(0.16 * n), n // 2, int(0.84 * n)
     part = np.partition(sub, (k16, k50, k84))
-    return float(part[k50]), 0.5 * (float(part[k84]) - float(part[k16]))
+    q = int(np.gcd.reduce(sub.astype(np.int64), initial=int(image.max())))
+    return float(part[k50]), 0.5 * (float(part[k84]) - float(part[k16])), max(q, 1)
+
+
+def frame_thresholds(bg: float, noise: float, quantum: int, peak: float, cfg: "BlobConfig"):
+    """``thr0, thr, tc`` of :func:`detect_blobs`: the first-pass, detection and centroid
+    thresholds (image units) from the frame's levels (:func:`frame_levels`) and peak.
+
+    The noise is floored at half a quantum and the contrasts at 3 quanta (a frame
+    with a flat background measures no noise at all), so the thresholds scale with
+    the image."""
+    noise_f = max(noise, 0.5 * quantum)
+    thr0 = bg + max(cfg.k_detect * noise_f, 3.0 * quantum)
+    contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0 * quantum)
+    return thr0, bg + contrast, bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
 
 
 def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
@@ -200,16 +211,12 @@ def _detect(image, cfg: BlobConfig, compiled: bool) -> Blobs:
     if hb * _BAND < H:
         bmax = np.append(bmax, img[hb * _BAND:].max())
     peak = float(bmax.max())
-    bg, noise = background_noise(img)
-    noise_f = max(noise, 0.5)
-    thr0 = bg + max(cfg.k_detect * noise_f, 3.0)
+    bg, noise, quantum = frame_levels(img)
+    # 2) the threshold rises with the peak (keeps glowing neighbours apart in bright frames)
+    thr0, thr, tc = frame_thresholds(bg, noise, quantum, peak, cfg)
     if peak <= thr0:
         return _empty(bg, noise, thr0)
-    # 2) the threshold rises with the peak (keeps glowing neighbours apart in bright frames)
-    contrast = max(cfg.k_detect * noise_f, cfg.detect_fraction * (peak - bg), 3.0)
-    thr = bg + contrast
     bands = np.flatnonzero(bmax > thr0)
-    tc = bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
     rows = (bands[:, None] * _BAND + _BAND_ROWS).ravel()
     if rows[-1] >= H:
         rows = rows[rows < H]
@@ -313,7 +320,7 @@ def _bases(h: int, W: int):
         dy = dy.ravel().astype(np.float64)
         flat = (dy * W + dx).astype(np.int64)
         ring = ((np.abs(dx) == h) | (np.abs(dy) == h)).astype(np.float64)
-        B = np.stack([np.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy, ring], 1).astype(np.float32)
+        B = np.stack([np.ones_like(dx), dx, dy, dx * dx, dy * dy, dx * dy, ring], 1)
         b = (flat, B)
         if len(_BASES) > 64:
             _BASES.clear()
@@ -351,7 +358,7 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
     if fast:
         _, B = _bases(h, W)
         nf = len(fast)
-        win = np.empty((nf, 2 * h + 1, 2 * h + 1), np.float32)
+        win = np.empty((nf, 2 * h + 1, 2 * h + 1), np.float64)
         for j, k in enumerate(fast):
             ix, iy, _ = cen[k]
             win[j] = img[iy - h:iy + h + 1, ix - h:ix + h + 1]
@@ -360,12 +367,12 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
         # max(I - T_c, 0); the pixels above the threshold; the top 15 % of the window
         # (a saturated plateau, or the crest of one spot: at the spot's centre unless
         # a second spot overlaps)
-        Z = np.empty((3, nf, patch.shape[1]), np.float32)
-        np.subtract(patch, np.float32(tc), out=Z[0])
+        Z = np.empty((3, nf, patch.shape[1]), np.float64)
+        np.subtract(patch, tc, out=Z[0])
         np.maximum(Z[0], 0, out=Z[0])
-        np.greater(patch, np.float32(thr), out=Z[1])
+        np.greater(patch, thr, out=Z[1])
         pmax = patch.max(1)
-        np.greater_equal(patch, (pmax - np.float32(0.15) * (pmax - np.float32(tc)))[:, None], out=Z[2])
+        np.greater_equal(patch, (pmax - 0.15 * (pmax - tc))[:, None], out=Z[2])
         mom = (Z.reshape(3 * nf, -1) @ B).tolist()  # 1, dx, dy, dx^2, dy^2, dx dy, ring
         mw = [(r[0], r[1], r[2], r[6]) for r in mom[:nf]]  # m0, sum dx w, sum dy w, ring weight
         md = [r[:6] for r in mom[nf:2 * nf]]
@@ -415,7 +422,8 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
 def _deblend(img, ix, iy, h, bg, tc, c0, moments, W, H):
     """Two overlapping spots or one? Fit one and two pixel-integrated Gaussians.
 
-    Saturated pixels are left out of the fit (they only bound the signal).
+    Saturated pixels are left out of the fit (they only bound the signal). The
+    fit runs on ``(I - bg) / (tc - bg)``: the same numbers at any gain of the image.
     Returns the two centres when two spots explain the window far better
     (residual below half of the single spot's) and lie more than 1 px apart;
     otherwise None (keep the centroid).
@@ -425,9 +433,13 @@ def _deblend(img, ix, iy, h, bg, tc, c0, moments, W, H):
 
     x0, x1 = max(ix - h, 0), min(ix + h + 1, W)
     y0, y1 = max(iy - h, 0), min(iy + h + 1, H)
-    roi = img[y0:y1, x0:x1].astype(np.float64)
-    top = float(np.iinfo(img.dtype).max)
-    use = roi < top
+    raw = img[y0:y1, x0:x1]
+    # saturated: at full scale (of the image's quantum: an 8-bit image x 256 saturates at 255 x 256)
+    top = np.iinfo(img.dtype).max
+    q = max(int(np.gcd.reduce(raw.astype(np.int64).ravel())), 1)
+    use = raw < top - top % q
+    roi = (raw.astype(np.float64) - bg) / max(tc - bg, 1e-300)
+    bg = 0.0
     xs = np.arange(x0, x1, dtype=np.float64)
     ys = np.arange(y0, y1, dtype=np.float64)
     data = roi[use]
@@ -530,7 +542,7 @@ def _detect_compiled(img, cfg: BlobConfig) -> Blobs:
     args = _KERNEL_ARGS.get(cfg)
     if args is None:
         args = _kernel_args(cfg)
-    step = max(16, int(np.sqrt(H * W / 1700.0)))  # as background_noise
+    step = max(16, int(np.sqrt(H * W / 1700.0)))  # as frame_levels
     code, rows, h, rejected, bg, noise, thr0, thr, tc = _frame_regions(img, step, *args)
     if code == _DARK:
         return _empty(bg, noise, thr0)
@@ -653,7 +665,7 @@ def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift,
     """Steps 1-4 of :func:`detect_blobs`, compiled: one sweep over the image (two row
     streams, the top and the bottom half in turn) for the band maxima that also collects
     the background sample (every ``step``-th pixel of every
-    ``step``-th row, as :func:`background_noise`), the frame statistics and thresholds by
+    ``step``-th row, as :func:`frame_levels`), the frame statistics and thresholds by
     the reference's arithmetic, then :func:`_scan_regions` on the bright bands.
 
     Returns
@@ -694,9 +706,19 @@ def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift,
     q = _order_statistics(sample[:ns], np.array([k16, k50, k84]))
     bg = float(q[1])
     noise = 0.5 * (float(q[2]) - float(q[0]))
-    noise_f = max(noise, 0.5)
-    thr0 = bg + max(k_detect * noise_f, 3.0)
-    contrast = max(k_detect * noise_f, detect_fraction * (peak - bg), 3.0)
+    # the quantum: gcd of the sample and the peak (as frame_levels)
+    quantum = int(peak)
+    for i in range(ns):
+        if quantum == 1:
+            break
+        a, b = quantum, int(sample[i])
+        while b != 0:
+            a, b = b, a % b
+        quantum = a
+    quantum = max(quantum, 1)
+    noise_f = max(noise, 0.5 * quantum)
+    thr0 = bg + max(k_detect * noise_f, 3.0 * quantum)
+    contrast = max(k_detect * noise_f, detect_fraction * (peak - bg), 3.0 * quantum)
     thr = bg + contrast
     tc = bg + min(k_centroid * noise_f, 0.5 * contrast)
     if peak <= thr0:

@@ -148,7 +148,7 @@ def _scenes():
 @pytest.mark.parametrize("case", range(7))
 def test_compiled_detector_matches_the_opencv_reference(case):
     """The compiled pass gives the blobs of the reference path (cv2.threshold, findNonZero,
-    connectedComponents and the float32 window moments)."""
+    connectedComponents and the float64 window moments)."""
     img, cfg = list(_scenes())[case]
     cfg = cfg or BlobConfig()
     fast, ref = _detect(img, cfg, True), _detect(img, cfg, False)
@@ -204,3 +204,38 @@ def test_views_of_an_image_give_the_blobs_of_its_copy():
         a, b = detect_blobs(view), detect_blobs(np.ascontiguousarray(view))
         assert len(a) == len(b) > 0
         np.testing.assert_array_equal(a.centers, b.centers)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("case", range(6))
+def test_an_integer_gain_gives_the_same_blobs(case, compiled):
+    """8-bit frames and their copies x 2, x 16, x 256 and x 257 (the 16-bit copy of an 8-bit
+    image): the thresholds and weights scale with the image, so the centres agree to 1e-6 px.
+    Case 2 has a flat background (no measured noise: the floors decide), case 3 a glint on an
+    LED (the two-spot fit), case 4 a pair in one grid cell (the exact pass)."""
+    img, cfg = list(_scenes())[case]
+    cfg = cfg or BlobConfig()
+    if img.dtype != np.uint8:
+        img = (img >> 8).astype(np.uint8)
+    ref = _detect(img, cfg, compiled)
+    assert len(ref) > 0 or case == 5
+    saturated = (img == 255).any()
+    for gain in (256, 257) if saturated else (2, 16, 256, 257):
+        b = _detect(img.astype(np.uint16) * np.uint16(gain), cfg, compiled)
+        assert (len(b), b.rejected, b.flooded) == (len(ref), ref.rejected, ref.flooded)
+        np.testing.assert_allclose(b.threshold, gain * ref.threshold, rtol=1e-12)
+        c, a, _ = _sorted(b)
+        cr, ar, _ = _sorted(ref)
+        np.testing.assert_allclose(c, cr, atol=1e-6, rtol=0)
+        np.testing.assert_array_equal(a, ar)
+
+
+def test_quantum_of_a_scaled_image():
+    from vision.blobs import frame_levels
+
+    rng = np.random.default_rng(3)
+    img = render_spots(SHAPE, _spread_centres(rng, 4), 1.3, 200.0, background=6.0, noise=1.5, rng=rng)
+    assert frame_levels(img)[2] == 1
+    bg, noise, q = frame_levels(img.astype(np.uint16) * np.uint16(257))
+    assert q == 257 and (bg, noise) == (257 * frame_levels(img)[0], 257 * frame_levels(img)[1])
+    assert frame_levels(np.zeros((64, 64), np.uint8))[2] == 1

@@ -260,3 +260,23 @@ def test_warm_up_finds_the_marker_in_its_rendered_frames(rectified, marker):
     # for a toed-in, distorted raw rig and a rectified one, at both bit depths.
     tracker = MarkerTracker(_rig(rectified), marker)
     assert tracker.warm_up() is True
+
+
+@pytest.mark.parametrize("rectified", [False, True])
+def test_16_bit_copies_give_the_poses_of_the_8_bit_frames(rectified):
+    """An 8-bit frame pair and its 16-bit copy (x 257): the same pose to 1e-6 (rotation matrix
+    entries and metres), LED for LED."""
+    rng = np.random.default_rng(31)
+    rig = _rig(rectified)
+    tracker = MarkerTracker(rig, M5)
+    n = 0
+    for _ in range(6):
+        T = _cam2marker(rng, rng.uniform(0.6, 1.1))
+        left, right = _frame(rig, M5, T, rng, strays=2)
+        a = tracker.process(left, right)
+        b = tracker.process(left.astype(np.uint16) * np.uint16(257), right.astype(np.uint16) * np.uint16(257))
+        assert a.ok == b.ok and a.n_leds == b.n_leds
+        if a.ok:
+            n += 1
+            np.testing.assert_allclose(b.cam2marker, a.cam2marker, atol=1e-6, rtol=0)
+    assert n >= 5
