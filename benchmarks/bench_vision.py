@@ -60,7 +60,7 @@ from vision.pipeline import MarkerTracker  # noqa: E402
 from vision.pose import kabsch  # noqa: E402
 from vision.rig import make_rig  # noqa: E402
 from vision.session import load_session  # noqa: E402
-from vision.stereo import match_stereo  # noqa: E402
+from vision.stereo import disparity_range, plausible_pairs  # noqa: E402
 from vision.track import read_frame_image  # noqa: E402
 
 
@@ -72,6 +72,25 @@ def render(out: Path, size: str, frames: int, seed: int, extra=()) -> Path:
     if main(args) != 0:
         raise SystemExit(f"render failed: {args}")
     return out
+
+
+def match_stereo(L, R, baseline_px):
+    """The naive route's stereo matching: the plausible pairs (``vision.stereo``), made one to
+    one by ``scipy.optimize.linear_sum_assignment`` on the row difference where a blob has
+    more than one partner. Returns (left indices, right indices)."""
+    from scipy.optimize import linear_sum_assignment
+
+    if len(L) == 0 or len(R) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    lo, hi = disparity_range(baseline_px)
+    il, ir = plausible_pairs(L, R, lo, hi, 2.0, backend="numpy")
+    if len(il) == 0 or (len(np.unique(il)) == len(il) and len(np.unique(ir)) == len(ir)):
+        return il, ir
+    cost = np.full((len(L), len(R)), 1e6)
+    cost[il, ir] = np.abs(L[il, 1] - R[ir, 1])
+    ra, ca = linear_sum_assignment(cost)
+    sel = cost[ra, ca] < 1e6
+    return ra[sel], ca[sel]
 
 
 class Naive:
@@ -111,12 +130,12 @@ class Naive:
             kp = self.det.detect(img)
             pts.append(np.array([k.pt for k in kp], dtype=np.float64).reshape(-1, 2))
         L, R = pts
-        sm = match_stereo(L, R, baseline_px=self.baseline_px)
-        if len(sm) < 3:
+        sl, sr = match_stereo(L, R, self.baseline_px)
+        if len(sl) < 3:
             return None
-        Xh = cv2.triangulatePoints(self.rig.P1, self.rig.P2, L[sm.left].T, R[sm.right].T)
+        Xh = cv2.triangulatePoints(self.rig.P1, self.rig.P2, L[sl].T, R[sr].T)
         Xc = (Xh[:3] / Xh[3]).T @ self.rig.R1
-        ident = identify(Xc, self.marker, left_index=sm.left, right_index=sm.right)
+        ident = identify(Xc, self.marker, left_index=sl, right_index=sr)
         if not ident.ok:
             return None
         f = kabsch(self.marker.points[ident.model_index], Xc[ident.point_index])

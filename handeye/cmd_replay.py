@@ -77,8 +77,9 @@ def run(args) -> int:
         if not args.quiet and (done % step == 0 or done == total):
             _stderr(f"track: {done}/{total} frames")
 
-    prepare_pipeline(session.rig, session.marker, say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
-    log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"))
+    tracker = prepare_pipeline(session.rig, session.marker,
+                               say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
+    log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker)
     if args.poses:
         write_track_csv(args.poses, log.rows, "--poses")
 

@@ -38,8 +38,8 @@ def run(args) -> int:
             print(f"track: {done}/{n} frames, {ok[0]} with the marker", file=sys.stderr)
 
     say = None if args.quiet else (lambda line: print(f"track: {line}", file=sys.stderr))
-    prepare_pipeline(session.rig, session.marker, say=say)
-    log = track_session(session, progress=progress)
+    tracker = prepare_pipeline(session.rig, session.marker, say=say)
+    log = track_session(session, progress=progress, tracker=tracker)
     write_track_csv(args.out, log.rows)
     dt = time.monotonic() - t0
     print(

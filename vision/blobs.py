@@ -30,8 +30,8 @@ Steps 1-4 run as one compiled kernel (:func:`_frame_regions`, numba; the
 background sample is taken in the same sweep as the band maxima). The same
 steps by OpenCV and numpy calls (``cv2.threshold``/``cv2.compare``,
 ``cv2.findNonZero``, ``cv2.connectedComponents``, the windows' moments as one
-float64 matrix product) stay as the reference the kernel is tested against
-(``_detect(..., compiled=False)``); both give the same blobs.
+float64 matrix product) are the numpy backend (``backend="numpy"``: no
+compilation), tested against the kernel; both give the same blobs.
 
 Filters: area, elongation, compactness, and regions touching the image border
 are rejected (their centre would be biased).
@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import njit
+from vision.jit import check_backend, njit
 
 __all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_levels", "frame_thresholds", "render_spots"]
 
@@ -174,7 +174,7 @@ def frame_thresholds(bg: float, noise: float, quantum: int, peak: float, cfg: "B
     return thr0, bg + contrast, bg + min(cfg.k_centroid * noise_f, 0.5 * contrast)
 
 
-def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
+def detect_blobs(image, config: BlobConfig | None = None, *, backend: str = "compiled") -> Blobs:
     """Find bright blobs and their sub-pixel centres.
 
     Parameters
@@ -182,6 +182,9 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
     image : (h, w) uint8 or uint16 ndarray
         A dark IR frame with bright blobs.
     config : BlobConfig, optional
+    backend : {"compiled", "numpy"}
+        Steps 1-4 by the numba kernel, or by OpenCV and numpy calls (the same
+        blobs; no compilation: the first frames of an install run on it).
 
     Returns
     -------
@@ -189,12 +192,12 @@ def detect_blobs(image, config: BlobConfig | None = None) -> Blobs:
         Centres in the pixel convention of OpenCV (pixel centres at integer
         coordinates).
     """
-    return _detect(image, config or BlobConfig(), True)
+    return _detect(image, config or BlobConfig(), check_backend(backend) == "compiled")
 
 
 def _detect(image, cfg: BlobConfig, compiled: bool) -> Blobs:
-    """:func:`detect_blobs`; steps 2-4 by the compiled kernel (``compiled``) or by
-    OpenCV and numpy calls (the reference the kernel is tested against)."""
+    """:func:`detect_blobs`; steps 1-4 by the compiled kernel (``compiled``) or by
+    OpenCV and numpy calls (the numpy backend)."""
     import cv2
 
     img = image
@@ -383,9 +386,10 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
             # every window holds its own region's pixels (> thr > tc): m0 > 0 and a >= 1
             ok = cfg.min_area <= a <= cfg.max_area and ring <= 1e-3 * m0 and m0 > 0
             if ok and a >= 8:
-                ok, cxx, cyy, cxy, lam1, lam2 = _region_shape(float(a), float(dx), float(dy), float(dxx),
-                                                              float(dyy), float(dxy), float(max_e2),
-                                                              float(cfg.min_compactness))
+                # the kernel's own Python source (one shape filter for both backends)
+                ok, cxx, cyy, cxy, lam1, lam2 = _region_shape.py_func(
+                    float(a), float(dx), float(dy), float(dxx), float(dyy), float(dxy), float(max_e2),
+                    float(cfg.min_compactness))
                 if ok and a >= cfg.deblend_min_area:
                     # the brightest pixel (the middle of a saturated plateau) of one spot is
                     # at its centroid; far from it, or an elongated region: maybe two spots

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import njit
+from vision.jit import check_backend, njit
 from vision.marker import MarkerModel
 from vision.pose import kabsch_arrays
 
@@ -94,7 +94,7 @@ def _fail(reason: str) -> Identification:
 
 
 def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
-             config: IdentifyConfig | None = None) -> Identification:
+             config: IdentifyConfig | None = None, backend: str = "compiled") -> Identification:
     """Match candidate 3-D points to the marker's LEDs.
 
     Parameters
@@ -105,6 +105,9 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
         The blob each candidate was triangulated from; candidates sharing a
         blob are never both used.
     config : IdentifyConfig, optional
+    backend : {"compiled", "numpy"}
+        The search (and the rigid fits) by numba kernels, or in plain Python and
+        numpy (the same assignments in the same order, tested against each other).
 
     Returns
     -------
@@ -124,19 +127,23 @@ def identify(points, marker: MarkerModel, *, left_index=None, right_index=None,
     ri = np.arange(m) if right_index is None else np.asarray(right_index, dtype=np.int64).reshape(-1)
     if len(li) != m or len(ri) != m:
         raise HandeyeError(f"left_index, right_index: expected {m} entries each, got {len(li)} and {len(ri)}")
-    code, found = _search(P, li, ri, Dm, tol, need, int(cfg.max_missing), _MAX_SOLUTIONS)
+    if check_backend(backend) == "compiled":
+        code, found = _search(P, li, ri, Dm, tol, need, int(cfg.max_missing), _MAX_SOLUTIONS)
+    else:
+        found = _search_numpy(P, marker, cfg, need, li, ri)
+        code = 1 if found is None else 0
     if code != 0:
         return _fail(f"no {need} points match the marker's distances")
-    return _choose(P, marker, cfg, found)
+    return _choose(P, marker, cfg, found, backend)
 
 
 #: The search stops past this many equally large assignments.
 _MAX_SOLUTIONS = 256
 
 
-def _search_reference(P, marker, cfg, need, left_index=None, right_index=None):
-    """The interpretation tree in plain Python and numpy (the reference :func:`_search` is
-    tested against): the list of assignments (one point index or -1 per LED), or None."""
+def _search_numpy(P, marker, cfg, need, left_index=None, right_index=None):
+    """The interpretation tree in plain Python and numpy (the numpy backend; :func:`_search`
+    is tested against it): the list of assignments (one point index or -1 per LED), or None."""
     m, n = len(P), marker.n
     Dm, tol, Dml, tl, off_diag = _marker_tables(marker, cfg)
     diff = P[:, None, :] - P[None, :, :]
@@ -205,14 +212,14 @@ def _search_reference(P, marker, cfg, need, left_index=None, right_index=None):
     return sols or None
 
 
-def _choose(P, marker, cfg, sols) -> Identification:
+def _choose(P, marker, cfg, sols, backend="compiled") -> Identification:
     """The rigid fits of the assignments ``sols`` ((k, n) int, a point per LED or -1): the best
     one, unless it is ambiguous or mirrored."""
     fits = []
     for sol in np.asarray(sols):
         mi = np.flatnonzero(sol >= 0)
         pi = sol[mi]
-        R, t, rms, rms_improper = kabsch_arrays(marker.points[mi], P[pi])
+        R, t, rms, rms_improper = kabsch_arrays(marker.points[mi], P[pi], backend)
         fits.append((_Fit(R, t, rms, rms_improper), mi, pi))
     good = [x for x in fits if x[0].rms <= cfg.fit_rms_m]
     if not good:
@@ -241,7 +248,7 @@ _I4 = np.eye(4)
 
 @njit
 def _search(P, li, ri, Dm, tol, need, max_missing, max_solutions):
-    """The interpretation tree, compiled: the rules of :func:`_search_reference`.
+    """The interpretation tree, compiled: the rules of :func:`_search_numpy`.
 
     Parameters
     ----------

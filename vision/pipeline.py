@@ -1,22 +1,24 @@
 """Per-frame pipeline: a stereo IR frame pair in, ``cam2marker`` out.
 
 1. blobs on each raw image (``vision.blobs``), centres rectified point-wise
-   with ``cv2.undistortPoints(..., R=R1, P=P1)`` (exact, and no image remap);
-   for rectified sessions the blobs are already in rectified coordinates;
+   (``StereoRig.rectify_points``: ``cv2.undistortPoints(..., R=R1, P=P1)``,
+   exact, and no image remap); for rectified sessions the blobs are already in
+   rectified coordinates;
 2. stereo pairs on rectified rows (``vision.stereo``);
-3. triangulation back into the left camera frame (``vision.triangulation``);
+3. triangulation in the rectified left frame (``vision.triangulation``);
 4. LED identification by pairwise distances (``vision.identify``);
 5. Kabsch, then Gauss-Newton on the reprojection error in both images
-   (``vision.pose``); LEDs that reproject badly are dropped and the pose
-   refitted while enough remain.
+   (``vision.pose.fit_leds``); LEDs that reproject badly are dropped and the
+   pose refitted while enough remain.
 
 A frame without a sure fit gives ``ok=False`` and a reason, never a pose.
 
-Steps 1, 2-3 (:func:`_pairs_points`), the search of step 4 and step 5
-(:func:`_fit_frame`) run as numba kernels (``vision.jit``), compiled on first
-use and cached on disk; each is tested against the numpy/OpenCV functions it
-replaces (``vision.stereo.plausible_pairs``, ``vision.triangulation``,
-``vision.pose.refine_pose``).
+This module only wires the steps; each lives in the module of its concept
+and has two backends (``vision.jit``): numba kernels, compiled on first use
+and cached on disk, and numpy/OpenCV calls, tested against each other and
+against OpenCV. ``backend="auto"`` (what ``track``, ``replay`` and
+``calibrate`` use, through :func:`prepare_pipeline`) runs the kernels when
+they are cached, and numpy while a background process compiles them.
 """
 
 from __future__ import annotations
@@ -29,14 +31,15 @@ import numpy as np
 
 from vision.blobs import BlobConfig, detect_blobs
 from vision.identify import IdentifyConfig, identify
+from vision.jit import BackendChoice, cache_state, start_cache_warmer
 from vision.marker import MarkerModel
-from vision.jit import njit
-from vision.pose import _gauss_newton, _kabsch
+from vision.pose import LED_OFF, RESIDUAL, RMS, fit_leds
 from vision.rig import StereoRig
-from vision.stereo import StereoConfig, disparity_range
-from vision.triangulation import rectified_triangulation_matrix
+from vision.stereo import StereoConfig, disparity_range, plausible_pairs
+from vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
 
-__all__ = ["PipelineConfig", "FrameResult", "MarkerTracker", "prepare_pipeline"]
+__all__ = ["PipelineConfig", "FrameResult", "MarkerTracker", "prepare_pipeline", "kernels_cached",
+           "compile_kernels", "start_kernel_compilation"]
 
 
 @dataclass(frozen=True)
@@ -99,44 +102,40 @@ class MarkerTracker:
         With ``rig.rectified`` the images are taken as rectified already.
     marker : MarkerModel
     config : PipelineConfig, optional
+    backend : {"compiled", "numpy", "auto"}
+        The per-frame steps as numba kernels (compiled on first use: 20-40 s
+        once per install, then loaded from the cache in ~0.5 s), as numpy and
+        OpenCV calls (no compilation; the same poses, several times slower), or
+        ``"auto"``: the kernels when they are cached, else numpy while a
+        background process compiles them, and the kernels from the frame after
+        they are cached (see :attr:`backend`).
     """
 
-    def __init__(self, rig: StereoRig, marker: MarkerModel, config: PipelineConfig | None = None):
+    def __init__(self, rig: StereoRig, marker: MarkerModel, config: PipelineConfig | None = None, *,
+                 backend: str = "compiled"):
         self.rig = rig
         self.marker = marker
         self.config = config or PipelineConfig()
         self._P1 = np.array(rig.P1, dtype=float)
         self._P2 = np.array(rig.P2, dtype=float)
         self._R1 = np.array(rig.R1, dtype=float)
-        self._baseline_px = float(self._P1[0, 3] - self._P2[0, 3])
-        self._disp_offset = float(self._P1[0, 2] - self._P2[0, 2])
-        self._disp_lo, self._disp_hi = disparity_range(self._baseline_px, self._disp_offset, self.config.stereo)
-        M = rectified_triangulation_matrix(self._P1, self._P2)
-        self._tri_M, self._tri_m = M[:, :4].T.copy(), M[:, 4].copy()
+        baseline_px = float(self._P1[0, 3] - self._P2[0, 3])
+        disp_offset = float(self._P1[0, 2] - self._P2[0, 2])
+        self._disp_lo, self._disp_hi = disparity_range(baseline_px, disp_offset, self.config.stereo)
+        self._tri = np.ascontiguousarray(rectified_triangulation_matrix(self._P1, self._P2))
         self._model = np.ascontiguousarray(marker.points, dtype=float)
-        P1, P2 = self._P1, self._P2
-        self._proj = (float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
-                      float(P1[0, 3]), float(P2[0, 3]))
-        self._undistort = None
+        self._need = max(self.config.identify.min_points, marker.n - self.config.identify.max_missing, 3)
+        self._choice = BackendChoice(backend, kernels_cached, start_kernel_compilation)
 
-    def _rectify(self, centers, side: int) -> np.ndarray:
-        """Blob centres of the raw left (0) or right (1) image in the rectified image:
-        ``StereoRig.rectify_points`` with its arguments prepared once."""
-        if self.rig.rectified:
-            return centers
-        if self._undistort is None:
-            import cv2
+    @property
+    def backend(self) -> str:
+        """The backend of the next frame: ``"compiled"`` or ``"numpy"``."""
+        return self._choice.current()
 
-            from vision.rig import _UNDISTORT_EPS, _UNDISTORT_ITERATIONS
-
-            rig = self.rig
-            crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, _UNDISTORT_ITERATIONS, _UNDISTORT_EPS)
-            self._undistort = (cv2.undistortPoints, [
-                (K, D if D.size else None, Rr, P, crit)
-                for K, D, Rr, P in ((rig.K1, rig.D1, rig.R1, rig.P1), (rig.K2, rig.D2, rig.R2, rig.P2))])
-        fn, args = self._undistort
-        K, D, Rr, P, crit = args[side]
-        return fn(centers.reshape(-1, 1, 2), K, D, R=Rr, P=P, criteria=crit).reshape(-1, 2)
+    @property
+    def compiling(self) -> bool:
+        """``backend="auto"`` and the kernels not cached yet (a background process compiles them)."""
+        return self._choice.waiting
 
     def _fail(self, reason, nl, nr) -> FrameResult:
         return FrameResult(False, None, float("nan"), reason, nl, nr)
@@ -156,8 +155,8 @@ class MarkerTracker:
     def warm_up(self, bit_depths=(8, 16)) -> bool:
         """Compile the per-frame kernels now, on rendered frames of this rig and marker.
 
-        The kernels compile on their first call: about 20 s on the first run of
-        an install, then loaded from numba's cache (~0.3 s). A live loop calls
+        The kernels compile on their first call: 20-40 s on the first run of
+        an install, then loaded from numba's cache (~0.5 s). A live loop calls
         this before the robot moves, so that the first real frame is not late.
 
         Parameters
@@ -207,48 +206,51 @@ class MarkerTracker:
         self.check_image(left, "left image")
         self.check_image(right, "right image")
         cfg = self.config
-        bl = detect_blobs(left, cfg.blobs)
-        br = detect_blobs(right, cfg.blobs)
+        be = self._choice.current()
+        bl = detect_blobs(left, cfg.blobs, backend=be)
+        br = detect_blobs(right, cfg.blobs, backend=be)
         nl, nr = len(bl), len(br)
         if bl.flooded or br.flooded:
             return self._fail("image flooded with bright pixels", nl, nr)
         if nl < 3 or nr < 3:
             return self._fail(f"too few blobs (left {nl}, right {nr})", nl, nr)
-        L = self._rectify(bl.centers, 0)
-        R = self._rectify(br.centers, 1)
-        il, ir, O, Xr = _pairs_points(L, R, self._disp_lo, self._disp_hi, float(cfg.stereo.row_tol_px),
-                                      self._tri_M, self._tri_m)
+        L = self.rig.rectify_points(bl.centers, "left")
+        R = self.rig.rectify_points(br.centers, "right")
+        il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px, backend=be)
         if len(il) < 3:
             return self._fail(f"{len(il)} stereo pairs", nl, nr)
+        O, Xr = triangulate_pairs(L, R, il, ir, self._tri, backend=be)
         # identified in the rectified frame: distances, fit residuals and the side
         # the camera sees the LEDs from do not depend on the frame (x_cam = R1^T x_rect)
-        ident = identify(Xr, self.marker, left_index=il, right_index=ir, config=cfg.identify)
+        ident = identify(Xr, self.marker, left_index=il, right_index=ir, config=cfg.identify, backend=be)
         if not ident.ok:
             return self._fail(ident.reason, nl, nr)
-        need = max(cfg.identify.min_points, self.marker.n - cfg.identify.max_missing, 3)
-        code, cam2marker, residual, rms, n_leds, worst_led, worst_px = _fit_frame(
-            ident.marker2cam, self._model, ident.model_index, ident.point_index, O, Xr, self._R1, *self._proj,
-            need, float(cfg.max_reprojection_px) ** 2, float(cfg.max_rms_px), float(cfg.identify.fit_rms_m),
-            *_REFINE)
-        if code == _LED_OFF:
-            return self._fail(f"LED {worst_led} reprojects {worst_px:.2f} px off", nl, nr)
-        if code == _RMS:
-            return self._fail(f"reprojection rms {rms:.2f} px", nl, nr)
-        if code == _RESIDUAL:
-            return self._fail(f"3-D residual {residual * 1e3:.1f} mm", nl, nr)
-        return FrameResult(True, cam2marker, float(residual), "", nl, nr, int(n_leds), float(rms))
+        f = fit_leds(ident.marker2cam, self._model, ident.model_index, ident.point_index, O, Xr, self._R1,
+                     self._P1, self._P2, need=self._need, max_reprojection_px=cfg.max_reprojection_px,
+                     max_rms_px=cfg.max_rms_px, fit_rms_m=cfg.identify.fit_rms_m, backend=be)
+        if f.code == LED_OFF:
+            return self._fail(f"LED {f.worst_led} reprojects {f.worst_px:.2f} px off", nl, nr)
+        if f.code == RMS:
+            return self._fail(f"reprojection rms {f.rms_px:.2f} px", nl, nr)
+        if f.code == RESIDUAL:
+            return self._fail(f"3-D residual {f.residual_m * 1e3:.1f} mm", nl, nr)
+        return FrameResult(True, f.cam2marker, float(f.residual_m), "", nl, nr, int(f.n_leds), float(f.rms_px))
 
 
-def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = None) -> MarkerTracker:
-    """A tracker whose kernels are compiled (first run of an install, ~20 s) or loaded (~0.3 s) already.
+def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = None,
+                     backend: str = "auto") -> MarkerTracker:
+    """A tracker ready for its first frame: kernels loaded (~0.5 s), or numpy while they compile.
 
     Parameters
     ----------
     rig : StereoRig
     marker : MarkerModel
     say : callable(str), optional
-        Told before, and after when it took over a second.
+        Told when the kernels compile in the background, or took over a second to prepare.
     config : PipelineConfig, optional
+    backend : {"auto", "compiled", "numpy"}
+        As :class:`MarkerTracker`. ``"compiled"`` compiles the kernels here when
+        they are not cached (20-40 s, once per install).
 
     Returns
     -------
@@ -256,134 +258,49 @@ def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = N
     """
     import time
 
-    if say is not None:
-        say("preparing the vision pipeline")
     t0 = time.monotonic()
-    tracker = MarkerTracker(rig, marker, config)
-    tracker.warm_up()
+    tracker = MarkerTracker(rig, marker, config, backend=backend)
+    if tracker.compiling:
+        if say is not None:
+            say("vision kernels not compiled yet (once per install): numpy backend while they compile "
+                "in the background")
+        return tracker
+    if tracker.backend == "compiled":
+        tracker.warm_up()
     dt = time.monotonic() - t0
     if say is not None and dt > 1.0:
         say(f"vision kernels compiled in {dt:.0f} s (the first run of an install; cached from now on)")
     return tracker
 
 
-@njit
-def _pairs_points(L, R, lo, hi, row_tol, tri_M, tri_m):
-    """Stereo candidates and their points, compiled: the pairs of
-    :func:`vision.stereo.plausible_pairs` (row-major order), their observations
-    ``O = [ul, vl, ur, vr]`` and the triangulated points of the rectified left frame
-    (``(O @ tri_M + tri_m)`` dehomogenised, :func:`rectified_triangulation_matrix`).
+def kernels_cached() -> str:
+    """Whether numba's cache holds every kernel of :meth:`MarkerTracker.process` (both bit
+    depths): ``"cached"``, ``"cold"`` or ``"none"`` (no on-disk cache), as
+    :func:`vision.jit.cache_state`."""
+    from vision import blobs, identify as ident, pose, stereo, triangulation
 
-    Returns
-    -------
-    il, ir : (k,) int64; O : (k, 4) float64, pixels; Xr : (k, 3) float64, metres.
-    """
-    nl, nr = L.shape[0], R.shape[0]
-    il = np.empty(nl * nr, np.int64)
-    ir = np.empty(nl * nr, np.int64)
-    k = 0
-    for a in range(nl):
-        for b in range(nr):
-            dx = L[a, 0] - R[b, 0]
-            if abs(L[a, 1] - R[b, 1]) <= row_tol and dx >= lo and dx <= hi:
-                il[k] = a
-                ir[k] = b
-                k += 1
-    O = np.empty((k, 4))
-    Xr = np.empty((k, 3))
-    for i in range(k):
-        O[i, 0], O[i, 1] = L[il[i], 0], L[il[i], 1]
-        O[i, 2], O[i, 3] = R[ir[i], 0], R[ir[i], 1]
-        h = np.empty(4)
-        for c in range(4):
-            h[c] = tri_m[c] + O[i, 0] * tri_M[0, c] + O[i, 1] * tri_M[1, c] + O[i, 2] * tri_M[2, c] + \
-                O[i, 3] * tri_M[3, c]
-        for c in range(3):
-            Xr[i, c] = h[c] / h[3]
-    return il[:k].copy(), ir[:k].copy(), O, Xr
+    states = [cache_state(blobs._frame_regions, "array(uint8, 2d, C)", "array(uint16, 2d, C)"),
+              cache_state(stereo._plausible_pairs), cache_state(triangulation._triangulate_pairs),
+              cache_state(ident._search), cache_state(pose._kabsch), cache_state(pose._fit_leds)]
+    for state in ("none", "cold"):
+        if state in states:
+            return state
+    return "cached"
 
 
-#: :func:`_fit_frame` outcomes.
-_FIT_OK, _LED_OFF, _RMS, _RESIDUAL = 0, 1, 2, 3
-#: Gauss-Newton steps and step tolerance of the fit: ``refine_pose``'s defaults.
-_REFINE = (3, 3e-3)
+def compile_kernels() -> bool:
+    """Compile (or load) every kernel of :meth:`MarkerTracker.process`: a compiled tracker's
+    :meth:`~MarkerTracker.warm_up` on the renderer's default rig (distorted) and 5-LED
+    marker (the kernels' argument types do not depend on the rig). The background
+    process of ``backend="auto"`` runs this. True when every rendered pair gave a pose."""
+    from vision.render import default_marker, default_rig
+
+    return MarkerTracker(default_rig(distortion=True), default_marker(5), backend="compiled").warm_up()
 
 
-@njit
-def _fit_frame(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t2, need, max_reproj2, max_rms,
-               fit_rms, iterations, tol):
-    """Step 5 of the pipeline, compiled: Gauss-Newton from the identification's fit
-    (:func:`vision.pose._gauss_newton`, ``iterations`` and ``tol`` as ``refine_pose``'s);
-    while the worst LED (largest squared residual, left or right image)
-    reprojects farther than ``sqrt(max_reproj2)`` px it is dropped, if ``need`` LEDs
-    remain, and the pose refitted from Kabsch (:func:`vision.pose._kabsch`); then the
-    RMS reprojection and the 3-D residual checks.
+def start_kernel_compilation():
+    """:func:`compile_kernels` in a background process (``vision.jit.start_cache_warmer``):
+    the Popen, or None."""
+    from vision import blobs
 
-    Returns
-    -------
-    code : ``_FIT_OK``, ``_LED_OFF``, ``_RMS`` or ``_RESIDUAL``.
-    cam2marker : (4, 4), the left camera in the marker frame (with ``x_rect = R1 x_cam``).
-    residual : float, metres, RMS of triangulated LEDs minus the fitted model.
-    rms : float, px, RMS reprojection residual.
-    n_leds : int, LEDs of the pose.
-    worst_led : int, worst_px : float, the LED that failed (``_LED_OFF``).
-    """
-    cam2marker = np.eye(4)
-    mi = mi.copy()
-    pi = pi.copy()
-    R0 = np.ascontiguousarray(marker2rect[:3, :3])
-    t0 = marker2rect[:3, 3].copy()
-    while True:
-        k = mi.shape[0]
-        X = np.empty((k, 3))
-        obs = np.empty((k, 4))
-        for i in range(k):
-            X[i] = model[mi[i]]
-            obs[i] = O[pi[i]]
-        if R0.shape[0] == 0:  # refit after a drop
-            Y = np.empty((k, 3))
-            for i in range(k):
-                Y[i] = Xr[pi[i]]
-            R0, t0, _, _ = _kabsch(X, Y)
-        R, t, res, _, _ = _gauss_newton(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
-        R0 = np.empty((0, 3))
-        worst = 0
-        e_worst = -1.0
-        for i in range(k):
-            e = max(res[i, 0] ** 2 + res[i, 1] ** 2, res[i, 2] ** 2 + res[i, 3] ** 2)
-            if np.isnan(e):  # as numpy's argmax: the first nan
-                worst, e_worst = i, e
-                break
-            if e > e_worst:
-                worst, e_worst = i, e
-        if e_worst <= max_reproj2:
-            break
-        if k - 1 < need:
-            return _LED_OFF, cam2marker, np.nan, np.nan, k, mi[worst], np.sqrt(e_worst)
-        keep = np.arange(k) != worst
-        mi = mi[keep]
-        pi = pi[keep]
-    k = mi.shape[0]
-    ss = 0.0
-    for i in range(k):
-        for c in range(4):
-            ss += res[i, c] * res[i, c]
-    rms = np.sqrt(ss / (4 * k))
-    if not np.isfinite(rms) or rms > max_rms:
-        return _RMS, cam2marker, np.nan, rms, k, -1, np.nan
-    # residual: triangulated LEDs vs the fitted model (rotation invariant: rectified frame)
-    ss = 0.0
-    for i in range(k):
-        p = model[mi[i]]
-        for c in range(3):
-            d = Xr[pi[i], c] - (R[c, 0] * p[0] + R[c, 1] * p[1] + R[c, 2] * p[2] + t[c])
-            ss += d * d
-    residual = np.sqrt(ss / k)
-    if residual > fit_rms:
-        return _RESIDUAL, cam2marker, residual, rms, k, -1, np.nan
-    # marker2cam = [R1^T R, R1^T t]; cam2marker is its inverse: [R^T R1, -R^T t]
-    for a in range(3):
-        for b in range(3):
-            cam2marker[a, b] = R[0, a] * R1[0, b] + R[1, a] * R1[1, b] + R[2, a] * R1[2, b]
-        cam2marker[a, 3] = -(R[0, a] * t[0] + R[1, a] * t[1] + R[2, a] * t[2])
-    return _FIT_OK, cam2marker, residual, rms, k, -1, np.nan
+    return start_cache_warmer(blobs._frame_regions, "vision.pipeline:compile_kernels")

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import njit
+from vision.jit import check_backend, njit
 
-__all__ = ["kabsch", "kabsch_arrays", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame"]
+__all__ = ["kabsch", "kabsch_arrays", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame",
+           "fit_leds", "LedFit"]
 
 _I4 = np.eye(4)
 _I4.setflags(write=False)
@@ -54,12 +55,13 @@ class KabschFit:
         return T
 
 
-def kabsch(model, observed) -> KabschFit:
+def kabsch(model, observed, *, backend: str = "compiled") -> KabschFit:
     """Least-squares rigid transform taking ``model`` points onto ``observed``.
 
     Parameters
     ----------
     model, observed : (k, 3) float, k >= 3, metres.
+    backend : {"compiled", "numpy"}
 
     Returns
     -------
@@ -69,23 +71,42 @@ def kabsch(model, observed) -> KabschFit:
     B = np.asarray(observed, dtype=float).reshape(-1, 3)
     if len(A) != len(B) or len(A) < 3:
         raise HandeyeError(f"kabsch: need k >= 3 matching points, got {len(A)} and {len(B)}")
-    R, t, rms, rms_improper = kabsch_arrays(A, B)
+    R, t, rms, rms_improper = kabsch_arrays(A, B, backend=check_backend(backend))
     return KabschFit(R=R, t=t, rms=rms, rms_improper=rms_improper)
 
 
-def kabsch_arrays(A, B):
+def kabsch_arrays(A, B, backend: str = "compiled"):
     """:func:`kabsch` without the checks, for the per-frame loop.
 
     Parameters
     ----------
     A, B : (k, 3) float64 ndarray, k >= 3, metres (``B ~ R A + t``).
+    backend : {"compiled", "numpy"}
 
     Returns
     -------
     R : (3, 3), t : (3,), rms : float, rms_improper : float (see :class:`KabschFit`).
     """
+    if backend == "numpy":
+        return _kabsch_numpy(np.asarray(A, dtype=float), np.asarray(B, dtype=float))
     # writable C-contiguous copies (a few numbers): one compiled specialisation for every caller
     return _kabsch(np.array(A, dtype=float, order="C"), np.array(B, dtype=float, order="C"))
+
+
+def _kabsch_numpy(A, B):
+    """:func:`kabsch_arrays` in numpy: the SVD of the cross-covariance, Umeyama's sign fix,
+    the residuals computed from the fitted points."""
+    ca, cb = A.mean(0), B.mean(0)
+    A0, B0 = A - ca, B - cb
+    U, _, Vt = np.linalg.svd(B0.T @ A0)
+    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    out = []
+    for sign in (d, -d):
+        R = U @ np.diag([1.0, 1.0, sign]) @ Vt
+        r = B0 - A0 @ R.T
+        out.append((R, np.sqrt((r * r).sum() / len(A))))
+    (R, rms), (_, rms_improper) = out
+    return R, cb - R @ ca, float(rms), float(rms_improper)
 
 
 @njit
@@ -162,7 +183,8 @@ class RefinedPose:
     converged: bool
 
 
-def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: float = 3e-3) -> RefinedPose:
+def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: float = 3e-3,
+                backend: str = "compiled") -> RefinedPose:
     """Gauss-Newton on the reprojection error in both rectified images.
 
     The two row measurements of a rectified pair see the same ``fy Y2 / Y3``,
@@ -183,6 +205,8 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
         quadratically here, so the next step would be ~tol^2 (from a Kabsch
         start the first step is ~1e-3 and leaves the pose within 1e-6 rad and
         1 um of the optimum; pass a tiny ``tol`` to iterate to the end).
+    backend : {"compiled", "numpy"}
+        :func:`_gauss_newton` or its numpy twin (the same steps, vectorised).
 
     Returns
     -------
@@ -195,7 +219,8 @@ def refine_pose(marker2rect, model, obs, P1, P2, *, iterations: int = 3, tol: fl
     o = np.array(obs, dtype=float, order="C").reshape(-1, 4)
     if len(X) != len(o):
         raise HandeyeError(f"refine_pose: {len(X)} model points but {len(o)} observations")
-    R, t, res, it, converged = _gauss_newton(
+    gn = _gauss_newton if check_backend(backend) == "compiled" else _gauss_newton_numpy
+    R, t, res, it, converged = gn(
         R0, t0, X, o, float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
         float(P1[0, 3]), float(P2[0, 3]), int(iterations), float(tol))
     T = _I4.copy()
@@ -342,3 +367,237 @@ def _gauss_newton(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol):
         res[i, 2] = (fx * x + t2) * iz + cx2 - o[i, 2]
         res[i, 3] = v - o[i, 3]
     return R, t, res, it, converged
+
+
+def _gauss_newton_numpy(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol):
+    """:func:`_gauss_newton` in numpy: the (3k, 6) Jacobian as arrays, the normal equations by
+    ``np.linalg.cholesky`` (a system that is not positive definite stops the iterations), the
+    update ``exp([w, d])`` on the left through ``scipy``'s ``Rotation.from_rotvec``."""
+    with np.errstate(all="ignore"):  # as the kernel: a zero depth gives inf/nan, not a warning
+        return _gauss_newton_steps(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
+
+
+def _gauss_newton_steps(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol):
+    from scipy.spatial.transform import Rotation
+
+    R, t = R0.copy(), t0.copy()
+    w2 = np.sqrt(2.0)
+    converged = False
+    it = 0
+    for it in range(1, iterations + 1):
+        Y = X @ R.T + t
+        x, y, z = Y[:, 0], Y[:, 1], Y[:, 2]
+        iz = 1.0 / z
+        a0 = fx * iz
+        rows, res = [], []
+        for side, (tt, cc, col) in enumerate(((t1, cx1, 0), (t2, cx2, 2))):
+            pu = (fx * x + tt) * iz
+            cu = -pu * iz
+            rows.append(np.stack([y * cu, fx - x * cu, -y * a0, a0, np.zeros_like(x), cu], 1))
+            res.append(pu - (o[:, col] - cc))
+        pv = fy * iz * y
+        a1 = w2 * fy * iz
+        wcv = -w2 * pv * iz
+        rows.append(np.stack([y * wcv - w2 * fy, -x * wcv, x * a1, np.zeros_like(x), a1, wcv], 1))
+        res.append(w2 * (pv - (0.5 * (o[:, 1] + o[:, 3]) - cy)))
+        J = np.concatenate(rows)
+        r = np.concatenate(res)
+        A = J.T @ J
+        try:
+            Lc = np.linalg.cholesky(A)
+        except np.linalg.LinAlgError:
+            break
+        if not np.all(np.isfinite(Lc)):
+            break
+        sol = np.linalg.solve(Lc.T, np.linalg.solve(Lc, J.T @ r))
+        if not np.all(np.isfinite(sol)):
+            break
+        dR = Rotation.from_rotvec(-sol[:3]).as_matrix()
+        R = dR @ R
+        t = dR @ t - sol[3:]
+        if np.abs(sol).max() < tol:
+            converged = True
+            break
+    Y = X @ R.T + t
+    iz = 1.0 / Y[:, 2]
+    v = fy * iz * Y[:, 1] + cy
+    res = np.stack([(fx * Y[:, 0] + t1) * iz + cx1 - o[:, 0], v - o[:, 1],
+                    (fx * Y[:, 0] + t2) * iz + cx2 - o[:, 2], v - o[:, 3]], 1)
+    return R, t, res, it, converged
+
+
+@dataclass(frozen=True, eq=False)
+class LedFit:
+    """Result of :func:`fit_leds`.
+
+    Attributes
+    ----------
+    code : int
+        ``FIT_OK``, ``LED_OFF`` (an LED reprojects too far and no more can be
+        dropped), ``RMS`` (reprojection RMS too large) or ``RESIDUAL`` (3-D residual).
+    cam2marker : (4, 4), the left camera in the marker frame (identity unless ``FIT_OK``).
+    residual_m : float, metres, RMS of triangulated LEDs minus the fitted model.
+    rms_px : float, RMS reprojection residual.
+    n_leds : int, LEDs of the pose.
+    worst_led : int, worst_px : float, the LED that failed (``LED_OFF``).
+    """
+
+    code: int
+    cam2marker: np.ndarray
+    residual_m: float
+    rms_px: float
+    n_leds: int
+    worst_led: int
+    worst_px: float
+
+
+#: :func:`fit_leds` outcomes.
+FIT_OK, LED_OFF, RMS, RESIDUAL = 0, 1, 2, 3
+#: Gauss-Newton steps and step tolerance of the fit: ``refine_pose``'s defaults.
+_REFINE = (3, 3e-3)
+
+
+def fit_leds(marker2rect, model, model_index, point_index, obs, points, R1, P1, P2, *, need: int,
+             max_reprojection_px: float, max_rms_px: float, fit_rms_m: float,
+             backend: str = "compiled") -> LedFit:
+    """Step 5 of the pipeline: the pose of identified LEDs, refined on both images.
+
+    Gauss-Newton (:func:`refine_pose`) from the identification's rigid fit;
+    while the worst LED (largest squared residual, left or right image)
+    reprojects farther than ``max_reprojection_px`` it is dropped, if ``need``
+    LEDs remain, and the pose refitted from Kabsch; then the RMS reprojection
+    and the 3-D residual checks.
+
+    Parameters
+    ----------
+    marker2rect : (4, 4), the identification's fit, marker -> rectified left frame.
+    model : (n, 3) float64, LED positions, marker frame, metres.
+    model_index, point_index : (k,) int64, LED of each identified candidate, and the candidate.
+    obs : (m, 4) float64, ``[ul, vl, ur, vr]`` of every candidate, rectified pixels.
+    points : (m, 3) float64, the candidates triangulated in the rectified left frame, metres.
+    R1 : (3, 3) float64, ``x_rect = R1 x_cam``.
+    P1, P2 : (3, 4) rectified projections.
+    need : int, fewest LEDs of a pose.
+    max_reprojection_px, max_rms_px, fit_rms_m : float, the checks.
+    backend : {"compiled", "numpy"}
+
+    Returns
+    -------
+    LedFit
+    """
+    proj = (float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
+            float(P1[0, 3]), float(P2[0, 3]))
+    fit = _fit_leds if check_backend(backend) == "compiled" else _fit_leds_numpy
+    return LedFit(*fit(marker2rect, model, model_index, point_index, obs, points, R1, *proj, int(need),
+                       float(max_reprojection_px) ** 2, float(max_rms_px), float(fit_rms_m), *_REFINE))
+
+
+def _fit_leds_numpy(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t2, need, max_reproj2,
+                    max_rms, fit_rms, iterations, tol):
+    """:func:`_fit_leds` in numpy (:func:`_gauss_newton_numpy`, :func:`_kabsch_numpy`)."""
+    eye = np.eye(4)
+    mi, pi = np.asarray(mi), np.asarray(pi)
+    R0, t0 = marker2rect[:3, :3].copy(), marker2rect[:3, 3].copy()
+    while True:
+        X, obs = model[mi], O[pi]
+        if R0 is None:  # refit after a drop
+            R0, t0, _, _ = _kabsch_numpy(X, Xr[pi])
+        R, t, res, _, _ = _gauss_newton_numpy(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
+        R0 = None
+        e = np.maximum(res[:, 0] ** 2 + res[:, 1] ** 2, res[:, 2] ** 2 + res[:, 3] ** 2)
+        nan = np.isnan(e)
+        worst = int(np.argmax(nan)) if nan.any() else int(np.argmax(e))
+        if not e[worst] > max_reproj2 and not nan.any():
+            break
+        if len(mi) - 1 < need:
+            return LED_OFF, eye, np.nan, np.nan, len(mi), int(mi[worst]), float(np.sqrt(e[worst]))
+        keep = np.arange(len(mi)) != worst
+        mi, pi = mi[keep], pi[keep]
+    k = len(mi)
+    rms = float(np.sqrt((res * res).sum() / (4 * k)))
+    if not np.isfinite(rms) or rms > max_rms:
+        return RMS, eye, np.nan, rms, k, -1, np.nan
+    d = Xr[pi] - (model[mi] @ R.T + t)
+    residual = float(np.sqrt((d * d).sum() / k))
+    if residual > fit_rms:
+        return RESIDUAL, eye, residual, rms, k, -1, np.nan
+    cam2marker = eye.copy()
+    cam2marker[:3, :3] = R.T @ R1
+    cam2marker[:3, 3] = -(R.T @ t)
+    return FIT_OK, cam2marker, residual, rms, k, -1, np.nan
+
+
+@njit
+def _fit_leds(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t2, need, max_reproj2, max_rms,
+               fit_rms, iterations, tol):
+    """:func:`fit_leds`, compiled: :func:`_gauss_newton` (``iterations`` and ``tol`` as
+    ``refine_pose``'s), the drops refitted from :func:`_kabsch`.
+
+    Returns
+    -------
+    code : ``FIT_OK``, ``LED_OFF``, ``_RMS`` or ``_RESIDUAL``.
+    cam2marker : (4, 4), the left camera in the marker frame (with ``x_rect = R1 x_cam``).
+    residual : float, metres, RMS of triangulated LEDs minus the fitted model.
+    rms : float, px, RMS reprojection residual.
+    n_leds : int, LEDs of the pose.
+    worst_led : int, worst_px : float, the LED that failed (``LED_OFF``).
+    """
+    cam2marker = np.eye(4)
+    mi = mi.copy()
+    pi = pi.copy()
+    R0 = np.ascontiguousarray(marker2rect[:3, :3])
+    t0 = marker2rect[:3, 3].copy()
+    while True:
+        k = mi.shape[0]
+        X = np.empty((k, 3))
+        obs = np.empty((k, 4))
+        for i in range(k):
+            X[i] = model[mi[i]]
+            obs[i] = O[pi[i]]
+        if R0.shape[0] == 0:  # refit after a drop
+            Y = np.empty((k, 3))
+            for i in range(k):
+                Y[i] = Xr[pi[i]]
+            R0, t0, _, _ = _kabsch(X, Y)
+        R, t, res, _, _ = _gauss_newton(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
+        R0 = np.empty((0, 3))
+        worst = 0
+        e_worst = -1.0
+        for i in range(k):
+            e = max(res[i, 0] ** 2 + res[i, 1] ** 2, res[i, 2] ** 2 + res[i, 3] ** 2)
+            if np.isnan(e):  # as numpy's argmax: the first nan
+                worst, e_worst = i, e
+                break
+            if e > e_worst:
+                worst, e_worst = i, e
+        if e_worst <= max_reproj2:
+            break
+        if k - 1 < need:
+            return LED_OFF, cam2marker, np.nan, np.nan, k, mi[worst], np.sqrt(e_worst)
+        keep = np.arange(k) != worst
+        mi = mi[keep]
+        pi = pi[keep]
+    k = mi.shape[0]
+    ss = 0.0
+    for i in range(k):
+        for c in range(4):
+            ss += res[i, c] * res[i, c]
+    rms = np.sqrt(ss / (4 * k))
+    if not np.isfinite(rms) or rms > max_rms:
+        return RMS, cam2marker, np.nan, rms, k, -1, np.nan
+    # residual: triangulated LEDs vs the fitted model (rotation invariant: rectified frame)
+    ss = 0.0
+    for i in range(k):
+        p = model[mi[i]]
+        for c in range(3):
+            d = Xr[pi[i], c] - (R[c, 0] * p[0] + R[c, 1] * p[1] + R[c, 2] * p[2] + t[c])
+            ss += d * d
+    residual = np.sqrt(ss / k)
+    if residual > fit_rms:
+        return RESIDUAL, cam2marker, residual, rms, k, -1, np.nan
+    # marker2cam = [R1^T R, R1^T t]; cam2marker is its inverse: [R^T R1, -R^T t]
+    for a in range(3):
+        for b in range(3):
+            cam2marker[a, b] = R[0, a] * R1[0, b] + R[1, a] * R1[1, b] + R[2, a] * R1[2, b]
+        cam2marker[a, 3] = -(R[0, a] * t[0] + R[1, a] * t[1] + R[2, a] * t[2])
+    return FIT_OK, cam2marker, residual, rms, k, -1, np.nan

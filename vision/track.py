@@ -91,7 +91,7 @@ def _default_warn(line: str) -> None:
     print(line, file=sys.stderr)
 
 
-def track_session(session, *, progress=None, warn=None, config=None) -> TrackLog:
+def track_session(session, *, progress=None, warn=None, config=None, tracker=None) -> TrackLog:
     """Estimate ``cam2marker`` for every frame pair of a session.
 
     Parameters
@@ -102,6 +102,9 @@ def track_session(session, *, progress=None, warn=None, config=None) -> TrackLog
     warn : callable(str), optional
         Receives one line per skipped frame (default: print to stderr).
     config : vision.pipeline.PipelineConfig, optional
+        For a tracker made here (compiled backend).
+    tracker : vision.pipeline.MarkerTracker, optional
+        The tracker to use (``vision.pipeline.prepare_pipeline``'s), instead of a new one.
 
     Returns
     -------
@@ -110,7 +113,8 @@ def track_session(session, *, progress=None, warn=None, config=None) -> TrackLog
     from vision.pipeline import MarkerTracker
 
     warn = warn or _default_warn
-    tracker = MarkerTracker(session.rig, session.marker, config)
+    if tracker is None:
+        tracker = MarkerTracker(session.rig, session.marker, config)
     warnings = list(session.warnings)
     for line in session.warnings:
         warn(line)

@@ -6,14 +6,18 @@ rectified left frame projects to ``xl = (f X + t1)/Z + cx1``,
 ``xr = (f X + t2)/Z + cx2`` and ``y = f Y / Z + cy`` in both images, so
 ``Z = (t1 - t2) / ((xl - cx1) - (xr - cx2))``. The row is the mean of both
 rows. Points go back to the camera frame with ``R1``: ``x_rect = R1 x_cam``,
-so ``x_cam = R1^T x_rect``.
+so ``x_cam = R1^T x_rect``. The per-frame pipeline triangulates its stereo
+candidates with :func:`triangulate_pairs` (the closed form as one linear map,
+:func:`rectified_triangulation_matrix`; compiled or numpy).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["triangulate_rectified", "rectified_to_camera", "triangulate", "rectified_triangulation_matrix"]
+from vision.jit import check_backend, njit
+
+__all__ = ["triangulate_rectified", "rectified_triangulation_matrix", "triangulate_pairs"]
 
 
 def triangulate_rectified(left, right, P1, P2) -> np.ndarray:
@@ -47,26 +51,6 @@ def triangulate_rectified(left, right, P1, P2) -> np.ndarray:
     return np.stack([X, Y, Z], axis=1)
 
 
-def rectified_to_camera(points_rect, R1) -> np.ndarray:
-    """``x_cam = R1^T x_rect`` for (n, 3) points (metres)."""
-    return np.asarray(points_rect, dtype=float).reshape(-1, 3) @ np.asarray(R1, dtype=float)
-
-
-def triangulate(rig, left, right) -> np.ndarray:
-    """Triangulate rectified pixel pairs of ``rig`` into the left camera frame.
-
-    Parameters
-    ----------
-    rig : vision.rig.StereoRig
-    left, right : (n, 2) float, rectified pixels.
-
-    Returns
-    -------
-    (n, 3) float, metres, left camera frame.
-    """
-    return rectified_to_camera(triangulate_rectified(left, right, rig.P1, rig.P2), rig.R1)
-
-
 def rectified_triangulation_matrix(P1, P2) -> np.ndarray:
     """(4, 5) matrix ``M``: homogeneous points of the rectified left frame from
     rectified pixel pairs, ``(X W, Y W, Z W, W) = M @ (xl, yl, xr, yr, 1)``.
@@ -87,3 +71,43 @@ def rectified_triangulation_matrix(P1, P2) -> np.ndarray:
     yw = np.array([0.0, 0.5, 0.0, 0.5, -cy]) / fy
     zw = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
     return np.stack([xw, yw, zw, w])
+
+
+def triangulate_pairs(left, right, il, ir, M, *, backend: str = "compiled"):
+    """Observations and points of the rectified left frame of stereo pairs.
+
+    Parameters
+    ----------
+    left, right : (nl, 2), (nr, 2) float64 ndarray, rectified pixels.
+    il, ir : (k,) int64 ndarray, the pairs (``vision.stereo.plausible_pairs``).
+    M : (4, 5) float64, :func:`rectified_triangulation_matrix`.
+    backend : {"compiled", "numpy"}
+
+    Returns
+    -------
+    O : (k, 4) float64, pixels, ``[ul, vl, ur, vr]`` of each pair.
+    Xr : (k, 3) float64, metres, rectified left frame (non-finite without disparity).
+    """
+    if check_backend(backend) == "compiled":
+        return _triangulate_pairs(left, right, il, ir, M)
+    O = np.concatenate([left[il], right[ir]], axis=1)
+    h = O @ M[:, :4].T + M[:, 4]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return O, h[:, :3] / h[:, 3:]
+
+
+@njit
+def _triangulate_pairs(L, R, il, ir, M):
+    """:func:`triangulate_pairs`, compiled."""
+    k = il.shape[0]
+    O = np.empty((k, 4))
+    Xr = np.empty((k, 3))
+    h = np.empty(4)
+    for i in range(k):
+        O[i, 0], O[i, 1] = L[il[i], 0], L[il[i], 1]
+        O[i, 2], O[i, 3] = R[ir[i], 0], R[ir[i], 1]
+        for c in range(4):
+            h[c] = M[c, 4] + O[i, 0] * M[c, 0] + O[i, 1] * M[c, 1] + O[i, 2] * M[c, 2] + O[i, 3] * M[c, 3]
+        for c in range(3):
+            Xr[i, c] = h[c] / h[3]
+    return O, Xr

@@ -134,7 +134,7 @@ def _scene(rng, marker, kind):
 def test_compiled_search_meets_the_assignments_of_the_reference(marker):
     """The compiled interpretation tree finds the same assignments, in the same order, as the
     recursive reference search, scene for scene."""
-    from vision.identify import IdentifyConfig, _marker_tables, _search, _search_reference
+    from vision.identify import IdentifyConfig, _marker_tables, _search, _search_numpy
 
     rng = np.random.default_rng(21)
     cfg = IdentifyConfig()
@@ -144,7 +144,7 @@ def test_compiled_search_meets_the_assignments_of_the_reference(marker):
     for k in range(280):
         kinds = ("plain", "hidden", "copies", "strays", "nan", "shared", "clusters")
         pts, left, right = _scene(rng, marker, kinds[k % 7])
-        ref = _search_reference(pts, marker, cfg, need, left, right)
+        ref = _search_numpy(pts, marker, cfg, need, left, right)
         code, sols = _search(pts, left, right, Dm, tol, need, cfg.max_missing, 256)
         assert (code == 0) == (ref is not None)
         if ref is not None:
@@ -153,3 +153,22 @@ def test_compiled_search_meets_the_assignments_of_the_reference(marker):
             capped += len(ref) > 256
     assert found > 100
     assert capped == (40 if marker.n == 5 else 0)
+
+
+@pytest.mark.parametrize("marker", [M4, M5])
+def test_the_backends_identify_alike(marker):
+    """identify(backend="numpy") and the compiled one: the same LEDs, reasons and fits."""
+    rng = np.random.default_rng(22)
+    ok = 0
+    for k in range(70):
+        kinds = ("plain", "hidden", "copies", "strays", "nan", "shared", "clusters")
+        pts, left, right = _scene(rng, marker, kinds[k % 7])
+        a = identify(pts, marker, left_index=left, right_index=right, backend="compiled")
+        b = identify(pts, marker, left_index=left, right_index=right, backend="numpy")
+        assert (a.ok, a.reason) == (b.ok, b.reason)
+        if a.ok:
+            ok += 1
+            np.testing.assert_array_equal(a.model_index, b.model_index)
+            np.testing.assert_array_equal(a.point_index, b.point_index)
+            np.testing.assert_allclose(a.marker2cam, b.marker2cam, atol=1e-12)
+    assert ok > 20

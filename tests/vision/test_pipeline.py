@@ -162,29 +162,6 @@ def test_round_trip_render_then_track(tmp_path, args):
     assert max(rot) < 0.1 and max(pos) < 1e-3  # never a wrong pose
 
 
-def test_compiled_pairs_and_points_are_the_plausible_pairs_triangulated():
-    """Against vision.stereo.plausible_pairs and the closed-form triangulate_rectified."""
-    from vision.pipeline import _pairs_points
-    from vision.stereo import disparity_range, plausible_pairs
-    from vision.triangulation import rectified_triangulation_matrix, triangulate_rectified
-
-    rig = _rig()
-    P1, P2 = rig.P1, rig.P2
-    lo, hi = disparity_range(P1[0, 3] - P2[0, 3], P1[0, 2] - P2[0, 2])
-    M = rectified_triangulation_matrix(P1, P2)
-    rng = np.random.default_rng(14)
-    for _ in range(20):
-        L = rng.uniform([0, 0], SIZE, (int(rng.integers(0, 12)), 2))
-        R = np.vstack([L[: len(L) // 2] - [rng.uniform(20, 400), 0] + rng.normal(0, 1.0, (len(L) // 2, 2)),
-                       rng.uniform([0, 0], SIZE, (int(rng.integers(0, 6)), 2))])
-        il, ir, O, Xr = _pairs_points(L, R, lo, hi, 2.0, M[:, :4].T.copy(), M[:, 4].copy())
-        rl, rr = plausible_pairs(L, R, lo, hi, 2.0)
-        np.testing.assert_array_equal(il, rl)
-        np.testing.assert_array_equal(ir, rr)
-        np.testing.assert_array_equal(O, np.hstack([L[rl], R[rr]]))
-        np.testing.assert_allclose(Xr, triangulate_rectified(L[rl], R[rr], P1, P2), rtol=1e-12, atol=1e-12)
-
-
 def _fit_case(marker, rng, bad_led=None, bad_px=0.0):
     """Exact rectified observations of the marker, one LED moved by ``bad_px`` in the left image."""
     from vision.pose import project_rectified_frame
@@ -202,25 +179,24 @@ def _fit_case(marker, rng, bad_led=None, bad_px=0.0):
     return rig, start, O, Y
 
 
-def _run_fit(marker, rig, start, O, Y, need):
-    from vision.pipeline import _REFINE, _fit_frame
+def _run_fit(marker, rig, start, O, Y, need, backend="compiled"):
+    from vision.pose import fit_leds
 
-    P1, P2 = rig.P1, rig.P2
-    proj = (P1[0, 0], P1[1, 1], P1[0, 2], P1[1, 2], P2[0, 2], P1[0, 3], P2[0, 3])
     n = marker.n
-    # argument types as MarkerTracker passes them (one compiled specialisation)
-    return _fit_frame(start, marker.points, np.arange(n), np.arange(n), O, Y, np.array(rig.R1, dtype=float),
-                      *(float(v) for v in proj), need, 1.0, 0.5, 1e-3, *_REFINE)
+    f = fit_leds(start, marker.points, np.arange(n), np.arange(n), O, Y, np.array(rig.R1, dtype=float), rig.P1,
+                 rig.P2, need=need, max_reprojection_px=1.0, max_rms_px=0.5, fit_rms_m=1e-3, backend=backend)
+    return f.code, f.cam2marker, f.residual_m, f.rms_px, f.n_leds, f.worst_led, f.worst_px
 
 
-def test_compiled_fit_is_refine_pose_and_drops_a_bad_led():
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_fit_is_refine_pose_and_drops_a_bad_led(backend):
     """The pipeline's fit step against vision.pose.refine_pose and kabsch, called here in
     the order the step documents: refine all LEDs; a bad one dropped, Kabsch, refine the rest."""
     from vision.pose import kabsch, refine_pose
 
     rng = np.random.default_rng(15)
     rig, start, O, Y = _fit_case(M5, rng)
-    code, cam2marker, residual, rms, n_leds, _, _ = _run_fit(M5, rig, start, O, Y, 4)
+    code, cam2marker, residual, rms, n_leds, _, _ = _run_fit(M5, rig, start, O, Y, 4, backend)
     ref = refine_pose(start, M5.points, O, rig.P1, rig.P2)
     marker2cam = ref.marker2rect.copy()
     marker2cam[:3] = rig.R1.T @ ref.marker2rect[:3]
@@ -231,7 +207,7 @@ def test_compiled_fit_is_refine_pose_and_drops_a_bad_led():
     np.testing.assert_allclose(residual, np.sqrt((d * d).sum() / 5), rtol=1e-9)
     # LED 2 off by 3 px: dropped, and the pose refitted on the other four
     rig, start, O, Y = _fit_case(M5, rng, bad_led=2, bad_px=3.0)
-    code, cam2marker, residual, rms, n_leds, _, _ = _run_fit(M5, rig, start, O, Y, 4)
+    code, cam2marker, residual, rms, n_leds, _, _ = _run_fit(M5, rig, start, O, Y, 4, backend)
     keep = [0, 1, 3, 4]
     f = kabsch(M5.points[keep], Y[keep])
     ref = refine_pose(f.transform, M5.points[keep], O[keep], rig.P1, rig.P2)
@@ -240,17 +216,18 @@ def test_compiled_fit_is_refine_pose_and_drops_a_bad_led():
     np.testing.assert_allclose(cam2marker, invert(marker2cam), atol=1e-12)
 
 
-def test_compiled_fit_refuses_what_it_cannot_drop():
-    from vision.pipeline import _LED_OFF, _RESIDUAL
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_fit_refuses_what_it_cannot_drop(backend):
+    from vision.pose import LED_OFF as _LED_OFF, RESIDUAL as _RESIDUAL
 
     rng = np.random.default_rng(16)
     # a 4-LED marker needs all four: the bad LED is reported, with its error
     rig, start, O, Y = _fit_case(M4, rng, bad_led=1, bad_px=4.0)
-    code, _, _, _, _, worst_led, worst_px = _run_fit(M4, rig, start, O, Y, 4)
+    code, _, _, _, _, worst_led, worst_px = _run_fit(M4, rig, start, O, Y, 4, backend)
     assert code == _LED_OFF and worst_led == 1 and 1.0 < worst_px < 4.0
     # triangulated points 5 mm off the model (the images agree): the 3-D residual check
     rig, start, O, Y = _fit_case(M5, rng)
-    code, _, residual, _, _, _, _ = _run_fit(M5, rig, start, O, Y + [0.0, 0.0, 0.005], 4)
+    code, _, residual, _, _, _, _ = _run_fit(M5, rig, start, O, Y + [0.0, 0.0, 0.005], 4, backend)
     assert code == _RESIDUAL and abs(residual - 0.005) < 1e-4
 
 
@@ -280,3 +257,74 @@ def test_16_bit_copies_give_the_poses_of_the_8_bit_frames(rectified):
             n += 1
             np.testing.assert_allclose(b.cam2marker, a.cam2marker, atol=1e-6, rtol=0)
     assert n >= 5
+
+
+@pytest.mark.parametrize("rectified", [False, True])
+def test_the_numpy_backend_gives_the_poses_of_the_compiled_one(rectified):
+    """Blobs, pairs, triangulation, identification and fit in numpy: the same outcome and the
+    same pose as the kernels, frame for frame (strays, a hidden LED, 8 and 16 bit)."""
+    rng = np.random.default_rng(32)
+    rig = _rig(rectified)
+    fast = MarkerTracker(rig, M5, backend="compiled")
+    slow = MarkerTracker(rig, M5, backend="numpy")
+    assert (fast.backend, slow.backend) == ("compiled", "numpy")
+    n = 0
+    for k in range(8):
+        T = _cam2marker(rng, rng.uniform(0.6, 1.1))
+        keep = None if k % 3 else [0, 1, 2, 4]
+        left, right = _frame(rig, M5, T, rng, keep=keep, strays=k % 4, dtype=np.uint16 if k % 2 else np.uint8)
+        a, b = fast.process(left, right), slow.process(left, right)
+        assert (a.ok, a.reason, a.n_left, a.n_right, a.n_leds) == (b.ok, b.reason, b.n_left, b.n_right, b.n_leds)
+        if a.ok:
+            n += 1
+            np.testing.assert_allclose(b.cam2marker, a.cam2marker, atol=1e-9, rtol=0)
+            assert rotation_error_deg(a.cam2marker, T) < 0.2
+    assert n >= 6
+
+
+class _Warmer:
+    def __init__(self):
+        self.polls = 0
+
+    def poll(self):
+        self.polls += 1
+        return 0
+
+
+def test_auto_runs_numpy_while_the_kernels_compile_then_switches(monkeypatch):
+    import vision.pipeline as pipeline
+
+    state = {"cache": "cold", "started": 0}
+
+    def start():
+        state["started"] += 1
+        return _Warmer()
+
+    monkeypatch.setattr(pipeline, "kernels_cached", lambda: state["cache"])
+    monkeypatch.setattr(pipeline, "start_kernel_compilation", start)
+    rng = np.random.default_rng(33)
+    rig = _rig()
+    left, right = _frame(rig, M5, _cam2marker(rng, 0.8), rng)
+    tracker = MarkerTracker(rig, M5, backend="auto")
+    assert tracker.compiling and state["started"] == 1
+    assert tracker.process(left, right).ok and tracker.backend == "numpy"
+    state["cache"] = "cached"  # the background process has finished
+    for _ in range(16):  # looked at every 16 frames
+        tracker.process(left, right)
+    assert tracker.backend == "compiled" and not tracker.compiling
+    # cached from the start: compiled, nothing started
+    assert MarkerTracker(rig, M5, backend="auto").backend == "compiled" and state["started"] == 1
+    # no on-disk cache at all: numpy, nothing started (it could not be kept)
+    state["cache"] = "none"
+    t = MarkerTracker(rig, M5, backend="auto")
+    assert t.backend == "numpy" and not t.compiling and state["started"] == 1
+    with pytest.raises(ValueError, match="backend"):
+        MarkerTracker(rig, M5, backend="fast")
+
+
+def test_the_kernels_of_this_install_are_cached_after_a_compiled_frame():
+    """kernels_cached reads numba's real index files: a compiled tracker's warm-up fills them."""
+    from vision.pipeline import kernels_cached
+
+    MarkerTracker(_rig(), M5, backend="compiled").warm_up()
+    assert kernels_cached() == "cached"

@@ -1,10 +1,14 @@
 """Kabsch fit and the two-view reprojection refinement against SciPy's least_squares."""
 
+import functools
+
 import numpy as np
+import pytest
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from vision.pose import kabsch, project_rectified_frame, refine_pose
+from vision import pose
+from vision.pose import project_rectified_frame
 
 P1 = np.array([[900.0, 0, 380, 0], [0, 900, 290, 0], [0, 0, 1, 0]])
 P2 = P1.copy()
@@ -12,7 +16,18 @@ P2[0, 3] = -900 * 0.14
 M5 = np.array([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0], [0.025, 0.02, 0.03]])
 
 
-def test_kabsch_recovers_the_transform_and_fixes_reflections():
+@pytest.fixture(params=["compiled", "numpy"])
+def backend(request):
+    """Every test runs on both backends (the numba kernels and their numpy twins)."""
+    return request.param
+
+
+def _fns(backend):
+    return (functools.partial(pose.kabsch, backend=backend), functools.partial(pose.refine_pose, backend=backend))
+
+
+def test_kabsch_recovers_the_transform_and_fixes_reflections(backend):
+    kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(0)
     R = Rotation.random(random_state=2).as_matrix()
     t = np.array([0.1, -0.2, 0.9])
@@ -30,7 +45,8 @@ def test_kabsch_recovers_the_transform_and_fixes_reflections():
     np.testing.assert_allclose(f.R, r.as_matrix(), atol=1e-9)
 
 
-def test_refinement_reaches_the_least_squares_optimum():
+def test_refinement_reaches_the_least_squares_optimum(backend):
+    kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(1)
     for seed in range(5):
         R = Rotation.from_euler("xyz", [180 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 360)],
@@ -57,8 +73,9 @@ def test_refinement_reaches_the_least_squares_optimum():
         assert np.abs(two.marker2rect[:3, 3] - ls.x[3:]).max() < 1e-6
 
 
-def test_refinement_beats_the_3d_fit():
+def test_refinement_beats_the_3d_fit(backend):
     """Depth noise dominates the triangulated points; the 2-view refinement removes most of its effect."""
+    kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(3)
     err_k, err_r = [], []
     from vision.triangulation import triangulate_rectified
@@ -78,10 +95,11 @@ def test_refinement_beats_the_3d_fit():
     assert np.median(err_r) < 0.7 * np.median(err_k)
 
 
-def test_one_compiled_step_is_the_gauss_newton_step():
+def test_one_compiled_step_is_the_gauss_newton_step(backend):
     """One iteration against a step built here from a central-difference Jacobian of the
     weighted residuals [u left, u right, sqrt(2) mean row], numpy's lstsq and SciPy's
     rotation exponential (left-multiplied update)."""
+    kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(4)
     R = Rotation.from_euler("xyz", [190, 15, 70], degrees=True).as_matrix()
     t = np.array([0.03, -0.05, 0.8])
@@ -109,8 +127,9 @@ def test_one_compiled_step_is_the_gauss_newton_step():
     np.testing.assert_allclose(one.residuals_px, project_rectified_frame(Y, P1, P2) - obs, atol=1e-9)
 
 
-def test_refinement_stops_on_a_singular_system():
+def test_refinement_stops_on_a_singular_system(backend):
     """Fewer than 2 LEDs cannot fix 6 parameters: the Cholesky pivot fails, the pose stays."""
+    kabsch, refine_pose = _fns(backend)
     start = np.eye(4)
     start[:3, 3] = (0.0, 0.0, 1.0)
     obs = project_rectified_frame(M5[:1] + start[:3, 3], P1, P2)
@@ -119,11 +138,39 @@ def test_refinement_stops_on_a_singular_system():
     np.testing.assert_array_equal(one.marker2rect, start)
 
 
-def test_a_point_on_the_camera_plane_gives_a_non_finite_fit_not_an_error():
+def test_a_point_on_the_camera_plane_gives_a_non_finite_fit_not_an_error(backend):
     """Division by zero inside the compiled step follows numpy (inf/nan), so the pipeline's
     finiteness check refuses the pose instead of an exception escaping."""
+    kabsch, refine_pose = _fns(backend)
     start = np.eye(4)
     model = M5 - M5[2]  # LED 2 at the origin of the rectified frame: depth 0
     obs = np.full((5, 4), 300.0)
     res = refine_pose(start, model, obs, P1, P2)
     assert not res.converged and not np.isfinite(res.rms_px)
+
+
+def test_the_backends_give_the_same_fits():
+    """Kabsch, the refinement and the pipeline's LED fit: numba kernels and numpy twins agree."""
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        R = Rotation.from_euler("xyz", [180 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 360)],
+                                degrees=True).as_matrix()
+        t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.2)])
+        Y = M5 @ R.T + t
+        B = Y + rng.normal(0, 2e-4, Y.shape)
+        a, b = pose.kabsch(M5, B, backend="compiled"), pose.kabsch(M5, B, backend="numpy")
+        np.testing.assert_allclose(a.R, b.R, atol=1e-12)
+        np.testing.assert_allclose(a.t, b.t, atol=1e-12)
+        np.testing.assert_allclose([a.rms, a.rms_improper], [b.rms, b.rms_improper], rtol=1e-6, atol=1e-9)
+        obs = project_rectified_frame(Y, P1, P2) + rng.normal(0, 0.05, (5, 4))
+        obs[int(rng.integers(0, 5)), 0] += rng.choice([0.0, 3.0])  # sometimes an LED to drop
+        ra, rb = (pose.refine_pose(a.transform, M5, obs, P1, P2, backend=be) for be in ("compiled", "numpy"))
+        np.testing.assert_allclose(ra.marker2rect, rb.marker2rect, atol=1e-12)
+        np.testing.assert_allclose(ra.residuals_px, rb.residuals_px, atol=1e-9)
+        assert (ra.iterations, ra.converged) == (rb.iterations, rb.converged)
+        fa, fb = (pose.fit_leds(a.transform, M5, np.arange(5), np.arange(5), obs, B, np.eye(3), P1, P2, need=4,
+                                max_reprojection_px=1.0, max_rms_px=0.5, fit_rms_m=1e-3, backend=be)
+                  for be in ("compiled", "numpy"))
+        assert (fa.code, fa.n_leds, fa.worst_led) == (fb.code, fb.n_leds, fb.worst_led)
+        np.testing.assert_allclose(fa.cam2marker, fb.cam2marker, atol=1e-12)
+        np.testing.assert_allclose([fa.rms_px, fa.residual_m], [fb.rms_px, fb.residual_m], rtol=1e-9, atol=1e-12)
