@@ -35,6 +35,18 @@ poses reported on frames of 10 strays only, of half the marker, and of its
 mirror image (all must be zero).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py --sweep [--frames 60]
+
+The speed comparison also prints the end-to-end rate of ``track_session``
+(read, decode, track) on the 1280x1024 session with 1 decoding thread and
+with all cores (``--jobs``), and their ratio, in the same run; and the
+pipeline's own rate on both backends (``numpy`` and ``compiled``).
+
+``--first-run`` times ``handeye replay fixtures/stopgo-raw`` as on a fresh
+install (an empty numba cache in a temporary directory): the first run
+tracks on numpy while the kernels compile in the background; then the time
+until they are cached, and a second run (compiled).
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py --first-run
 """
 
 from __future__ import annotations
@@ -296,19 +308,78 @@ def sweep(root: Path, frames: int) -> int:
     return 0
 
 
+def end_to_end(session, tracker, jobs_list, repeats):
+    """Frames per second of ``track_session`` (read, decode, track) per number of decoding
+    threads, interleaved, best of ``repeats``."""
+    from vision.track import track_session
+
+    best = {j: np.inf for j in jobs_list}
+    for _ in range(repeats):
+        for j in jobs_list:
+            t0 = time.perf_counter()
+            track_session(session, tracker=tracker, jobs=j, warn=lambda _: None)
+            best[j] = min(best[j], time.perf_counter() - t0)
+    return {j: len(session.frames) / best[j] for j in jobs_list}
+
+
+def first_run(root: Path) -> int:
+    """``handeye replay fixtures/stopgo-raw`` on an empty numba cache, then after the background
+    compilation, as on a fresh install."""
+    import fcntl
+    import subprocess
+    import sys
+
+    here = Path(__file__).resolve().parent.parent
+    cache = root / "numba-cache"
+    cache.mkdir()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    cmd = [sys.executable, "-m", "handeye", "replay", str(here / "fixtures" / "stopgo-raw"), "--out",
+           str(root / "r.json")]
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; empty NUMBA_CACHE_DIR")
+    t0 = time.perf_counter()
+    one = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    t_first = time.perf_counter() - t0
+    print(f"  first run : {t_first:5.2f} s wall (exit {one.returncode}; numpy backend while the kernels compile)")
+    # the background compilation holds a lock in the cache directory until it has finished
+    t1 = time.perf_counter()
+    locks = []
+    while time.perf_counter() - t1 < 600:
+        locks = list(cache.rglob("handeye-warm.lock"))
+        if locks:
+            fd = os.open(locks[0], os.O_WRONLY)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                pass
+            finally:
+                os.close(fd)
+        time.sleep(0.5)
+    print(f"  kernels compiled in the background {time.perf_counter() - t0:5.1f} s after the first run started")
+    t2 = time.perf_counter()
+    two = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    print(f"  next run  : {time.perf_counter() - t2:5.2f} s wall (exit {two.returncode}; compiled, from the cache)")
+    same = one.stdout.splitlines()[:-1] == two.stdout.splitlines()[:-1]
+    print(f"  same summary from both runs: {'yes' if same else 'NO'}")
+    if not same:
+        print(one.stdout, two.stdout)
+    return 0 if one.returncode == two.returncode == 0 and same else 1
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--keep", metavar="DIR", help="render into DIR (kept) instead of a temporary directory")
     ap.add_argument("--sweep", action="store_true", help="acceptance sweep instead of the speed comparison")
+    ap.add_argument("--first-run", action="store_true", help="time replay on an empty compile cache")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     tmp = tempfile.TemporaryDirectory() if not args.keep else None
     root = Path(args.keep or tmp.name)
-    if args.sweep:
+    if args.sweep or args.first_run:
         try:
-            return sweep(root, args.frames)
+            return sweep(root, args.frames) if args.sweep else first_run(root)
         finally:
             if tmp is not None:
                 tmp.cleanup()
@@ -331,7 +402,13 @@ def main(argv=None) -> int:
             r = ours.process(left, right)
             return r.cam2marker if r.ok else None
 
-        routes = {"pipeline": run_ours, "remap+ours": remap.process, "naive": naive.process,
+        numpy_tracker = MarkerTracker(s.rig, s.marker, backend="numpy")
+
+        def run_numpy(left, right):
+            r = numpy_tracker.process(left, right)
+            return r.cam2marker if r.ok else None
+
+        routes = {"pipeline": run_ours, "numpy": run_numpy, "remap+ours": remap.process, "naive": naive.process,
                   "naive-default": naive_default.process}
         t0 = time.perf_counter()
         run_ours(*imgs[0])  # first call: compiles the kernels, or loads them from numba's cache
@@ -357,6 +434,13 @@ def main(argv=None) -> int:
               f"{first_call:.2f} s")
         print(f"  blob centre error vs true projection: median {np.median(ce):.4f} px, "
               f"p95 {np.percentile(ce, 95):.4f} px ({len(ce)} unoccluded LED images)")
+        if size == "1280x1024":
+            from vision.track import default_jobs
+
+            n = max(default_jobs(), 2)
+            rate = end_to_end(s, ours, (1, n), max(2, args.repeats // 2))
+            print(f"  end to end (read, decode, track; compiled): {rate[1]:.0f} frames/s with 1 decoding thread, "
+                  f"{rate[n]:.0f} with {n} (--jobs {n}): {rate[n] / rate[1]:.2f}x")
     if tmp is not None:
         tmp.cleanup()
     return 0

@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_solve_arguments(parser)
     add_reading_arguments(parser, camera=False)
     parser.add_argument("--poses", metavar="POSES.csv", help="also write the per-frame marker poses (track format)")
+    from handeye.cmd_track import add_vision_arguments
+
+    add_vision_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr (warnings still)")
 
 
@@ -77,9 +80,12 @@ def run(args) -> int:
         if not args.quiet and (done % step == 0 or done == total):
             _stderr(f"track: {done}/{total} frames")
 
-    tracker = prepare_pipeline(session.rig, session.marker,
+    if args.jobs is not None and args.jobs < 1:
+        raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {args.jobs}")
+    tracker = prepare_pipeline(session.rig, session.marker, backend=args.backend,
                                say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
-    log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker)
+    log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker,
+                        jobs=args.jobs, quiet_native=True)
     if args.poses:
         write_track_csv(args.poses, log.rows, "--poses")
 

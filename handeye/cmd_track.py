@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 import time
 
+from calib.errors import HandeyeError
+
 HELP = "find the marker in every stereo frame of a session and write the camera poses (track CSV)"
 
 
@@ -12,7 +14,17 @@ def add_arguments(parser) -> None:
     parser.add_argument("session", metavar="SESSION", help="session directory (handeye-session/1)")
     parser.add_argument("--out", required=True, metavar="POSES.csv",
                         help="output CSV: t,ok,x,y,z,rx,ry,rz,residual_m (cam2marker per frame)")
+    add_vision_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def add_vision_arguments(parser) -> None:
+    """``--jobs`` and ``--backend``, shared with ``replay``."""
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="threads decoding the images (default: all cores)")
+    parser.add_argument("--backend", default="auto", choices=("auto", "compiled", "numpy"),
+                        help="vision kernels: auto (default: compiled when cached, numpy while they compile "
+                             "in the background), compiled, or numpy")
 
 
 def run(args) -> int:
@@ -38,8 +50,10 @@ def run(args) -> int:
             print(f"track: {done}/{n} frames, {ok[0]} with the marker", file=sys.stderr)
 
     say = None if args.quiet else (lambda line: print(f"track: {line}", file=sys.stderr))
-    tracker = prepare_pipeline(session.rig, session.marker, say=say)
-    log = track_session(session, progress=progress, tracker=tracker)
+    if args.jobs is not None and args.jobs < 1:
+        raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {args.jobs}")
+    tracker = prepare_pipeline(session.rig, session.marker, say=say, backend=args.backend)
+    log = track_session(session, progress=progress, tracker=tracker, jobs=args.jobs, quiet_native=True)
     write_track_csv(args.out, log.rows)
     dt = time.monotonic() - t0
     print(

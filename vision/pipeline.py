@@ -205,8 +205,14 @@ class MarkerTracker:
         """
         self.check_image(left, "left image")
         self.check_image(right, "right image")
-        cfg = self.config
         be = self._choice.current()
+        if be == "numpy":
+            with np.errstate(all="ignore"):  # as the kernels: inf/nan where a depth is 0, no warning lines
+                return self._process(left, right, be)
+        return self._process(left, right, be)
+
+    def _process(self, left, right, be: str) -> FrameResult:
+        cfg = self.config
         bl = detect_blobs(left, cfg.blobs, backend=be)
         br = detect_blobs(right, cfg.blobs, backend=be)
         nl, nr = len(bl), len(br)

@@ -1,8 +1,9 @@
 """Run the vision pipeline over a session: one pose row per frame pair.
 
-Damaged frames (missing or unreadable image, not a single-channel 8/16-bit
-PNG, the wrong size, a bit depth other than the session's) are skipped with
-one warning line each and counted; rows of ``frames.csv`` that the session
+Damaged frames (missing or unreadable image, not a regular file, not a PNG,
+not a single-channel 8/16-bit PNG, the wrong size or an absurd one, a bit
+depth other than the session's) are skipped with one warning line each and
+counted, checked from the PNG header before decoding where it can be; rows of ``frames.csv`` that the session
 reader left out count as skipped too. The output is the spec's track CSV,
 ``t,ok,x,y,z,rx,ry,rz,residual_m``.
 """
@@ -11,14 +12,18 @@ from __future__ import annotations
 
 from calib.errors import HandeyeError
 
+import contextlib
 import os
+import stat
+import struct
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TrackRow", "TrackLog", "read_frame_image", "track_session"]
+__all__ = ["TrackRow", "TrackLog", "read_frame_image", "read_frame_pairs", "default_jobs", "native_stderr_silenced",
+           "track_session", "MAX_PIXELS"]
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
@@ -53,31 +58,101 @@ class TrackLog:
         return sum(1 for r in self.rows if r.ok)
 
 
-def read_frame_image(path) -> np.ndarray:
-    """Read one IR frame as ``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` would.
+#: Largest image a frame may be, pixels: a valid PNG header can announce 2^62.
+MAX_PIXELS = 1 << 30
+#: Largest image file read, bytes (a 1280x1024 16-bit PNG is under 3 MB).
+MAX_FILE_BYTES = 1 << 29
+_JPEG_SIGNATURE = b"\xff\xd8\xff"
 
-    Raises
-    ------
-    ValueError
-        Missing or unreadable file, or not a single-channel 8/16-bit image.
-    """
-    import cv2
 
-    path = Path(path)
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "FIFO"), (stat.S_ISDIR, "directory"), (stat.S_ISCHR, "character device"),
+                       (stat.S_ISBLK, "block device"), (stat.S_ISSOCK, "socket")):
+        if test(mode):
+            return name
+    return "special file"
+
+
+def _read_bytes(path: Path) -> bytes:
+    """The file's bytes; a FIFO, device or directory is refused without blocking on it
+    (opened non-blocking, then ``fstat``)."""
     try:
-        data = np.fromfile(os.fspath(path), dtype=np.uint8)
+        fd = os.open(os.fspath(path), os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise HandeyeError(f"{path}: missing image") from None
     except OSError as exc:
         raise HandeyeError(f"{path}: unreadable image ({exc.strerror or exc})") from None
-    head = data[:26].tobytes()
-    if head[:8] == _PNG_SIGNATURE and len(head) >= 26 and head[12:16] == b"IHDR":
-        depth, colour = head[24], head[25]
-        if colour not in (0,):
-            raise HandeyeError(f"{path}: expected a single-channel (grey) PNG, got colour type {colour}")
-        if depth not in (8, 16):
-            raise HandeyeError(f"{path}: wrong bit depth {depth}, expected 8 or 16")
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise HandeyeError(f"{path}: not a regular file (a {_file_kind(st.st_mode)}), expected a PNG image")
+        if st.st_size > MAX_FILE_BYTES:
+            raise HandeyeError(f"{path}: {st.st_size} bytes, too large for a frame (at most {MAX_FILE_BYTES})")
+        chunks, n = [], 0
+        while True:
+            b = os.read(fd, max(st.st_size - n, 0) + 65536)
+            if not b:
+                break
+            chunks.append(b)
+            n += len(b)
+            if n > MAX_FILE_BYTES:
+                raise HandeyeError(f"{path}: more than {MAX_FILE_BYTES} bytes, too large for a frame")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise HandeyeError(f"{path}: unreadable image ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+
+
+def read_frame_image(path, expected_size=None) -> np.ndarray:
+    """Read one IR frame as ``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` would, after checking
+    what can be checked before decoding.
+
+    The file must be a regular file (a FIFO among the images would block a
+    plain read forever) holding a PNG (the session format's: JPEG data in a
+    ``.png`` is lossy and refused, with its name) whose header announces a
+    single-channel 8/16-bit image of at most :data:`MAX_PIXELS` pixels, and of
+    ``expected_size`` when given: decoding never starts on a frame that would
+    be refused after it, or that would not fit in memory.
+
+    Parameters
+    ----------
+    path : path-like
+    expected_size : (width, height), optional
+        The rig's image size.
+
+    Raises
+    ------
+    HandeyeError
+        Missing, unreadable or non-regular file, not a PNG, a header out of
+        bounds or of the wrong size, or not a single-channel 8/16-bit image.
+    """
+    import cv2
+
+    path = Path(path)
+    raw = _read_bytes(path)
+    head = raw[:26]
+    if head[:8] != _PNG_SIGNATURE:
+        if head[:3] == _JPEG_SIGNATURE:
+            raise HandeyeError(f"{path}: JPEG data, expected a PNG image (lossy compression moves the blob centres)")
+        raise HandeyeError(f"{path}: unreadable image (not a PNG)")
+    if len(head) < 26 or head[12:16] != b"IHDR":
+        raise HandeyeError(f"{path}: unreadable image (no PNG header)")
+    width, height = struct.unpack(">II", head[16:24])
+    depth, colour = head[24], head[25]
+    if colour not in (0,):
+        raise HandeyeError(f"{path}: expected a single-channel (grey) PNG, got colour type {colour}")
+    if depth not in (8, 16):
+        raise HandeyeError(f"{path}: wrong bit depth {depth}, expected 8 or 16")
+    if expected_size is not None and (width, height) != tuple(expected_size):
+        w, h = expected_size
+        raise HandeyeError(f"{path}: expected {w}x{h} pixels, got {width}x{height}")
+    if width * height > MAX_PIXELS or width == 0 or height == 0:
+        raise HandeyeError(f"{path}: a {width}x{height} image, expected at most {MAX_PIXELS} pixels")
+    try:
+        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
     if img is None:
         raise HandeyeError(f"{path}: unreadable image")
     if img.ndim != 2:
@@ -87,11 +162,107 @@ def read_frame_image(path) -> np.ndarray:
     return img
 
 
+def default_jobs() -> int:
+    """Decoding threads by default: the cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def read_frame_pairs(frames, *, jobs: int | None = None, expected_size=None):
+    """Decode the images of ``frames`` in parallel, in order, with a bounded read-ahead.
+
+    ``cv2.imdecode`` releases the GIL, so ``jobs`` threads decode side by side
+    while the caller tracks; at most ``2 * jobs`` pairs are decoded ahead of
+    the one the caller holds (bounded memory). ``jobs=1`` reads in the
+    caller's thread.
+
+    Parameters
+    ----------
+    frames : sequence of vision.session.Frame
+    jobs : int, optional
+        Decoding threads (default :func:`default_jobs`).
+    expected_size : (width, height), optional
+        As :func:`read_frame_image`.
+
+    Yields
+    ------
+    (frame, left, right, error) : the images, or None and the HandeyeError of
+    the first image that could not be read.
+    """
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {jobs}")
+
+    def read(f):
+        try:
+            return f, read_frame_image(f.left, expected_size), read_frame_image(f.right, expected_size), None
+        except HandeyeError as exc:
+            return f, None, None, exc
+
+    if jobs == 1:
+        for f in frames:
+            yield read(f)
+        return
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    it = iter(frames)
+    with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="decode") as pool:
+        pending = deque()
+        try:
+            for f in it:
+                pending.append(pool.submit(read, f))
+                if len(pending) >= 2 * jobs:
+                    break
+            while pending:
+                out = pending.popleft().result()
+                for f in it:
+                    pending.append(pool.submit(read, f))
+                    break
+                yield out
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+@contextlib.contextmanager
+def native_stderr_silenced():
+    """Send what native libraries write to file descriptor 2 (libpng's "libpng error: ..."
+    lines for a damaged PNG) to the null device, while Python's ``sys.stderr`` keeps
+    writing to the real standard error: a damaged frame is named once, by our warning."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    old = sys.stderr
+    stream = os.fdopen(os.dup(saved), "w", buffering=1, encoding=getattr(old, "encoding", None) or "utf-8",
+                       errors="backslashreplace")
+    try:
+        os.dup2(null, 2)
+        sys.stderr = stream
+        yield
+    finally:
+        try:
+            stream.flush()
+        finally:
+            sys.stderr = old
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(null)
+            stream.close()
+
+
 def _default_warn(line: str) -> None:
     print(line, file=sys.stderr)
 
 
-def track_session(session, *, progress=None, warn=None, config=None, tracker=None) -> TrackLog:
+def track_session(session, *, progress=None, warn=None, config=None, tracker=None, jobs: int | None = None,
+                  quiet_native: bool = False) -> TrackLog:
     """Estimate ``cam2marker`` for every frame pair of a session.
 
     Parameters
@@ -105,6 +276,11 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
         For a tracker made here (compiled backend).
     tracker : vision.pipeline.MarkerTracker, optional
         The tracker to use (``vision.pipeline.prepare_pipeline``'s), instead of a new one.
+    jobs : int, optional
+        Decoding threads (:func:`read_frame_pairs`; default all cores).
+    quiet_native : bool
+        Silence native libraries' own stderr lines meanwhile (:func:`native_stderr_silenced`;
+        the command line does).
 
     Returns
     -------
@@ -122,28 +298,31 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     rows = []
     depth = None
     total = len(session.frames)
-    for i, f in enumerate(session.frames):
-        row = None
-        try:
-            left = read_frame_image(f.left)
-            right = read_frame_image(f.right)
-            tracker.check_image(left, str(f.left))
-            tracker.check_image(right, str(f.right))
-            if left.dtype != right.dtype:
-                raise HandeyeError(f"{f.right}: wrong bit depth ({right.dtype}, left image is {left.dtype})")
-            if depth is None:
-                depth = left.dtype
-            elif left.dtype != depth:
-                raise HandeyeError(f"{f.left}: wrong bit depth ({left.dtype}, the session's frames are {depth})")
-        except ValueError as exc:
-            skipped += 1
-            line = f"frame t={f.t:g} skipped: {exc}"
-            warnings.append(line)
-            warn(line)
-        else:
-            r = tracker.process(left, right)
-            row = TrackRow(f.t, r.ok, r.cam2marker, r.residual_m, r.reason)
-            rows.append(row)
-        if progress is not None:
-            progress(i + 1, total, row)
+    quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
+    with quiet:
+        pairs = read_frame_pairs(session.frames, jobs=jobs, expected_size=tuple(session.rig.image_size))
+        for i, (f, left, right, error) in enumerate(pairs):
+            row = None
+            try:
+                if error is not None:
+                    raise error
+                tracker.check_image(left, str(f.left))
+                tracker.check_image(right, str(f.right))
+                if left.dtype != right.dtype:
+                    raise HandeyeError(f"{f.right}: wrong bit depth ({right.dtype}, left image is {left.dtype})")
+                if depth is None:
+                    depth = left.dtype
+                elif left.dtype != depth:
+                    raise HandeyeError(f"{f.left}: wrong bit depth ({left.dtype}, the session's frames are {depth})")
+            except HandeyeError as exc:
+                skipped += 1
+                line = f"frame t={f.t:g} skipped: {exc}"
+                warnings.append(line)
+                warn(line)
+            else:
+                r = tracker.process(left, right)
+                row = TrackRow(f.t, r.ok, r.cam2marker, r.residual_m, r.reason)
+                rows.append(row)
+            if progress is not None:
+                progress(i + 1, total, row)
     return TrackLog(tuple(rows), skipped, tuple(warnings))

@@ -97,3 +97,131 @@ def test_write_track_csv_format(tmp_path):
 
     log = read_poses_csv(p)
     assert len(log.t) == 1 and np.allclose(log.cam2marker[0], T, atol=1e-8)
+
+
+def _png_with_header(width, height, depth=8):
+    """A valid PNG (CRCs right) whose header announces width x height, with one tiny IDAT."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, depth, 0, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(bytes(1000)))
+            + chunk(b"IEND", b""))
+
+
+def test_parallel_decoding_gives_the_rows_of_one_thread_in_order(session_dir):
+    s = load_session(session_dir)
+    one = track_session(s, jobs=1)
+    for jobs in (2, 3):
+        many = track_session(s, jobs=jobs)
+        assert [r.t for r in many.rows] == [r.t for r in one.rows] == [f.t for f in s.frames]
+        for a, b in zip(one.rows, many.rows):
+            assert a.ok == b.ok and (not a.ok or np.array_equal(a.cam2marker, b.cam2marker))
+
+
+def test_read_ahead_is_bounded(session_dir):
+    """The decoders run at most 2 x jobs pairs ahead of the caller."""
+    from vision.track import read_frame_pairs
+
+    frames = load_session(session_dir).frames
+    seen = []
+
+    class Spy(list):
+        def __iter__(self):
+            for f in frames:
+                seen.append(f.t)
+                yield f
+
+    got = []
+    for f, left, right, err in read_frame_pairs(Spy(), jobs=2):
+        got.append(f.t)
+        assert len(seen) <= len(got) + 4
+    assert got == [f.t for f in frames]
+
+
+def test_huge_png_header_is_refused_before_decoding(session_dir, tmp_path):
+    """A valid PNG announcing 2^31 pixels, and one far larger than the rig's images: skipped,
+    counted, one line each, and OpenCV never asked to decode them."""
+    import shutil
+
+    s = tmp_path / "s"
+    shutil.copytree(session_dir, s)
+    frames = load_session(s).frames
+    frames[2].left.write_bytes(_png_with_header(65536, 32768))
+    frames[4].right.write_bytes(_png_with_header(7520, 5820))
+    lines = []
+    log = track_session(load_session(s), warn=lines.append)
+    assert log.frames_skipped == 2 and len(lines) == 2
+    assert "65536x32768" in lines[0] and "expected 752x582" in lines[0]
+    assert "got 7520x5820" in lines[1]
+    with pytest.raises(ValueError, match="expected at most 1073741824 pixels"):
+        read_frame_image(frames[2].left)  # without a rig size: the absolute bound
+
+
+def test_a_fifo_among_the_images_is_skipped_not_waited_on(session_dir, tmp_path):
+    import os
+    import shutil
+    import threading
+
+    s = tmp_path / "s"
+    shutil.copytree(session_dir, s)
+    frames = load_session(s).frames
+    frames[3].left.unlink()
+    os.mkfifo(frames[3].left)
+    (tmp_path / "dir.png").mkdir()
+    result = {}
+    th = threading.Thread(target=lambda: result.update(log=track_session(load_session(s), warn=lambda _: None)),
+                          daemon=True)
+    th.start()
+    th.join(timeout=120)
+    assert not th.is_alive(), "track_session blocked on a FIFO"
+    log = result["log"]
+    assert log.frames_skipped == 1 and "not a regular file (a FIFO)" in log.warnings[0]
+    with pytest.raises(ValueError, match="not a regular file \\(a directory\\)"):
+        read_frame_image(tmp_path / "dir.png")
+
+
+def test_jpeg_data_in_a_png_file_is_named_and_skipped(session_dir, tmp_path):
+    """The session format's images are PNG; JPEG is lossy (it moves the blob centres): skipped
+    with a line that says what the file holds."""
+    p = tmp_path / "x.png"
+    ok, buf = cv2.imencode(".jpg", np.full((582, 752), 9, np.uint8))
+    p.write_bytes(buf.tobytes())
+    with pytest.raises(ValueError, match="JPEG data, expected a PNG"):
+        read_frame_image(p)
+    ok, buf = cv2.imencode(".bmp", np.full((582, 752), 9, np.uint8))
+    p.write_bytes(buf.tobytes())
+    with pytest.raises(ValueError, match="not a PNG"):
+        read_frame_image(p)
+
+
+def test_libpng_lines_do_not_reach_stderr(session_dir, tmp_path):
+    """A PNG whose compressed data is damaged (CRCs right): libpng prints "libpng error: ..."
+    on file descriptor 2 by itself; `handeye track` says it once, in its own warning line."""
+    import shutil
+    import struct
+    import subprocess
+    import sys
+    import zlib
+
+    s = tmp_path / "s"
+    shutil.copytree(session_dir, s)
+    frames = load_session(s).frames
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    bad = bytearray(zlib.compress(bytes(582 * 753)))
+    bad[5:15] = b"\xff" * 10
+    frames[1].left.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 752, 582, 8, 0, 0, 0, 0))
+                               + chunk(b"IDAT", bytes(bad)) + chunk(b"IEND", b""))
+    proc = subprocess.run([sys.executable, "-m", "handeye", "track", str(s), "--out", str(tmp_path / "p.csv"),
+                           "--quiet", "--backend", "numpy"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert not any(line.startswith("libpng") for line in lines), lines
+    assert sum("skipped" in line and "unreadable image" in line for line in lines) == 1
+    assert not any("Warning" in line for line in lines), lines
