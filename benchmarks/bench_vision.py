@@ -41,6 +41,14 @@ The speed comparison also prints the end-to-end rate of ``track_session``
 with all cores (``--jobs``), and their ratio, in the same run; and the
 pipeline's own rate on both backends (``numpy`` and ``compiled``).
 
+``--accuracy`` compares the pipeline's cam2marker with a plain reference
+(threshold, connected components, intensity centroid of the part above 25 %
+of each blob's peak over its local background, correspondences from
+``truth_blobs.csv``, the pose refined through the lens model with
+``cv2.projectPoints`` in both images) on rendered 1280x1024 sessions.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py --accuracy [--frames 40]
+
 ``--first-run`` times ``handeye replay fixtures/stopgo-raw`` as on a fresh
 install (an empty numba cache in a temporary directory): the first run
 tracks on numpy while the kernels compile in the background; then the time
@@ -66,7 +74,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from calib.transforms import invert, rotation_error_deg  # noqa: E402
-from vision.blobs import detect_blobs  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from vision.blobs import detect_blobs, frame_levels  # noqa: E402
 from vision.identify import identify  # noqa: E402
 from vision.pipeline import MarkerTracker  # noqa: E402
 from vision.pose import kabsch  # noqa: E402
@@ -366,6 +377,160 @@ def first_run(root: Path) -> int:
     return 0 if one.returncode == two.returncode == 0 and same else 1
 
 
+def plain_centroids(img, fraction=0.25):
+    """The plain reference's blob centres: a threshold (6 noise sigmas or 6 intensity quanta),
+    connected components (``cv2.connectedComponentsWithStats``), and per component the
+    intensity centroid (weights ``I - b``) of the pixels more than ``fraction`` of the peak
+    above the local background ``b`` (median of the ring 3 px outside its box). Returns (n, 2)."""
+    bg, noise, q = frame_levels(img)
+    thr = bg + max(6.0 * noise, 6.0 * q)
+    f = img.astype(np.float64)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((f > thr).astype(np.uint8), connectivity=8)
+    H, W = img.shape
+    out = []
+    for k in range(1, n):
+        x, y, w, h, a = stats[k]
+        if a < 3:
+            continue
+        x0, y0, x1, y1 = max(x - 3, 0), max(y - 3, 0), min(x + w + 3, W), min(y + h + 3, H)
+        win = f[y0:y1, x0:x1]
+        ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
+        bl = float(np.median(ring))
+        own = lab[y0:y1, x0:x1] == k
+        pk = float(win[own].max())
+        sel = (win - bl > fraction * (pk - bl)) & ((lab[y0:y1, x0:x1] == k) | (lab[y0:y1, x0:x1] == 0))
+        wts = np.where(sel, win - bl, 0.0)
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        s = wts.sum()
+        out.append(((wts * xx).sum() / s, (wts * yy).sum() / s))
+    return np.array(out).reshape(-1, 2)
+
+
+def _truth_blob_table(session):
+    by = {}
+    for r in csv.DictReader(open(session.path / "truth_blobs.csv")):
+        if r["stray"] == "0" and r["visible"] == "1":
+            by.setdefault((float(r["t"]), r["cam"]), {})[int(r["led"])] = (float(r["u"]), float(r["v"]))
+    return by
+
+
+def label(centres, true_uv, tol=1.5):  # correspondences from truth_blobs.csv
+    """{led: centre} for the LEDs whose true projection has a centre within tol px."""
+    out = {}
+    for led, uv in true_uv.items():
+        if len(centres) == 0:
+            continue
+        d = np.hypot(*(centres - uv).T)
+        i = int(np.argmin(d))
+        if d[i] < tol:
+            out[led] = centres[i]
+    return out
+
+
+def fit_pose(session, left, right, cam2marker0):
+    """The plain reference's pose: least squares (``scipy.optimize.least_squares``) of the
+    reprojection through the lens model (``cv2.projectPoints`` with the distortion, or the
+    rectified projections of a rectified session) in both images, over the LEDs labelled in
+    both ({led: (u, v)}), from ``cam2marker0``. Returns cam2marker, or None below 4 LEDs."""
+    rig = session.rig
+    X = session.marker.points
+    common = sorted(set(left) & set(right))
+    if len(common) < 4:
+        return None
+    Ll = np.array([left[i] for i in common])
+    Rr = np.array([right[i] for i in common])
+    Xc = X[common]
+    if rig.rectified:
+        K1, D1, K2, D2 = rig.P1[:, :3], None, rig.P2[:, :3], None
+        toR = np.eye(3), np.array([rig.P2[0, 3] / rig.P2[0, 0], 0.0, 0.0])
+        rect = np.asarray(rig.R1)
+    else:
+        K1, D1, K2, D2 = rig.K1, rig.D1, rig.K2, rig.D2
+        toR = np.asarray(rig.R), np.asarray(rig.T).reshape(3)
+        rect = np.eye(3)
+    m2c = invert(cam2marker0)
+    R0 = rect @ m2c[:3, :3]
+    t0 = rect @ m2c[:3, 3]
+
+    def res(p):
+        R = Rotation.from_rotvec(p[:3]).as_matrix()
+        t = p[3:]
+        ul, _ = cv2.projectPoints(Xc, cv2.Rodrigues(R)[0], t, K1, D1)
+        Rr_ = toR[0] @ R
+        tr = toR[0] @ t + toR[1]
+        ur, _ = cv2.projectPoints(Xc, cv2.Rodrigues(Rr_)[0], tr, K2, D2)
+        return np.concatenate([(ul.reshape(-1, 2) - Ll).ravel(), (ur.reshape(-1, 2) - Rr).ravel()])
+
+    p0 = np.r_[Rotation.from_matrix(R0).as_rotvec(), t0]
+    sol = least_squares(res, p0, method="lm", xtol=1e-12, ftol=1e-12)
+    R = rect.T @ Rotation.from_rotvec(sol.x[:3]).as_matrix()
+    t = rect.T @ sol.x[3:]
+    m2c = np.eye(4)
+    m2c[:3, :3], m2c[:3, 3] = R, t
+    return invert(m2c)
+
+
+def _errors(T, truth):
+    return rotation_error_deg(T, truth), np.linalg.norm(T[:3, 3] - truth[:3, 3]) * 1e3
+
+ACCURACY = (
+    ("stop-and-go A 8-bit", 9101, ["--mode", "stopgo", "--distortion"]),
+    ("stop-and-go B 16-bit", 9102, ["--mode", "stopgo", "--distortion", "--bit-depth", "16"]),
+    ("stop-and-go C noisy", 9103, ["--mode", "stopgo", "--distortion", "--read-noise", "1.5"]),
+    ("rectified", 9104, ["--mode", "stopgo", "--rectified"]),
+    ("continuous A", 9105, ["--mode", "continuous", "--distortion"]),
+    ("continuous B 16-bit", 9106, ["--mode", "continuous", "--distortion", "--bit-depth", "16"]),
+)
+
+
+def accuracy_against_plain(root: Path, frames: int) -> int:
+    """cam2marker p95 of the pipeline against the plain reference (issue 13), on rendered
+    1280x1024 sessions with toe-in 6 deg, the 5-LED non-coplanar marker, 2 strays and hidden
+    LEDs; over the frames where the reference sees all 5 LEDs in both views and the pipeline
+    reports a pose. Also the pipeline's blob centres through the reference's fit, which
+    separates the centre estimator from the fit."""
+    from calib.transforms import pose_vector_to_matrix
+
+    print(f"pipeline vs the plain reference (threshold, connected components, centroid above 25 % of the "
+          f"peak over the local background, known correspondences, cv2.projectPoints fit in both images)")
+    print(f"  {'session':24s} {'frames':>6s}  {'pipeline p95':>19s}  {'reference p95':>19s}  "
+          f"{'our centres + ref fit':>21s}  centre error median (ours / ref)")
+    worse = 0
+    for name, seed, extra in ACCURACY:
+        out = render(root / f"acc{seed}", "1280x1024", frames, seed,
+                     ["--toe-in", "6", "--marker", "5", "--hidden-prob", "0.1", *extra])
+        s = load_session(out)
+        data = np.loadtxt(s.path / "truth_frames.csv", delimiter=",", skiprows=1, ndmin=2)
+        truth = pose_vector_to_matrix(data[:, 1:7])
+        tb = _truth_blob_table(s)
+        tracker = MarkerTracker(s.rig, s.marker)
+        E = {"pipeline": [], "reference": [], "hybrid": []}
+        ce_ours, ce_ref = [], []
+        for f, T in zip(s.frames, truth):
+            left, right = read_frame_image(f.left), read_frame_image(f.right)
+            res = tracker.process(left, right)
+            tl, tr = tb.get((f.t, "left"), {}), tb.get((f.t, "right"), {})
+            pl, pr = label(plain_centroids(left), tl), label(plain_centroids(right), tr)
+            if len(set(pl) & set(pr)) < 5 or not res.ok:
+                continue
+            ol, orr = label(detect_blobs(left).centers, tl), label(detect_blobs(right).centers, tr)
+            ce_ref += [float(np.hypot(*(np.asarray(uv) - tl[k]))) for k, uv in pl.items()]
+            ce_ours += [float(np.hypot(*(np.asarray(uv) - tl[k]))) for k, uv in ol.items()]
+            E["pipeline"].append(_errors(res.cam2marker, T))
+            E["reference"].append(_errors(fit_pose(s, pl, pr, T), T))
+            hyb = fit_pose(s, ol, orr, T)
+            if hyb is not None:
+                E["hybrid"].append(_errors(hyb, T))
+        p95 = {k: np.percentile(np.array(v), 95, axis=0) if v else (np.nan, np.nan) for k, v in E.items()}
+        worse += bool(p95["pipeline"][0] > p95["reference"][0] or p95["pipeline"][1] > p95["reference"][1])
+        print(f"  {name:24s} {len(E['pipeline']):6d}  " + "  ".join(
+            f"{p95[k][0]:.4f} deg {p95[k][1]:5.3f} mm" + ("  " if k == "hybrid" else "")
+            for k in ("pipeline", "reference", "hybrid")) +
+            f"  {np.median(ce_ours):.4f} / {np.median(ce_ref):.4f} px")
+    print(f"  sessions where the pipeline's p95 is worse than the reference's: {worse} of {len(ACCURACY)}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=30)
@@ -373,12 +538,16 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", metavar="DIR", help="render into DIR (kept) instead of a temporary directory")
     ap.add_argument("--sweep", action="store_true", help="acceptance sweep instead of the speed comparison")
     ap.add_argument("--first-run", action="store_true", help="time replay on an empty compile cache")
+    ap.add_argument("--accuracy", action="store_true",
+                    help="cam2marker p95 against the plain reference on rendered 1280x1024 sessions")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     tmp = tempfile.TemporaryDirectory() if not args.keep else None
     root = Path(args.keep or tmp.name)
-    if args.sweep or args.first_run:
+    if args.sweep or args.first_run or args.accuracy:
         try:
+            if args.accuracy:
+                return accuracy_against_plain(root, args.frames)
             return sweep(root, args.frames) if args.sweep else first_run(root)
         finally:
             if tmp is not None:

@@ -28,7 +28,6 @@ def add_vision_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from handeye.cmd_replay import quiet_opencv
     from vision.session import load_session
     from vision.pipeline import prepare_pipeline
     from calib.files import check_output_path
@@ -36,7 +35,6 @@ def run(args) -> int:
     from vision.track import track_session
 
     check_output_path(args.out, "--out")
-    quiet_opencv()  # a damaged PNG is reported once, by us, not again by OpenCV's own log
     session = load_session(args.session)
     total = len(session.frames)
     step = max(1, total // 10)

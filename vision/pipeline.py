@@ -252,7 +252,7 @@ def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = N
     rig : StereoRig
     marker : MarkerModel
     say : callable(str), optional
-        Told when the kernels compile in the background, or took over a second to prepare.
+        Told when the kernels compile, here or in the background.
     config : PipelineConfig, optional
     backend : {"auto", "compiled", "numpy"}
         As :class:`MarkerTracker`. ``"compiled"`` compiles the kernels here when
@@ -272,10 +272,11 @@ def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = N
                 "in the background")
         return tracker
     if tracker.backend == "compiled":
+        cold = kernels_cached() != "cached"
         tracker.warm_up()
-    dt = time.monotonic() - t0
-    if say is not None and dt > 1.0:
-        say(f"vision kernels compiled in {dt:.0f} s (the first run of an install; cached from now on)")
+        dt = time.monotonic() - t0
+        if say is not None and cold and dt > 1.0:
+            say(f"vision kernels compiled in {dt:.0f} s (the first run of an install; cached from now on)")
     return tracker
 
 

@@ -229,32 +229,47 @@ def read_frame_pairs(frames, *, jobs: int | None = None, expected_size=None):
 
 @contextlib.contextmanager
 def native_stderr_silenced():
-    """Send what native libraries write to file descriptor 2 (libpng's "libpng error: ..."
-    lines for a damaged PNG) to the null device, while Python's ``sys.stderr`` keeps
-    writing to the real standard error: a damaged frame is named once, by our warning."""
+    """Keep native libraries' own lines off standard error: OpenCV's log silenced, and what
+    writes to file descriptor 2 directly (libpng's "libpng error: ..." for a damaged PNG)
+    sent to the null device, while Python's ``sys.stderr`` keeps writing to the real
+    standard error. A damaged frame is named once, by our warning."""
+    try:
+        import cv2
+
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    except (ImportError, AttributeError):
+        pass
     try:
         sys.stderr.flush()
         saved = os.dup(2)
     except (OSError, ValueError, AttributeError):
         yield
         return
+    try:
+        on_fd2 = sys.stderr.fileno() == 2
+    except (OSError, ValueError, AttributeError):  # replaced (a test's capture): not on fd 2 anyway
+        on_fd2 = False
     null = os.open(os.devnull, os.O_WRONLY)
     old = sys.stderr
-    stream = os.fdopen(os.dup(saved), "w", buffering=1, encoding=getattr(old, "encoding", None) or "utf-8",
-                       errors="backslashreplace")
+    stream = None
     try:
+        if on_fd2:
+            stream = os.fdopen(os.dup(saved), "w", buffering=1, encoding=getattr(old, "encoding", None) or "utf-8",
+                               errors="backslashreplace")
+            sys.stderr = stream
         os.dup2(null, 2)
-        sys.stderr = stream
         yield
     finally:
         try:
-            stream.flush()
+            if stream is not None:
+                stream.flush()
         finally:
             sys.stderr = old
             os.dup2(saved, 2)
             os.close(saved)
             os.close(null)
-            stream.close()
+            if stream is not None:
+                stream.close()
 
 
 def _default_warn(line: str) -> None:
