@@ -51,7 +51,8 @@ def run(args) -> int:
     from handeye.result_json import write_result
     from handeye.options import reading_from_args
     from handeye.solving import (FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, apply_reading, check_names,
-                                 format_summary, join_robot)
+                                 format_summary, join_robot,
+                                 time_offset_for)
     from robot.replay import read_robot_csv
     from vision.pipeline import prepare_pipeline
     from vision.session import load_session
@@ -89,7 +90,9 @@ def run(args) -> int:
     if args.poses:
         write_track_csv(args.poses, log.rows, "--poses")
 
-    pairs, skipped = join_robot(log.rows, robot.track)
+    offset, offset_estimate = time_offset_for(args.time_offset, log.rows, robot.track, reading)
+    solver.set_time_offset(args.time_offset, offset, offset_estimate)
+    pairs, skipped = join_robot(log.rows, robot.track, time_offset=offset)
     solver.count_unused_from(skipped)
     # frames the tracker could not read have no row; its count includes damaged frames.csv rows
     solver.count_unused(FRAMES_ROW_KEY, session.frame_rows_skipped)

@@ -87,7 +87,7 @@ def run(args) -> int:
     from handeye.options import reading_from_args
     from handeye.result_json import write_result
     from handeye.solving import (POSE_ROW_KEY, StreamSolver, apply_reading, check_names, format_summary,
-                                 join_robot)
+                                 join_robot, time_offset_for)
 
     check_names(args.policy, args.rms)
     check_output_path(args.out, "--out")
@@ -108,7 +108,9 @@ def run(args) -> int:
     # joined as written; the reading is applied to the joined stations
     rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="")
             for t, P in zip(poses.t, poses.poses)]
-    pairs, unused = join_robot(rows, track)
+    offset, offset_estimate = time_offset_for(args.time_offset, rows, track, reading)
+    solver.set_time_offset(args.time_offset, offset, offset_estimate)
+    pairs, unused = join_robot(rows, track, time_offset=offset)
     if not pairs:
         t0, t1 = track.span
         raise HandeyeError(f"{args.poses}: no pose row matches a robot pose of {args.robot} "

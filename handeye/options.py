@@ -2,7 +2,23 @@
 
 from __future__ import annotations
 
-__all__ = ["add_solve_arguments", "add_reading_arguments", "reading_from_args"]
+__all__ = ["add_solve_arguments", "add_reading_arguments", "reading_from_args", "time_offset_value"]
+
+
+def time_offset_value(text: str):
+    """``--time-offset``: ``"auto"`` or a finite number of seconds (float)."""
+    import argparse
+    import math
+
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected auto or a number of seconds such as 0.03, got {text!r}")
+    return value
 
 
 def add_solve_arguments(parser) -> None:
@@ -13,6 +29,11 @@ def add_solve_arguments(parser) -> None:
     parser.add_argument("--rms", default="residual", metavar="NAME",
                         help="RMS signal driving the adaptive thresholds: residual (default), paper, "
                              "or truth (needs the true X: a session's truth.yaml, or --truth)")
+    parser.add_argument("--time-offset", type=time_offset_value, default="auto", metavar="auto|SECONDS",
+                        help="camera-robot clock offset: robot_t = frame_t - offset. auto (default): "
+                             "estimated with X in a continuous session (0 where the robot is still at the "
+                             "frames, as in stop-and-go, or where the estimate is within 3 std of 0); "
+                             "a number fixes it")
     parser.add_argument("--no-fuse", action="store_true",
                         help="the paper's per-calibration path: cam2gripper is the last selected "
                              "calibration (compared with the fused X in the summary)")

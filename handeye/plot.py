@@ -80,6 +80,34 @@ def threshold_points(history) -> dict:
     return _points(history, ("sin_alpha0", "beta0", "d0"))
 
 
+def time_offset_points(result: dict) -> dict:
+    """The cost curve of an estimated time offset: ``offset_ms``, ``cost`` (lists; empty if none),
+    ``estimate_ms`` and ``std_ms`` (None if none)."""
+    curve = result.get("time_offset_curve") or {}
+    off, cost = curve.get("offset_s") or [], curve.get("cost") or []
+    est = result.get("time_offset_estimate_s")
+    std = result.get("time_offset_std_s")
+    if len(off) != len(cost):
+        off, cost = [], []
+    return {"offset_ms": [1e3 * float(v) for v in off], "cost": [float(v) for v in cost],
+            "estimate_ms": None if est is None else 1e3 * float(est),
+            "std_ms": None if std is None else 1e3 * float(std)}
+
+
+def _plot_time_offset(ax, curve: dict) -> None:
+    """Residual cost against the time offset, with the estimate and its std."""
+    ax.plot(curve["offset_ms"], curve["cost"], "o-", ms=3, label="cost at the offset (X, M re-fitted)")
+    if curve["estimate_ms"] is not None:
+        e, s = curve["estimate_ms"], curve["std_ms"] or 0.0
+        ax.axvline(e, color="k", lw=1, label=f"estimate {e:.3f} ms")
+        if s:
+            ax.axvspan(e - s, e + s, color="0.85", label=f"±1 std ({s:.3f} ms)")
+    ax.set_xlabel("time offset (ms): robot_t = frame_t - offset")
+    ax.set_ylabel("chi-square / station")
+    ax.set_title("camera-robot time offset: residual cost")
+    ax.legend(loc="best", fontsize="small")
+
+
 def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     """Draw thresholds, RMS per calibration and the fused estimate against station index.
 
@@ -101,7 +129,13 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
 
     err = error_points(history)
     rows = 5 if err["station"] else 4
-    fig, axes = plt.subplots(rows, 1, figsize=(8, 11 if rows == 4 else 13.5), sharex=True)
+    curve = time_offset_points(result)
+    extra = 1 if curve["offset_ms"] else 0
+    fig, axes = plt.subplots(rows + extra, 1, figsize=(8, (11 if rows == 4 else 13.5) + 2.7 * extra))
+    for a in axes[1:rows]:  # the station-index panels share their x axis (the cost curve has its own)
+        a.sharex(axes[0])
+    if extra:
+        _plot_time_offset(axes[rows], curve)
     ax = axes[0]
     if thr["station"]:
         ax.step(thr["station"], thr["sin_alpha0"], where="post", label=r"sin $\alpha_0$")
@@ -172,6 +206,8 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     ax_t.set_ylabel("mm")
     ax_r.set_ylabel("deg")
     ax_r.set_xlabel("station index")
+    for a in axes[:rows - 1]:
+        a.tick_params(labelbottom=False)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -34,7 +34,7 @@ import numpy as np
 from calib.errors import HandeyeError
 
 __all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
-           "check_names", "reason_key", "join_robot", "apply_reading", "fused_entry", "StreamSolver",
+           "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "fused_entry", "StreamSolver",
            "format_summary"]
 
 STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
@@ -63,8 +63,8 @@ def reason_key(reason: str) -> str:
     return key or WITHOUT_MARKER_KEY
 
 
-def join_robot(rows, robot_track, *, stopgo: bool | None = None):
-    """Pair marker poses with gripper poses by time.
+def join_robot(rows, robot_track, *, stopgo: bool | None = None, time_offset: float = 0.0):
+    """Pair marker poses with gripper poses by time: the robot's pose at ``t - time_offset``.
 
     Parameters
     ----------
@@ -76,6 +76,10 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None):
         per frame (at most 1.5 per frame) and at least half of the frame times
         equal a robot row's time. A continuous log (robot sampled faster than
         the cameras) is interpolated even where some times happen to coincide.
+    time_offset : float, seconds
+        The camera clock runs ahead of the robot's by this (robot_t = frame_t -
+        time_offset; :func:`time_offset_for`). Not applied in a stop-and-go log,
+        whose rows are the still poses at the frames' own times.
 
     Returns
     -------
@@ -104,7 +108,7 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None):
             skipped[STOPGO_KEY] = skipped.get(STOPGO_KEY, 0) + 1
             continue
         try:
-            pose = robot_track.pose_at(r.t)
+            pose = robot_track.pose_at(r.t if stopgo else r.t - time_offset)
         except OutOfSpanError:
             skipped[OUTSIDE_KEY] = skipped.get(OUTSIDE_KEY, 0) + 1
             continue
@@ -164,6 +168,60 @@ def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=Non
                                 "notes": list(c.notes)}
     P_est, Q_est = estimator_inputs(P, Q, reading)
     return list(zip(t, P_est, Q_est)), extra
+
+
+def time_offset_for(spec, rows, robot_track, reading=None):
+    """The offset to pair with for ``--time-offset spec``, and its estimate.
+
+    Parameters
+    ----------
+    spec : "auto" or float
+        ``auto``: estimated with X (``calib.time_offset.estimate_time_offset``)
+        from the rows with a marker pose; the offset used is
+        ``calib.time_offset.offset_to_use`` (0 where not observable or within
+        3 std of 0). A number: that offset, not estimated.
+    rows : sequence of objects with ``t``, ``ok``, ``cam2marker``
+    robot_track : robot.track.PoseTrack
+    reading : calib.conventions.Reading, optional
+        What the files hold: the poses are converted to the estimator's
+        (``calib.conventions.estimator_inputs``) before the estimate.
+
+    Returns
+    -------
+    (offset used (float, seconds), TimeOffsetEstimate or None)
+    """
+    if spec != "auto":
+        return float(spec), None
+    from calib.time_offset import estimate_time_offset, offset_to_use
+
+    ok = [r for r in rows if r.ok]
+    if len(ok) < 3 or len(robot_track) < 2:
+        return 0.0, None
+    P = np.stack([r.cam2marker for r in ok])
+    Q = robot_track.gripper2base
+    if reading is not None:
+        from calib.conventions import estimator_inputs
+
+        P = estimator_inputs(P, np.tile(np.eye(4), (len(P), 1, 1)), reading)[0]
+        Q = estimator_inputs(np.tile(np.eye(4), (len(Q), 1, 1)), Q, reading)[1]
+    est = estimate_time_offset(np.array([r.t for r in ok], dtype=float), P, robot_track.t, Q)
+    return offset_to_use(est), est
+
+
+def time_offset_keys(spec, used: float, est) -> dict:
+    """The result's ``time_offset_*`` keys (session format, "Calibration result")."""
+    if spec != "auto":
+        return {"time_offset_s": float(used), "time_offset_std_s": None, "time_offset_source": "given"}
+    if est is None or est.time_offset_s is None:
+        return {"time_offset_s": None, "time_offset_std_s": None, "time_offset_source": "auto",
+                "time_offset_reason": "too few frames" if est is None else est.reason}
+    out = {"time_offset_s": float(used), "time_offset_std_s": _finite(est.time_offset_std_s),
+           "time_offset_source": "estimated" if used else "estimated, within 3 std of 0: 0 used",
+           "time_offset_estimate_s": float(est.time_offset_s)}
+    if len(est.curve_offsets_s):
+        out["time_offset_curve"] = {"offset_s": [float(v) for v in est.curve_offsets_s],
+                                    "cost": [float(v) for v in est.curve_cost]}
+    return out
 
 
 def fused_entry(station: int, fused, cam2gripper_true=None) -> dict:
@@ -243,6 +301,16 @@ class StreamSolver:
         self.unused: dict[str, int] = {}
         self.fused_history: list[dict] = []
         self._last_fused = None
+        self._time_offset = None  # (spec, used, estimate) of set_time_offset
+
+    def set_time_offset(self, spec, used: float, estimate=None) -> None:
+        """Record the time offset the stations were paired with (:func:`time_offset_for`).
+
+        The result then carries the ``time_offset_*`` keys, and the fused
+        std of X includes the offset's uncertainty where it was estimated
+        (``calib.time_offset.x_std_with_offset``).
+        """
+        self._time_offset = (spec, float(used), estimate)
 
     # -- input ---------------------------------------------------------------------------------
     def add(self, t: float, cam2marker, gripper2base):
@@ -318,6 +386,16 @@ class StreamSolver:
                            "residual_translation_mm": _finite(fused.residual_translation_mm)}
         else:
             fused_block["why_not"] = cal.fused_why_not()
+        offset_keys = {}
+        if self._time_offset is not None:
+            from calib.time_offset import x_std_with_offset
+
+            spec, used, est = self._time_offset
+            offset_keys = time_offset_keys(spec, used, est)
+            if fused is not None and est is not None and est.time_offset_s is not None:
+                r, t = x_std_with_offset(fused.std_rotation_deg, fused.std_translation_mm, est)
+                fused_block["std_rotation_deg"], fused_block["std_translation_mm"] = _finite(r), _finite(t)
+                fused_block["std_includes_time_offset"] = True
         res = {
             "format": FORMAT,
             "setup": "eye-in-hand",
@@ -340,6 +418,7 @@ class StreamSolver:
             "fused": fused_block,
             "fused_history": self.fused_history,
             "history": cal.history,
+            **offset_keys,
         }
         if source == "last calibration":
             res["last_calibration"] = self._last_calibration_check(calibrations[-1], fused)
@@ -455,6 +534,8 @@ def format_summary(res: dict) -> str:
             if last["vs_fused_sigmas"] > 3.0:
                 lines.append(f"warning       the last calibration is {last['vs_fused_sigmas']:.1f} fused std from "
                              f"the fused X: two motions are a poor estimate; drop --no-fuse to use every station")
+    if "time_offset_source" in res:
+        lines.append(_time_offset_line(res))
     M = res.get(m_name)
     if M is not None:
         tm = np.asarray(M, dtype=float)[:3, 3] * 1000.0
@@ -465,3 +546,17 @@ def format_summary(res: dict) -> str:
     if err:
         lines.append(f"error vs truth {err['rotation_deg']:.4f} deg, {err['translation_mm']:.3f} mm")
     return "\n".join(lines)
+
+
+def _time_offset_line(res: dict) -> str:
+    """The summary line of the time offset (robot_t = frame_t - offset)."""
+    off, std, source = res.get("time_offset_s"), res.get("time_offset_std_s"), res.get("time_offset_source")
+    if off is None:
+        return f"time offset   not observable, 0 used ({res.get('time_offset_reason', '')})"
+    if source == "given":
+        return f"time offset   {off * 1e3:.3f} ms (given; robot_t = frame_t - offset)"
+    est = res.get("time_offset_estimate_s", off)
+    std_text = "" if std is None else f" +- {std * 1e3:.3f}"
+    if not off:
+        return f"time offset   0 used (estimated {est * 1e3:.3f}{std_text} ms, within 3 std of 0)"
+    return f"time offset   {off * 1e3:.3f}{std_text} ms (estimated with X; robot_t = frame_t - offset)"
