@@ -16,14 +16,16 @@ from __future__ import annotations
 from calib.errors import HandeyeError
 
 import argparse
+import os
 import sys
+import time
 
 HELP = "calibrate live: record, track and calibrate each frame until the uncertainty target is met"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from handeye.cmd_record import add_capture_arguments
-    from handeye.options import add_solve_arguments
+    from handeye.options import add_reading_arguments, add_solve_arguments
 
     parser.add_argument("--out", required=True, metavar="RESULT.json", help="result file to write")
     parser.add_argument("--session", metavar="DIR", help="also record the session into DIR (new or empty)")
@@ -36,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="do not stop before N per-pair calibrations (default 0: the fused "
                              "estimate alone decides)")
     add_solve_arguments(parser)
+    add_reading_arguments(parser, camera=False)
     add_capture_arguments(parser)
 
 
@@ -51,6 +54,8 @@ def run(args) -> int:
                                     open_inputs, stop_reason)
     from calib.files import check_output_path
     from handeye.result_json import write_result
+    from calib.conventions import check_reading, estimator_inputs
+    from handeye.options import reading_from_args
     from handeye.solving import IMAGE_KEY, StreamSolver, format_summary, reason_key
     from handeye.capture import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder
@@ -60,7 +65,12 @@ def run(args) -> int:
         if not getattr(args, name) > 0:
             raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
     check_output_path(args.out, "--out")  # before the robot and the cameras are opened
-    solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse)
+    reading = reading_from_args(args)
+    solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup)
+    # what the robot's poses are (--robot-poses, --robot-units, --setup) is checked against the
+    # stations as they come, on a doubling schedule (O(1) amortised), and once more at the end
+    raw_P, raw_Q, next_check, checked = [], [], 16, False
+    last_write = -float("inf")
     cfg = loop_config(args)
     tracker = None
 
@@ -76,6 +86,23 @@ def run(args) -> int:
     used, n_frames = 0, 0
     written = False
     damaged_counted = 0
+
+    def check(reading):
+        nonlocal checked
+        c = check_reading(np.array(raw_P), np.array(raw_Q), reading, max_offset_m=args.max_offset_m,
+                          what="the robot's poses")
+        if not c.refused:
+            checked = True
+            return
+        stop.set("the robot's poses contradict what was said of them")
+        note = ""
+        if written:  # an X made under a reading the data contradict is not left behind
+            try:
+                os.unlink(args.out)
+                note = f" ({args.out}, written under that reading, was removed)"
+            except OSError:
+                pass
+        raise HandeyeError(c.message + note)
 
     def result(final=True):
         nonlocal damaged_counted
@@ -102,7 +129,13 @@ def run(args) -> int:
                 _say(f"frame {frame.index + 1}: no marker ({fr.reason})")
                 continue
             used += 1
-            cal, changed = solver.add(frame.t, fr.cam2marker, frame.gripper2base)
+            raw_P.append(fr.cam2marker)
+            raw_Q.append(frame.gripper2base)
+            if used >= next_check:
+                check(reading)
+                next_check *= 2
+            P_est, Q_est = estimator_inputs(fr.cam2marker[None], np.asarray(frame.gripper2base)[None], reading)
+            cal, changed = solver.add(frame.t, P_est[0], Q_est[0])
             if cal is not None:
                 n_cal = len(solver.calibrator.calibrations)
                 p = matrix_to_pose_vector(getattr(cal, "cam2gripper", np.eye(4)))
@@ -115,8 +148,10 @@ def run(args) -> int:
                 print(f"fused after {used} stations: t = [{', '.join(f'{v * 1000:.2f}' for v in p[:3])}] mm, "
                       f"std {fused.std_rotation_deg:.4f} deg {fused.std_translation_mm:.3f} mm"
                       f"{' converged' if fused.converged else ''}", flush=True)
-                write_result(args.out, result(final=False))
-                written = True
+                now = time.monotonic()
+                if checked and now - last_write >= 1.0:  # once the reading holds; at most once a second
+                    write_result(args.out, result(final=False))
+                    written, last_write = True, now
                 if (fused.converged and fused.std_rotation_deg <= args.target_rotation_deg
                         and fused.std_translation_mm <= args.target_translation_mm
                         and len(solver.calibrator.calibrations) >= args.min_calibrations):
@@ -125,6 +160,8 @@ def run(args) -> int:
         close_inputs(old, rec, feed, cameras)
     why = stop_reason(stop, cfg, n_frames, cameras)
     _say(f"stopped: {why} after {n_frames} frames")
+    if len(raw_P) >= 3:
+        check(reading)
     try:
         res = result()
     except HandeyeError as exc:  # no calibration at all

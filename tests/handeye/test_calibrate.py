@@ -109,3 +109,14 @@ def test_out_is_checked_before_anything_is_opened(tmp_path, capsys, out, match):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--out" in err[0] and match.format(tmp=tmp_path) in err[0], err
     assert time.monotonic() - t0 < 10 and not (tmp_path / "s").exists()
+
+
+def test_a_robot_reading_the_stations_contradict_stops_the_run_and_names_the_fix(tmp_path):
+    # The served robot gives gripper2base; told it is base2gripper, calibrate must not return an X.
+    argv = _argv(tmp_path, "--robot-poses", "base2gripper", "--target-rotation-deg", "1e-6",
+                 "--target-translation-mm", "1e-6")
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("handeye calibrate: error:") and "--robot-poses gripper2base" in last, last
+    assert not (tmp_path / "cal.json").exists()
