@@ -112,6 +112,17 @@ def test_results_do_not_depend_on_the_number_of_local_workers(tmp_path):
     assert _per_trial(a) == _per_trial(b)
 
 
+def _close(a, b, rel=1e-9):
+    """Nested equality of JSON values, floats to ``rel``."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_close(a[k], b[k], rel) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(_close(x, y, rel) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == pytest.approx(b, rel=rel, abs=1e-12)
+    return a == b
+
+
 def test_ray_executor_equals_the_local_one_trial_by_trial(tmp_path):
     pytest.importorskip("ray")
     a, b = tmp_path / "local.json", tmp_path / "ray.json"
@@ -119,7 +130,8 @@ def test_ray_executor_equals_the_local_one_trial_by_trial(tmp_path):
     # starts a local Ray instance of 2 CPUs for the run and shuts it down after
     assert main(SMALL + ["--executor", "ray", "--jobs", "2", "--json", str(b)]) == 0
     local, ray_ = _per_trial(a), _per_trial(b)
-    assert len(local) == 4 and local == ray_
+    # equal to rounding: Ray's workers run BLAS single-threaded, this process may not (last-bit differences)
+    assert len(local) == 4 and _close(local, ray_)
     assert any(t["calibrations"]["adaptive"] > 0 for t in local)
 
 
