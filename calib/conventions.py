@@ -59,7 +59,9 @@ fits at least ``ConventionConfig.min_factor`` times better. A consistent
 stated reading whose camera transform (X eye-in-hand, ``cam2base``
 eye-to-hand) is longer than ``max_offset_m`` is refused with a line naming
 ``--units``. Data that do not rotate enough to tell directions apart are
-never refused here (the estimator says why it cannot determine X).
+never refused here (the estimator says why it cannot determine X); where the
+fused estimator does determine X under the stated reading, the readings are
+always judged, and the offset bound applies to that estimate's translation.
 """
 
 from __future__ import annotations
@@ -359,7 +361,8 @@ class ConventionCheck:
         Lines worth printing when not refused (no reading fits; undecidable data; the
         exchanged reading is nearer).
     determined : bool
-        The data rotate enough to tell directions apart.
+        The readings were judged: the robot's orientations spread about two axes well beyond
+        the rotation noise, or the fused estimator determines X under the stated reading.
     noise_rotation_deg, noise_translation_mm : float
         Predicted RMS residual per station of a consistent reading: rotation from the motion
         angles, degrees; translation from the free-ratio fit, millimetres in the stated camera
@@ -525,6 +528,20 @@ def _rotation_spread(RQ: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- the check
 
 
+def _fused_estimate(P: np.ndarray, Q: np.ndarray, reading: Reading):
+    """The fused estimator's estimate under a reading (calib.fused.FusedEstimator), or None."""
+    from calib.fused import FusedEstimator
+
+    Pe, Qe = estimator_inputs(P, Q, reading)
+    est = FusedEstimator()
+    try:
+        for p, q in zip(Pe, Qe):
+            est.add(p, q)
+    except HandeyeError:
+        return None
+    return est.estimate()
+
+
 def _describe(stated: Reading, other: Reading) -> str:
     """What reading ``other`` says of the files, in the words of a message."""
     parts = []
@@ -599,7 +616,7 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     floor = np.radians(cfg.min_rotation_spread_deg) ** 2
     if np.isfinite(noise_rot):
         floor = max(floor, (cfg.min_spread_over_noise * noise_rot / np.sqrt(3.0)) ** 2)
-    determined = bool(np.isfinite(noise_rot) and lam[0] >= floor)
+    rotates = bool(np.isfinite(noise_rot) and lam[1] >= floor)
     rot_level = max(noise_rot if np.isfinite(noise_rot) else 0.0, 1e-9)
 
     fits = []
@@ -668,6 +685,11 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     x_name = _x_name(stated.setup)
     offset_name = "cam2gripper" if stated.setup == "eye-in-hand" else "cam2base"
 
+    # The fused estimate under the stated reading: what the estimator would return. Its X is
+    # what the offset bound applies to, and if it returns one the data are judged even where
+    # the rotation spread looked too small here (this noise level is the more cautious).
+    stated_estimate = _fused_estimate(P, Q, stated)
+    determined = rotates or stated_estimate is not None
     if not determined:
         pass   # the estimator says why such data do not determine X; nothing to add here
     elif not stated_fit.consistent:
@@ -693,12 +715,14 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
             notes.append(f"no reading of the pose files fits at the noise level (stated: rotation residual "
                          f"{stated_fit.rotation_deg:.3g} deg, translation {stated_fit.translation_mm:.3g} mm; "
                          f"predicted noise {np.degrees(rot_level):.3g} deg)")
-    if not refused and determined and stated_fit.consistent and not stated_fit.plausible:
+    offset = None if stated_estimate is None else camera_offset_m(stated_estimate.cam2gripper,
+                                                                  stated_estimate.marker2base, stated.setup)
+    if not refused and stated_fit.consistent and offset is not None and offset > limit:
         refused = True
         fix = [f for f in others if f.consistent and f.plausible
                and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
         unit_fix = f": add {' '.join(fix[0].reading.options(stated))}" if fix else ""
-        message = (f"{prefix}{offset_name} translation {stated_fit.offset_m:.4g} m is implausible for "
+        message = (f"{prefix}{offset_name} translation {offset:.4g} m is implausible for "
                    f"{stated.setup} (--max-offset-m {limit:g}): check --units (the translations' unit)"
                    f"{unit_fix}")
     if not refused and stated_fit.consistent and stated_fit.plausible and determined:
