@@ -119,9 +119,8 @@ class MarkerTracker:
         self._P1 = np.array(rig.P1, dtype=float)
         self._P2 = np.array(rig.P2, dtype=float)
         self._R1 = np.array(rig.R1, dtype=float)
-        baseline_px = float(self._P1[0, 3] - self._P2[0, 3])
         disp_offset = float(self._P1[0, 2] - self._P2[0, 2])
-        self._disp_lo, self._disp_hi = disparity_range(baseline_px, disp_offset, self.config.stereo)
+        self._disp_lo, self._disp_hi = disparity_range(rig.baseline_px, disp_offset, self.config.stereo)
         self._tri = np.ascontiguousarray(rectified_triangulation_matrix(self._P1, self._P2))
         self._model = np.ascontiguousarray(marker.points, dtype=float)
         self._need = max(self.config.identify.min_points, marker.n - self.config.identify.max_missing, 3)
@@ -225,7 +224,7 @@ class MarkerTracker:
         il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px, backend=be)
         if len(il) < 3:
             return self._fail(f"{len(il)} stereo pairs", nl, nr)
-        O, Xr = triangulate_pairs(L, R, il, ir, self._tri, backend=be)
+        O, Xr = triangulate_pairs(L, R, il, ir, self._P1, self._P2, backend=be, matrix=self._tri)
         # identified in the rectified frame: distances, fit residuals and the side
         # the camera sees the LEDs from do not depend on the frame (x_cam = R1^T x_rect)
         ident = identify(Xr, self.marker, left_index=il, right_index=ir, config=cfg.identify, backend=be)

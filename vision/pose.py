@@ -418,12 +418,9 @@ def _gauss_newton_steps(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, 
         if np.abs(sol).max() < tol:
             converged = True
             break
-    Y = X @ R.T + t
-    iz = 1.0 / Y[:, 2]
-    v = fy * iz * Y[:, 1] + cy
-    res = np.stack([(fx * Y[:, 0] + t1) * iz + cx1 - o[:, 0], v - o[:, 1],
-                    (fx * Y[:, 0] + t2) * iz + cx2 - o[:, 2], v - o[:, 3]], 1)
-    return R, t, res, it, converged
+    P1 = np.array([[fx, 0.0, cx1, t1], [0.0, fy, cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    P2 = np.array([[fx, 0.0, cx2, t2], [0.0, fy, cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    return R, t, project_rectified_frame(X @ R.T + t, P1, P2) - o, it, converged
 
 
 @dataclass(frozen=True, eq=False)
@@ -485,25 +482,28 @@ def fit_leds(marker2rect, model, model_index, point_index, obs, points, R1, P1, 
     -------
     LedFit
     """
+    checks = (int(need), float(max_reprojection_px) ** 2, float(max_rms_px), float(fit_rms_m), *_REFINE)
+    if check_backend(backend) == "numpy":
+        return LedFit(*_fit_leds_numpy(marker2rect, model, model_index, point_index, obs, points, R1, P1, P2,
+                                       *checks))
     proj = (float(P1[0, 0]), float(P1[1, 1]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2]),
             float(P1[0, 3]), float(P2[0, 3]))
-    fit = _fit_leds if check_backend(backend) == "compiled" else _fit_leds_numpy
-    return LedFit(*fit(marker2rect, model, model_index, point_index, obs, points, R1, *proj, int(need),
-                       float(max_reprojection_px) ** 2, float(max_rms_px), float(fit_rms_m), *_REFINE))
+    return LedFit(*_fit_leds(marker2rect, model, model_index, point_index, obs, points, R1, *proj, *checks))
 
 
-def _fit_leds_numpy(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t2, need, max_reproj2,
-                    max_rms, fit_rms, iterations, tol):
-    """:func:`_fit_leds` in numpy (:func:`_gauss_newton_numpy`, :func:`_kabsch_numpy`)."""
+def _fit_leds_numpy(marker2rect, model, mi, pi, O, Xr, R1, P1, P2, need, max_reproj2, max_rms, fit_rms,
+                    iterations, tol):
+    """:func:`_fit_leds` in numpy: the same loop over :func:`refine_pose` and :func:`kabsch`
+    (``backend="numpy"``)."""
     eye = np.eye(4)
     mi, pi = np.asarray(mi), np.asarray(pi)
-    R0, t0 = marker2rect[:3, :3].copy(), marker2rect[:3, 3].copy()
+    start = marker2rect
     while True:
-        X, obs = model[mi], O[pi]
-        if R0 is None:  # refit after a drop
-            R0, t0, _, _ = _kabsch_numpy(X, Xr[pi])
-        R, t, res, _, _ = _gauss_newton_numpy(R0, t0, X, obs, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
-        R0 = None
+        if start is None:  # refit after a drop
+            start = kabsch(model[mi], Xr[pi], backend="numpy").transform
+        fit = refine_pose(start, model[mi], O[pi], P1, P2, iterations=iterations, tol=tol, backend="numpy")
+        start = None
+        res = fit.residuals_px
         e = np.maximum(res[:, 0] ** 2 + res[:, 1] ** 2, res[:, 2] ** 2 + res[:, 3] ** 2)
         nan = np.isnan(e)
         worst = int(np.argmax(nan)) if nan.any() else int(np.argmax(e))
@@ -514,7 +514,8 @@ def _fit_leds_numpy(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2,
         keep = np.arange(len(mi)) != worst
         mi, pi = mi[keep], pi[keep]
     k = len(mi)
-    rms = float(np.sqrt((res * res).sum() / (4 * k)))
+    R, t = fit.marker2rect[:3, :3], fit.marker2rect[:3, 3]
+    rms = fit.rms_px
     if not np.isfinite(rms) or rms > max_rms:
         return RMS, eye, np.nan, rms, k, -1, np.nan
     d = Xr[pi] - (model[mi] @ R.T + t)

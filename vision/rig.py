@@ -82,11 +82,6 @@ class StereoRig:
 
     # -- rectified geometry -------------------------------------------------
     @property
-    def focal_px(self) -> float:
-        """Focal length of the rectified views, pixels."""
-        return float(self.P1[0, 0])
-
-    @property
     def baseline_px(self) -> float:
         """``P2[0, 3] = -f * b``; disparity ``xl - xr = -P2[0,3] / z`` (px * m)."""
         return float(-(self.P2[0, 3] - self.P1[0, 3]))
@@ -95,11 +90,6 @@ class StereoRig:
     def baseline_m(self) -> float:
         """Distance between the camera centres, metres."""
         return float(np.linalg.norm(self.T))
-
-    @property
-    def disparity_sign(self) -> float:
-        """+1 when ``xl - xr > 0`` for points in front of the rig, else -1."""
-        return 1.0 if self.baseline_px > 0 else -1.0
 
     def rectify_points(self, pts, side: str) -> np.ndarray:
         """Map pixel positions of the raw image into the rectified image.

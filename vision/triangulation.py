@@ -73,15 +73,20 @@ def rectified_triangulation_matrix(P1, P2) -> np.ndarray:
     return np.stack([xw, yw, zw, w])
 
 
-def triangulate_pairs(left, right, il, ir, M, *, backend: str = "compiled"):
+def triangulate_pairs(left, right, il, ir, P1, P2, *, backend: str = "compiled", matrix=None):
     """Observations and points of the rectified left frame of stereo pairs.
 
     Parameters
     ----------
     left, right : (nl, 2), (nr, 2) float64 ndarray, rectified pixels.
     il, ir : (k,) int64 ndarray, the pairs (``vision.stereo.plausible_pairs``).
-    M : (4, 5) float64, :func:`rectified_triangulation_matrix`.
+    P1, P2 : (3, 4) float64, rectified projections.
     backend : {"compiled", "numpy"}
+        The kernel (the closed form as the linear map of
+        :func:`rectified_triangulation_matrix`) or :func:`triangulate_rectified`.
+    matrix : (4, 5) float64 C-contiguous, optional
+        ``rectified_triangulation_matrix(P1, P2)``, computed once by a caller that
+        triangulates many frames.
 
     Returns
     -------
@@ -89,11 +94,9 @@ def triangulate_pairs(left, right, il, ir, M, *, backend: str = "compiled"):
     Xr : (k, 3) float64, metres, rectified left frame (non-finite without disparity).
     """
     if check_backend(backend) == "compiled":
+        M = matrix if matrix is not None else np.ascontiguousarray(rectified_triangulation_matrix(P1, P2))
         return _triangulate_pairs(left, right, il, ir, M)
-    O = np.concatenate([left[il], right[ir]], axis=1)
-    h = O @ M[:, :4].T + M[:, 4]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return O, h[:, :3] / h[:, 3:]
+    return np.concatenate([left[il], right[ir]], axis=1), triangulate_rectified(left[il], right[ir], P1, P2)
 
 
 @njit

@@ -33,7 +33,7 @@ def test_round_trip_and_rectification_is_opencvs(tmp_path):
     np.testing.assert_allclose(rig.P2, P2, atol=1e-9)
     np.testing.assert_allclose(rig.Q, Q, atol=1e-9)
     assert not rig.rectified
-    assert rig.disparity_sign == 1.0  # right camera at +x: xl - xr > 0
+    assert rig.baseline_px > 0  # right camera at +x: xl - xr > 0
 
 
 def test_reads_opencv4_header_and_m1_m2(tmp_path):

@@ -67,11 +67,11 @@ def test_pairs_are_triangulated_as_cv2_triangulatepoints(backend):
     R = R + rng.normal(0, 0.1, R.shape)
     il = rng.permutation(12)[:8].astype(np.int64)
     ir = il.copy()
-    O, Xr = triangulate_pairs(L, R, il, ir, M, backend=backend)
+    O, Xr = triangulate_pairs(L, R, il, ir, rig.P1, rig.P2, backend=backend, matrix=M)
     np.testing.assert_array_equal(O, np.hstack([L[il], R[ir]]))
     np.testing.assert_allclose(Xr, triangulate_rectified(L[il], R[ir], rig.P1, rig.P2), rtol=1e-12, atol=1e-12)
     h = cv2.triangulatePoints(rig.P1, rig.P2, L[il].T, R[ir].T)
     np.testing.assert_allclose(Xr, (h[:3] / h[3]).T, atol=2e-4 * np.abs(Xr).max())
     # no candidates: empty arrays
-    O0, X0 = triangulate_pairs(L, R, il[:0], ir[:0], M, backend=backend)
+    O0, X0 = triangulate_pairs(L, R, il[:0], ir[:0], rig.P1, rig.P2, backend=backend)
     assert O0.shape == (0, 4) and X0.shape == (0, 3)
