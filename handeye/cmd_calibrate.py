@@ -58,13 +58,15 @@ def run(args) -> int:
     from handeye.options import reading_from_args
     from handeye.solving import IMAGE_KEY, StreamSolver, format_summary, reason_key
     from handeye.capture import StopFlag, capture_frames
-    from handeye.recorder import SessionRecorder
+    from handeye.recorder import SessionRecorder, check_session_path
     from vision.pipeline import prepare_pipeline
 
     for name in ("target_rotation_deg", "target_translation_mm"):
         if not getattr(args, name) > 0:
             raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
     check_output_path(args.out, "--out")  # before the robot and the cameras are opened
+    if args.session is not None:
+        check_session_path(args.session)
     reading = reading_from_args(args)
     solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup)
     # what the robot's poses are (--robot-poses, --robot-units, --setup) is checked against the

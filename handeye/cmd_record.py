@@ -172,9 +172,10 @@ def check_image_size(frame, rig, index: int) -> None:
 
 def run(args) -> int:
     from handeye.capture import StopFlag, capture_frames
-    from handeye.recorder import SessionRecorder
+    from handeye.recorder import SessionRecorder, check_session_path
 
     cfg = loop_config(args)
+    check_session_path(args.session)  # before the robot and the cameras are opened
     rig, marker, feed, cameras = open_inputs(args)
     stop = StopFlag()
     old = install_stop_handlers(stop, "record")

@@ -34,7 +34,7 @@ import numpy as np
 from robot.replay import ROBOT_HEADER_LINE, robot_csv_line
 from vision.session import FRAMES_COLUMNS, frames_csv_line, session_yaml_text
 
-__all__ = ["SessionRecorder"]
+__all__ = ["SessionRecorder", "check_session_path"]
 
 
 def _fsync_dir(path: Path) -> None:
@@ -72,6 +72,28 @@ def _check_image(img, name: str) -> np.ndarray:
             f"got dtype {a.dtype} and shape {a.shape}"
         )
     return a
+
+
+def check_session_path(path) -> Path:
+    """Check that ``path`` can become a new session directory (absent, or an empty directory).
+
+    ``record`` and ``calibrate --session`` call it before opening the robot and
+    the cameras; :class:`SessionRecorder` calls it again when it starts.
+
+    Raises
+    ------
+    HandeyeError
+        An empty name, or a path that exists and is not an empty directory.
+    """
+    if path is None or not str(path).strip():
+        raise HandeyeError("session: expected a directory name, got an empty one")
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise HandeyeError(f"{p}: exists and is not a directory")
+        if any(p.iterdir()):
+            raise HandeyeError(f"{p}: session directory exists and is not empty")
+    return p
 
 
 class SessionRecorder:
@@ -113,13 +135,8 @@ class SessionRecorder:
         metadata: dict | None = None,
         durable: bool = True,
     ) -> None:
-        self.path = Path(path)
+        self.path = check_session_path(path)
         self.durable = bool(durable)
-        if self.path.exists():
-            if not self.path.is_dir():
-                raise HandeyeError(f"{self.path}: exists and is not a directory")
-            if any(self.path.iterdir()):
-                raise HandeyeError(f"{self.path}: session directory exists and is not empty")
         rig_bytes = Path(rig_path).read_bytes()
         marker_bytes = Path(marker_path).read_bytes()
         self.frames_dir = self.path / "frames"

@@ -517,3 +517,22 @@ def test_record_goes_on_past_damaged_images_and_says_why_it_ended(tmp_path, caps
     rec = np.loadtxt(tmp_path / "rec" / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
     fix = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(rec[:, 1:4], fix[[0, 1, 3, 5], 1:4], atol=1e-12)  # stations 2 and 4 lost
+
+
+def test_record_checks_the_session_directory_before_opening_anything(tmp_path, capsys):
+    """A session directory that is not empty (or a file) is refused at once, not after the robot has
+    been waited for (nothing answers at this address: that would take --timeout)."""
+    from handeye.cli import main
+
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("mine")
+    (tmp_path / "afile").write_text("mine")
+    for session, match in ((tmp_path / "full", "exists and is not empty"), (tmp_path / "afile", "not a directory")):
+        argv = _record_argv(session, fixture, "127.0.0.96", 5)[3:] + ["--timeout", "30"]
+        t0 = time.monotonic()
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(session) in err[0] and match in err[0], err
+        assert time.monotonic() - t0 < 10
+    assert (tmp_path / "full" / "keep.txt").read_text() == "mine" and (tmp_path / "afile").read_text() == "mine"
