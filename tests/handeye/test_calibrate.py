@@ -22,10 +22,11 @@ FIXTURE = ROOT / "fixtures" / "approach-35"
 
 def _argv(tmp_path, *extra):
     traj = tmp_path / "hold.csv"
-    # served twice as fast as written: stations held 0.2 s of wall time, the first 0.3 s
+    # stations held 0.4 s: calibrate tracks each frame before it looks for the next station, and on a
+    # loaded machine (or while the kernels compile, on numpy) that takes a good part of a station
     write_hold_trajectory(FIXTURE / "robot.csv", traj, first_hold=0.6, hold=0.4)
     return [sys.executable, "-m", "handeye", "calibrate", "--out", str(tmp_path / "cal.json"),
-            "--robot", f"sim://{traj}?speed=2", "--left", str(FIXTURE / "frames" / "%06d_left.png"),
+            "--robot", f"sim://{traj}", "--left", str(FIXTURE / "frames" / "%06d_left.png"),
             "--right", str(FIXTURE / "frames" / "%06d_right.png"), "--rig", str(FIXTURE / "rig.yaml"),
             "--marker", str(FIXTURE / "marker.yaml"), "--still-time", "0.05", *extra]
 

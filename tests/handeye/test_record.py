@@ -338,20 +338,33 @@ def test_record_bad_rig_is_one_line_exit_2(tmp_path):
 
 def test_record_over_a_serial_controller_then_replay(tmp_path):
     """A controller streaming stamped poses on a pseudo-terminal, read through pyserial by handeye record."""
+    import fcntl
+    import struct
+    import termios
     import tty
 
     fixture = ROOT / "fixtures" / "stopgo-raw"
     n = 10
-    t, vec = _hold_trajectory(fixture / "robot.csv", first_hold=1.5)  # its clock starts before the recorder
+    t, vec = _hold_trajectory(fixture / "robot.csv")
     master, slave = os.openpty()
     tty.setraw(slave)
     port = os.ttyname(slave)
     stop = threading.Event()
 
+    def queued() -> int:  # bytes written to the port that no one has read yet
+        return struct.unpack("i", fcntl.ioctl(slave, termios.FIONREAD, b"\0\0\0\0"))[0]
+
     def controller():
-        start = time.monotonic()
+        # The arm waits at the first station until the recorder reads the port (the backlog written
+        # meanwhile drains): then its clock starts, however long the recorder took to start.
+        start, backlog = None, False
         while not stop.is_set():
-            k = min(int((time.monotonic() - start) * RATE), len(t) - 1)  # where the arm is now
+            if start is None:
+                waiting = queued()
+                backlog = backlog or waiting > 2000
+                if backlog and waiting < 200:
+                    start = time.monotonic()
+            k = 0 if start is None else min(int((time.monotonic() - start) * RATE), len(t) - 1)
             x, y, z, a, b, c = (float(v) for v in vec[k])
             line = f"P {float(t[k])!r} {x * 1000!r} {y * 1000!r} {z * 1000!r} {a!r} {b!r} {c!r}\n"
             try:
