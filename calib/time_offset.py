@@ -878,6 +878,33 @@ class OnlineTimeOffset:
         self._estimated_at = self._n
         return self._estimate
 
+    @property
+    def robot_span(self) -> tuple[float, float] | None:
+        """(first, last) robot sample time so far, or None before two samples."""
+        return None if self._m < 2 else (float(self._rt[0]), float(self._rt[self._m - 1]))
+
+    def pose_at(self, t: float, offset: float | None = None):
+        """The robot pose at ``t - offset`` (default :attr:`offset_s`): (4, 4) or None outside the samples.
+
+        O(log m): the two samples around it, interpolated (linear translation, ``Slerp``).
+        """
+        s = float(t) - (self.offset_s if offset is None else float(offset))
+        m = self._m
+        if m < 2 or not (self._rt[0] <= s <= self._rt[m - 1]):
+            return None
+        k = int(np.clip(np.searchsorted(self._rt[:m], s, side="right") - 1, 0, m - 2))
+        while k + 1 < m - 1 and self._rt[k + 1] == self._rt[k]:
+            k += 1
+        ta, tb = self._rt[k], self._rt[k + 1]
+        Q = np.eye(4)
+        if tb <= ta:
+            Q[:] = self._Q[k + 1]
+            return Q
+        f = (s - ta) / (tb - ta)
+        Q[:3, :3] = Slerp([ta, tb], Rotation.from_matrix(self._Q[k:k + 2, :3, :3]))([s]).as_matrix()[0]
+        Q[:3, 3] = (1.0 - f) * self._Q[k, :3, 3] + f * self._Q[k + 1, :3, 3]
+        return Q
+
     def stations(self):
         """Every frame so far paired with the robot pose at ``t - offset_s``.
 

@@ -56,7 +56,8 @@ def run(args) -> int:
     from handeye.result_json import write_result
     from calib.conventions import check_reading, estimator_inputs
     from handeye.options import reading_from_args
-    from handeye.solving import IMAGE_KEY, StreamSolver, format_summary, reason_key
+    from calib.time_offset import x_std_with_offset
+    from handeye.solving import IMAGE_KEY, LivePairing, StreamSolver, format_summary, reason_key
     from handeye.capture import StopFlag, capture_frames
     from handeye.recorder import SessionRecorder, check_session_path
     from vision.pipeline import prepare_pipeline
@@ -74,6 +75,7 @@ def run(args) -> int:
     raw_P, raw_Q, next_check, checked = [], [], 16, False
     last_write = -float("inf")
     cfg = loop_config(args)
+    pairing = LivePairing(args.time_offset, cfg.mode, reading)  # the robot pose at t - offset (--time-offset)
     tracker = None
 
     def prepare(rig, marker):
@@ -112,6 +114,7 @@ def run(args) -> int:
         if new:
             solver.count_unused(IMAGE_KEY, new)
             damaged_counted += new
+        pairing.set_on(solver)
         return solver.result({"session": args.session, "robot": args.robot}, final=final)
 
     try:
@@ -136,8 +139,19 @@ def run(args) -> int:
             if used >= next_check:
                 check(reading)
                 next_check *= 2
-            P_est, Q_est = estimator_inputs(fr.cam2marker[None], np.asarray(frame.gripper2base)[None], reading)
-            cal, changed = solver.add(frame.t, P_est[0], Q_est[0])
+            ready, rebuild = pairing.add_frame(frame, fr.cam2marker)  # the estimator's poses, at t - offset
+            if rebuild:  # a new offset: the stations paired again (at a doubling of the frames: O(1) amortised)
+                est = pairing.estimate
+                _say(f"time offset {pairing.offset_s * 1e3:.3f} ms (std {est.time_offset_std_s * 1e3:.3f} ms) "
+                     f"after {used} frames: the stations paired again")
+                unused = dict(solver.unused)
+                solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup)
+                solver.unused.update(unused)
+                ready = pairing.stations()
+            cal, changed = None, False
+            for t_k, P_k, Q_k in ready:
+                c_k, ch_k = solver.add(t_k, P_k, Q_k)
+                cal, changed = c_k or cal, changed or ch_k
             if cal is not None:
                 n_cal = len(solver.calibrator.calibrations)
                 p = matrix_to_pose_vector(getattr(cal, "cam2gripper", np.eye(4)))
@@ -147,15 +161,18 @@ def run(args) -> int:
             fused = solver.calibrator.fused
             if changed and fused is not None:
                 p = matrix_to_pose_vector(fused.cam2gripper)
+                # the std includes the time offset's uncertainty where it is estimated
+                std_r, std_t = x_std_with_offset(fused.std_rotation_deg, fused.std_translation_mm, pairing.estimate)
+                offset_text = "" if pairing.estimate is None else f", time offset {pairing.offset_s * 1e3:.3f} ms"
                 print(f"fused after {used} stations: t = [{', '.join(f'{v * 1000:.2f}' for v in p[:3])}] mm, "
-                      f"std {fused.std_rotation_deg:.4f} deg {fused.std_translation_mm:.3f} mm"
+                      f"std {std_r:.4f} deg {std_t:.3f} mm{offset_text}"
                       f"{' converged' if fused.converged else ''}", flush=True)
                 now = time.monotonic()
                 if checked and now - last_write >= 1.0:  # once the reading holds; at most once a second
                     write_result(args.out, result(final=False))
                     written, last_write = True, now
-                if (fused.converged and fused.std_rotation_deg <= args.target_rotation_deg
-                        and fused.std_translation_mm <= args.target_translation_mm
+                if (fused.converged and std_r <= args.target_rotation_deg
+                        and std_t <= args.target_translation_mm
                         and len(solver.calibrator.calibrations) >= args.min_calibrations):
                     stop.set("target uncertainty reached")
     finally:

@@ -34,7 +34,8 @@ import numpy as np
 from calib.errors import HandeyeError
 
 __all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
-           "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "fused_entry", "StreamSolver",
+           "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "LivePairing", "fused_entry",
+           "StreamSolver",
            "format_summary"]
 
 STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
@@ -208,13 +209,121 @@ def time_offset_for(spec, rows, robot_track, reading=None):
     return offset_to_use(est), est
 
 
-def time_offset_keys(spec, used: float, est) -> dict:
+class LivePairing:
+    """Live frames paired with the robot pose at ``t - offset`` (``calibrate --time-offset``).
+
+    In continuous capture the robot samples (``CapturedFrame.robot_rows``) and
+    the marker poses are kept in a ``calib.time_offset.OnlineTimeOffset``; with
+    ``auto`` it re-estimates the offset at 16, 32, 64, ... frames (O(1)
+    amortised per frame), and when the offset to use changes the caller
+    rebuilds its solver from :meth:`stations` (O(n) at a doubling: O(1)
+    amortised). A frame whose robot time ``t - offset`` is later than the
+    newest robot sample waits until the samples catch up. In stop-and-go
+    capture the frame's own still pose is used (the robot stands still: no
+    offset to see), and ``auto`` reports it as not observable.
+
+    Parameters
+    ----------
+    spec : "auto" or float
+        ``--time-offset``.
+    mode : str
+        ``"stopgo"`` or ``"continuous"``.
+    reading : calib.conventions.Reading, optional
+        What the robot's and camera's poses are: converted to the estimator's
+        (``calib.conventions.estimator_inputs``) as they come; the stations
+        handed out are the estimator's.
+    """
+
+    def __init__(self, spec, mode: str, reading=None):
+        from calib.time_offset import OnlineTimeOffset
+
+        self.reading = reading
+        self.spec = spec
+        self.continuous = mode == "continuous"
+        self.online = OnlineTimeOffset() if self.continuous else None
+        self._fixed = None if spec == "auto" else float(spec)
+        self._pending: list[tuple[float, np.ndarray]] = []
+        self._stopgo_reason = "stop-and-go capture: the robot stands still at the frames' times"
+
+    @property
+    def offset_s(self) -> float:
+        """The offset the stations are paired with now, seconds."""
+        if self._fixed is not None:
+            return self._fixed if self.continuous else 0.0
+        return self.online.offset_s if self.online is not None else 0.0
+
+    @property
+    def estimate(self):
+        """The last ``TimeOffsetEstimate`` (None with a number, in stop-and-go, or before the first)."""
+        return None if self._fixed is not None or self.online is None else self.online.estimate
+
+    def add_frame(self, frame, cam2marker):
+        """One tracked frame: ``(stations ready to add, rebuild)``.
+
+        ``rebuild`` True: the offset to use changed; the caller starts a new
+        solver and adds :meth:`stations` (the list is then empty).
+        """
+        cam2marker = self._convert(cam2marker, "camera")
+        if not self.continuous:
+            return [(frame.t, cam2marker, self._convert(frame.gripper2base, "robot"))], False
+        for t, q in frame.robot_rows:
+            if self.online.robot_span is None or t >= self.online.robot_span[1]:
+                self.online.add_robot(t, self._convert(q, "robot"))
+        before = self.offset_s
+        refreshed = self._fixed is None and self.online.add_frame(frame.t, cam2marker)
+        if refreshed and self.offset_s != before:
+            self._pending = []
+            return [], True
+        self._pending.append((frame.t, cam2marker))
+        return self._ready(), False
+
+    def _convert(self, pose, which: str):
+        """A camera or robot pose as the estimator takes it (the reading applied)."""
+        if self.reading is None:
+            return pose
+        from calib.conventions import estimator_inputs
+
+        one = np.eye(4)[None]
+        pose = np.asarray(pose, dtype=float)[None]
+        P, Q = estimator_inputs(pose, one, self.reading) if which == "camera" else \
+            estimator_inputs(one, pose, self.reading)
+        return P[0] if which == "camera" else Q[0]
+
+    def _ready(self):
+        span = self.online.robot_span
+        ready, wait = [], []
+        for t, P in self._pending:
+            if span is not None and t - self.offset_s > span[1]:
+                wait.append((t, P))
+                continue
+            Q = self.online.pose_at(t, self.offset_s)
+            if Q is not None:  # before the first robot sample: never a pose
+                ready.append((t, P, Q))
+        self._pending = wait
+        return ready
+
+    def stations(self):
+        """Every frame so far with a robot pose at ``t - offset`` (for a rebuilt solver)."""
+        t, P, Q, ok = self.online.stations()
+        span = self.online.robot_span
+        late = t - self.offset_s > (span[1] if span else -np.inf)  # robot samples not there yet: wait
+        self._pending = [(float(a), b) for a, b, w in zip(t, P, late) if w]
+        return [(float(a), b, c) for a, b, c, k in zip(t, P, Q, ok & ~late) if k]
+
+    def set_on(self, solver) -> None:
+        """Record the offset on ``solver`` (:meth:`StreamSolver.set_time_offset`)."""
+        reason = self._stopgo_reason if not self.continuous and self.spec == "auto" else None
+        solver.set_time_offset(self.spec, self.offset_s, self.estimate, reason=reason)
+
+
+def time_offset_keys(spec, used: float, est, reason: str | None = None) -> dict:
     """The result's ``time_offset_*`` keys (session format, "Calibration result")."""
     if spec != "auto":
         return {"time_offset_s": float(used), "time_offset_std_s": None, "time_offset_source": "given"}
     if est is None or est.time_offset_s is None:
+        why = reason or ("too few frames to estimate it" if est is None else est.reason)
         return {"time_offset_s": None, "time_offset_std_s": None, "time_offset_source": "auto",
-                "time_offset_reason": "too few frames" if est is None else est.reason}
+                "time_offset_reason": why}
     out = {"time_offset_s": float(used), "time_offset_std_s": _finite(est.time_offset_std_s),
            "time_offset_source": "estimated" if used else "estimated, within 3 std of 0: 0 used",
            "time_offset_estimate_s": float(est.time_offset_s)}
@@ -303,14 +412,14 @@ class StreamSolver:
         self._last_fused = None
         self._time_offset = None  # (spec, used, estimate) of set_time_offset
 
-    def set_time_offset(self, spec, used: float, estimate=None) -> None:
+    def set_time_offset(self, spec, used: float, estimate=None, *, reason: str | None = None) -> None:
         """Record the time offset the stations were paired with (:func:`time_offset_for`).
 
         The result then carries the ``time_offset_*`` keys, and the fused
         std of X includes the offset's uncertainty where it was estimated
         (``calib.time_offset.x_std_with_offset``).
         """
-        self._time_offset = (spec, float(used), estimate)
+        self._time_offset = (spec, float(used), estimate, reason)
 
     # -- input ---------------------------------------------------------------------------------
     def add(self, t: float, cam2marker, gripper2base):
@@ -390,8 +499,8 @@ class StreamSolver:
         if self._time_offset is not None:
             from calib.time_offset import x_std_with_offset
 
-            spec, used, est = self._time_offset
-            offset_keys = time_offset_keys(spec, used, est)
+            spec, used, est, why = self._time_offset
+            offset_keys = time_offset_keys(spec, used, est, why)
             if fused is not None and est is not None and est.time_offset_s is not None:
                 r, t = x_std_with_offset(fused.std_rotation_deg, fused.std_translation_mm, est)
                 fused_block["std_rotation_deg"], fused_block["std_translation_mm"] = _finite(r), _finite(t)

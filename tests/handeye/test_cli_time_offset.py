@@ -119,3 +119,54 @@ def test_replay_auto_on_a_rendered_session_with_an_offset(tmp_path, capsys):
     png = tmp_path / "report.png"
     pytest.importorskip("matplotlib")
     assert main(["report", str(out), "--out", str(png)]) == 0 and png.stat().st_size > 10000
+
+
+def test_live_pairing_settles_on_frames_delivered_30_ms_late():
+    """calibrate's pairing: robot rows arrive with each frame, frames stamped 30 ms late; the offset settles."""
+    from handeye.solving import LivePairing, StreamSolver
+
+    Q, X, M, rng = smooth_path(7)
+    tau = 0.03
+    s = 0.5037 + np.arange(200) / 15.0  # robot times of the exposures
+    robot_t = np.arange(0.0, s[-1] + 0.5, 1.0 / 125.0)
+    Qr = Q(robot_t)
+    P = np.linalg.inv(M) @ Q(s) @ X
+    pairing = LivePairing("auto", "continuous")
+    solver = StreamSolver("adaptive", "residual")
+    j, rebuilt, offsets = 0, 0, []
+    for k in range(len(s)):
+        stamp = s[k] + tau  # the frame arrives 30 ms late and is stamped on arrival (robot clock)
+        rows = []
+        while j < len(robot_t) and robot_t[j] <= stamp + 0.004:  # the samples received up to then
+            rows.append((robot_t[j], Qr[j]))
+            j += 1
+        frame = SimpleNamespace(t=stamp, robot_rows=tuple(rows), gripper2base=None)
+        ready, rebuild = pairing.add_frame(frame, P[k])
+        if rebuild:
+            rebuilt += 1
+            offsets.append(pairing.offset_s)
+            solver = StreamSolver("adaptive", "residual")
+            ready = pairing.stations()
+        for st in ready:
+            solver.add(*st)
+    assert rebuilt >= 1 and abs(pairing.offset_s - tau) < 2e-3 and abs(offsets[-1] - tau) < 2e-3
+    assert solver.stations >= len(s) - 2  # every frame paired (but those waiting for the robot's samples)
+    fused = solver.calibrator.fused
+    assert rotation_error_deg(fused.cam2gripper, X) < 0.01 and translation_error(fused.cam2gripper, X) < 1e-4
+    pairing.set_on(solver)
+    res = solver.result()
+    assert res["time_offset_source"] == "estimated" and abs(res["time_offset_s"] - tau) < 2e-3
+
+
+def test_live_pairing_in_stop_and_go_uses_the_still_pose_and_says_so():
+    from handeye.solving import LivePairing
+
+    pairing = LivePairing("auto", "stopgo")
+    Q = np.eye(4)
+    ready, rebuild = pairing.add_frame(SimpleNamespace(t=1.0, robot_rows=(), gripper2base=Q), np.eye(4))
+    assert len(ready) == 1 and ready[0][0] == 1.0 and ready[0][2] is Q
+    assert not rebuild and pairing.offset_s == 0.0
+    calls = []
+    pairing.set_on(SimpleNamespace(set_time_offset=lambda *a, **kw: calls.append((a, kw))))
+    (spec, used, est), kw = calls[0]
+    assert spec == "auto" and used == 0.0 and est is None and "stop-and-go" in kw["reason"]
