@@ -214,6 +214,9 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
             skip(lineno, f"expected 6 finite numbers x,y,z,rx,ry,rz, got {','.join(fields[2:8])[:60]!r}")
             continue
         absurd = _absurd_translation(values[:3])
+        if not absurd and math.hypot(*values[3:6]) > MAX_ROTATION_VECTOR:
+            absurd = (f"rotation vector of {math.hypot(*values[3:6]):.3g} rad is absurd "
+                      f"(more than {MAX_ROTATION_VECTOR:.3g}: 4 pi)")
         if absurd:
             skip(lineno, absurd)
             continue
@@ -252,6 +255,9 @@ ROBOT_VECTOR_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
 #: A row whose translation is longer than this (in the file's units, metres or millimetres) is
 #: damaged: no robot or tracker reaches 1000 km, so such a value is a corrupted field.
 MAX_ABS_TRANSLATION = 1e6
+#: A rotation vector longer than 4 pi (two full turns) is a corrupted field, not an orientation
+#: (robot.replay.ROW_LIMITS uses the same bound for robot.csv).
+MAX_ROTATION_VECTOR = 4.0 * math.pi
 #: Largest | |q| - 1 | of a quaternion row: quaternions written with 3 decimals stay well inside,
 #: a corrupted component does not. Rows inside are normalised (SciPy), rows outside are damaged.
 QUATERNION_NORM_TOL = 1e-2
@@ -297,7 +303,7 @@ class PoseFile:
 
 def _absurd_translation(xyz) -> str:
     """Why a finite translation is absurd (longer than :data:`MAX_ABS_TRANSLATION`), or ''."""
-    norm = math.sqrt(sum(float(v) ** 2 for v in xyz))
+    norm = math.hypot(*(float(v) for v in xyz))  # no overflow for 1e160
     if norm > MAX_ABS_TRANSLATION:
         return f"translation {norm:.3g} is absurd (more than {MAX_ABS_TRANSLATION:g} in the file's units)"
     return ""
@@ -497,7 +503,7 @@ def read_quaternion_csv(path, *, what: str = "pose", warn: Callable[[str], None]
         if absurd:
             out.skip(lineno, absurd)
             continue
-        norm = math.sqrt(sum(v * v for v in values[3:]))
+        norm = math.hypot(*values[3:])
         if abs(norm - 1.0) > QUATERNION_NORM_TOL:
             out.skip(lineno, f"quaternion norm {norm:.6g}: expected a unit quaternion (within {QUATERNION_NORM_TOL:g})")
             continue

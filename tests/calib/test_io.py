@@ -204,3 +204,14 @@ def test_layout_detection_and_one_line_errors(tmp_path):
         read_pose_file(p, what="robot")
     with pytest.raises(ValueError, match="expected header"):
         read_pose_file(p)
+
+
+def test_absurd_but_finite_rows_are_skipped_not_fatal(tmp_path):
+    # 1e160 used to overflow the norm (internal error); a rotation vector of 1e300 rad passed as a station
+    p = tmp_path / "p.csv"
+    p.write_text("t,ok,x,y,z,rx,ry,rz\n0,1,1e160,0,0,0,0,0\n1,1,0,0,0,1e300,0,0\n2,1,0.1,0,0,0.1,0,0\n")
+    lines = []
+    r = read_poses_csv(p, warn=lines.append)
+    assert r.rows_skipped == 2 and len(r.t) == 1 and r.t[0] == 2.0
+    assert "line 2" in lines[0] and "translation" in lines[0]
+    assert "line 3" in lines[1] and "rotation vector" in lines[1]
