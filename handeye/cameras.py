@@ -11,7 +11,7 @@ Image sequences
     bit for bit (checked by ``tests/handeye/test_record.py``). The sequence
     ends at the first missing image. An image that is there but cannot be
     used (truncated or not an image, a FIFO or other non-regular file, more
-    than :data:`MAX_IMAGE_BYTES`, not 8/16-bit) is a *damaged frame*: the pair
+    than ``vision.track.MAX_FILE_BYTES``, not 8/16-bit) is a *damaged frame*: the pair
     is skipped and counted (:attr:`StereoCameras.frames_damaged`), the reader
     says which image and why (:class:`DamagedFrame`), and the sequence goes on
     with the next image. ``CAP_IMAGES`` would instead end the sequence there.
@@ -29,17 +29,17 @@ Devices and videos
 from __future__ import annotations
 
 import os
-import stat
 import time
 
 import cv2
 import numpy as np
 
-__all__ = ["DamagedFrame", "ImageSequence", "MAX_DAMAGED_IN_A_ROW", "MAX_IMAGE_BYTES", "StereoCameras",
+from calib.errors import HandeyeError
+
+__all__ = ["DamagedFrame", "ImageSequence", "MAX_DAMAGED_IN_A_ROW", "StereoCameras",
            "open_camera"]
 
 #: Largest image file of a sequence read, bytes (a 1280x1024 16-bit PNG is under 3 MB).
-MAX_IMAGE_BYTES = 1 << 29
 #: Damaged frames in a row after which the cameras are taken as ended.
 MAX_DAMAGED_IN_A_ROW = 10
 
@@ -63,14 +63,6 @@ class DamagedFrame(Exception):
 
 class _Unusable(Exception):
     """One camera's image is unusable (the reason is the message)."""
-
-
-def _file_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
-                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "a special file"
 
 
 class ImageSequence:
@@ -113,24 +105,13 @@ class ImageSequence:
         return True
 
     def retrieve(self) -> np.ndarray:
+        from vision.track import read_image_bytes
+
         path = self.where
         try:
-            # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then tells what it is.
-            fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-        except OSError as exc:
-            raise _Unusable(f"{path}: unreadable ({exc.strerror or exc})") from None
-        try:
-            st = os.fstat(fd)
-            if not stat.S_ISREG(st.st_mode):
-                raise _Unusable(f"{path}: {_file_kind(st.st_mode)}, not an image file")
-            if st.st_size > MAX_IMAGE_BYTES:
-                raise _Unusable(f"{path}: {st.st_size} bytes, more than the {MAX_IMAGE_BYTES} of an image")
-            with os.fdopen(os.dup(fd), "rb") as f:
-                raw = f.read(MAX_IMAGE_BYTES + 1)
-        except OSError as exc:
-            raise _Unusable(f"{path}: unreadable ({exc.strerror or exc})") from None
-        finally:
-            os.close(fd)
+            raw = read_image_bytes(path)  # a FIFO cannot hang it, an oversized file is refused
+        except HandeyeError as exc:
+            raise _Unusable(str(exc)) from None
         try:
             img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
         except cv2.error as exc:  # e.g. a header announcing more pixels than OpenCV decodes

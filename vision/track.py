@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["TrackRow", "TrackLog", "read_frame_image", "read_frame_pairs", "default_jobs", "native_stderr_silenced",
-           "track_session", "MAX_PIXELS"]
+           "track_session", "MAX_PIXELS", "read_image_bytes"]
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
@@ -73,9 +73,14 @@ def _file_kind(mode: int) -> str:
     return "special file"
 
 
-def _read_bytes(path: Path) -> bytes:
-    """The file's bytes; a FIFO, device or directory is refused without blocking on it
-    (opened non-blocking, then ``fstat``)."""
+def read_image_bytes(path) -> bytes:
+    """An image file's bytes; a FIFO, device or directory is refused without blocking on it
+    (opened non-blocking, then ``fstat``), and so is a file over :data:`MAX_FILE_BYTES`.
+
+    The one reader of image files: the session's frames here and the live
+    image-sequence camera (``handeye.cameras``) alike. Raises ``HandeyeError``
+    naming the file.
+    """
     try:
         fd = os.open(os.fspath(path), os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
@@ -130,7 +135,7 @@ def read_frame_image(path, expected_size=None) -> np.ndarray:
     import cv2
 
     path = Path(path)
-    raw = _read_bytes(path)
+    raw = read_image_bytes(path)
     head = raw[:26]
     if head[:8] != _PNG_SIGNATURE:
         if head[:3] == _JPEG_SIGNATURE:

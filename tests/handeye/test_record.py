@@ -488,7 +488,7 @@ def test_damaged_images_are_skipped_counted_and_named(tmp_path):
         assert len(got) == 4 and cams.frames_read == 4 and cams.frames_damaged == 2
         assert [e.index for e in damaged] == [2, 4]
         assert "left camera: " + str(d / "000002_left.png") + ": not a decodable image" in str(damaged[0])
-        assert "right camera: " + str(d / "000004_right.png") + ": a FIFO" in str(damaged[1])
+        assert "right camera: " + str(d / "000004_right.png") + ": not a regular file (a FIFO)" in str(damaged[1])
         assert cams.end_reason.startswith(f"left camera: no image {d / '000006_left.png'}")
     want = [cv2.imread(str(d / f"{k:06d}_left.png"), cv2.IMREAD_UNCHANGED) for k in (0, 1, 3, 5)]
     for (left, _, _), w in zip(got, want):
@@ -526,7 +526,7 @@ def test_record_goes_on_past_damaged_images_and_says_why_it_ended(tmp_path, caps
     assert (f"recorded 4 frames and 4 robot rows to {tmp_path / 'rec'} (cameras ended: left camera: no image "
             f"{d / '000006_left.png'}") in out and "after 4 frames; 2 damaged frames skipped)" in out
     assert f"damaged frame skipped (camera frame 3): left camera: {d / '000002_left.png'}: not a decodable" in err
-    assert f"damaged frame skipped (camera frame 5): right camera: {d / '000004_right.png'}: a FIFO" in err
+    assert f"damaged frame skipped (camera frame 5): right camera: {d / '000004_right.png'}: not a regular file (a FIFO)" in err
     rec = np.loadtxt(tmp_path / "rec" / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
     fix = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(rec[:, 1:4], fix[[0, 1, 3, 5], 1:4], atol=1e-12)  # stations 2 and 4 lost
