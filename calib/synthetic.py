@@ -71,7 +71,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.transforms import project_to_rotation
+from calib.transforms import angle_axis_unchecked, project_to_rotation
 
 __all__ = [
     "MOTIONS",
@@ -82,6 +82,7 @@ __all__ = [
     "simulate_stream",
     "add_pose_noise",
     "random_cam2gripper",
+    "approach_stream",
 ]
 
 MOTIONS = ("paper", "random-walk", "bench-sweep", "jumpy")
@@ -204,6 +205,16 @@ _PAPER_PULL_TRANS = 0.03
 _PAPER_HEIGHT = 0.400
 
 
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues; the identity below 1e-12 rad)."""
+    a = float(np.sqrt(w @ w))
+    if a < 1e-12:
+        return np.eye(3)
+    k = w / a
+    K = np.array(((0.0, -k[2], k[1]), (k[2], 0.0, -k[0]), (-k[1], k[0], 0.0)))
+    return np.eye(3) + np.sin(a) * K + (1.0 - np.cos(a)) * (K @ K)
+
+
 def _paper_gripper_path(rng: np.random.Generator, n: int, X: np.ndarray, M: np.ndarray) -> np.ndarray:
     """True gripper2base poses (n, 4, 4) of the ``paper`` model (see the module docstring)."""
     cam_c = np.eye(4)                                    # camera 0.4 m above the marker, optical axis down
@@ -214,14 +225,14 @@ def _paper_gripper_path(rng: np.random.Generator, n: int, X: np.ndarray, M: np.n
     Q = np.tile(np.eye(4), (n, 1, 1))
     R, p = Rc.copy(), pc.copy()
     sd = 1.0 / np.sqrt(3.0)
+    steps = rng.normal(0.0, sd, (n, 6))                  # g, h per step
     for i in range(n):
         Q[i, :3, :3] = R
         Q[i, :3, 3] = p
-        g = rng.normal(0.0, sd, 3)
-        h = rng.normal(0.0, sd, 3)
-        pull = Rotation.from_matrix(R.T @ Rc).as_rotvec()
-        R = R @ Rotation.from_rotvec(_PAPER_ROT_STEP * g + _PAPER_PULL_ROT * pull).as_matrix()
-        p = p + _PAPER_TRANS_STEP * h + _PAPER_PULL_TRANS * (pc - p)
+        theta, k = angle_axis_unchecked(R.T @ Rc)        # Log(R^T R_c) = theta k
+        w = _PAPER_ROT_STEP * steps[i, :3] + _PAPER_PULL_ROT * theta * np.asarray(k)
+        R = R @ _exp_so3(w)
+        p = p + _PAPER_TRANS_STEP * steps[i, 3:] + _PAPER_PULL_TRANS * (pc - p)
     return Q
 
 
@@ -351,3 +362,132 @@ def simulate_stream(
         marker2base=M,
         motion=motion,
     )
+
+
+def _small_rotations(rng, n: int, sigma: float) -> np.ndarray:
+    """(n, 3, 3) rotations with rotation vectors ~ N(0, sigma^2) per axis (radians)."""
+    if sigma <= 0:
+        return np.tile(np.eye(3), (n, 1, 1))
+    return Rotation.from_rotvec(rng.normal(0.0, sigma, (n, 3))).as_matrix()
+
+
+def approach_stream(
+    rng,
+    n_stations: int = 35,
+    *,
+    distance=(1.15, 0.55),
+    gripper_step=(0.04, 0.12),
+    step_angle_deg=(10.0, 40.0),
+    cam_noise=(0.03, 0.3),
+    robot_noise=(0.005, 0.05),
+    max_view_angle_deg: float = 45.0,
+    roll_step_deg: float = 35.0,
+    gaze_deg: float = 5.0,
+    lateral: float | None = None,
+    cam2gripper=None,
+    marker2base=None,
+    max_tries: int = 5000,
+) -> SyntheticStream:
+    """The approach path of the paper's real experiment (Sec. 4.2) at the pose level, fast, with a tracker's noise.
+
+    "We move the gripper to 35 locations. Each time, the gripper is moved
+    closer to the mark than the previous one ... the translation become larger
+    and larger." The camera looks at the marker from within
+    ``max_view_angle_deg`` of its normal; its distance falls evenly from
+    ``distance[0]`` to ``distance[1]`` (strictly, at every station); the
+    gripper's move between stations grows evenly from ``gripper_step[0]`` to
+    ``gripper_step[1]`` metres (each within +-30 %; None: not bounded, the
+    direction of view turning up to 0.2 m / distance per station), and the rotation between
+    stations lies in ``step_angle_deg`` (degrees; mostly a roll about the
+    optical axis, up to ``roll_step_deg``, with the direction of view changing
+    by what the move allows and a gaze offset up to ``gaze_deg``).
+    ``lateral`` (metres, optional) confines the camera to that distance from
+    the marker's normal through its centre (a path that stays in front of
+    the marker, coming back across it, instead of wandering over the cap). The same
+    kind of path as ``vision.scene.approach_path`` (which checks each LED in
+    both images and renders), here without images, 1,000 times faster.
+
+    Noise (Gaussian): the camera pose of a stereo IR tracker, ``cam_noise`` =
+    (rotation deg, translation mm at 1 m; the translation grows as distance^2,
+    as stereo depth does), per axis; the robot's, ``robot_noise`` = (deg, mm).
+
+    Returns
+    -------
+    SyntheticStream (``motion="approach"``). Raises HandeyeError if a station
+    cannot be placed in ``max_tries`` draws (ask for a rotation the moves allow).
+    """
+    rng = _rng(rng)
+    n = int(n_stations)
+    if n < 2 or n != n_stations:
+        raise HandeyeError(f"n_stations: expected an integer >= 2, got {n_stations!r}")
+    far, near = (float(v) for v in distance)
+    if not far > near > 0:
+        raise HandeyeError(f"distance: expected (far, near) with far > near > 0, got {distance}")
+    free = gripper_step is None                     # no bound on the gripper's move
+    s0, s1 = (0.05, 0.05) if free else (float(v) for v in gripper_step)
+    lo, hi = (np.radians(float(v)) for v in step_angle_deg)
+    if not (s0 > 0 and s1 > 0 and 0 <= lo < hi):
+        raise HandeyeError(f"gripper_step / step_angle_deg: expected positive steps and lo < hi, got "
+                           f"{gripper_step}, {step_angle_deg}")
+    X = DEFAULT_CAM2GRIPPER.copy() if cam2gripper is None else np.array(cam2gripper, dtype=float)
+    M = DEFAULT_MARKER2BASE.copy() if marker2base is None else np.array(marker2base, dtype=float)
+    Xinv = np.linalg.inv(X)
+    cos_cap = np.cos(np.radians(max_view_angle_deg))
+    roll_step, gaze_max = np.radians(roll_step_deg), np.radians(gaze_deg)
+    schedule = np.linspace(far, near, n)
+    steps = np.linspace(s0, s1, n)
+    spacing = (far - near) / max(n - 1, 1)
+    P = np.tile(np.eye(4), (n, 1, 1))
+    prev = None
+    for k in range(n):
+        for _ in range(max_tries):
+            d = schedule[k] + rng.uniform(-0.2, 0.2) * spacing
+            if prev is None:
+                c = rng.uniform(cos_cap, 1.0)
+                phi = rng.uniform(-np.pi, np.pi)
+                direction = np.array([np.sqrt(1 - c * c) * np.cos(phi), np.sqrt(1 - c * c) * np.sin(phi), c])
+                roll = rng.uniform(-np.pi, np.pi)
+            else:
+                # the direction of view turns by at most what a 1.3x step allows at this distance
+                turn = rng.uniform(0.0, (0.2 if free else 1.3 * steps[k]) / d)
+                axis = np.cross(prev_dir, _unit(rng.normal(size=3)))
+                direction = Rotation.from_rotvec(_unit(axis) * turn).apply(prev_dir)
+                if direction[2] < cos_cap:
+                    continue
+            if lateral is not None and d * np.hypot(direction[0], direction[1]) > lateral:
+                continue
+                roll = prev_roll + rng.uniform(-roll_step, roll_step)
+            gaze = rng.uniform(-gaze_max, gaze_max, 2)
+            pose = np.eye(4)
+            pose[:3, 3] = d * direction
+            pose[:3, :3] = _look_at(pose[:3, 3], roll, gaze)
+            if prev is None:
+                break
+            if not d < prev_d - 0.25 * spacing:
+                continue
+            ang = np.linalg.norm(Rotation.from_matrix(prev[:3, :3].T @ pose[:3, :3]).as_rotvec())
+            move = np.linalg.norm((M @ pose @ Xinv)[:3, 3] - (M @ prev @ Xinv)[:3, 3])
+            if lo <= ang <= hi and (free or 0.7 * steps[k] <= move <= 1.3 * steps[k]):
+                break
+        else:
+            raise HandeyeError(f"approach: cannot place station {k} ({schedule[k]:.2f} m, move {steps[k]:.3f} m, "
+                               f"rotation {step_angle_deg} deg) in {max_tries} draws")
+        P[k] = pose
+        prev, prev_dir, prev_roll, prev_d = pose, direction, roll, d
+    Q_true = M @ P @ Xinv
+    Q_true[:, 3] = [0.0, 0.0, 0.0, 1.0]
+    cam_r, cam_t = np.radians(cam_noise[0]), 1e-3 * cam_noise[1]
+    rob_r, rob_t = np.radians(robot_noise[0]), 1e-3 * robot_noise[1]
+    Pn = P.copy()
+    Pn[:, :3, :3] = P[:, :3, :3] @ _small_rotations(rng, n, cam_r)
+    depth = np.linalg.norm(P[:, :3, 3], axis=1, keepdims=True)
+    Pn[:, :3, 3] += rng.normal(0.0, 1.0, (n, 3)) * cam_t * depth ** 2
+    Qn = Q_true.copy()
+    Qn[:, :3, :3] = Q_true[:, :3, :3] @ _small_rotations(rng, n, rob_r)
+    Qn[:, :3, 3] += rng.normal(0.0, rob_t, (n, 3))
+    return SyntheticStream(t=np.arange(n, dtype=float), cam2marker=Pn, gripper2base=Qn, cam2marker_true=P,
+                           gripper2base_true=Q_true, cam2gripper=X, marker2base=M, motion="approach")
+
+
+def _unit(v) -> np.ndarray:
+    return np.asarray(v, dtype=float) / np.linalg.norm(v)

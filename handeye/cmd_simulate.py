@@ -1,10 +1,14 @@
 """``handeye simulate``: the simulation of Sec. 4.1 of the adaptive motion selection paper.
 
 Per seeded trial, one synthetic stream (``calib.synthetic.simulate_stream``:
-500 stations of a consecutive random motion, 0.1 % / 1 % uniform noise on
+500 stations of a consecutive random motion, by default the ``paper`` model
+that reproduces Shi's published figures, 0.1 % / 1 % uniform noise on
 rotations / translations of both robot and camera poses) is fed to the
 streaming calibrator (``calib.online.OnlineCalibrator``) once per selection
-policy. Reported per method, over the trials:
+policy. The trials and the OpenCV anchor calls are independent tasks, each
+seeded from (``--seed``, trial), mapped by ``handeye.executor`` over local
+processes or Ray (``--executor``, ``--jobs``, ``--address``): the numbers do
+not depend on where they ran. Reported per method, over the trials:
 
 * ``mean_calibrations`` and ``trials_without_calibration`` (the paper: 36.43
   calibrations per trial for adaptive, 3.12 for Shi, and no calibration at
@@ -23,7 +27,13 @@ Anchors: ``batch-optimum`` (``calib.fused.batch_optimum``, every trial) and
 ``cv2.calibrateHandEye`` on all stations of a trial with each of its five
 methods (``opencv-tsai`` ... ``opencv-daniilidis``), on the first
 ``--anchor-trials`` trials only: OpenCV forms all n(n-1)/2 station pairs and
-takes 1-9 s per call at 500 stations.
+takes 1-9 s per call at 500 stations. Over the trials with every anchor, the
+fused X's RMS error and median are printed beside each anchor's, with the
+criterion: RMS no larger than the best anchor's, median within 1.02 times the
+best anchor's median (``opencv_criterion`` in the JSON). ``per_trial`` in the
+JSON holds each trial's calibration counts and final errors (for comparing runs
+trial by trial); ``motion_pairs_per_calibration`` how many motion pairs each
+method's calibrations pool (2 for the paper's policies, up to 20 for adaptive+).
 """
 
 from __future__ import annotations

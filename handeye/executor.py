@@ -15,8 +15,9 @@ One small engine for every batch of independent jobs (the trials of
 * ``executor="ray"``: Ray tasks (``pip install 'handeye[ray]'``). Without
   ``address`` a local Ray instance is started for the call (``jobs`` CPUs,
   default all) and shut down after; ``address`` is Ray's own
-  (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``), and there ``jobs``
-  bounds the tasks in flight (default: no bound). The workers must be able to
+  (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``). ``jobs`` bounds the
+  tasks in flight (0: no bound). A Ray already initialised by the caller
+  (``ray.init``) is used as it is and left running. The workers must be able to
   import the module of ``fn`` (the same installed ``handeye`` on every node,
   or a Ray ``runtime_env``).
 * ``weights`` (optional, one number per task): heavy tasks are submitted
@@ -148,7 +149,7 @@ def _map_ray(fn, tasks, order, jobs, address, got) -> None:
         started = True
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_call_ray)
-        limit = jobs if (jobs and address is not None) else len(order)
+        limit = jobs or len(order)
         fn_ref = ray.put(fn)
         pending = list(order)
         in_flight = []

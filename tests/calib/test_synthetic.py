@@ -132,3 +132,27 @@ def test_bad_arguments():
         simulate_stream("seed", 10)
     with pytest.raises(ValueError, match="cam2gripper"):
         simulate_stream(0, 10, cam2gripper=np.eye(3))
+
+
+def test_approach_stream_follows_the_papers_description():
+    from calib.synthetic import approach_stream
+    s = approach_stream(np.random.default_rng(1), 35, distance=(1.15, 0.55), gripper_step=(0.04, 0.12),
+                        step_angle_deg=(10.0, 40.0), cam_noise=(0.0, 0.0), robot_noise=(0.0, 0.0))
+    np.testing.assert_allclose(s.gripper2base_true @ s.cam2gripper, s.marker2base @ s.cam2marker_true, atol=1e-12)
+    d = np.linalg.norm(s.cam2marker_true[:, :3, 3], axis=1)
+    assert np.all(np.diff(d) < 0) and 1.1 < d[0] < 1.2 and 0.5 < d[-1] < 0.6     # each station closer
+    A = motion(s.gripper2base_true[:-1], s.gripper2base_true[1:])
+    ang = np.degrees(rotation_angle(A))
+    move = np.linalg.norm(A[:, :3, 3], axis=1)
+    assert ang.min() >= 10.0 - 1e-9 and ang.max() <= 40.0 + 1e-9
+    target = np.linspace(0.04, 0.12, 35)[1:]
+    assert np.all(move >= 0.7 * target - 1e-12) and np.all(move <= 1.3 * target + 1e-12)   # larger and larger
+    np.testing.assert_array_equal(s.cam2marker, s.cam2marker_true)                           # no noise asked
+    # confined in front of the marker, and the tracker's noise as asked
+    c = approach_stream(np.random.default_rng(2), 35, distance=(0.6, 0.55), gripper_step=None,
+                        step_angle_deg=(5.0, 15.0), lateral=0.06, cam_noise=(0.1, 1.0))
+    assert np.all(np.hypot(c.cam2marker_true[:, 0, 3], c.cam2marker_true[:, 1, 3]) <= 0.06 + 1e-12)
+    err = np.degrees(rotation_angle(np.swapaxes(c.cam2marker_true[:, :3, :3], 1, 2) @ c.cam2marker[:, :3, :3]))
+    assert 0.05 < np.median(err) < 0.3           # 0.1 deg per axis: 0.15 deg median of the 3-D angle
+    with pytest.raises(ValueError, match="distance"):
+        approach_stream(1, 35, distance=(0.5, 0.6))
