@@ -108,17 +108,19 @@ class StereoRig:
         p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         if self.rectified or len(p) == 0:
             return p.copy()
-        import cv2
+        args = self.__dict__.get("_undistort_args")  # per side, prepared once (the per-frame loop calls this)
+        if args is None:
+            import cv2
 
-        if side == "left":
-            K, D, Rr, P = self.K1, self.D1, self.R1, self.P1
-        elif side == "right":
-            K, D, Rr, P = self.K2, self.D2, self.R2, self.P2
-        else:
-            raise HandeyeError(f"side must be 'left' or 'right', got {side!r}")
-        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, _UNDISTORT_ITERATIONS, _UNDISTORT_EPS)
-        out = cv2.undistortPoints(p.reshape(-1, 1, 2), K, D if D.size else None, R=Rr, P=P, criteria=crit)
-        return out.reshape(-1, 2)
+            crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, _UNDISTORT_ITERATIONS, _UNDISTORT_EPS)
+            args = {name: (cv2.undistortPoints, K, D if D.size else None, Rr, P, crit) for name, K, D, Rr, P in
+                    (("left", self.K1, self.D1, self.R1, self.P1), ("right", self.K2, self.D2, self.R2, self.P2))}
+            object.__setattr__(self, "_undistort_args", args)
+        try:
+            undistort, K, D, Rr, P, crit = args[side]
+        except (KeyError, TypeError):
+            raise HandeyeError(f"side must be 'left' or 'right', got {side!r}") from None
+        return undistort(p.reshape(-1, 1, 2), K, D, R=Rr, P=P, criteria=crit).reshape(-1, 2)
 
     def project_rectified(self, points_cam) -> tuple[np.ndarray, np.ndarray]:
         """Project points of the (left) camera frame into both rectified images.
