@@ -83,7 +83,7 @@ def run(args) -> int:
 
     if args.jobs is not None and args.jobs < 1:
         raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {args.jobs}")
-    tracker = prepare_pipeline(session.rig, session.marker, backend=args.backend,
+    tracker = prepare_pipeline(session.rig, session.marker, backend=args.backend, frames=len(session.frames),
                                say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker,
                         jobs=args.jobs, quiet_native=True)

@@ -50,7 +50,8 @@ def run(args) -> int:
     say = None if args.quiet else (lambda line: print(f"track: {line}", file=sys.stderr))
     if args.jobs is not None and args.jobs < 1:
         raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {args.jobs}")
-    tracker = prepare_pipeline(session.rig, session.marker, say=say, backend=args.backend)
+    tracker = prepare_pipeline(session.rig, session.marker, say=say, backend=args.backend,
+                               frames=len(session.frames))
     log = track_session(session, progress=progress, tracker=tracker, jobs=args.jobs, quiet_native=True)
     write_track_csv(args.out, log.rows)
     dt = time.monotonic() - t0

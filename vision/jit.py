@@ -194,6 +194,12 @@ class BackendChoice:
                 self.waiting = True
                 self.warmer = start()
 
+    def pin(self, name: str) -> None:
+        """Use ``name`` from now on (a background compilation already started goes on, for
+        the runs after this one)."""
+        self.backend = check_backend(name)
+        self.waiting = False
+
     def current(self) -> str:
         """The backend to use for the next frame."""
         if self.waiting:

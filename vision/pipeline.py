@@ -242,8 +242,13 @@ class MarkerTracker:
         return FrameResult(True, f.cam2marker, float(f.residual_m), "", nl, nr, int(f.n_leds), float(f.rms_px))
 
 
+#: ``backend="auto"`` runs numpy on a replay of at most this many frame pairs even with the kernels
+#: cached: loading them takes ~0.7 s, which numpy does not make up before ~200 pairs at 1280x1024.
+SHORT_REPLAY_FRAMES = 200
+
+
 def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = None,
-                     backend: str = "auto") -> MarkerTracker:
+                     backend: str = "auto", frames: int | None = None) -> MarkerTracker:
     """A tracker ready for its first frame: kernels loaded (~0.5 s), or numpy while they compile.
 
     Parameters
@@ -256,6 +261,10 @@ def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = N
     backend : {"auto", "compiled", "numpy"}
         As :class:`MarkerTracker`. ``"compiled"`` compiles the kernels here when
         they are not cached (20-40 s, once per install).
+    frames : int, optional
+        Frame pairs to come, when known (a replay): with ``"auto"``, at most
+        :data:`SHORT_REPLAY_FRAMES` run on numpy (a cold cache is still warmed
+        in the background for the runs after).
 
     Returns
     -------
@@ -265,6 +274,9 @@ def prepare_pipeline(rig, marker, *, say=None, config: PipelineConfig | None = N
 
     t0 = time.monotonic()
     tracker = MarkerTracker(rig, marker, config, backend=backend)
+    if backend == "auto" and frames is not None and frames <= SHORT_REPLAY_FRAMES:
+        tracker._choice.pin("numpy")
+        return tracker
     if tracker.compiling:
         if say is not None:
             say("vision kernels not compiled yet (once per install): numpy backend while they compile "

@@ -328,3 +328,19 @@ def test_the_kernels_of_this_install_are_cached_after_a_compiled_frame():
 
     MarkerTracker(_rig(), M5, backend="compiled").warm_up()
     assert kernels_cached() == "cached"
+
+
+def test_a_short_replay_runs_numpy_and_still_warms_the_cache(monkeypatch):
+    import vision.pipeline as pipeline
+    from vision.pipeline import SHORT_REPLAY_FRAMES, prepare_pipeline
+
+    started = []
+    monkeypatch.setattr(pipeline, "start_kernel_compilation", lambda: started.append(1) or _Warmer())
+    for cache, want_start in (("cached", 0), ("cold", 1)):
+        monkeypatch.setattr(pipeline, "kernels_cached", lambda: cache)
+        started.clear()
+        t = prepare_pipeline(_rig(), M5, frames=SHORT_REPLAY_FRAMES)
+        assert t.backend == "numpy" and len(started) == want_start
+    monkeypatch.setattr(pipeline, "kernels_cached", lambda: "cached")
+    assert prepare_pipeline(_rig(), M5, frames=SHORT_REPLAY_FRAMES + 1).backend == "compiled"
+    assert prepare_pipeline(_rig(), M5).backend == "compiled"  # a live session: length unknown
