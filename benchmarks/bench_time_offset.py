@@ -74,15 +74,19 @@ def track(session: Path, poses: Path, skip: bool) -> tuple[np.ndarray, np.ndarra
 
 
 def solve(ft, P, robot, offset: float):
-    """The fused X of ``handeye replay`` from the poses paired at ``ft - offset`` (None if no calibration)."""
+    """The X of ``handeye replay``'s result from the poses paired at ``ft - offset`` (None if no calibration)."""
+    from calib.errors import HandeyeError
     from handeye.solving import StreamSolver
 
     Q, ok = robot.track.poses_at(ft - offset)
     solver = StreamSolver("adaptive", "residual")
     for t, p, q in zip(ft[ok], P[ok], Q[ok]):
         solver.add(t, p, q)
-    fused = solver.calibrator.fused
-    return None if fused is None else fused.cam2gripper
+    try:
+        res = solver.result()
+    except HandeyeError:
+        return None
+    return np.array(res["cam2gripper"]) if res.get("cam2gripper_source") == "fused" else None
 
 
 def errors(X, X_true) -> tuple[float, float]:
