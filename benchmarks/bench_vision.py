@@ -52,7 +52,8 @@ of each blob's peak over its local background, correspondences from
 ``--first-run`` times ``handeye replay fixtures/stopgo-raw`` as on a fresh
 install (an empty numba cache in a temporary directory): the first run
 tracks on numpy while the kernels compile in the background; then the time
-until they are cached, and a second run (compiled).
+until they are cached, a second run (still numpy: 50 frames) and one with
+``--backend compiled`` (kernels loaded from the cache); the three summaries must agree.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_vision.py --first-run
 """
@@ -369,12 +370,18 @@ def first_run(root: Path) -> int:
     print(f"  kernels compiled in the background {time.perf_counter() - t0:5.1f} s after the first run started")
     t2 = time.perf_counter()
     two = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    print(f"  next run  : {time.perf_counter() - t2:5.2f} s wall (exit {two.returncode}; compiled, from the cache)")
-    same = one.stdout.splitlines()[:-1] == two.stdout.splitlines()[:-1]
-    print(f"  same summary from both runs: {'yes' if same else 'NO'}")
+    print(f"  next run  : {time.perf_counter() - t2:5.2f} s wall (exit {two.returncode}; kernels cached, but a replay "
+          f"of <= 200 frames stays on numpy)")
+    t3 = time.perf_counter()
+    three = subprocess.run(cmd + ["--backend", "compiled"], env=env, capture_output=True, text=True)
+    print(f"  --backend compiled: {time.perf_counter() - t3:5.2f} s wall (exit {three.returncode}; kernels loaded "
+          f"from the cache)")
+    runs = [r.stdout.splitlines()[:-1] for r in (one, two, three)]
+    same = runs[0] == runs[1] == runs[2]
+    print(f"  same summary from the three runs: {'yes' if same else 'NO'}")
     if not same:
-        print(one.stdout, two.stdout)
-    return 0 if one.returncode == two.returncode == 0 and same else 1
+        print(one.stdout, three.stdout)
+    return 0 if one.returncode == two.returncode == three.returncode == 0 and same else 1
 
 
 def plain_centroids(img, fraction=0.25):
