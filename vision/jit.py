@@ -165,7 +165,9 @@ class BackendChoice:
     kernels are cached (``is_cached()``), else numpy while a background process
     (``start()``) compiles them; :meth:`current` switches to compiled once the
     cache holds them (looked at every ``poll_every`` calls: a few small index
-    files; whoever compiled them, this run's warmer or another's).
+    files; whoever compiled them, this run's warmer or another's) and
+    ``preload()`` has loaded them in a thread of this process (so that no frame
+    waits the ~0.7 s of loading; the frames meanwhile stay on numpy).
 
     Parameters
     ----------
@@ -173,15 +175,19 @@ class BackendChoice:
     is_cached : callable() -> str, a :func:`cache_state` value
     start : callable() -> Popen-like with ``poll()``, or None
     poll_every : int
+    preload : callable(), optional
+        Loads the kernels (runs in a daemon thread once they are cached).
     """
 
-    def __init__(self, name: str, is_cached, start, poll_every: int = 16):
+    def __init__(self, name: str, is_cached, start, poll_every: int = 16, preload=None):
         self.requested = check_backend(name, BACKENDS)
         self.warmer = None
         self.waiting = False
         self._countdown = 0
         self._poll_every = int(poll_every)
         self._is_cached = is_cached
+        self._preload = preload
+        self._loader = None
         if name != "auto":
             self.backend = name
             return
@@ -206,9 +212,25 @@ class BackendChoice:
             self._countdown -= 1
             if self._countdown <= 0:
                 self._countdown = self._poll_every
-                if self.warmer is not None and self.warmer.poll() is not None:
-                    self.warmer = None  # reaped
-                if self._is_cached() == "cached":
-                    self.waiting = False
-                    self.backend = "compiled"
+                self._poll()
         return self.backend
+
+    def _poll(self) -> None:
+        if self._loader is not None:
+            if not self._loader.is_alive():
+                self._loader = None
+                self.waiting = False
+                self.backend = "compiled"
+            return
+        if self.warmer is not None and self.warmer.poll() is not None:
+            self.warmer = None  # reaped
+        if self._is_cached() != "cached":
+            return
+        if self._preload is None:
+            self.waiting = False
+            self.backend = "compiled"
+            return
+        import threading
+
+        self._loader = threading.Thread(target=self._preload, name="load-kernels", daemon=True)
+        self._loader.start()

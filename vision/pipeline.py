@@ -124,7 +124,12 @@ class MarkerTracker:
         self._tri = np.ascontiguousarray(rectified_triangulation_matrix(self._P1, self._P2))
         self._model = np.ascontiguousarray(marker.points, dtype=float)
         self._need = max(self.config.identify.min_points, marker.n - self.config.identify.max_missing, 3)
-        self._choice = BackendChoice(backend, kernels_cached, start_kernel_compilation)
+        self._choice = BackendChoice(backend, kernels_cached, start_kernel_compilation, preload=self._load_kernels)
+
+    def _load_kernels(self) -> None:
+        """Load the cached kernels in this process (a thread of ``backend="auto"``), on a
+        compiled twin of this tracker: frames go on on numpy meanwhile."""
+        MarkerTracker(self.rig, self.marker, self.config, backend="compiled").warm_up()
 
     @property
     def backend(self) -> str:

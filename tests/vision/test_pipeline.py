@@ -309,8 +309,12 @@ def test_auto_runs_numpy_while_the_kernels_compile_then_switches(monkeypatch):
     assert tracker.compiling and state["started"] == 1
     assert tracker.process(left, right).ok and tracker.backend == "numpy"
     state["cache"] = "cached"  # the background process has finished
-    for _ in range(16):  # looked at every 16 frames
+    for _ in range(16):  # looked at every 16 frames: the kernels are loaded in a thread meanwhile
         tracker.process(left, right)
+    assert tracker._choice._loader is not None
+    tracker._choice._loader.join(120)
+    for _ in range(16):
+        assert tracker.process(left, right).ok
     assert tracker.backend == "compiled" and not tracker.compiling
     # cached from the start: compiled, nothing started
     assert MarkerTracker(rig, M5, backend="auto").backend == "compiled" and state["started"] == 1
