@@ -7,7 +7,7 @@ and its proposed reading is the true one (its message then names the option that
 on the true reading, right means not refused. With the proposed reading, the fused estimate
 (``calib.fused.FusedEstimator``) must come back to the true X.
 
-    python benchmarks/bench_conventions.py [--seeds 50] [--stations 8 30 88]
+    python benchmarks/bench_conventions.py [--seeds 10] [--stations 8 30 88] [--cases right ...]
 
 Noise models: ``paper`` (Sec. 4.1: 0.1 % on rotations, 1 % on translations), ``1mm-0.1deg``
 (Gaussian, per axis, on every pose) and ``stereo`` (anisotropic camera noise in the camera
@@ -138,11 +138,13 @@ def run_one(seed, n, motion, noise, setup, case):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--stations", type=int, nargs="+", default=[8, 30, 88])
     ap.add_argument("--motions", nargs="+", default=["bench-sweep", "jumpy", "random-walk"])
     ap.add_argument("--noises", nargs="+", default=["paper", "1mm-0.1deg", "stereo"])
     ap.add_argument("--setups", nargs="+", default=["eye-in-hand", "eye-to-hand"])
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE",
+                    help=f"what the files hold (default all): {', '.join(repr(c) for c in CASES)}")
     ap.add_argument("--verbose", action="store_true", help="print every wrong diagnosis")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -151,7 +153,7 @@ def main(argv=None) -> int:
         for noise in args.noises:
             for motion in args.motions:
                 for n in args.stations:
-                    for case in CASES:
+                    for case in args.cases:
                         for seed in range(args.seeds):
                             outcome, msg, x_ok, err = run_one(1000 * n + seed, n, motion, noise, setup, case)
                             row = "continuous" if motion == "random-walk" else "stop-and-go"
@@ -163,7 +165,7 @@ def main(argv=None) -> int:
                                 print(f"  {setup} {noise} {motion} n={n} {case} seed={1000 * n + seed}: {outcome}, "
                                       f"X {'back' if x_ok else 'NOT back'} {err[0]:.3g} deg {err[1]:.3g} mm "
                                       f"({err[2]:.3g} std): {msg or '(accepted)'}")
-    cases = list(CASES)
+    cases = list(args.cases)
     print(f"diagnosis right % [wrong %] (X back with the proposed reading %), {args.seeds} seeds x "
           f"{len(args.setups)} setups x {len(args.noises)} noise models per cell; stop-and-go = "
           f"bench-sweep and jumpy motions, continuous = random-walk")

@@ -294,3 +294,14 @@ def test_files_in_every_layout_marker2cam_in_mm_give_x(tmp_path, layout):
     Pe, Qe = estimator_inputs(cam.poses, rob.poses, right)
     est = batch_optimum(Pe, Qe)
     assert rotation_error_deg(est.cam2gripper, X) < 0.1 and translation_error(est.cam2gripper, X) < 2e-3
+
+
+def test_both_files_inverted_fit_alike_and_a_note_says_so():
+    # (Q, P, X, M) -> (inv Q, inv P, M, X) is a symmetry of Q X = M P: no data can refuse it, but the
+    # result's X would be the true marker2base; the note names the reading with X nearer the flange.
+    P, Q, X, M = stations(41, n=30)
+    c = check_reading(*as_files(P, Q, {"camera_poses": "marker2cam", "robot_poses": "base2gripper"}))
+    assert not c.refused
+    assert np.linalg.norm(c.stated.cam2gripper[:3, 3]) == pytest.approx(np.linalg.norm(M[:3, 3]), abs=0.01)
+    assert len(c.notes) == 1 and "--camera-poses marker2cam --robot-poses base2gripper" in c.notes[0]
+    assert not check_reading(P, Q).notes          # the right reading has no such note
