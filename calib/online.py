@@ -35,7 +35,7 @@ import numpy as np
 
 from calib.andreff import andreff_solution
 from calib.residuals import RMS_SIGNALS, heldout_rms, rms_ax_xb, rms_truth
-from calib.selection import features_between, make_selector
+from calib.selection import diagnose_selection, features_between, make_selector
 from calib.thresholds import Thresholds
 from calib.transforms import relative_angle_unchecked, rigid_violation_unchecked, rotation_axis
 
@@ -195,7 +195,6 @@ class OnlineCalibrator:
         self._ring_head = 0
         self._ring_count = 0
         self._last_fold = None                # (event, reason) of the last history entry, for folding
-        self._last_reason = None
         # Stream diagnosis, O(1): rotation vectors r_i of inv(Q_0) Q_i relative to the first station.
         self._anchor = None
         self._scatter = [0.0] * 6             # sum r r^T: xx, yy, zz, xy, xz, yz
@@ -314,12 +313,8 @@ class OnlineCalibrator:
         d = self.diagnosis()
         if d:
             return d
-        if self._last_reason:
-            return self._last_reason
-        th = getattr(self._selector, "thresholds", None)
-        if th is None:
-            return f"only {self._n_accepted} stations: not enough motions to set the thresholds"
-        return "no motion pair passed the selection thresholds"
+        # the stream's rotations would determine X: say why the selection made none (calib.selection)
+        return diagnose_selection(self._selector, self.guard.min_rotation_rad)
 
     # -- the stream --------------------------------------------------------------------------
     def add(self, t, cam2marker, gripper2base) -> Calibration | None:
@@ -491,7 +486,6 @@ class OnlineCalibrator:
         if bad is not None:
             why, code = bad
             self._selector.feedback(False, reason=why)
-            self._last_reason = why
             self._append(self._entry("rejected", why, t, station_i=i, station_j=j, station_k=k,
                                      th=cand.thresholds, reason=code), ("rejected", code))
             self._drain_events(t)
@@ -518,7 +512,6 @@ class OnlineCalibrator:
                           motions=tuple(cand.motions), cam2gripper=X, rms_rotation=rr, rms_translation=rt,
                           thresholds=cand.thresholds, rotation_error_deg=err_r, translation_error_mm=err_t)
         self._calibrations.append(cal)
-        self._last_reason = None
         extra = {"number": cal.number, "motions": [list(m) for m in cal.motions],
                  "sin_alpha": cand.sin_alpha, "rotation_snr": _finite_or_none(sol.rotation_snr),
                  "cam2gripper": X.tolist()}

@@ -101,3 +101,26 @@ def test_replay_and_solve_give_the_same_result_keys_and_numbers(tmp_path, capsys
     # and report draws the solve result's fused estimate (it used to find none in a solve result)
     pytest.importorskip("matplotlib")
     assert main(["report", str(tmp_path / "solve.json"), "--out", str(tmp_path / "r.png")]) == 0
+
+
+def test_no_fuse_without_a_calibration_says_why_in_terms_of_the_data():
+    # The first stations only translate: shi's thresholds start at zero (Eq. 1 on those motions),
+    # so no later motion pair passes; the error must say so, not just "no pair passed".
+    from calib import transforms as tf
+
+    rng = np.random.default_rng(5)
+    s = simulate_stream(rng, 60, motion="random-walk", rot_noise=0.0, trans_noise=0.0)
+    Q = s.gripper2base.copy()
+    for k in range(1, 7):                       # stations 1-6 translate the gripper without turning it
+        Q[k, :3, :3] = Q[0, :3, :3]
+        Q[k, :3, 3] = Q[0, :3, 3] + [0.01 * k, 0.0, 0.0]
+    P = tf.invert(s.marker2base) @ Q @ s.cam2gripper
+    solver = StreamSolver("shi", "paper", use_fused=False)
+    for t, p, q in zip(s.t, P, Q):
+        solver.add(t, p, q)
+    if solver.calibrator.calibrations:
+        pytest.skip("shi calibrated on this stream")
+    with pytest.raises(HandeyeError) as exc:
+        solver.result()
+    msg = str(exc.value)
+    assert msg.startswith("no calibration:") and "first 5 motions rotate at most" in msg and "shi" in msg, msg
