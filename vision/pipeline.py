@@ -107,8 +107,8 @@ class MarkerTracker:
         once per install, then loaded from the cache in ~0.5 s), as numpy and
         OpenCV calls (no compilation; the same poses, several times slower), or
         ``"auto"``: the kernels when they are cached, else numpy while a
-        background process compiles them, and the kernels from the frame after
-        they are cached (see :attr:`backend`).
+        background process compiles them, and the kernels once they are
+        cached and loaded (see :attr:`backend`).
     """
 
     def __init__(self, rig: StereoRig, marker: MarkerModel, config: PipelineConfig | None = None, *,
@@ -133,8 +133,8 @@ class MarkerTracker:
 
     @property
     def backend(self) -> str:
-        """The backend of the next frame: ``"compiled"`` or ``"numpy"``."""
-        return self._choice.current()
+        """The backend of the last frame (or of the first, before any): ``"compiled"`` or ``"numpy"``."""
+        return self._choice.backend
 
     @property
     def compiling(self) -> bool:
