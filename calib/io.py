@@ -7,8 +7,9 @@ Formats: ``shared/spec/session-format.md`` ("Per-frame marker poses",
 ``x..rz`` is P_i = ``cam2marker`` as translation (metres) and rotation vector
 (radians). Rows with ``ok = 0`` carry no pose: they are not used and are not
 damaged. A damaged row (wrong width, a value that is not a finite number, an
-``ok`` other than 0 or 1, ``t`` going back in time) is skipped, counted and
-named in one warning line.
+``ok`` other than 0 or 1) is skipped, counted and named in one warning line.
+Rows out of time order are sorted by ``t`` (one warning line): a file is a
+batch.
 """
 
 from __future__ import annotations
@@ -182,7 +183,6 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
     line_list: list[int] = []
     duplicates: list[int] = []
     no_marker = 0
-    last_t = -math.inf
     for lineno, fields in rows:
         try:
             t = float(fields[0])
@@ -199,10 +199,6 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
         if ok_value not in (0.0, 1.0):
             skip(lineno, f"ok: expected 0 or 1, got {ok_field[:30]!r}")
             continue
-        if t < last_t:
-            skip(lineno, f"t={t!r} goes back in time (previous row t={last_t!r})")
-            continue
-        last_t = t
         if ok_value == 0.0:
             no_marker += 1
             continue
@@ -220,14 +216,15 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
         if absurd:
             skip(lineno, absurd)
             continue
-        if t_list and t == t_list[-1]:
-            duplicates.append(lineno)
-            continue
         t_list.append(t)
         poses.append(values)
         line_list.append(lineno)
 
     rows_skipped = len(warnings)
+    keep = _time_order(t_list, line_list, duplicates, path, "pose", warnings, warn or _default_warn)
+    t_list = [t_list[k] for k in keep]
+    poses = [poses[k] for k in keep]
+    line_list = [line_list[k] for k in keep]
     if duplicates:
         shown = ", ".join(str(k) for k in duplicates[:10]) + (", ..." if len(duplicates) > 10 else "")
         msg = (f"{path}: skipped {len(duplicates)} pose row(s) whose t an earlier row already has (the first kept): "
@@ -378,11 +375,35 @@ def detect_pose_layout(path, what: str = "pose") -> str:
                        f"lines of 16 numbers: row-major 4x4 matrices) in a {what} file; got {got}")
 
 
+def _time_order(t, lines, duplicates, path, what, warnings, warn) -> list[int]:
+    """Indices of the rows to keep, in time order: a file is a batch, its row order does not matter.
+
+    Rows out of time order are sorted by ``t`` (stable: of equal times the first in the file
+    comes first), with one warning line; rows whose ``t`` an earlier row already has are
+    left out (the first kept) and their line numbers appended to ``duplicates``.
+    """
+    order = sorted(range(len(t)), key=lambda k: t[k])
+    if order != list(range(len(t))):
+        first = next(lines[k] for i, k in enumerate(order) if k != i)
+        msg = (f"{path}: {what} rows not in time order (from line {first}): sorted by t")
+        warnings.append(msg)
+        warn(msg)
+    keep = []
+    for k in order:
+        if keep and t[k] == t[keep[-1]]:
+            duplicates.append(lines[k])
+            continue
+        keep.append(k)
+    duplicates.sort()
+    return keep
+
+
 class _Collector:
     """The rows a reader keeps, and the ones it skips: one rule for every layout.
 
-    Damaged rows are named one line each; rows whose ``t`` was already seen are skipped (the
-    first kept) and named together in one line at the end; ``t`` going back is damage.
+    Damaged rows are named one line each; rows are put in time order and rows whose ``t`` was
+    already seen are skipped (the first kept) and named together in one line at the end
+    (:func:`_time_order`).
     """
 
     def __init__(self, path, what: str, warn):
@@ -396,7 +417,6 @@ class _Collector:
         self.skipped = 0
         self.without_pose = 0
         self.duplicates: list[int] = []
-        self._last_t = -math.inf
 
     def skip(self, lineno: int, why: str) -> None:
         msg = f"{self.path}: line {lineno}: skipped {self.what} row: {why}"
@@ -409,13 +429,6 @@ class _Collector:
         if not math.isfinite(t):
             self.skip(lineno, f"t: expected a finite number, got {t!r}")
             return False
-        if t == self._last_t:
-            self.duplicates.append(lineno)
-            return False
-        if t < self._last_t:
-            self.skip(lineno, f"t={t!r} goes back in time (previous row t={self._last_t!r})")
-            return False
-        self._last_t = t
         return True
 
     def add(self, lineno: int, t: float, pose: np.ndarray) -> None:
@@ -424,6 +437,10 @@ class _Collector:
         self.lines.append(lineno)
 
     def result(self, layout: str) -> PoseFile:
+        keep = _time_order(self.t, self.lines, self.duplicates, self.path, self.what, self.warnings, self.warn)
+        self.t = [self.t[k] for k in keep]
+        self.poses = [self.poses[k] for k in keep]
+        self.lines = [self.lines[k] for k in keep]
         if self.duplicates:
             shown = ", ".join(str(k) for k in self.duplicates[:10]) + (", ..." if len(self.duplicates) > 10 else "")
             msg = (f"{self.path}: skipped {len(self.duplicates)} {self.what} row(s) whose t an earlier row already "

@@ -37,14 +37,15 @@ def test_bad_rows_are_skipped_counted_and_named(tmp_path):
                     [2.0, 1, 0, 0, 0.5, 0, 0],                   # short row
                     [3.0, 2, 0, 0, 0.5, 0, 0, 0, 0],             # ok must be 0/1
                     [2.5, 1, 0, 0, 0.5, 0, 0, 0, 0],             # fine (after the bad t=3.0 row)
-                    [1.5, 1, 0, 0, 0.5, 0, 0, 0, 0],             # back in time
+                    [1.5, 1, 0, 0, 0.5, 0, 0, 0, 0],             # out of time order: a batch, sorted
                     [4.0, 1, 0, 0, "inf", 0, 0, 0, 0]])
     lines = []
     log = read_poses_csv(p, warn=lines.append)
-    assert log.t.tolist() == [0.0, 2.5]
-    assert log.rows_skipped == 5 and len(lines) == 5 and list(log.warnings) == lines
+    assert log.t.tolist() == [0.0, 1.5, 2.5] and log.lines.tolist() == [2, 7, 6]
+    assert log.rows_skipped == 4 and len(lines) == 5 and list(log.warnings) == lines
     assert "line 3" in lines[0] and "finite" in lines[0] and str(p) in lines[0]
-    assert "fields" in lines[1] and "ok" in lines[2] and "back in time" in lines[3]
+    assert "fields" in lines[1] and "ok" in lines[2] and "finite" in lines[3]
+    assert "not in time order (from line 7): sorted by t" in lines[4]
 
 
 def test_bad_files(tmp_path):

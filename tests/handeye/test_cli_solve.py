@@ -1,4 +1,5 @@
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -141,3 +142,34 @@ def test_truth_file_reports_the_error(tmp_path, stream, capsys):
     X = np.array(r["cam2gripper"])
     assert r["error_vs_truth"]["rotation_deg"] == pytest.approx(tf.rotation_error_deg(X, stream.cam2gripper))
     assert "error vs truth" in capsys.readouterr().out
+
+
+def test_a_batch_is_a_batch_shuffled_rows_and_renumbered_stations_give_the_same_x(tmp_path, stream, capsys):
+    # 30 stop-and-go stations with 0.5 % / 2 % noise: the reported std is a few mm, so 0.05 std is tight
+    s = simulate_stream(np.random.default_rng(0), 30, motion="jumpy", rot_noise=0.005, trans_noise=0.02)
+    a = tmp_path / "a"
+    a.mkdir()
+    poses, robot, out = write_pair(a, s)
+    assert main(["solve", poses, robot, "--out", out]) == 0
+    ref = json.loads(open(out).read())
+    std_r, std_t = ref["fused"]["std_rotation_deg"], ref["fused"]["std_translation_mm"]
+    X0 = np.array(ref["cam2gripper"])
+    perm = np.random.default_rng(100).permutation(30)  # streamed in this order: 0.18 std off
+    # (1) the pose rows shuffled, each with its own t: sorted back (one warning line)
+    b = tmp_path / "b"
+    b.mkdir()
+    pv = tf.matrix_to_pose_vector(s.cam2marker)
+    write_csv(b / "poses.csv", "t,ok,x,y,z,rx,ry,rz", [[s.t[k], 1, *pv[k]] for k in perm])
+    capsys.readouterr()
+    assert main(["solve", str(b / "poses.csv"), robot, "--out", str(b / "r.json")]) == 0
+    assert "not in time order" in capsys.readouterr().err
+    X1 = np.array(json.loads((b / "r.json").read_text())["cam2gripper"])
+    # (2) the stations taken in another order (renumbered times): the batch estimate does not care
+    c = tmp_path / "c"
+    c.mkdir()
+    write_pair(c, SimpleNamespace(t=s.t, cam2marker=s.cam2marker[perm], gripper2base=s.gripper2base[perm]))
+    assert main(["solve", str(c / "poses.csv"), str(c / "robot.csv"), "--out", str(c / "r.json")]) == 0
+    X2 = np.array(json.loads((c / "r.json").read_text())["cam2gripper"])
+    for X in (X1, X2):
+        assert tf.rotation_error_deg(X, X0) < 0.05 * std_r
+        assert 1e3 * tf.translation_error(X, X0) < 0.05 * std_t
