@@ -60,4 +60,28 @@ def run(args) -> int:
         f"{dt:.1f} s -> {args.out}",
         file=sys.stderr,
     )
+    truth = session.path / "truth_frames.csv"
+    if truth.is_file() and not args.quiet:  # a rendered session: how far the poses are from the true ones
+        print(_vs_truth(log.rows, truth), file=sys.stderr)
     return 0
+
+
+def _vs_truth(rows, truth_csv) -> str:
+    """One line: the 95th percentiles of the poses' rotation and translation errors against truth_frames.csv."""
+    import numpy as np
+
+    from calib.transforms import rotation_error_deg, translation_error
+    from vision.render import read_truth_frames
+
+    t_true, P_true = read_truth_frames(truth_csv)
+    index = {float(t): k for k, t in enumerate(t_true)}
+    rot, trans = [], []
+    for r in rows:
+        k = index.get(float(r.t))
+        if r.ok and k is not None:
+            rot.append(rotation_error_deg(r.cam2marker, P_true[k]))
+            trans.append(1e3 * translation_error(r.cam2marker, P_true[k]))
+    if not rot:
+        return f"track: no pose to compare with {truth_csv}"
+    return (f"track: vs {truth_csv.name} (a rendered session): p95 {np.percentile(rot, 95):.4f} deg, "
+            f"{np.percentile(trans, 95):.3f} mm over {len(rot)} poses")

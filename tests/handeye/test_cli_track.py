@@ -59,3 +59,31 @@ def test_damaged_frame_warns_and_goes_on(session_dir, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "skipped" in err[0] and "1 skipped" in err[1]
     assert len(list(csv.DictReader(open(tmp_path / "p.csv")))) == 4
+
+
+def test_track_on_a_rendered_session_reports_the_pose_error_against_its_truth(tmp_path, capsys):
+    import re
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from calib.io import read_poses_csv
+    from handeye.cli import main
+
+    fixture = "fixtures/stopgo-raw"
+    assert main(["track", fixture, "--out", str(tmp_path / "p.csv")]) == 0
+    line = [ln for ln in capsys.readouterr().err.splitlines() if "truth_frames.csv" in ln][-1]
+    rot, trans, n = re.search(r"p95 ([\d.]+) deg, ([\d.]+) mm over (\d+) poses", line).groups()
+    # independent recomputation from the two files (SciPy for the rotation angle)
+    poses = read_poses_csv(tmp_path / "p.csv", warn=lambda s: None)
+    truth = np.loadtxt(f"{fixture}/truth_frames.csv", delimiter=",", skiprows=1)
+    by_t = {row[0]: row for row in truth}
+    r_err, t_err = [], []
+    for t, P in zip(poses.t, poses.cam2marker):
+        row = by_t[t]
+        R_true = Rotation.from_rotvec(row[4:7])
+        r_err.append(np.degrees((Rotation.from_matrix(P[:3, :3]) * R_true.inv()).magnitude()))
+        t_err.append(1e3 * np.linalg.norm(P[:3, 3] - row[1:4]))
+    assert int(n) == len(r_err)
+    assert float(rot) == pytest.approx(np.percentile(r_err, 95), abs=1e-4)
+    assert float(trans) == pytest.approx(np.percentile(t_err, 95), abs=2e-3)
