@@ -17,6 +17,7 @@ from __future__ import annotations
 from calib.errors import HandeyeError
 
 import csv
+import io
 import math
 import re
 import sys
@@ -27,7 +28,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.files import atomic_write
+from calib.files import atomic_write, read_input_text
 from calib.transforms import pose_vector_to_matrix
 
 __all__ = [
@@ -36,6 +37,8 @@ __all__ = [
     "QUATERNION_COLUMNS",
     "ROBOT_VECTOR_COLUMNS",
     "MAX_ABS_TRANSLATION",
+    "MAX_ROTATION_VECTOR",
+    "MAX_ABS_TIME",
     "QUATERNION_NORM_TOL",
     "PoseFile",
     "PoseLog",
@@ -124,13 +127,11 @@ def read_csv_rows(path, what: str, columns, *, header_text: str | None = None,
     """
     warn = _default_warn if warn is None else warn
     path = Path(path)
+    text = read_input_text(path, f"{what} CSV")  # a FIFO, /dev/zero, Latin-1, UTF-16, binary: one line
     try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            lines = list(csv.reader(f))
-    except FileNotFoundError:
-        raise HandeyeError(f"{path}: {what} CSV not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise HandeyeError(f"{path}: cannot read {what} CSV: {exc}") from None
+        lines = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise HandeyeError(f"{path}: not a {what} CSV ({exc})") from None
     expected = header_text or ",".join(columns)
     if not lines:
         raise HandeyeError(f"{path}: expected header {expected}, got an empty file")
@@ -188,8 +189,8 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
             t = float(fields[0])
         except ValueError:
             t = math.nan
-        if not math.isfinite(t):
-            skip(lineno, f"t: expected a finite number, got {fields[0][:30]!r}")
+        if not math.isfinite(t) or abs(t) > MAX_ABS_TIME:
+            skip(lineno, f"t: expected a finite number of seconds (|t| <= {MAX_ABS_TIME:g}), got {fields[0][:30]!r}")
             continue
         ok_field = fields[1].strip()
         try:
@@ -255,6 +256,8 @@ MAX_ABS_TRANSLATION = 1e6
 #: A rotation vector longer than 4 pi (two full turns) is a corrupted field, not an orientation
 #: (robot.replay.ROW_LIMITS uses the same bound for robot.csv).
 MAX_ROTATION_VECTOR = 4.0 * math.pi
+#: Largest |t| (seconds) of a pose or robot row: a controller's time since boot or a Unix time stay far below.
+MAX_ABS_TIME = 1e10
 #: Largest | |q| - 1 | of a quaternion row: quaternions written with 3 decimals stay well inside,
 #: a corrupted component does not. Rows inside are normalised (SciPy), rows outside are damaged.
 QUATERNION_NORM_TOL = 1e-2
@@ -308,18 +311,7 @@ def _absurd_translation(xyz) -> str:
 
 def _read_text(path, what: str) -> str:
     """The file as text (UTF-8, an optional BOM), or one line naming the file."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise HandeyeError(f"{path}: {what} file not found") from None
-    except OSError as exc:
-        raise HandeyeError(f"{path}: cannot read {what} file: {exc.strerror or exc}") from None
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise HandeyeError(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}): "
-                           f"expected a {what} file (CSV or text)") from None
+    return read_input_text(Path(path), f"{what} file")
 
 
 def _first_line(text: str) -> str:

@@ -35,11 +35,18 @@ COMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the tool's error format: one line, ``handeye CMD: error: ...`` (no usage block)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the ``handeye`` parser with every available subcommand."""
     from handeye import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="handeye",
         description="Online hand-eye calibration of a stereo IR camera on a robot gripper.",
     )
@@ -66,7 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     from calib.errors import HandeyeError
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # name the subcommand whose options they are not (argparse names only "handeye")
+        print(f"handeye {args.command}: error: unrecognized arguments: {' '.join(extra)} "
+              f"(see handeye {args.command} --help)", file=sys.stderr)
+        return 2
     debug = args.debug or bool(os.environ.get("HANDEYE_DEBUG"))
     try:
         return int(args._run(args) or 0)

@@ -10,6 +10,14 @@ import sys
 HELP = "render a synthetic session: IR stereo frames of a static marker, robot poses and the truth"
 
 
+#: Bounds of what ``render`` makes: far beyond any real session, close enough that a slip of a few
+#: zeros is an error rather than hours of rendering or a MemoryError.
+MAX_SIDE = 8192
+MAX_FRAMES = 10_000
+MAX_ROBOT_SAMPLES = 2_000_000
+MAX_STRAYS = 1000
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -17,7 +25,19 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 752x582, got {text!r}") from None
     if w < 64 or h < 48:
         raise argparse.ArgumentTypeError(f"image size must be at least 64x48, got {text!r}")
+    if w > MAX_SIDE or h > MAX_SIDE:
+        raise argparse.ArgumentTypeError(f"image size must be at most {MAX_SIDE}x{MAX_SIDE}, got {text!r}")
     return w, h
+
+
+def _finite(opt: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    """``value`` must be a finite number in [lo, hi] (``(lo, hi]`` with ``lo_open``)."""
+    import math
+
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise HandeyeError(f"{opt}: expected a number in {interval}, got {value!r}")
 
 
 def _prob(text: str) -> float:
@@ -71,17 +91,44 @@ def run(args) -> int:
 
     from vision import render, scene
 
+    if not str(args.out).strip():
+        raise HandeyeError("OUT: expected a session directory name, got an empty one")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise HandeyeError(f"{out}: exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not args.force:
         raise HandeyeError(f"{out}: directory is not empty (use --force to write into it)")
-    if args.frames is not None and args.frames < 2:
-        raise HandeyeError(f"--frames: at least 2 expected, got {args.frames}")
-    if args.strays < 0:
-        raise HandeyeError(f"--strays: expected an integer >= 0, got {args.strays}")
-    if min(args.robot_noise_mm, args.robot_noise_deg) < 0:
-        raise HandeyeError("--robot-noise-mm/--robot-noise-deg must be >= 0")
+    if not out.exists() and not out.parent.is_dir():
+        raise HandeyeError(f"{out}: directory {out.parent} does not exist")
+    if out.is_dir():  # --force: nothing render replaces may be a link (it would write through it) or a special file
+        from calib.files import check_output_path
+
+        frames = out / "frames"
+        if frames.is_symlink() or (frames.exists() and not frames.is_dir()):
+            raise HandeyeError(f"{frames}: expected a directory of frames (not a link or a file)")
+        for entry in [*out.iterdir(), *(frames.iterdir() if frames.is_dir() else ())]:
+            if entry != frames:
+                check_output_path(entry, "OUT")
+    if args.frames is not None and not 2 <= args.frames <= MAX_FRAMES:
+        raise HandeyeError(f"--frames: expected an integer from 2 to {MAX_FRAMES}, got {args.frames}")
+    if not 0 <= args.strays <= MAX_STRAYS:
+        raise HandeyeError(f"--strays: expected an integer from 0 to {MAX_STRAYS}, got {args.strays}")
+    if args.seed < 0:
+        raise HandeyeError(f"--seed: expected an integer >= 0, got {args.seed}")
+    _finite("--robot-noise-mm", args.robot_noise_mm, 0.0, 1000.0)
+    _finite("--robot-noise-deg", args.robot_noise_deg, 0.0, 180.0)
+    _finite("--baseline", args.baseline, 1e-3, 2.0)
+    _finite("--toe-in", args.toe_in, -45.0, 45.0)
+    _finite("--fps", args.fps, 0.0, 1000.0, lo_open=True)
+    _finite("--robot-rate", args.robot_rate, 0.0, 10000.0, lo_open=True)
+    if args.read_noise is not None:
+        _finite("--read-noise", args.read_noise, 0.0, 100.0)
+    if args.mode == "continuous":
+        n_frames = args.frames or 60
+        samples = n_frames / args.fps * args.robot_rate
+        if samples > MAX_ROBOT_SAMPLES:
+            raise HandeyeError(f"--fps/--robot-rate: {n_frames} frames at {args.fps:g} Hz make {samples:.3g} robot "
+                               f"samples at {args.robot_rate:g} Hz, at most {MAX_ROBOT_SAMPLES} expected")
     if not np.isfinite(args.time_offset) or abs(args.time_offset) > 0.19:
         raise HandeyeError(f"--time-offset: expected seconds within +-0.19 (the robot path runs 0.2 s past "
                            f"the frames), got {args.time_offset!r}")

@@ -46,7 +46,7 @@ def quiet_opencv() -> None:
 
 
 def run(args) -> int:
-    from calib.files import check_output_path
+    from calib.files import check_not_an_input, check_output_path
     from calib.io import write_track_csv
     from handeye.result_json import write_result
     from handeye.options import reading_from_args
@@ -60,10 +60,13 @@ def run(args) -> int:
 
     check_names(args.policy, args.rms)  # bad names and paths fail before the long part
     check_output_path(args.out, "--out")
-    if args.poses:
+    if args.poses is not None:
         check_output_path(args.poses, "--poses")
     quiet_opencv()
     session = load_session(args.session)
+    check_not_an_input(args.out, session.input_files(), "--out")
+    if args.poses is not None:
+        check_not_an_input(args.poses, session.input_files() + [args.out], "--poses")
     if args.rms == "truth" and session.truth is None:
         raise HandeyeError(f"--rms truth: {session.path} has no truth.yaml")
     reading = reading_from_args(args, setup_default=getattr(session, "setup", None) or "eye-in-hand")
@@ -87,7 +90,7 @@ def run(args) -> int:
                                say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker,
                         jobs=args.jobs, quiet_native=True)
-    if args.poses:
+    if args.poses is not None:
         write_track_csv(args.poses, log.rows, "--poses")
 
     offset, offset_estimate = time_offset_for(args.time_offset, log.rows, robot.track, reading)

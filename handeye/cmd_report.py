@@ -5,29 +5,34 @@ from __future__ import annotations
 from calib.errors import HandeyeError
 
 import argparse
-import sys
 
 HELP = "plot a result: thresholds, RMS per calibration and the fused estimate (needs matplotlib)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("result", metavar="RESULT.json", help="result of replay, solve or calibrate")
-    parser.add_argument("--out", required=True, metavar="REPORT.png", help="image to write (.png, .pdf, .svg)")
+    parser.add_argument("--out", required=True, metavar="REPORT.png",
+                        help="image to write, exactly there (.png, .pdf, .svg; PNG without a suffix)")
     parser.add_argument("--title", default=None, help="figure title (default: the result file name)")
 
 
 def run(args) -> int:
+    from calib.files import check_not_an_input
     from handeye.result_json import read_result
 
-    res = read_result(args.result)
     try:
-        from handeye.plot import plot_result, import_pyplot
+        from handeye.plot import figure_format, import_pyplot, plot_result
 
         import_pyplot()
     except ModuleNotFoundError:
-        print("handeye report: error: matplotlib is not installed "
-              "(pip install 'handeye[plot]' or pip install matplotlib)", file=sys.stderr)
-        return 2
-    plot_result(res, args.out, title=args.title or str(args.result))
+        raise HandeyeError("matplotlib is not installed (pip install 'handeye[plot]' or pip install matplotlib)") \
+            from None
+    figure_format(args.out, "--out")  # the path and its suffix, before reading anything
+    check_not_an_input(args.out, [args.result], "--out")
+    res = read_result(args.result)
+    title = " ".join((args.title or str(args.result)).split())  # one line (matplotlib reads $...$ as math)
+    if len(title) > 200:
+        title = title[:197] + "..."
+    plot_result(res, args.out, title=title.replace("$", r"\$"))
     print(f"report        {args.out}")
     return 0

@@ -51,6 +51,10 @@ PAPER = {"adaptive": 36.43, "shi": 3.12, "shi_trials_without": 29}
 OPENCV_METHODS = ("tsai", "park", "horaud", "andreff", "daniilidis")
 MOTIONS = ("paper", "random-walk", "bench-sweep", "jumpy")   # calib.synthetic.MOTIONS
 DEGENERATE = ("pure-translation", "single-axis", "static")
+#: Bounds of the sizes (a typing slip of a few zeros is an error, not hours of work or a MemoryError).
+MAX_TRIALS = 100_000
+MAX_STATIONS = 100_000
+MAX_JOBS = 64
 
 
 def add_arguments(parser) -> None:
@@ -399,19 +403,28 @@ def _plot(path: str, results: list[dict], policies: list[str], fig3_trial: int) 
     axes[2].set_xlabel("calibration")
     axes[2].set_yscale("log")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from handeye.plot import save_figure
+
+    try:
+        save_figure(fig, path, "--plot", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def run(args) -> int:
+    from calib.files import check_output_path, write_text_atomic
     from calib.online import POLICIES
 
-    if args.trials < 1:
-        raise HandeyeError(f"--trials: expected a positive integer, got {args.trials}")
-    if args.stations < 10:
-        raise HandeyeError(f"--stations: expected at least 10, got {args.stations}")
+    if not 1 <= args.trials <= MAX_TRIALS:
+        raise HandeyeError(f"--trials: expected an integer from 1 to {MAX_TRIALS}, got {args.trials}")
+    if not 10 <= args.stations <= MAX_STATIONS:
+        raise HandeyeError(f"--stations: expected an integer from 10 to {MAX_STATIONS}, got {args.stations}")
     if args.anchor_trials < 0:
         raise HandeyeError(f"--anchor-trials: expected an integer >= 0, got {args.anchor_trials}")
+    if args.seed < 0:
+        raise HandeyeError(f"--seed: expected an integer >= 0, got {args.seed}")
+    if args.jobs > MAX_JOBS and getattr(args, "executor", "local") != "ray":
+        raise HandeyeError(f"--jobs: expected at most {MAX_JOBS} local processes, got {args.jobs}")
     policies = list(dict.fromkeys(args.policy)) if args.policy else list(POLICIES)
     for p in policies:
         if p not in POLICIES:
@@ -423,11 +436,16 @@ def run(args) -> int:
     for opt, path in (("--json", args.json), ("--plot", args.plot)):
         if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
             raise HandeyeError(f"{opt} {path}: the directory does not exist")
-    if args.plot:
+    if args.json is not None:
+        check_output_path(args.json, "--json")
+    if args.plot is not None:
         try:
             import matplotlib  # noqa: F401
         except ImportError as exc:
             raise HandeyeError(f"--plot {args.plot}: matplotlib is not installed (pip install 'handeye[plot]')") from exc
+        from handeye.plot import figure_format
+
+        figure_format(args.plot, "--plot")
     from handeye.executor import default_jobs, map_tasks
 
     if args.jobs < 0:
@@ -474,12 +492,8 @@ def run(args) -> int:
     if results and results[0].get("why_not"):
         print(f"trial 1: no fused X: {results[0]['why_not']}")
     print(f"time: {seconds:.1f} s", file=sys.stdout)
-    if args.json:
-        tmp = f"{args.json}.tmp{os.getpid()}"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(summary, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, args.json)
+    if args.json is not None:
+        write_text_atomic(args.json, json.dumps(summary, indent=2) + "\n", "--json")
     if args.plot:
         _plot(args.plot, results, policies, 0)
     return 0

@@ -44,24 +44,24 @@ def _warn(line: str) -> None:
 
 
 def _load_truth(path):
-    import numpy as np
-    import yaml
+    import math
 
+    import numpy as np
+
+    from calib.files import load_yaml
     from calib.transforms import as_transform
 
-    try:
-        with open(path, encoding="utf-8") as f:
-            doc = yaml.safe_load(f)
-    except FileNotFoundError:
-        raise HandeyeError(f"{path}: truth file not found") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise HandeyeError(f"{path}: cannot read truth YAML: {' '.join(str(exc).split())}") from None
+    doc = load_yaml(path, "truth file")
     if not isinstance(doc, dict) or "cam2gripper" not in doc:
         raise HandeyeError(f"{path}: expected a mapping with cam2gripper (4x4)")
     try:
-        return as_transform(np.array(doc["cam2gripper"], dtype=float), f"{path}: cam2gripper")
+        X = as_transform(np.array(doc["cam2gripper"], dtype=float), f"{path}: cam2gripper")
     except (TypeError, ValueError) as exc:
         raise HandeyeError(f"{path}: cam2gripper: expected a 4x4 rigid transform ({exc})") from None
+    norm = math.hypot(*(float(v) for v in X[:3, 3]))  # hypot: no overflow warning for 1e308
+    if norm > 1e3:
+        raise HandeyeError(f"{path}: cam2gripper: translation of {norm:.3g}, expected metres within 1000 m")
+    return X
 
 
 def _read_robot(path, max_gap: float):
@@ -82,7 +82,7 @@ def _read_robot(path, max_gap: float):
 def run(args) -> int:
     from types import SimpleNamespace
 
-    from calib.files import check_output_path
+    from calib.files import check_not_an_input, check_output_path
     from calib.io import read_pose_file
     from handeye.options import reading_from_args
     from handeye.result_json import write_result
@@ -91,6 +91,7 @@ def run(args) -> int:
 
     check_names(args.policy, args.rms)
     check_output_path(args.out, "--out")
+    check_not_an_input(args.out, [args.poses, args.robot, args.truth], "--out")
     if not (args.max_gap > 0 and args.max_gap < float("inf")):
         raise HandeyeError(f"--max-gap: expected a positive number of seconds, got {args.max_gap}")
     reading = reading_from_args(args)

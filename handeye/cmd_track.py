@@ -30,12 +30,13 @@ def add_vision_arguments(parser) -> None:
 def run(args) -> int:
     from vision.session import load_session
     from vision.pipeline import prepare_pipeline
-    from calib.files import check_output_path
+    from calib.files import check_not_an_input, check_output_path
     from calib.io import write_track_csv
     from vision.track import track_session
 
     check_output_path(args.out, "--out")
     session = load_session(args.session)
+    check_not_an_input(args.out, session.input_files(), "--out")
     total = len(session.frames)
     step = max(1, total // 10)
     t0 = time.monotonic()

@@ -12,8 +12,9 @@ calibrator's entries: ``station_k`` (or ``station_j``), ``sin_alpha0``,
 from __future__ import annotations
 
 import math
+import warnings
 
-__all__ = ["plot_result", "import_pyplot", "calibration_points", "threshold_points", "error_points"]
+__all__ = ["plot_result", "import_pyplot", "figure_format", "save_figure", "fused_points", "calibration_points", "threshold_points", "error_points"]
 
 
 def import_pyplot():
@@ -32,17 +33,99 @@ def import_pyplot():
     return plt
 
 
+def figure_format(path, what: str = "--out") -> str:
+    """The image format of ``path`` from its suffix (``png`` without one); the path is checked for writing.
+
+    Raises
+    ------
+    HandeyeError
+        A suffix matplotlib cannot write (the message lists those it can), or a path
+        :func:`calib.files.check_output_path` refuses.
+    """
+    from pathlib import Path
+
+    from calib.errors import HandeyeError
+    from calib.files import check_output_path
+
+    p = check_output_path(path, what)
+    suffix = Path(p).suffix.lower().lstrip(".")
+    if not suffix:
+        return "png"
+    import_pyplot()
+    from matplotlib.figure import Figure
+
+    supported = Figure().canvas.get_supported_filetypes()
+    if suffix not in supported:
+        raise HandeyeError(f"{what} {p}: cannot write a .{suffix} image; expected one of "
+                           f"{', '.join('.' + k for k in sorted(supported))} (or no suffix: PNG)")
+    return suffix
+
+
+def save_figure(fig, path, what: str = "--out", **kwargs) -> None:
+    """Write ``fig`` to exactly ``path`` (the format from its suffix, PNG without one), atomically.
+
+    Goes through :func:`calib.files.atomic_write` like every writer of the tool: a
+    temporary file in the destination, renamed over ``path`` once complete.
+    """
+    from calib.files import atomic_write
+
+    fmt = figure_format(path, what)
+    with atomic_write(path, what, mode="wb") as f:
+        fig.savefig(f, format=fmt, **kwargs)
+
+
+#: Largest magnitude of a number drawn from a result file: beyond, a value is damaged (and
+#: matplotlib cannot place ticks on an axis that spans 1e308).
+_MAX_PLOTTED = 1e12
+
+
+def _plain_number(v) -> bool:
+    return (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            and abs(v) <= _MAX_PLOTTED)
+
+
 def _station(entry: dict):
     for key in ("station_k", "station_j", "station", "station_i"):
         v = entry.get(key)
-        if isinstance(v, (int, float)) and math.isfinite(v):
+        if _plain_number(v):
             return v
     return None
 
 
 def _num(entry: dict, key: str):
     v = entry.get(key)
-    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+    return float(v) if _plain_number(v) else None
+
+
+def _vector3(v):
+    """A list of 3 plottable numbers as floats, else None."""
+    if isinstance(v, list) and len(v) == 3 and all(_plain_number(x) for x in v):
+        return [float(x) for x in v]
+    return None
+
+
+def fused_points(fused_history) -> list:
+    """The entries of ``fused_history`` that can be drawn: a station, ``translation_m`` and ``rotation_vector``
+    (3 numbers each), the std values as numbers or NaN. Damaged entries are left out."""
+    out = []
+    for e in fused_history or ():
+        if not isinstance(e, dict):
+            continue
+        s, t, r = _num(e, "station"), _vector3(e.get("translation_m")), _vector3(e.get("rotation_vector"))
+        if s is None or t is None or r is None or math.hypot(*r) > 100.0:
+            continue
+        entry = {"station": s, "translation_m": t, "rotation_vector": r}
+        for k in ("std_translation_mm", "std_rotation_deg", "error_rotation_deg", "error_translation_mm"):
+            v = _num(e, k)
+            entry[k] = float("nan") if v is None else v
+        entry["has_error"] = _num(e, "error_rotation_deg") is not None and _num(e, "error_translation_mm") is not None
+        out.append(entry)
+    return out
+
+
+def _log_scale_if_positive(ax, *series) -> None:
+    if any(v > 0 for values in series for v in values):
+        ax.set_yscale("log")
 
 
 def calibration_points(history) -> dict:
@@ -116,7 +199,8 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     result : dict
         A result JSON as ``handeye replay`` writes it.
     out_path : str or Path
-        Image file (the format follows the suffix: .png, .pdf, .svg).
+        Image file, written exactly there (the format follows the suffix: .png, .pdf,
+        .svg; PNG without a suffix), atomically (:func:`save_figure`).
     title : str, optional
     """
     import numpy as np
@@ -125,7 +209,7 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     history = result.get("history") or []
     thr = threshold_points(history)
     cal = calibration_points(history)
-    fused = [e for e in result.get("fused_history") or [] if isinstance(e, dict)]
+    fused = fused_points(result.get("fused_history"))
 
     err = error_points(history)
     rows = 5 if err["station"] else 4
@@ -155,7 +239,7 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
     if cal["station"]:
         ax.plot(cal["station"], cal["rms_rotation"], "o-", label="rotation")
         ax.plot(cal["station"], cal["rms_translation"], "s--", label="translation")
-        ax.set_yscale("log")
+        _log_scale_if_positive(ax, cal["rms_rotation"], cal["rms_translation"])
         ax.legend(loc="best", fontsize="small")
     else:
         ax.text(0.5, 0.5, "no calibration", ha="center", va="center", transform=ax.transAxes)
@@ -166,7 +250,7 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
         ax = axes[2]
         ax.plot(err["station"], err["rotation_error_deg"], "o-", label="rotation (deg)")
         ax.plot(err["station"], err["translation_error_mm"], "s--", label="translation (mm)")
-        ax.set_yscale("log")
+        _log_scale_if_positive(ax, err["rotation_error_deg"], err["translation_error_mm"])
         ax.legend(loc="best", fontsize="small")
         ax.set_ylabel("error")
         ax.set_title("error of each calibration against truth.yaml")
@@ -186,16 +270,16 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
         dev = np.degrees((rots * rots[-1].inv()).magnitude())
         ax_r.plot(s, dev, label="angle to final")
         ax_r.plot(s, std_r, "--", label="std")
-        if all("error_rotation_deg" in e for e in fused):  # a synthetic session: against the truth
+        if all(e["has_error"] for e in fused):  # a synthetic session: against the truth
             ax_r.plot(s, [e["error_rotation_deg"] for e in fused], ":", color="k", label="error vs truth")
             ax_t.plot(s, [e["error_translation_mm"] for e in fused], ":", color="k", label="|error| vs truth")
         ax_t.legend(loc="best", fontsize="small")
         ax_r.legend(loc="best", fontsize="small")
         if len(s) > 6:  # the first few estimates are far off: scale to the rest
             k0 = len(s) // 5
-            lim_t = 1.2 * max(np.nanmax(np.abs(dt[k0:])), np.nanmax(std_t[k0:]), 1e-3)
+            lim_t = 1.2 * max(_finite_max(np.abs(dt[k0:])), _finite_max(std_t[k0:]), 1e-3)
             ax_t.set_ylim(-lim_t, lim_t)
-            ax_r.set_ylim(0, 1.2 * max(np.nanmax(dev[k0:]), np.nanmax(std_r[k0:]), 1e-4))
+            ax_r.set_ylim(0, 1.2 * max(_finite_max(dev[k0:]), _finite_max(std_r[k0:]), 1e-4))
         final = fused[-1]
         ax_t.set_title(f"fused X: final t = [{', '.join(f'{v:.1f}' for v in t[-1])}] mm, "
                        f"std {final.get('std_translation_mm', float('nan')):.2f} mm")
@@ -210,6 +294,18 @@ def plot_result(result: dict, out_path, *, title: str | None = None) -> None:
         a.tick_params(labelbottom=False)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(out_path, dpi=100)
-    plt.close(fig)
+    try:
+        with warnings.catch_warnings():  # matplotlib's layout notes are not the tool's lines
+            warnings.simplefilter("ignore")
+            fig.tight_layout()
+            save_figure(fig, out_path, dpi=100)
+    finally:
+        plt.close(fig)
+
+
+def _finite_max(a) -> float:
+    import numpy as np
+
+    a = np.asarray(a, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(a.max()) if a.size else 0.0

@@ -140,7 +140,8 @@ class SessionRecorder:
         rig_bytes = Path(rig_path).read_bytes()
         marker_bytes = Path(marker_path).read_bytes()
         self.frames_dir = self.path / "frames"
-        self.frames_dir.mkdir(parents=True, exist_ok=True)
+        self.path.mkdir(exist_ok=True)
+        self.frames_dir.mkdir(exist_ok=True)
 
         created = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
         session_text = session_yaml_text(rectified=rectified, description=description,

@@ -58,15 +58,10 @@ def write_result(path, result: dict, what: str = "--out") -> Path:
 
 def read_result(path) -> dict:
     """Read and check a result JSON; one-line ``HandeyeError`` naming the file otherwise."""
+    from calib.files import read_input_bytes
+
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise HandeyeError(f"{p}: result file not found") from None
-    except IsADirectoryError:
-        raise HandeyeError(f"{p}: is a directory, expected a result JSON file") from None
-    except OSError as exc:
-        raise HandeyeError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    raw = read_input_bytes(p, "result file")  # a FIFO, a device, a directory: one line, no hang
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

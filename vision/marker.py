@@ -27,6 +27,8 @@ __all__ = ["MarkerModel", "make_marker", "load_marker", "write_marker_yaml", "MI
 MIN_DISTANCE_GAP_M = 1e-3
 #: Smallest accepted distance between two LEDs, metres.
 MIN_SEPARATION_M = 5e-3
+#: Most LEDs a marker may have (the identification tries subsets of them).
+MAX_LEDS = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,10 +86,20 @@ def make_marker(points, name: str = "", source: str = "marker") -> MarkerModel:
         Fewer than 4 points, wrong shape, non-finite values, LEDs closer than
         5 mm, collinear LEDs, or two pairwise distances closer than 1 mm.
     """
+    if isinstance(points, (list, tuple)):  # from a file: check the structure before numpy walks it
+        if len(points) > MAX_LEDS:
+            raise HandeyeError(f"{source}: points must hold at most {MAX_LEDS} LEDs, got {len(points)}")
+        for k, pt in enumerate(points):
+            if (not isinstance(pt, (list, tuple)) or len(pt) != 3
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pt)):
+                raise HandeyeError(f"{source}: points must be a list of [x, y, z] in metres, point {k} is "
+                                   f"{str(pt)[:40]}")
     try:
         p = np.array(points, dtype=float)
     except (TypeError, ValueError):
         raise HandeyeError(f"{source}: points must be a list of [x, y, z] in metres") from None
+    if p.ndim == 2 and len(p) > MAX_LEDS:
+        raise HandeyeError(f"{source}: points must hold at most {MAX_LEDS} LEDs, got {len(p)}")
     if p.ndim != 2 or p.shape[1] != 3:
         raise HandeyeError(f"{source}: points must be a list of [x, y, z] in metres, got shape {p.shape}")
     if len(p) < 4:
@@ -129,16 +141,11 @@ def load_marker(path) -> MarkerModel:
         One line naming the file: missing, unparseable, no ``points`` or an
         invalid layout (see :func:`make_marker`).
     """
-    import yaml
+    from calib.files import load_yaml
 
     path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise HandeyeError(f"{src}: file not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise HandeyeError(f"{src}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
+    data = load_yaml(path, "marker file")
     if not isinstance(data, dict):
         raise HandeyeError(f"{src}: expected a mapping with 'points', got {type(data).__name__}")
     if "points" not in data:
@@ -153,7 +160,9 @@ def write_marker_yaml(path, model: MarkerModel) -> Path:
     lines = [f"name: {_yaml_str(model.name)}", "points:"]
     for x, y, z in np.asarray(model.points, dtype=float):
         lines.append(f"  - [{float(x)!r}, {float(y)!r}, {float(z)!r}]")  # repr: exact round trip
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    from calib.files import write_text_atomic
+
+    write_text_atomic(path, "\n".join(lines) + "\n", "marker file")
     return path
 
 

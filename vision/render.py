@@ -458,7 +458,9 @@ def _fmt(v: float) -> str:
 
 
 def _write_csv(path: Path, header, rows) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    from calib.files import atomic_write
+
+    with atomic_write(path, "session file", newline="") as fh:
         wr = csv.writer(fh, lineterminator="\n")
         wr.writerow(header)
         wr.writerows(rows)
@@ -579,6 +581,7 @@ def render_session(
     import cv2
     import yaml
 
+    from calib.files import atomic_write, write_text_atomic
     from vision.marker import write_marker_yaml
     from vision.rig import write_rig_yaml
     from robot.replay import write_robot_csv
@@ -641,8 +644,11 @@ def render_session(
         left, right, blobs = render_views(rig, points, P, rng, config=config, rectified=rectified, scene=scene)
         names = (f"frames/{k:06d}_left.png", f"frames/{k:06d}_right.png")
         for name, img in zip(names, (left, right)):
-            if not cv2.imwrite(os.fspath(out / name), img, params):
-                raise OSError(f"{out / name}: cannot write the image")
+            ok, buf = cv2.imencode(".png", img, params)
+            if not ok:
+                raise OSError(f"{out / name}: cannot encode the image")
+            with atomic_write(out / name, "session file", mode="wb", fsync=False) as fh:
+                fh.write(buf.tobytes())
         frame_rows.append((tk, *names))
         truth_rows.append([_fmt(tk), *(_fmt(v) for v in matrix_to_pose_vector(P))])
         for cam, led, stray, u, v, vis in blobs:
@@ -677,7 +683,7 @@ def render_session(
         **({"time_offset_s": offset} if offset != 0.0 else {}),
         "config": {k: (float(v) if isinstance(v, float) else v) for k, v in asdict(config).items()},
     }
-    (out / "render.yaml").write_text(yaml.safe_dump(settings, sort_keys=False), encoding="utf-8")
+    write_text_atomic(out / "render.yaml", yaml.safe_dump(settings, sort_keys=False), "render.yaml")
     write_session_yaml(out, rectified=rectified, setup=setup, description=description or
                        f"synthetic {mode} session rendered by handeye render (seed {int(seed)})")
     return out

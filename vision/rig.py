@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from calib.errors import HandeyeError
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,14 @@ _DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
 #: visible error with strong distortion (OpenCV's own note): iterate to 1e-10 px.
 _UNDISTORT_ITERATIONS = 50
 _UNDISTORT_EPS = 1e-10
+#: Largest image side (pixels) and image area a rig may declare: far above any IR tracking camera,
+#: and OpenCV's own limit of 2^30 pixels per image.
+MAX_IMAGE_SIDE = 32768
+MAX_IMAGE_PIXELS = 1 << 30
+#: Largest focal length / principal point (pixels) and distortion coefficient a rig may hold.
+_MAX_PIXELS_VALUE = 1e6
+_MAX_DISTORTION = 1e6
+_MAX_MATRIX_ELEMENTS = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,6 +176,9 @@ def _check_camera_matrix(K, where: str) -> np.ndarray:
         raise HandeyeError(f"{where} has non-finite values")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise HandeyeError(f"{where} must have positive focal lengths, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+    if np.abs(K).max() > _MAX_PIXELS_VALUE:
+        raise HandeyeError(f"{where}: focal lengths and principal point must be pixels (at most "
+                           f"{_MAX_PIXELS_VALUE:g}), got {np.abs(K).max():g}")
     if not np.allclose(K[2], [0.0, 0.0, 1.0]) or abs(K[1, 0]) > 0 or abs(K[2, 0]) > 0:
         raise HandeyeError(f"{where} must be upper triangular with last row [0, 0, 1], got {K.tolist()}")
     return K
@@ -181,6 +193,9 @@ def _check_dist(D, where: str) -> np.ndarray:
         raise HandeyeError(f"{where} must have 4, 5, 8, 12 or 14 coefficients, got {D.size}")
     if not np.all(np.isfinite(D)):
         raise HandeyeError(f"{where} has non-finite values")
+    if D.size and np.abs(D).max() > _MAX_DISTORTION:
+        raise HandeyeError(f"{where}: distortion coefficients must be at most {_MAX_DISTORTION:g} in magnitude, "
+                           f"got {np.abs(D).max():g}")
     return D
 
 
@@ -206,7 +221,7 @@ def _check_translation(T, where: str) -> np.ndarray:
     T = T.reshape(3)
     if not np.all(np.isfinite(T)):
         raise HandeyeError(f"{where} has non-finite values")
-    n = float(np.linalg.norm(T))
+    n = math.hypot(*(float(v) for v in T))  # hypot: no overflow warning for 1e308
     if not 1e-4 < n < 10.0:
         raise HandeyeError(f"{where} must be the baseline in metres (0.1 mm to 10 m), got |T| = {n:g}")
     return T
@@ -275,10 +290,13 @@ def make_rig(
 
     try:
         w, h = (int(v) for v in image_size)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise HandeyeError(f"{key('image_width/image_height')} must be two positive integers, got {image_size!r}") from None
     if w <= 0 or h <= 0 or w != float(image_size[0]) or h != float(image_size[1]):
         raise HandeyeError(f"{key('image_width/image_height')} must be positive integers, got {tuple(image_size)!r}")
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
+        raise HandeyeError(f"{key('image_width/image_height')} must be at most {MAX_IMAGE_SIDE} pixels a side and "
+                           f"{MAX_IMAGE_PIXELS} pixels in all, got {w}x{h}")
     K1 = _check_camera_matrix(K1, key("K1"))
     K2 = _check_camera_matrix(K2, key("K2"))
     D1 = _check_dist(D1, key("D1"))
@@ -331,25 +349,68 @@ def _read_node(fs, names):
     return names[0], None
 
 
+def _node_number(node, where: str) -> float:
+    if not (node.isReal() or node.isInt()):
+        raise HandeyeError(f"{where} must hold numbers, got {_node_kind(node)}")
+    return node.real()
+
+
+def _node_kind(node) -> str:
+    if node.isString():
+        return f"the text {node.string()[:30]!r}"
+    if node.isSeq():
+        return "a list"
+    if node.isMap():
+        return "a mapping"
+    return "an empty value"
+
+
 def _node_matrix(node, where: str) -> np.ndarray:
+    """A matrix node (an opencv-matrix, a list of numbers or of rows, a number) as an array."""
+    import cv2
+
     if node.isSeq():  # a plain YAML list (of numbers or rows)
+        if node.size() > _MAX_MATRIX_ELEMENTS:
+            raise HandeyeError(f"{where} must be a small matrix, got a list of {node.size()} entries")
         vals = []
         for i in range(node.size()):
             sub = node.at(i)
             if sub.isSeq():
-                vals.append([sub.at(j).real() for j in range(sub.size())])
+                if sub.size() > _MAX_MATRIX_ELEMENTS:
+                    raise HandeyeError(f"{where} must be a small matrix, got a row of {sub.size()} entries")
+                vals.append([_node_number(sub.at(j), where) for j in range(sub.size())])
             else:
-                vals.append(sub.real())
+                vals.append(_node_number(sub, where))
         try:
             return np.array(vals, dtype=float)
         except ValueError:
             raise HandeyeError(f"{where} must be a matrix, got ragged rows") from None
     if node.isReal() or node.isInt():
         return np.array(node.real(), dtype=float)
-    m = node.mat()
+    if not node.isMap():
+        raise HandeyeError(f"{where} must be an opencv-matrix or a list of numbers, got {_node_kind(node)}")
+    # an opencv-matrix: check its size against its data before OpenCV allocates rows x cols
+    rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+    if not (rows.isInt() and cols.isInt() and data.isSeq()):
+        raise HandeyeError(f"{where} must be an opencv-matrix (rows, cols, dt, data) or a list of numbers")
+    r, c, n = int(rows.real()), int(cols.real()), data.size()
+    if not (1 <= r <= _MAX_MATRIX_ELEMENTS and 1 <= c <= _MAX_MATRIX_ELEMENTS and r * c == n):
+        raise HandeyeError(f"{where}: an opencv-matrix of {r}x{c} needs {r * c} values in data, got {n}")
+    for i in range(n):
+        _node_number(data.at(i), where)
+    try:
+        m = node.mat()
+    except cv2.error as exc:
+        raise HandeyeError(f"{where} is not a readable opencv-matrix ({_cv_message(exc)})") from None
     if m is None:
         raise HandeyeError(f"{where} must be an opencv-matrix or a list of numbers")
     return np.asarray(m, dtype=float)
+
+
+def _cv_message(exc) -> str:
+    """The last line of an OpenCV error, without the source location."""
+    text = " ".join(str(exc).split())
+    return text.split(") ", 1)[-1][-120:] if ") " in text else text[-120:]
 
 
 def load_rig(path, rectified: bool = False) -> StereoRig:
@@ -371,18 +432,26 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
     """
     import cv2
 
+    from calib.files import MAX_YAML_BYTES, MAX_YAML_DEPTH, yaml_flow_depth, read_input_text
+
     path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise HandeyeError(f"{src}: file not found")
+    text = read_input_text(path, "rig file", MAX_YAML_BYTES)  # a FIFO, /dev/zero, binary: one line
+    if not text.strip():
+        raise HandeyeError(f"{src}: empty file, expected the OpenCV FileStorage YAML of a stereo calibration")
+    depth = yaml_flow_depth(text)
+    if depth > MAX_YAML_DEPTH:
+        raise HandeyeError(f"{src}: nests {depth} levels of [ or {{: not a rig file (a matrix needs 2)")
     try:
-        fs = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_YAML)
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
     except Exception as exc:  # cv2 raises SystemError/cv2.error on a parse failure
         msg = " ".join(str(exc).split())[-160:]
         raise HandeyeError(f"{src}: not readable as OpenCV FileStorage YAML ({msg})") from None
     if not fs.isOpened():
         raise HandeyeError(f"{src}: not readable as OpenCV FileStorage YAML")
     try:
+        if not fs.root().isMap():
+            raise HandeyeError(f"{src}: expected a mapping of image_width, image_height, K1, D1, K2, D2, R, T")
         values = {}
         for canon, names in (
             ("K1", ("K1", "M1")), ("D1", ("D1",)), ("K2", ("K2", "M2")), ("D2", ("D2",)),
@@ -402,8 +471,10 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
             if node.empty() or node.isNone():
                 raise HandeyeError(f"{src}: missing {k}")
             if not (node.isInt() or node.isReal()):
-                raise HandeyeError(f"{src}: {k} must be an integer")
+                raise HandeyeError(f"{src}: {k} must be an integer, got {_node_kind(node)}")
             size.append(node.real())
+    except cv2.error as exc:
+        raise HandeyeError(f"{src}: not a rig file OpenCV can read ({_cv_message(exc)})") from None
     finally:
         fs.release()
     if not rectified:
@@ -436,9 +507,10 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
     path = Path(path)
     make_rig(image_size=image_size, K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, R1=R1, P1=P1, P2=P2,
              rectified=R1 is not None, source=str(path))  # validate before writing
-    fs = cv2.FileStorage(os.fspath(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-    if not fs.isOpened():
-        raise OSError(f"{path}: cannot open for writing")
+    from calib.files import check_output_path, write_text_atomic
+
+    check_output_path(path, "rig file")
+    fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
     try:
         fs.write("image_width", int(image_size[0]))
         fs.write("image_height", int(image_size[1]))
@@ -454,6 +526,8 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
             fs.write("P1", np.asarray(P1, dtype=float).reshape(3, 4))
         if P2 is not None:
             fs.write("P2", np.asarray(P2, dtype=float).reshape(3, 4))
+        text = fs.releaseAndGetString()
     finally:
         fs.release()
+    write_text_atomic(path, text, "rig file")
     return path

@@ -12,15 +12,15 @@ one line naming the file; a damaged ``frames.csv`` row is skipped, counted in
 from __future__ import annotations
 
 from calib.errors import HandeyeError
-from calib.files import write_text_atomic
-
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from calib.files import read_input_text, write_text_atomic
 from vision.marker import MarkerModel, load_marker
 from vision.rig import StereoRig, load_rig
 
@@ -95,16 +95,29 @@ class Session:
     warnings: tuple = ()
     setup: str = "eye-in-hand"
 
+    def input_files(self) -> list:
+        """Every file of the session a command reads (the five session files, truth.yaml, the images)."""
+        names = ("session.yaml", "rig.yaml", "marker.yaml", "robot.csv", "frames.csv", "truth.yaml")
+        return [self.path / n for n in names] + [p for f in self.frames for p in (f.left, f.right)]
+
 
 def _read_yaml(path: Path):
-    import yaml
+    from calib.files import load_yaml
 
-    if not path.is_file():
-        raise HandeyeError(f"{path}: file not found")
-    try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise HandeyeError(f"{path}: not valid YAML ({' '.join(str(exc).split())[:160]})") from None
+    return load_yaml(path, "YAML file")
+
+
+def _csv_rows(path, text: str):
+    """The rows of CSV ``text``, a damaged row (an unclosed quote, an endless field) named in one line."""
+    reader = csv.reader(io.StringIO(text, newline=""))
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:
+            raise HandeyeError(f"{path}: line {reader.line_num}: not CSV ({exc})") from None
+        yield row
 
 
 def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
@@ -127,41 +140,43 @@ def read_frames_csv(path, root=None) -> tuple[tuple, int, tuple]:
     """
     path = Path(path)
     root = Path(root) if root is not None else path.parent
-    if not path.is_file():
-        raise HandeyeError(f"{path}: file not found")
+    text = read_input_text(path, "frames CSV")  # a BOM (a spreadsheet's) is not part of "t"
     frames, warnings = [], []
     skipped = 0
-    with open(path, newline="", encoding="utf-8-sig") as fh:  # -sig: a spreadsheet's BOM is not part of "t"
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        names = [h.strip() for h in header] if header else []
-        if tuple(names[:3]) != FRAMES_COLUMNS:
-            raise HandeyeError(f"{path}: expected header t,left,right, got {','.join(names) or 'an empty file'}")
-        last_t = -math.inf
-        for line_no, row in enumerate(reader, start=2):
-            if not row or (len(row) == 1 and not row[0].strip()):
-                continue
-            why = None
-            if len(row) != len(names):
-                why = f"{len(row)} columns, {len(names)} expected"
-            else:
-                try:
-                    t = float(row[0])
-                except ValueError:
-                    t = math.nan
-                if not math.isfinite(t):
-                    why = f"t is not a finite number ({row[0]!r})"
-                elif t <= last_t:
-                    why = f"t={t:g} does not increase (previous {last_t:g})"
-                elif not row[1].strip() or not row[2].strip():
-                    why = "empty image path"
-            if why:
-                skipped += 1
-                warnings.append(f"{path}:{line_no}: frame row skipped: {why}")
-                continue
-            last_t = t
-            frames.append(FrameRef(t=t, left=root / row[1].strip(), right=root / row[2].strip()))
+    reader = _csv_rows(path, text)
+    header = next(reader, None)
+    names = [h.strip() for h in header] if header else []
+    if tuple(names[:3]) != FRAMES_COLUMNS:
+        raise HandeyeError(f"{path}: expected header t,left,right, got {','.join(names) or 'an empty file'}")
+    last_t = -math.inf
+    for line_no, row in enumerate(reader, start=2):
+        if not row or (len(row) == 1 and not row[0].strip()):
+            continue
+        why = None
+        if len(row) != len(names):
+            why = f"{len(row)} columns, {len(names)} expected"
+        else:
+            try:
+                t = float(row[0])
+            except ValueError:
+                t = math.nan
+            if not math.isfinite(t):
+                why = f"t is not a finite number ({row[0][:30]!r})"
+            elif t <= last_t:
+                why = f"t={t:g} does not increase (previous {last_t:g})"
+            elif not row[1].strip() or not row[2].strip():
+                why = "empty image path"
+        if why:
+            skipped += 1
+            warnings.append(f"{path}:{line_no}: frame row skipped: {why}")
+            continue
+        last_t = t
+        frames.append(FrameRef(t=t, left=root / row[1].strip(), right=root / row[2].strip()))
     return tuple(frames), skipped, tuple(warnings)
+
+
+#: Largest translation (metres) of a true transform: a robot cell, not the solar system.
+MAX_TRUTH_TRANSLATION_M = 1e3
 
 
 #: The two unknowns truth.yaml gives, per setup.
@@ -169,7 +184,7 @@ TRUTH_KEYS = {"eye-in-hand": ("cam2gripper", "marker2base"), "eye-to-hand": ("ca
 
 
 def _truth(path: Path, setup: str = "eye-in-hand") -> dict | None:
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():  # a dangling link is a damaged file, not no file
         return None
     from calib.transforms import as_transform
 
@@ -185,6 +200,14 @@ def _truth(path: Path, setup: str = "eye-in-hand") -> dict | None:
             out[k] = as_transform(data[k], name=f"{path}: {k}")
         except (TypeError, ValueError) as exc:
             raise HandeyeError(str(exc) if str(path) in str(exc) else f"{path}: {k}: {exc}") from None
+        norm = math.hypot(*(float(v) for v in out[k][:3, 3]))
+        if norm > MAX_TRUTH_TRANSLATION_M:
+            raise HandeyeError(f"{path}: {k}: translation of {norm:.3g} m, expected metres within "
+                               f"{MAX_TRUTH_TRANSLATION_M:g} m")
+    if "time_offset_s" in data:
+        v = data["time_offset_s"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > 1e3:
+            raise HandeyeError(f"{path}: time_offset_s must be a finite number of seconds, got {str(v)[:30]!r}")
     for k, v in data.items():  # extra keys are kept when they are transforms or numbers (time_offset_s)
         if k not in out and isinstance(v, (int, float)) and not isinstance(v, bool):
             out[k] = float(v)
