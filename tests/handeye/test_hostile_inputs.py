@@ -823,10 +823,10 @@ def _gen_report():
     for vid, out in _out_family(full=True):
         case(f"report/--out/{vid}", report(out=out), names=["--out"])
     case("report/--out/unknown-extension", report(out=lambda ctx: ctx.out("report.xyz")), names=["--out", "xyz"])
-    case("report/--out/noext", report(out=lambda ctx: ctx.out("noext")), "ok", writes=("out/noext", "out/noext.png"),
+    case("report/--out/noext", report(out=lambda ctx: ctx.out("noext")), "ok", writes=("out/noext",),
          check=_printed_is_written)
     case("report/--out/relative-noext", lambda ctx: ["report", str(ctx.base["result"]), "--out", "rel"], "ok",
-         writes=("cwd/rel", "cwd/rel.png"), check=_printed_is_written)
+         writes=("cwd/rel",), check=_printed_is_written)
     case("report/--out/uppercase-PNG", report(out=lambda ctx: ctx.out("R.PNG")), "ok", writes=("out/R.PNG",),
          check=_printed_is_written)
     case("report/--out/svg", report(out=lambda ctx: ctx.out("r.svg")), "ok", writes=("out/r.svg",),
@@ -992,6 +992,8 @@ def _gen_record_calibrate():
                 argv.append(session(ctx) if session else str(ctx.outdir / "rec"))
             else:
                 argv += ["--out", out(ctx) if out else ctx.out()]
+                if session:
+                    argv += ["--session", session(ctx)]
             argv += ["--robot", robot(ctx) if robot else f"sim://{ctx.base['hold']}?speed=8",
                      "--left", left(ctx) if left else str(s / "frames" / "%06d_left.png"),
                      "--right", right(ctx) if right else str(s / "frames" / "%06d_right.png"),
@@ -1056,7 +1058,7 @@ def _gen_record_calibrate():
                       ("not-empty", lambda ctx: (place(ctx.inputs / "full" / "k.txt", "x"), str(ctx.inputs / "full"))[1]),
                       ("empty-name", lambda ctx: ""), ("dev-null", lambda ctx: "/dev/null"),
                       ("missing-parent", lambda ctx: str(ctx.tmp / "no" / "such" / "rec"))]:
-        case(f"record/session/{vid}", live("record", session=sess), names=["SESSION"] if vid == "empty-name" else ())
+        case(f"record/session/{vid}", live("record", session=sess), names=["session"] if vid == "empty-name" else ())
     # calibrate: --out checked before anything is opened
     for vid, out in _out_family():
         case(f"calibrate/--out/{vid}", live("calibrate", out=out), names=["--out"])
@@ -1066,7 +1068,10 @@ def _gen_record_calibrate():
     case("calibrate/--min-calibrations=-1", live("calibrate", "--min-calibrations", "-1"), names=["--min-calibrations"])
     case("calibrate/--policy-bogus", live("calibrate", "--policy", "best"), names=["--policy"])
     case("calibrate/--rms-truth", live("calibrate", "--rms", "truth"), names=["--rms"])
-    case("calibrate/--session-is-a-file", live("calibrate", "--session", "FILE"), names=["FILE"])
+    case("calibrate/--session-is-a-file", live("calibrate", session=lambda ctx: ctx.put("FILE", "x\n")),
+         names=["FILE"])
+    case("calibrate/--session-not-empty", live("calibrate", session=lambda ctx: (
+        place(ctx.inputs / "full" / "k.txt", "x"), str(ctx.inputs / "full"))[1]), names=["full"])
     # the live runs that work: a corrupt image in the sequence is named and the recording goes on
     case("record/ok-stopgo", live("record", "--max-frames", "3"), "ok", writes=("out/rec/",), timeout=30,
          check=_recorded(3))
@@ -1130,11 +1135,9 @@ OWNERS = {
         "robot-sim/--host=999.1.1.1",
         "robot-sim/--host=empty",
         "robot-sim/--protective-stop=1:inf",
-        "record/session/empty-name",
         "calibrate/--target-rotation-deg=inf",
         "calibrate/--target-translation-mm=inf",
         "calibrate/--min-calibrations=-1",
-        "calibrate/--session-is-a-file",
     )),
 }
 for _owner, (_what, _ids) in OWNERS.items():
