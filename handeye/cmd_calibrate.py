@@ -62,9 +62,14 @@ def run(args) -> int:
     from handeye.recorder import SessionRecorder, check_session_path
     from vision.pipeline import prepare_pipeline
 
+    import math
+
     for name in ("target_rotation_deg", "target_translation_mm"):
-        if not getattr(args, name) > 0:
-            raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise HandeyeError(f"--{name.replace('_', '-')}: expected a positive finite number, got {value}")
+    if args.min_calibrations < 0:
+        raise HandeyeError(f"--min-calibrations: expected an integer >= 0, got {args.min_calibrations}")
     check_output_path(args.out, "--out")  # before the robot and the cameras are opened
     if args.session is not None:
         check_session_path(args.session)

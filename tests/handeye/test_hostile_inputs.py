@@ -1135,9 +1135,6 @@ OWNERS = {
         "robot-sim/--host=999.1.1.1",
         "robot-sim/--host=empty",
         "robot-sim/--protective-stop=1:inf",
-        "calibrate/--target-rotation-deg=inf",
-        "calibrate/--target-translation-mm=inf",
-        "calibrate/--min-calibrations=-1",
     )),
 }
 for _owner, (_what, _ids) in OWNERS.items():
