@@ -187,6 +187,8 @@ def _run_many(args) -> int:
     if args.address is not None and args.executor != "ray":
         raise HandeyeError("--address: only with --executor ray")
     check_names_and_outputs(args)
+    if not str(args.out_dir).strip():  # Path("") is ".": the results would land in the working directory
+        raise HandeyeError("--out-dir: expected a directory name, got an empty one")
     out_dir = Path(args.out_dir)
     if not out_dir.is_dir():
         raise HandeyeError(f"--out-dir: {out_dir} is not a directory")

@@ -408,9 +408,12 @@ def _node_matrix(node, where: str) -> np.ndarray:
 
 
 def _cv_message(exc) -> str:
-    """The last line of an OpenCV error, without the source location."""
+    """What an OpenCV error says, without its version and source location."""
+    import re
+
     text = " ".join(str(exc).split())
-    return text.split(") ", 1)[-1][-120:] if ") " in text else text[-120:]
+    text = re.sub(r"^OpenCV\([^)]*\)\s*\S*:\d+: error: \((-?\d+):([^)]*)\)\s*", r"\2: ", text)
+    return text[:160]
 
 
 def load_rig(path, rectified: bool = False) -> StereoRig:
@@ -445,7 +448,8 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
     try:
         fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
     except Exception as exc:  # cv2 raises SystemError/cv2.error on a parse failure
-        msg = " ".join(str(exc).split())[-160:]
+        detail = exc.__cause__ or exc.__context__ or exc  # SystemError wraps the cv2.error that says where
+        msg = _cv_message(detail).replace("parse in function ", "")
         raise HandeyeError(f"{src}: not readable as OpenCV FileStorage YAML ({msg})") from None
     if not fs.isOpened():
         raise HandeyeError(f"{src}: not readable as OpenCV FileStorage YAML")

@@ -652,6 +652,19 @@ def _gen_track_replay_options():
          names=["--out", "rig.yaml"])
     case("solve/--out-same-as-robot", lambda ctx: (lambda r: ["solve", str(ctx.base["poses"]), r, "--out", r])(
         ctx.put("robot.csv", ctx.base["robot"].read_text())), names=["--out", "robot.csv"])
+    def fleet(out_dir, *sessions):
+        return lambda ctx: ["replay", *(sessions and [f(ctx) for f in sessions] or [str(ctx.base["session"])]),
+                            "--out-dir", out_dir(ctx), "--jobs", "1", "--quiet"]
+
+    for vid, out_dir in [("empty", lambda ctx: ""), ("a-file", lambda ctx: ctx.put("f.txt", "x\n")),
+                         ("missing", lambda ctx: str(ctx.tmp / "no" / "dir")), ("dev-null", lambda ctx: "/dev/null"),
+                         ("fifo", lambda ctx: ctx.put("ff", FIFO))]:
+        case(f"replay/--out-dir/{vid}", fleet(out_dir), names=["--out-dir"])
+    case("replay/--out-dir/same-name-twice", fleet(lambda ctx: str(ctx.outdir), lambda ctx: ctx.session(name="a/s"),
+                                                   lambda ctx: ctx.session(name="b/s")),
+         "ok", writes=("out/s.json", "out/s-2.json", "out/summary.csv"))
+    case("replay/--out-dir-with-out", lambda ctx: ["replay", str(ctx.base["session"]), "--out-dir", str(ctx.outdir),
+                                                   "--out", ctx.out()], names=["--out"])
     case("track/unknown-option", lambda ctx: ["track", str(ctx.base["session"]), "--out", ctx.out(), "--bogus"],
          names=["--bogus"])
     case("track/missing-out", lambda ctx: ["track", str(ctx.base["session"])], names=["--out"])
@@ -1333,3 +1346,21 @@ def test_record_interrupted_by_sigint_keeps_every_frame(base, tmp_path):
     assert not [q for q in out.rglob("*") if ".tmp" in q.name]
     assert main(["track", str(out), "--out", str(tmp_path / "poses.csv"), "--quiet"]) == 0
     assert len((tmp_path / "poses.csv").read_text().splitlines()) == 1 + len(session.frames)
+
+
+def test_replay_of_several_sessions_names_the_damaged_one_and_goes_on(base, tmp_path, capfd):
+    """replay A B --out-dir: B's damaged rig.yaml is one line naming it; A's result is written; exit 2."""
+    a = tmp_path / "a"
+    b = tmp_path / "b"
+    shutil.copytree(base["session"], a)
+    shutil.copytree(base["session"], b)
+    (b / "rig.yaml").write_bytes(BINARY)
+    out = tmp_path / "out"
+    out.mkdir()
+    capfd.readouterr()
+    assert main(["replay", str(a), str(b), "--out-dir", str(out), "--jobs", "1", "--quiet"]) == 2
+    err = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "rig.yaml" in err[0] and str(b) in err[0], err
+    assert not any(f in line for line in err for f in FORBIDDEN)
+    assert json.loads((out / "a.json").read_text())["format"] == "handeye-result/1"
+    assert sorted(p.name for p in out.iterdir()) == ["a.json", "summary.csv"]
