@@ -579,15 +579,20 @@ class FusedEstimator:
         """Stations rejected as outliers (at the last flush or re-screen)."""
         return self._flushed - self._sums.n
 
-    def add(self, cam2marker, gripper2base) -> None:
+    def add(self, cam2marker, gripper2base, *, check: bool = True) -> None:
         """Add one station: P_i = ``cam2marker`` (4, 4) and Q_i = ``gripper2base`` (4, 4), metres.
 
-        The station is validated at once; its contribution to the sums is made
-        in chunks of ``_CHUNK`` stations (vectorised, identical result) or at
-        the next :meth:`estimate`.
+        The station is validated at once (``check=False``: the caller has
+        already checked both are rigid (4, 4) float arrays, as
+        ``calib.online.OnlineCalibrator`` does); its contribution to the sums
+        is made in chunks of ``_CHUNK`` stations (vectorised, identical
+        result) or at the next :meth:`estimate`.
         """
-        P = _check_pose(cam2marker, "cam2marker")
-        Q = _check_pose(gripper2base, "gripper2base")
+        if check:
+            P = _check_pose(cam2marker, "cam2marker")
+            Q = _check_pose(gripper2base, "gripper2base")
+        else:
+            P, Q = cam2marker, gripper2base
         n = self._n
         if n == len(self._Qbuf):
             self._Qbuf = np.concatenate([self._Qbuf, np.empty_like(self._Qbuf)])

@@ -389,7 +389,7 @@ class OnlineCalibrator:
         if self._n_accepted % self.guard.diagnose_every == 0:
             self._update_diagnosis(t)
         if self._fused_est is not None:
-            self._fused_est.add(P, Q)
+            self._fused_est.add(P, Q, check=False)  # checked above (rigid_violation_unchecked)
             self._fused_t.append(t)
         cand = self._selector.push(label, Q, P)
         self._drain_events(t)

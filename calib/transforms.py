@@ -278,14 +278,13 @@ def rigid_violation_unchecked(rows, tol: float = _ORTHO_TOL) -> str | None:
     finite values, last row ``[0, 0, 0, 1]``, orthonormal columns within
     ``tol`` and a positive determinant.
     """
-    for r in rows:
-        for v in r:
-            if not math.isfinite(v):
-                return "non-finite values"
-    r3 = rows[3]
+    r0, r1, r2, r3 = rows
+    # one sum: NaN or inf anywhere makes it non-finite (so does an overflow, of values no pose holds)
+    if not math.isfinite(sum(r0) + sum(r1) + sum(r2) + sum(r3)):
+        return "non-finite values"
     if abs(r3[0]) + abs(r3[1]) + abs(r3[2]) + abs(r3[3] - 1.0) > 1e-9:
         return "last row is not [0, 0, 0, 1]"
-    (a, b, c, _), (d, e, f, _), (g, h, i, _) = rows[0], rows[1], rows[2]
+    (a, b, c, _), (d, e, f, _), (g, h, i, _) = r0, r1, r2
     if (abs(a * a + d * d + g * g - 1.0) > tol or abs(b * b + e * e + h * h - 1.0) > tol
             or abs(c * c + f * f + i * i - 1.0) > tol or abs(a * b + d * e + g * h) > tol
             or abs(a * c + d * f + g * i) > tol or abs(b * c + e * f + h * i) > tol):
