@@ -20,10 +20,14 @@ HELP = "serve a robot.csv trajectory over RTDE like a UR controller (dry runs wi
 
 
 def _segment(text: str) -> tuple[float, float]:
+    import math
+
     try:
         a, b = (float(x) for x in text.split(":"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected T_START:T_END in seconds, got {text!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise argparse.ArgumentTypeError(f"expected finite seconds T_START:T_END, got {text!r}")
     if not b > a:
         raise argparse.ArgumentTypeError(f"expected T_START < T_END, got {text!r}")
     return a, b
@@ -65,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     if not (args.rate > 0 and args.rate <= MAX_RATE):  # also refuses nan and inf
         raise HandeyeError(f"--rate: expected a controller rate in (0, {MAX_RATE:g}] Hz (125 for a CB3, "
                            f"500 for an e-Series), got {args.rate:g}")
+    if args.generate is not None and args.generate > 0 and args.generate * args.rate < 1:
+        raise HandeyeError(f"--generate: {args.generate:g} s at --rate {args.rate:g} Hz is less than one pose")
     if args.generate is not None and not (args.generate > 0 and args.generate * args.rate <= MAX_ROWS):
         raise HandeyeError(f"--generate: expected a duration in (0, {MAX_ROWS / args.rate:g}] s at --rate "
                            f"{args.rate:g} (at most {MAX_ROWS} poses; --loop serves it for ever), "
@@ -74,6 +80,15 @@ def run(args: argparse.Namespace) -> int:
                            f"Ctrl-C), got {args.duration:g}")
     if not 0 < args.port < 65536:
         raise HandeyeError(f"--port: expected a TCP port in 1..65535, got {args.port}")
+    if not args.host.strip():  # "" would listen on every interface of the machine
+        raise HandeyeError("--host: expected an address to listen on (such as 127.0.0.1), got an empty one")
+    import socket
+
+    try:
+        socket.getaddrinfo(args.host, args.port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise HandeyeError(f"--host: {args.host!r} is not an address of this machine's network "
+                           f"({getattr(exc, 'strerror', None) or exc})") from None
     for name in ("drop_after", "stall_after"):
         value = getattr(args, name)
         if value is not None and value < 0:

@@ -83,7 +83,6 @@ class Case:
     mem: bool = False
     subprocess: bool = False
     timeout: float = 20.0
-    xfail: str | None = None
 
     @property
     def cmd(self) -> str:
@@ -1135,26 +1134,6 @@ _gen_robot_sim()
 _gen_record_calibrate()
 _gen_argparse()
 
-# --------------------------------------------------------------------------- other helpers' unfinished work
-#: Cases that fail on main today and belong to another helper's work in progress (strict: each
-#: must be removed here when its fix lands). The goal is none.
-OWNERS = {
-    "vision": ("PNG header and regular-file checks before decoding (vision/track.py)", (
-    )),
-    "robot": ("robot-sim, record and calibrate option and camera checks", (
-        "robot-sim/--generate=1e-9",
-        "robot-sim/--rate=1e-9",
-        "robot-sim/--host=not a host",
-        "robot-sim/--host=999.1.1.1",
-        "robot-sim/--host=empty",
-        "robot-sim/--protective-stop=1:inf",
-    )),
-}
-for _owner, (_what, _ids) in OWNERS.items():
-    for _c in CASES:
-        if _c.id in _ids:
-            _c.xfail = f"owner: {_owner} ({_what})"
-
 _ids = [c.id for c in CASES]
 assert len(_ids) == len(set(_ids)), sorted({i for i in _ids if _ids.count(i) > 1})
 
@@ -1248,8 +1227,7 @@ def _progress_line(line: str, cmd: str) -> bool:
             or "skipped" in line or line.startswith("frame t="))
 
 
-@pytest.mark.parametrize("c", [pytest.param(c, id=c.id, marks=[pytest.mark.xfail(strict=True, reason=c.xfail)]
-                                            if c.xfail else []) for c in CASES])
+@pytest.mark.parametrize("c", [pytest.param(c, id=c.id) for c in CASES])
 def test_hostile_input(c: Case, base, tmp_path, capfd, monkeypatch):
     ctx = Ctx(tmp_path, base)
     monkeypatch.chdir(ctx.cwd)
