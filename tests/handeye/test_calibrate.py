@@ -16,6 +16,9 @@ from scipy.spatial.transform import Rotation
 
 from handeye.dry_run import write_hold_trajectory
 
+# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("serial")
+
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURE = ROOT / "fixtures" / "approach-35"
 

@@ -17,6 +17,11 @@ import yaml
 
 from handeye.cli import main
 
+# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+import pytest
+
+pytestmark = pytest.mark.xdist_group("serial")
+
 LATE = 0.03
 
 

@@ -10,6 +10,9 @@ import pytest
 
 from robot.rtde_server import free_loopback_host
 
+# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("serial")
+
 CLIENT = textwrap.dedent(
     """
     import json, sys, time

@@ -15,6 +15,9 @@ from handeye.cameras import DamagedFrame, StereoCameras, open_camera
 from handeye.capture import LoopConfig, StopFlag, capture_frames
 from handeye.robot_feed import RobotFeed
 
+# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("serial")
+
 
 def _write_sequence(tmp_path, n, dtype):
     rng = np.random.default_rng(3)

@@ -9,6 +9,9 @@ import pytest
 from robot.replay import read_robot_csv
 from robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, free_loopback_host
 
+# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("serial")
+
 
 def package(kind, payload=b""):
     return struct.pack(">HB", 3 + len(payload), kind) + payload

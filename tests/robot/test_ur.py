@@ -15,6 +15,9 @@ from robot.rtde_server import (
 from robot.sources import open_source
 from robot.ur import URSource
 
+# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("serial")
+
 # Wall-clock bounds below are correctness properties of the timeouts (a wait
 # must end when its timeout says), with a margin for a loaded machine.
 MARGIN = 0.75
