@@ -16,8 +16,8 @@ from scipy.spatial.transform import Rotation
 
 from handeye.dry_run import write_hold_trajectory
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
-pytestmark = pytest.mark.xdist_group("serial")
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
+pytestmark = pytest.mark.xdist_group("realtime-b")
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURE = ROOT / "fixtures" / "approach-35"

@@ -17,10 +17,10 @@ import yaml
 
 from handeye.cli import main
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
 import pytest
 
-pytestmark = pytest.mark.xdist_group("serial")
+pytestmark = pytest.mark.xdist_group("realtime-b")
 
 LATE = 0.03
 

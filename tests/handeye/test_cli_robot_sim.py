@@ -10,8 +10,8 @@ import pytest
 
 from robot.rtde_server import free_loopback_host
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
-pytestmark = pytest.mark.xdist_group("serial")
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
+pytestmark = pytest.mark.xdist_group("realtime-b")
 
 CLIENT = textwrap.dedent(
     """

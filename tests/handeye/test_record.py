@@ -15,8 +15,8 @@ from handeye.cameras import DamagedFrame, StereoCameras, open_camera
 from handeye.capture import LoopConfig, StopFlag, capture_frames
 from handeye.robot_feed import RobotFeed
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
-pytestmark = pytest.mark.xdist_group("serial")
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
+pytestmark = pytest.mark.xdist_group("realtime-a")
 
 
 def _write_sequence(tmp_path, n, dtype):

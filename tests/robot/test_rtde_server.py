@@ -9,8 +9,8 @@ import pytest
 from robot.replay import read_robot_csv
 from robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, free_loopback_host
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
-pytestmark = pytest.mark.xdist_group("serial")
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
+pytestmark = pytest.mark.xdist_group("realtime-a")
 
 
 def package(kind, payload=b""):

@@ -10,8 +10,8 @@ import pytest
 from robot.serial_source import LineFormat, nmea_checksum, parse_pose_line
 from robot.sources import open_source
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
-pytestmark = pytest.mark.xdist_group("serial")
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
+pytestmark = pytest.mark.xdist_group("realtime-a")
 
 MARGIN = 0.75  # the timeouts' bound, with a margin for a loaded machine
 

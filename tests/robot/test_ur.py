@@ -15,8 +15,8 @@ from robot.rtde_server import (
 from robot.sources import open_source
 from robot.ur import URSource
 
-# real time: run these one after the other in one worker under pytest-xdist (--dist loadgroup)
-pytestmark = pytest.mark.xdist_group("serial")
+# real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
+pytestmark = pytest.mark.xdist_group("realtime-a")
 
 # Wall-clock bounds below are correctness properties of the timeouts (a wait
 # must end when its timeout says), with a margin for a loaded machine.
