@@ -411,8 +411,11 @@ def _gripper_angles(track: RobotTrack, ts_i, ts_j, grid) -> np.ndarray:
         g = grid[s:s + chunk, None]
         qi = track.rotations_at((ts_i[None, :] - g).ravel()).as_quat().reshape(len(g), len(ts_i), 4)
         qj = track.rotations_at((ts_j[None, :] - g).ravel()).as_quat().reshape(len(g), len(ts_i), 4)
-        dot = np.abs(np.einsum("gnk,gnk->gn", qi, qj))
-        G[s:s + chunk] = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+        # the angle between the unit quaternions (the rotation angle is twice it), as
+        # 2 atan2(|a - b|, |a + b|): accurate for the small angles of one frame step, unlike arccos
+        sign = np.where(np.einsum("gnk,gnk->gn", qi, qj) < 0.0, -1.0, 1.0)[..., None]
+        G[s:s + chunk] = 4.0 * np.arctan2(np.linalg.norm(qi - sign * qj, axis=-1),
+                                          np.linalg.norm(qi + sign * qj, axis=-1))
     return G
 
 
