@@ -71,14 +71,19 @@ def test_fused_equals_independent_batch_optimum_on_noisy_data():
     assert r < 4 * b.std_rotation_deg and t < 4 * b.std_translation_mm
 
 
-def test_estimate_is_the_same_whether_asked_every_station_or_once():
-    s = simulate_stream(np.random.default_rng(6), 150, motion="random-walk")
-    once = feed(s).estimate()
+def asked_once_and_at_every_station(stream):
+    """(the estimate asked once at the end, the estimate at the end when asked after every station)."""
+    once = feed(stream).estimate()
     every = FusedEstimator()
-    for p, q in zip(s.cam2marker, s.gripper2base):
+    for p, q in zip(stream.cam2marker, stream.gripper2base):
         every.add(p, q)
         every.estimate()
-    last = every.estimate()
+    return once, every.estimate()
+
+
+def test_estimate_is_the_same_whether_asked_every_station_or_once():
+    s = simulate_stream(np.random.default_rng(6), 150, motion="random-walk")
+    once, last = asked_once_and_at_every_station(s)
     np.testing.assert_allclose(last.cam2gripper, once.cam2gripper, atol=1e-10)
     # With uniform weights the station order does not matter (no outliers here): the sums are exact.
     perm = np.random.default_rng(0).permutation(150)
@@ -100,12 +105,7 @@ def test_reported_std_is_a_function_of_the_data_not_of_the_queries():
     # The robust std ratio used to be recomputed when the inliers grew by 25 % since the last
     # query: asking at every station and asking once gave different std for the same data.
     s = simulate_stream(np.random.default_rng(16), 60, motion="random-walk", rot_noise=0.004, trans_noise=0.01)
-    once = feed(s).estimate()
-    every = FusedEstimator()
-    for p, q in zip(s.cam2marker, s.gripper2base):
-        every.add(p, q)
-        every.estimate()
-    last = every.estimate()
+    once, last = asked_once_and_at_every_station(s)
     assert once is not None and last is not None
     assert last.std_rotation_deg == pytest.approx(once.std_rotation_deg, rel=1e-9)
     assert last.std_translation_mm == pytest.approx(once.std_translation_mm, rel=1e-9)
