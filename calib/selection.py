@@ -649,6 +649,19 @@ def _mm(x: float) -> str:
     return f"{1000 * x:.3g} mm"
 
 
+def _rule23_fails(s: dict, th, *, moving: bool) -> list[str]:
+    """The search's failures of Rules 2 and 3, in words (``moving``: say how far the largest rotation moved)."""
+    fails = []
+    if s["fail_beta"]:
+        move = f", moving {_mm(s['max_theta_d'])}" if moving else ""
+        fails.append(f"{s['fail_beta']} rotate less than beta0 = {_deg(th.beta0)} (Rule 2; the largest "
+                     f"{_deg(s['max_theta'])}{move})")
+    if s["fail_d"]:
+        fails.append(f"{s['fail_d']} translate more than d0 = {_mm(th.d0)} (Rule 3; the shortest "
+                     f"{_mm(s['min_d'])})")
+    return fails
+
+
 def diagnose_selection(selector, min_rotation: float = math.radians(1.0)) -> str:
     """Why a selector has made no calibration, in terms of the data (one line, for the user).
 
@@ -701,13 +714,7 @@ def diagnose_selection(selector, min_rotation: float = math.radians(1.0)) -> str
         if s["tried"] == 0:
             parts.append(f"no motion after the initial stations yet to take as A'")
         else:
-            fails = []
-            if s["fail_beta"]:
-                fails.append(f"{s['fail_beta']} rotate less than beta0 = {_deg(th.beta0)} (Rule 2; the largest "
-                             f"{_deg(s['max_theta'])}, moving {_mm(s['max_theta_d'])})")
-            if s["fail_d"]:
-                fails.append(f"{s['fail_d']} translate more than d0 = {_mm(th.d0)} (Rule 3; the shortest "
-                             f"{_mm(s['min_d'])})")
+            fails = _rule23_fails(s, th, moving=True)
             parts.append(f"no A' from station {s['base']}: of the {s['tried']} motions tried, " + ", ".join(fails))
     else:
         i0, i1 = selector._first[0], selector._first[1]
@@ -724,12 +731,7 @@ def diagnose_selection(selector, min_rotation: float = math.radians(1.0)) -> str
                        else f"sin(alpha0) = {th.sin_alpha0:.2g}")
                 fails.append(f"{s['fail_alpha']} turn about an axis too close to A''s ({lim}; Rule 1; the "
                              f"widest {_deg(s['max_line_angle'])})")
-            if s["fail_beta"]:
-                fails.append(f"{s['fail_beta']} rotate less than beta0 = {_deg(th.beta0)} (Rule 2; the largest "
-                             f"{_deg(s['max_theta'])})")
-            if s["fail_d"]:
-                fails.append(f"{s['fail_d']} translate more than d0 = {_mm(th.d0)} (Rule 3; the shortest "
-                             f"{_mm(s['min_d'])})")
+            fails += _rule23_fails(s, th, moving=False)
             if s["refused"]:
                 fails.append(f"{s['refused']} passed but were refused by the calibrator"
                              + (f" ({s['refused_why']})" if s.get("refused_why") else ""))
