@@ -82,6 +82,7 @@ __all__ = [
     "simulate_stream",
     "add_pose_noise",
     "random_cam2gripper",
+    "approach_poses",
     "approach_stream",
 ]
 
@@ -371,24 +372,26 @@ def _small_rotations(rng, n: int, sigma: float) -> np.ndarray:
     return Rotation.from_rotvec(rng.normal(0.0, sigma, (n, 3))).as_matrix()
 
 
-def approach_stream(
+def approach_poses(
     rng,
     n_stations: int = 35,
     *,
     distance=(1.15, 0.55),
     gripper_step=(0.04, 0.12),
     step_angle_deg=(10.0, 40.0),
-    cam_noise=(0.03, 0.3),
-    robot_noise=(0.005, 0.05),
     max_view_angle_deg: float = 45.0,
     roll_step_deg: float = 35.0,
     gaze_deg: float = 5.0,
     lateral: float | None = None,
     cam2gripper=None,
     marker2base=None,
+    centre=None,
+    rig_centre=None,
+    accept=None,
     max_tries: int = 5000,
-) -> SyntheticStream:
-    """The approach path of the paper's real experiment (Sec. 4.2) at the pose level, fast, with a tracker's noise.
+    restarts: int = 0,
+) -> np.ndarray:
+    """The stations of the paper's real experiment (Sec. 4.2): ``cam2marker`` of each, each closer to the marker.
 
     "We move the gripper to 35 locations. Each time, the gripper is moved
     closer to the mark than the previous one ... the translation become larger
@@ -397,24 +400,29 @@ def approach_stream(
     ``distance[0]`` to ``distance[1]`` (strictly, at every station); the
     gripper's move between stations grows evenly from ``gripper_step[0]`` to
     ``gripper_step[1]`` metres (each within +-30 %; None: not bounded, the
-    direction of view turning up to 0.2 m / distance per station), and the rotation between
-    stations lies in ``step_angle_deg`` (degrees; mostly a roll about the
-    optical axis, up to ``roll_step_deg``, with the direction of view changing
-    by what the move allows and a gaze offset up to ``gaze_deg``).
-    ``lateral`` (metres, optional) confines the camera to that distance from
-    the marker's normal through its centre (a path that stays in front of
-    the marker, coming back across it, instead of wandering over the cap). The same
-    kind of path as ``vision.scene.approach_path`` (which checks each LED in
-    both images and renders), here without images, 1,000 times faster.
+    direction of view turning up to 0.2 m / distance per station), and the
+    rotation between stations lies in ``step_angle_deg`` (degrees; mostly a
+    roll about the optical axis, up to ``roll_step_deg`` from the last
+    station's, with the direction of view changing by what the move allows and
+    a gaze offset up to ``gaze_deg``). ``lateral`` (metres, optional) confines
+    the camera to that distance from the marker's normal through its centre (a
+    path that stays in front of the marker, coming back across it, instead of
+    wandering over the cap).
 
-    Noise (Gaussian): the camera pose of a stereo IR tracker, ``cam_noise`` =
-    (rotation deg, translation mm at 1 m; the translation grows as distance^2,
-    as stereo depth does), per axis; the robot's, ``robot_noise`` = (deg, mm).
+    The one home of this path: ``approach_stream`` adds a tracker's noise to
+    it, ``vision.scene.approach_path`` renders it. For the renderer,
+    ``centre`` (marker frame) is the point looked at (default: the marker's
+    origin), ``rig_centre`` (left camera frame) the point whose distance and
+    direction are placed (default: the left camera itself; the renderer gives
+    the middle of the stereo pair) and ``accept(cam2marker) -> bool`` an extra
+    test of each candidate station (every LED in both views). A station that
+    cannot be placed in ``max_tries`` draws starts the path again, up to
+    ``restarts`` times.
 
     Returns
     -------
-    SyntheticStream (``motion="approach"``). Raises HandeyeError if a station
-    cannot be placed in ``max_tries`` draws (ask for a rotation the moves allow).
+    (n, 4, 4) cam2marker of the left camera. Raises HandeyeError if the path
+    cannot be placed (ask for a rotation the moves allow).
     """
     rng = _rng(rng)
     n = int(n_stations)
@@ -429,51 +437,96 @@ def approach_stream(
     if not (s0 > 0 and s1 > 0 and 0 <= lo < hi):
         raise HandeyeError(f"gripper_step / step_angle_deg: expected positive steps and lo < hi, got "
                            f"{gripper_step}, {step_angle_deg}")
+    if lateral is not None and not lateral > 0:
+        raise HandeyeError(f"lateral: expected a distance > 0 metres (or None), got {lateral!r}")
     X = DEFAULT_CAM2GRIPPER.copy() if cam2gripper is None else np.array(cam2gripper, dtype=float)
     M = DEFAULT_MARKER2BASE.copy() if marker2base is None else np.array(marker2base, dtype=float)
+    target = np.zeros(3) if centre is None else np.asarray(centre, dtype=float).reshape(3)
+    offset = np.zeros(3) if rig_centre is None else np.asarray(rig_centre, dtype=float).reshape(3)
     Xinv = np.linalg.inv(X)
     cos_cap = np.cos(np.radians(max_view_angle_deg))
     roll_step, gaze_max = np.radians(roll_step_deg), np.radians(gaze_deg)
     schedule = np.linspace(far, near, n)
     steps = np.linspace(s0, s1, n)
     spacing = (far - near) / max(n - 1, 1)
-    P = np.tile(np.eye(4), (n, 1, 1))
-    prev = None
-    for k in range(n):
-        for _ in range(max_tries):
-            d = schedule[k] + rng.uniform(-0.2, 0.2) * spacing
-            if prev is None:
-                c = rng.uniform(cos_cap, 1.0)
-                phi = rng.uniform(-np.pi, np.pi)
-                direction = np.array([np.sqrt(1 - c * c) * np.cos(phi), np.sqrt(1 - c * c) * np.sin(phi), c])
-                roll = rng.uniform(-np.pi, np.pi)
-            else:
-                # the direction of view turns by at most what a 1.3x step allows at this distance
-                turn = rng.uniform(0.0, (0.2 if free else 1.3 * steps[k]) / d)
-                axis = np.cross(prev_dir, _unit(rng.normal(size=3)))
-                direction = Rotation.from_rotvec(_unit(axis) * turn).apply(prev_dir)
-                if direction[2] < cos_cap:
+    for attempt in range(int(restarts) + 1):
+        P = np.tile(np.eye(4), (n, 1, 1))
+        prev = None
+        for k in range(n):
+            for _ in range(max_tries):
+                d = schedule[k] + rng.uniform(-0.2, 0.2) * spacing
+                if prev is None:
+                    c = rng.uniform(cos_cap, 1.0)
+                    phi = rng.uniform(-np.pi, np.pi)
+                    direction = np.array([np.sqrt(1 - c * c) * np.cos(phi), np.sqrt(1 - c * c) * np.sin(phi), c])
+                    roll = rng.uniform(-np.pi, np.pi)
+                else:
+                    # the direction of view turns by at most what a 1.3x step allows at this distance
+                    turn = rng.uniform(0.0, (0.2 if free else 1.3 * steps[k]) / d)
+                    axis = np.cross(prev_dir, _unit(rng.normal(size=3)))
+                    direction = Rotation.from_rotvec(_unit(axis) * turn).apply(prev_dir)
+                    if direction[2] < cos_cap:
+                        continue
+                    roll = prev_roll + rng.uniform(-roll_step, roll_step)
+                if lateral is not None and d * np.hypot(direction[0], direction[1]) > lateral:
                     continue
-            if lateral is not None and d * np.hypot(direction[0], direction[1]) > lateral:
-                continue
-                roll = prev_roll + rng.uniform(-roll_step, roll_step)
-            gaze = rng.uniform(-gaze_max, gaze_max, 2)
-            pose = np.eye(4)
-            pose[:3, 3] = d * direction
-            pose[:3, :3] = _look_at(pose[:3, 3], roll, gaze)
-            if prev is None:
+                gaze = rng.uniform(-gaze_max, gaze_max, 2)
+                pose = np.eye(4)
+                pose[:3, :3] = _look_at(d * direction, roll, gaze)
+                pose[:3, 3] = target + d * direction - pose[:3, :3] @ offset
+                if prev is not None:
+                    if not d < prev_d - 0.25 * spacing:
+                        continue
+                    ang = np.linalg.norm(Rotation.from_matrix(prev[:3, :3].T @ pose[:3, :3]).as_rotvec())
+                    move = np.linalg.norm((M @ pose @ Xinv)[:3, 3] - (M @ prev @ Xinv)[:3, 3])
+                    if not (lo <= ang <= hi and (free or 0.7 * steps[k] <= move <= 1.3 * steps[k])):
+                        continue
+                if accept is None or accept(pose):
+                    break
+            else:
                 break
-            if not d < prev_d - 0.25 * spacing:
-                continue
-            ang = np.linalg.norm(Rotation.from_matrix(prev[:3, :3].T @ pose[:3, :3]).as_rotvec())
-            move = np.linalg.norm((M @ pose @ Xinv)[:3, 3] - (M @ prev @ Xinv)[:3, 3])
-            if lo <= ang <= hi and (free or 0.7 * steps[k] <= move <= 1.3 * steps[k]):
-                break
+            P[k] = pose
+            prev, prev_dir, prev_roll, prev_d = pose, direction, roll, d
         else:
-            raise HandeyeError(f"approach: cannot place station {k} ({schedule[k]:.2f} m, move {steps[k]:.3f} m, "
-                               f"rotation {step_angle_deg} deg) in {max_tries} draws")
-        P[k] = pose
-        prev, prev_dir, prev_roll, prev_d = pose, direction, roll, d
+            return P
+    raise HandeyeError(f"approach: cannot place station {k} ({schedule[k]:.2f} m, move "
+                       f"{'free' if free else f'{steps[k]:.3f} m'}, rotation {step_angle_deg} deg"
+                       f"{'' if lateral is None else f', within {lateral:g} m of the axis'}) in {max_tries} draws"
+                       f"{'' if not restarts else f', {int(restarts) + 1} paths'}")
+
+
+def approach_stream(
+    rng,
+    n_stations: int = 35,
+    *,
+    cam_noise=(0.03, 0.3),
+    robot_noise=(0.005, 0.05),
+    cam2gripper=None,
+    marker2base=None,
+    **path,
+) -> SyntheticStream:
+    """The approach path of the paper's real experiment (Sec. 4.2) at the pose level, fast, with a tracker's noise.
+
+    The stations are :func:`approach_poses` (``**path``: its options,
+    ``distance``, ``gripper_step``, ``step_angle_deg``, ``lateral``, ...), the
+    same path ``vision.scene.approach_path`` renders, here without images,
+    1,000 times faster.
+
+    Noise (Gaussian): the camera pose of a stereo IR tracker, ``cam_noise`` =
+    (rotation deg, translation mm at 1 m; the translation grows as distance^2,
+    as stereo depth does), per axis; the robot's, ``robot_noise`` = (deg, mm).
+
+    Returns
+    -------
+    SyntheticStream (``motion="approach"``). Raises HandeyeError if a station
+    cannot be placed (ask for a rotation the moves allow).
+    """
+    rng = _rng(rng)
+    X = DEFAULT_CAM2GRIPPER.copy() if cam2gripper is None else np.array(cam2gripper, dtype=float)
+    M = DEFAULT_MARKER2BASE.copy() if marker2base is None else np.array(marker2base, dtype=float)
+    P = approach_poses(rng, n_stations, cam2gripper=X, marker2base=M, **path)
+    n = len(P)
+    Xinv = np.linalg.inv(X)
     Q_true = M @ P @ Xinv
     Q_true[:, 3] = [0.0, 0.0, 0.0, 1.0]
     cam_r, cam_t = np.radians(cam_noise[0]), 1e-3 * cam_noise[1]

@@ -50,6 +50,18 @@ def _prob(text: str) -> float:
     return p
 
 
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers A,B such as 0.6,0.55, got {text!r}") from None
+    return a, b
+
+
+def _pair_or_free(text: str):
+    return None if text.strip().lower() == "free" else _pair(text)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", metavar="OUT", help="session directory to write")
     p.add_argument("--mode", choices=("stopgo", "continuous", "approach"), default="stopgo",
@@ -82,9 +94,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth", choices=("random", "default"), default="random",
                    help="X and the marker pose drawn from the seed (default) or the fixed defaults")
     p.add_argument("--force", action="store_true", help="write into OUT even if it is not empty")
+    a = p.add_argument_group("approach mode (the paper's Sec. 4.2; calib.synthetic.approach_poses)")
+    a.add_argument("--approach-distance", type=_pair, default=(1.15, 0.55), metavar="FAR,NEAR",
+                   help="distance of the stereo pair from the marker at the first and last station, metres "
+                        "(default 1.15,0.55)")
+    a.add_argument("--approach-move", type=_pair_or_free, default=(0.04, 0.12), metavar="FIRST,LAST|free",
+                   help="the gripper's move between stations, growing from FIRST to LAST metres (+-30 %%), or "
+                        "free (default 0.04,0.12)")
+    a.add_argument("--approach-lateral", type=float, default=None, metavar="M",
+                   help="keep the stereo pair within M metres of the marker's axis (default: anywhere within "
+                        "45 degrees of it)")
+    a.add_argument("--approach-rotation", type=_pair, default=(10.0, 40.0), metavar="LO,HI",
+                   help="rotation between stations, degrees (default 10,40)")
 
 
 def run(args) -> int:
+    import math
     from pathlib import Path
 
     import numpy as np
@@ -136,6 +161,28 @@ def run(args) -> int:
         raise HandeyeError(f"--time-offset: needs --mode continuous (a {args.mode} session pairs each frame "
                            f"with the robot row of its own t), got --mode {args.mode}")
 
+    approach = {}
+    if args.mode == "approach":
+        far, near = args.approach_distance
+        if not (math.isfinite(far) and math.isfinite(near) and 3.0 >= far > near >= 0.2):
+            raise HandeyeError(f"--approach-distance: expected FAR,NEAR metres with 3 >= FAR > NEAR >= 0.2, "
+                               f"got {far:g},{near:g}")
+        if args.approach_move is not None:
+            first, last = args.approach_move
+            if not all(math.isfinite(v) and 0.001 <= v <= 1.0 for v in (first, last)):
+                raise HandeyeError(f"--approach-move: expected FIRST,LAST metres in [0.001, 1] or free, "
+                                   f"got {first:g},{last:g}")
+        lo, hi = args.approach_rotation
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi <= 90.0):
+            raise HandeyeError(f"--approach-rotation: expected LO,HI degrees with 0 <= LO < HI <= 90, got {lo:g},{hi:g}")
+        if args.approach_lateral is not None:
+            _finite("--approach-lateral", args.approach_lateral, 0.0, 3.0, lo_open=True)
+        approach = {"distance": (far, near), "gripper_step": args.approach_move, "lateral": args.approach_lateral,
+                    "limits": scene.ViewLimits(step_angle=(lo, hi))}
+    elif (args.approach_distance, args.approach_move, args.approach_lateral, args.approach_rotation) != (
+            (1.15, 0.55), (0.04, 0.12), None, (10.0, 40.0)):
+        raise HandeyeError(f"--approach-*: needs --mode approach, got --mode {args.mode}")
+
     rig = render.default_rig(*args.size, baseline_m=args.baseline, toe_in_deg=args.toe_in,
                              distortion=args.distortion)
     marker = render.default_marker(args.marker)
@@ -145,7 +192,7 @@ def run(args) -> int:
         M = scene.random_marker2base(truth_rng)
     else:
         X, M = scene.default_cam2gripper(), scene.default_marker2base()
-    extra = {"frame_rate": args.fps, "robot_rate": args.robot_rate} if args.mode == "continuous" else {}
+    extra = {"frame_rate": args.fps, "robot_rate": args.robot_rate} if args.mode == "continuous" else approach
     path = scene.make_path(args.mode, np.random.default_rng([args.seed, 0]), rig, marker.points, X, M,
                            args.frames, rectified=args.rectified, **extra)
     gripper2base, frame_gripper2base = path.gripper2base, path.frame_gripper2base
@@ -164,6 +211,12 @@ def run(args) -> int:
     description = (f"synthetic {args.mode} session rendered by handeye render (seed {args.seed}): "
                    f"{len(path.frame_t)} frames, {args.size[0]}x{args.size[1]} {view}, "
                    f"{args.marker}-LED marker, {args.strays} strays, hidden LED probability {args.hidden_prob:g}")
+    if approach:
+        move = "free moves" if args.approach_move is None else \
+            f"moves {100 * args.approach_move[0]:g} -> {100 * args.approach_move[1]:g} cm"
+        description += (f", approach {far:g} -> {near:g} m, {move}, {lo:g}-{hi:g} deg per station"
+                        + ("" if args.approach_lateral is None else f", within {args.approach_lateral:g} m of the "
+                           "marker's axis"))
     if args.setup == "eye-to-hand":
         description += ", eye-to-hand (static camera, marker on the flange)"
     if args.time_offset != 0.0:

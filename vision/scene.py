@@ -255,49 +255,37 @@ def stopgo_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 50, 
 
 
 def approach_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 35, *, dwell_s: float = 2.0,
-                  distance=(1.15, 0.55), gripper_step=(0.04, 0.12), rectified: bool = False,
-                  limits: ViewLimits = ViewLimits()) -> StationPath:
+                  distance=(1.15, 0.55), gripper_step=(0.04, 0.12), lateral: float | None = None,
+                  rectified: bool = False, limits: ViewLimits = ViewLimits()) -> StationPath:
     """The paper's real experiment (Sec. 4.2): ``n`` stations, each closer to the marker than the last.
 
-    The distance from the left camera to the marker's centre falls evenly from
-    ``distance[0]`` to ``distance[1]`` (strictly at every station), the rotation
-    between stations stays in ``limits.step_angle`` and the gripper's move
-    between stations grows from about ``gripper_step[0]`` to ``gripper_step[1]``
-    metres (+-30 %), so that fixed translation thresholds set on the first
-    motions reject more and more of the later ones.
+    The path is ``calib.synthetic.approach_poses`` (its one home; the Table 1
+    study runs it at the pose level): the distance from the middle of the
+    stereo pair to the marker's centre falls evenly from ``distance[0]`` to
+    ``distance[1]`` (strictly at every station), the rotation between stations
+    stays in ``limits.step_angle`` (mostly a roll, up to ``limits.roll_step``;
+    the optical axis off the marker's centre by up to ``limits.tilt``) and the
+    gripper's move between stations grows from about ``gripper_step[0]`` to
+    ``gripper_step[1]`` metres (+-30 %; None: free), within ``lateral`` metres
+    of the marker's axis if given. Here every station must also keep each LED
+    in both views, ``limits.margin_px`` from the border.
     """
+    from calib.synthetic import approach_poses
+
     X, M = _check_truth(cam2gripper, marker2base)
     if n < 2:
         raise HandeyeError(f"stations: at least 2 expected, got {n}")
     far, near = float(distance[0]), float(distance[1])
     if not far > near > 0:
         raise HandeyeError(f"distance: expected (far, near) with far > near > 0, got {distance}")
-    lim = ViewLimits(**{**limits.__dict__, "distance": (min(near, limits.distance[0]) - 0.01,
-                                                        max(far, limits.distance[1]) + 0.01)})
+    lim = ViewLimits(**{**limits.__dict__, "distance": (min(near, limits.distance[0]) - 0.05,
+                                                        max(far, limits.distance[1]) + 0.05)})
     sampler = _Sampler(rng, rig, marker_points, lim, rectified)
-    Xinv = invert(X)
-    schedule = np.linspace(far, near, n)
-    steps = np.linspace(gripper_step[0], gripper_step[1], n)
-    spacing = (far - near) / max(n - 1, 1)
-    poses, roll, prev, prev_d = [], None, None, np.inf
-    for k in range(n):
-        for _try in range(50000):
-            d_target = schedule[k] + rng.uniform(-0.2, 0.2) * spacing
-            pose, r = sampler.propose(roll, distance=d_target)
-            d = sampler.distance(pose)
-            if not d < prev_d - 0.25 * spacing or not sampler.acceptable(pose, prev):
-                continue
-            if prev is not None:
-                move = np.linalg.norm((M @ pose @ Xinv)[:3, 3] - (M @ prev @ Xinv)[:3, 3])
-                if not 0.7 * steps[k] <= move <= 1.3 * steps[k]:
-                    continue
-            break
-        else:
-            raise HandeyeError(f"cannot place approach station {k}: no pose {schedule[k]:.2f} m away "
-                             "keeps the marker in both views with the asked moves")
-        poses.append(pose)
-        roll, prev, prev_d = r, pose, d
-    cams = np.stack(poses)
+    cams = approach_poses(
+        rng, n, distance=(far, near), gripper_step=gripper_step, step_angle_deg=lim.step_angle,
+        max_view_angle_deg=lim.max_view_angle, roll_step_deg=lim.roll_step, gaze_deg=lim.tilt, lateral=lateral,
+        cam2gripper=X, marker2base=M, centre=sampler.centre, rig_centre=0.5 * sampler.centre_right,
+        accept=lambda pose: sampler.acceptable(pose, None), max_tries=5000, restarts=20)
     t = 1.0 + dwell_s * np.arange(n)
     Q = _to_gripper(cams, X, M)
     return StationPath("approach", t, Q, t.copy(), Q.copy(), cams, X, M)

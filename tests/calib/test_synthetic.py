@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from calib.synthetic import (DEGENERATE_MOTIONS, MOTIONS, add_pose_noise, random_cam2gripper,
                              simulate_stream)
@@ -132,6 +133,44 @@ def test_bad_arguments():
         simulate_stream("seed", 10)
     with pytest.raises(ValueError, match="cam2gripper"):
         simulate_stream(0, 10, cam2gripper=np.eye(3))
+
+
+def test_approach_rotation_is_mostly_a_roll_that_changes_from_station_to_station():
+    # "mostly a roll about the optical axis, up to roll_step_deg": the roll must move on at every station
+    # (it once stayed at the first station's, leaving only the view's turn and the gaze).
+    from calib.synthetic import approach_poses
+    P = approach_poses(np.random.default_rng(1), 35, step_angle_deg=(10.0, 40.0), roll_step_deg=35.0)
+    R = P[:, :3, :3]
+    rel = Rotation.from_matrix(np.swapaxes(R[:-1], 1, 2) @ R[1:]).as_rotvec(degrees=True)   # camera frame
+    roll, rest = np.abs(rel[:, 2]), np.linalg.norm(rel[:, :2], axis=1)
+    assert np.percentile(roll, 90) > 24.0
+    assert np.median(roll) > np.median(rest)
+
+
+def test_approach_poses_places_the_rig_centre_and_asks_accept_of_every_station():
+    from calib.synthetic import approach_poses
+    centre, rig_centre = np.array([0.01, -0.02, 0.0]), np.array([0.07, 0.0, 0.0])
+    asked = []
+
+    def accept(pose):               # a test of the caller's: keep the rig's middle on the +y side of the axis
+        asked.append(pose)
+        return (pose @ np.r_[rig_centre, 1.0])[1] > centre[1]
+
+    P = approach_poses(np.random.default_rng(3), 20, distance=(0.7, 0.55), gripper_step=None, lateral=0.08,
+                       step_angle_deg=(5.0, 15.0), centre=centre, rig_centre=rig_centre, accept=accept, restarts=5)
+    middle = P[:, :3, :3] @ rig_centre + P[:, :3, 3]
+    assert np.all(middle[:, 1] > centre[1]) and len(asked) > len(P)          # some candidates were refused
+    d = np.linalg.norm(middle - centre, axis=1)
+    assert np.all(np.diff(d) < 0) and 0.68 < d[0] < 0.72 and 0.53 < d[-1] < 0.57
+    assert np.all(np.hypot(*(middle - centre)[:, :2].T) <= 0.08 + 1e-12)
+    # the optical axis passes within the gaze (5 deg) of the centre
+    to_centre = centre - P[:, :3, 3]
+    cosang = np.einsum("ij,ij->i", P[:, :3, 2], to_centre) / np.linalg.norm(to_centre, axis=1)
+    assert np.all(np.degrees(np.arccos(np.clip(cosang, -1, 1))) < 5.0 * np.sqrt(2) + np.degrees(np.arctan(0.07 / 0.53)) + 0.5)
+    with pytest.raises(ValueError, match="cannot place station 0"):
+        approach_poses(1, 10, accept=lambda pose: False, max_tries=50, restarts=2)
+    with pytest.raises(ValueError, match="lateral"):
+        approach_poses(1, 10, lateral=0.0)
 
 
 def test_approach_stream_follows_the_papers_description():

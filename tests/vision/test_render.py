@@ -266,8 +266,9 @@ def test_committed_fixtures_load_and_match_their_checksums(name):
     assert len(t) == len(s.frames)
     d = np.linalg.norm(P[:, :3, 3] - s.marker.points.mean(0), axis=1)
     assert d.min() > 0.49 and d.max() < 1.21
-    if name == "approach-35":
-        assert len(t) == 35 and np.all(np.diff(d) < 0)
+    if name == "approach-35":     # the middle of the stereo pair comes closer at every station
+        middle = P[:, :3, :3] @ (0.5 * -s.rig.R.T @ np.ravel(s.rig.T)) + P[:, :3, 3]
+        assert len(t) == 35 and np.all(np.diff(np.linalg.norm(middle - s.marker.points.mean(0), axis=1)) < 0)
 
 
 def test_written_images_agree_with_truth_blobs(tmp_path):

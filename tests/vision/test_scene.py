@@ -75,12 +75,29 @@ def test_approach_path_gets_closer_with_growing_moves(setup):
     p = scene.approach_path(np.random.default_rng(4), rig, marker.points, X, M, 35)
     assert len(p.t) == 35
     check_in_view(rig, marker, p.cam2marker)
-    d = np.linalg.norm(p.cam2marker[:, :3, 3] - marker.points.mean(0), axis=1)
+    # the middle of the stereo pair comes closer to the marker's centre at every station
+    middle = p.cam2marker[:, :3, :3] @ (0.5 * -rig.R.T @ np.ravel(rig.T)) + p.cam2marker[:, :3, 3]
+    d = np.linalg.norm(middle - marker.points.mean(0), axis=1)
     assert np.all(np.diff(d) < 0) and d[0] > 1.0 and d[-1] < 0.65
     ang, A = rel_angles_deg(p.gripper2base)
     assert ang.min() >= 10.0 - 1e-9 and ang.max() <= 40.0 + 1e-9
     moves = np.linalg.norm(A[:, :3, 3], axis=1)
     assert moves[-5:].mean() > 2.0 * moves[:5].mean()
+
+
+def test_approach_path_in_front_of_the_marker_keeps_every_led_in_both_views(setup):
+    # The Table 1 study's region (a short approach within 6 cm of the marker's axis, free moves)
+    # rendered: the same path as calib.synthetic.approach_poses, each station checked in both images.
+    rig, marker, X, M = setup
+    p = scene.approach_path(np.random.default_rng(7), rig, marker.points, X, M, 35, distance=(0.6, 0.55),
+                            gripper_step=None, lateral=0.06)
+    check_in_view(rig, marker, p.cam2marker)
+    middle = p.cam2marker[:, :3, :3] @ (0.5 * -rig.R.T @ np.ravel(rig.T)) + p.cam2marker[:, :3, 3]
+    off = middle - marker.points.mean(0)
+    assert np.all(np.diff(np.linalg.norm(off, axis=1)) < 0)
+    assert np.all(np.hypot(off[:, 0], off[:, 1]) <= 0.06 + 1e-12)
+    ang, _ = rel_angles_deg(p.gripper2base)
+    assert ang.min() >= 10.0 - 1e-9 and ang.max() <= 40.0 + 1e-9
 
 
 def test_continuous_path_is_smooth_and_sampled_at_both_rates(setup):
