@@ -74,7 +74,13 @@ def run(args) -> int:
     if args.session is not None:
         check_session_path(args.session)
     reading = reading_from_args(args)
-    solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup)
+    # the fused estimate's `converged` is the user's targets reached by an estimate that has stopped moving
+    from calib.fused import FusedConfig
+
+    fused_config = FusedConfig(target_std_rotation_deg=args.target_rotation_deg,
+                               target_std_translation_mm=args.target_translation_mm)
+    solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup,
+                          fused_config=fused_config)
     # what the robot's poses are (--robot-poses, --robot-units, --setup) is checked against the
     # stations as they come, on a doubling schedule (O(1) amortised), and once more at the end
     raw_P, raw_Q, next_check, checked = [], [], 16, False
@@ -150,7 +156,8 @@ def run(args) -> int:
                 _say(f"time offset {pairing.offset_s * 1e3:.3f} ms (std {est.time_offset_std_s * 1e3:.3f} ms) "
                      f"after {used} frames: the stations paired again")
                 unused = dict(solver.unused)
-                solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup)
+                solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup,
+                                      fused_config=fused_config)
                 solver.unused.update(unused)
                 ready = pairing.stations()
             cal, changed = None, False
@@ -179,7 +186,15 @@ def run(args) -> int:
                 if (fused.converged and std_r <= args.target_rotation_deg
                         and std_t <= args.target_translation_mm
                         and len(solver.calibrator.calibrations) >= args.min_calibrations):
-                    stop.set("target uncertainty reached")
+                    # confirmed on what the result will say: every station as one batch, the noise model
+                    # refitted (its std can differ from the running estimate's)
+                    final = solver.calibrator.finish()
+                    fr, ft = x_std_with_offset(final.std_rotation_deg, final.std_translation_mm, pairing.estimate)
+                    if final.converged and fr <= args.target_rotation_deg and ft <= args.target_translation_mm:
+                        stop.set("target uncertainty reached")
+                    else:
+                        _say(f"the batch estimate of the {used} stations has std {fr:.4f} deg {ft:.3f} mm"
+                             f"{'' if final.converged else ', still moving'}: going on")
     finally:
         close_inputs(old, rec, feed, cameras)
     why = stop_reason(stop, cfg, n_frames, cameras)

@@ -389,7 +389,7 @@ class StreamSolver:
     """
 
     def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None,
-                 use_fused: bool = True, setup: str = "eye-in-hand") -> None:
+                 use_fused: bool = True, setup: str = "eye-in-hand", fused_config=None) -> None:
         from calib.conventions import SETUPS
         from calib.online import OnlineCalibrator
 
@@ -405,7 +405,8 @@ class StreamSolver:
         self.rms = rms
         self.use_fused = bool(use_fused)
         self.cam2gripper_true = None if cam2gripper_true is None else np.asarray(cam2gripper_true, dtype=float)
-        self.calibrator = OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true)
+        self.calibrator = OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true,
+                                           fused_config=fused_config)
         self.stations = 0
         self.unused: dict[str, int] = {}
         self.fused_history: list[dict] = []

@@ -41,14 +41,14 @@ def _errors(X):
 
 
 def test_stops_at_the_target_with_the_result_written(tmp_path):
-    argv = _argv(tmp_path, "--target-rotation-deg", "0.03", "--target-translation-mm", "0.6",
+    argv = _argv(tmp_path, "--target-rotation-deg", "0.06", "--target-translation-mm", "0.7",
                  "--session", str(tmp_path / "s"))
     p = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert "stopped: target uncertainty reached" in p.stderr
     res = json.loads((tmp_path / "cal.json").read_text())
     fused = res["fused"]
-    assert fused["converged"] and fused["std_rotation_deg"] <= 0.03 and fused["std_translation_mm"] <= 0.6
+    assert fused["converged"] and fused["std_rotation_deg"] <= 0.06 and fused["std_translation_mm"] <= 0.7
     n = (res["frames_used"] + res["frames_skipped"] + res["frames_without_marker"]
          + res["frames_outside_robot_span"])
     assert 3 <= n < 35  # stopped before the cameras ran out
