@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/study_table1.py [--seeds 20] [--jobs 0] [--out benchmarks/output/table1_study]
+    python benchmarks/study_table1.py [--seeds 50] [--jobs 0] [--out benchmarks/output/table1_study]
 
 The real experiment: 35 stations, "each time, the gripper is moved closer to
 the mark than the previous one", "the translation become larger and larger";
@@ -111,6 +111,7 @@ def run_cell(task: dict) -> dict:
     out["claim"] = float(np.mean((sh <= 1) & (ad >= 4))) if placed else None
     out["claim_sliding"] = float(np.mean((sl_sh <= 1) & (sl_ad >= 4))) if placed else None
     out["adaptive_beats_shi"] = float(np.mean(ad > sh)) if placed else None
+    out["claim_weak"] = float(np.mean((sh <= 1) & (ad >= 2))) if placed else None
     for p, r in rules.items():
         vals, n = np.unique(r, return_counts=True) if r else ([], [])
         out[f"stops_{p}"] = {str(v): int(c) for v, c in zip(vals, n)}
@@ -125,14 +126,15 @@ def write_outputs(cells: list[dict], out: Path, seeds: int, seconds: float) -> N
     lines = [f"# Table 1 study (`python benchmarks/study_table1.py --seeds {seeds}`, {seconds:.0f} s)", "",
              "Mean calibrations per 35-station approach path (shi / adaptive / adaptive+; then the two paper",
              "policies under the sliding-base reading), the fraction of paths where the claim holds (Shi <= 1,",
-             "adaptive >= 4) as written / sliding, and the rule the faithful adaptive search was failing at the",
-             "end (R1 axes, R2 rotation, R3 translation; paths counted).", ""]
+             "adaptive >= 4) as written / sliding, the fraction where adaptive makes more than Shi and where",
+             "Shi makes at most 1 and adaptive at least 2 (the claim, weakened), and the rule the faithful",
+             "adaptive search was failing at the end (R1 axes, R2 rotation, R3 translation; paths counted).", ""]
     for noise in NOISES:
         for rot in ROTATIONS:
             lines += [f"## rotation {rot[0]:g}-{rot[1]:g} deg per station, tracker noise {noise}", "",
                       "| span | lateral | move | paths | shi | adaptive | adaptive+ | shi sliding | adaptive sliding "
-                      "| claim | claim sliding | adaptive stops at |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                      "| claim | claim sliding | adaptive > shi | shi <= 1, adaptive >= 2 | adaptive stops at |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for c in cells:
                 if c["noise_name"] != noise or tuple(c["rotation"]) != rot:
                     continue
@@ -142,7 +144,7 @@ def write_outputs(cells: list[dict], out: Path, seeds: int, seconds: float) -> N
                 lines.append(f"| {c['span']:g} m | {lat} | {c['step_name']} | {c['paths']} | {_fmt(m['shi'])} | "
                              f"{_fmt(m['adaptive'])} | {_fmt(m['adaptive+'])} | {_fmt(m['shi-sliding'])} | "
                              f"{_fmt(m['adaptive-sliding'])} | {_fmt(c['claim'])} | {_fmt(c['claim_sliding'])} | "
-                             f"{stops} |")
+                             f"{_fmt(c['adaptive_beats_shi'])} | {_fmt(c['claim_weak'])} | {stops} |")
             lines.append("")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     out.with_suffix(".json").write_text(json.dumps({"seeds": seeds, "seconds": round(seconds, 1), "cells": cells},
@@ -190,7 +192,7 @@ def write_outputs(cells: list[dict], out: Path, seeds: int, seconds: float) -> N
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=20, help="paths per cell (default 20)")
+    ap.add_argument("--seeds", type=int, default=50, help="paths per cell (default 50)")
     ap.add_argument("--jobs", type=int, default=0, help="local worker processes (default: every CPU)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "output" / "table1_study"),
                     help="output path without suffix (default benchmarks/output/table1_study)")
@@ -205,13 +207,14 @@ def main(argv=None) -> int:
                       on_result=lambda d, n: print(f"study: {d}/{n} cells", file=sys.stderr) if d % 12 == 0 else None)
     seconds = time.perf_counter() - t0
     write_outputs(cells, out, args.seeds, seconds)
-    best = max(cells, key=lambda c: (c["mean"]["adaptive"] or 0))
+    best = max(cells, key=lambda c: (c["mean"]["adaptive"] or 0) - (c["mean"]["shi"] or 0))
     print(f"{len(cells)} cells x {args.seeds} paths in {seconds:.0f} s; wrote {out}.md/.json/.png")
     print(f"claim (Shi <= 1, adaptive >= 4) as written: on {sum((c['claim'] or 0) > 0 for c in cells)} cells, "
           f"at most {max(c['claim'] or 0 for c in cells):.2f} of their paths; under the sliding reading: "
           f"{sum((c['claim_sliding'] or 0) > 0 for c in cells)} cells, at most "
           f"{max(c['claim_sliding'] or 0 for c in cells):.2f}")
-    print(f"most adaptive calibrations: {best['mean']['adaptive']:.2f} per path (shi {best['mean']['shi']:.2f}) at span "
+    print(f"adaptive ahead of Shi the most: {best['mean']['adaptive']:.2f} per path (shi {best['mean']['shi']:.2f}; "
+          f"ahead on {best['adaptive_beats_shi']:.2f} of the paths) at span "
           f"{best['span']} m, lateral {best['lateral']}, move {best['step_name']}, rotation {best['rotation']}, "
           f"noise {best['noise_name']}")
     return 0
