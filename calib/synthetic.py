@@ -484,15 +484,17 @@ def approach_poses(
                 if accept is None or accept(pose):
                     break
             else:
-                break
+                break                               # station k cannot be placed after this path's k - 1
             P[k] = pose
             prev, prev_dir, prev_roll, prev_d = pose, direction, roll, d
         else:
             return P
+        if k == 0:
+            break                                   # the first station does not depend on the path: no restart
     raise HandeyeError(f"approach: cannot place station {k} ({schedule[k]:.2f} m, move "
                        f"{'free' if free else f'{steps[k]:.3f} m'}, rotation {step_angle_deg} deg"
                        f"{'' if lateral is None else f', within {lateral:g} m of the axis'}) in {max_tries} draws"
-                       f"{'' if not restarts else f', {int(restarts) + 1} paths'}")
+                       f"{'' if not restarts or k == 0 else f', {attempt + 1} paths'}")
 
 
 def approach_stream(

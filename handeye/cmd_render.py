@@ -164,8 +164,10 @@ def run(args) -> int:
     approach = {}
     if args.mode == "approach":
         far, near = args.approach_distance
-        if not (math.isfinite(far) and math.isfinite(near) and 3.0 >= far > near >= 0.2):
-            raise HandeyeError(f"--approach-distance: expected FAR,NEAR metres with 3 >= FAR > NEAR >= 0.2, "
+        lo_d, hi_d = render.DEPTH_RANGE_M
+        if not (math.isfinite(far) and math.isfinite(near) and hi_d - 0.1 >= far > near >= lo_d + 0.1):
+            raise HandeyeError(f"--approach-distance: expected FAR,NEAR metres with {hi_d - 0.1:g} >= FAR > NEAR "
+                               f">= {lo_d + 0.1:g} (the renderer draws LEDs {lo_d:g}-{hi_d:g} m away), "
                                f"got {far:g},{near:g}")
         if args.approach_move is not None:
             first, last = args.approach_move
@@ -179,9 +181,14 @@ def run(args) -> int:
             _finite("--approach-lateral", args.approach_lateral, 0.0, 3.0, lo_open=True)
         approach = {"distance": (far, near), "gripper_step": args.approach_move, "lateral": args.approach_lateral,
                     "limits": scene.ViewLimits(step_angle=(lo, hi))}
-    elif (args.approach_distance, args.approach_move, args.approach_lateral, args.approach_rotation) != (
-            (1.15, 0.55), (0.04, 0.12), None, (10.0, 40.0)):
-        raise HandeyeError(f"--approach-*: needs --mode approach, got --mode {args.mode}")
+    else:
+        given = [opt for opt, value, default in (
+            ("--approach-distance", args.approach_distance, (1.15, 0.55)),
+            ("--approach-move", args.approach_move, (0.04, 0.12)),
+            ("--approach-lateral", args.approach_lateral, None),
+            ("--approach-rotation", args.approach_rotation, (10.0, 40.0))) if value != default]
+        if given:
+            raise HandeyeError(f"{', '.join(given)}: needs --mode approach, got --mode {args.mode}")
 
     rig = render.default_rig(*args.size, baseline_m=args.baseline, toe_in_deg=args.toe_in,
                              distortion=args.distortion)
@@ -193,8 +200,14 @@ def run(args) -> int:
     else:
         X, M = scene.default_cam2gripper(), scene.default_marker2base()
     extra = {"frame_rate": args.fps, "robot_rate": args.robot_rate} if args.mode == "continuous" else approach
-    path = scene.make_path(args.mode, np.random.default_rng([args.seed, 0]), rig, marker.points, X, M,
-                           args.frames, rectified=args.rectified, **extra)
+    try:
+        path = scene.make_path(args.mode, np.random.default_rng([args.seed, 0]), rig, marker.points, X, M,
+                               args.frames, rectified=args.rectified, **extra)
+    except HandeyeError as exc:
+        if args.mode != "approach":
+            raise
+        raise HandeyeError(f"--mode approach: {exc}; ask for a path this rig can see (--approach-distance, "
+                           "--approach-move, --approach-lateral, --approach-rotation)") from None
     gripper2base, frame_gripper2base = path.gripper2base, path.frame_gripper2base
     if args.setup == "eye-to-hand":
         # The same camera views of the marker, now made by moving the marker: with

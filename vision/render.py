@@ -249,8 +249,12 @@ def _in_fov(rig, X_cam, depth, rectified: bool) -> np.ndarray:
     return ok & np.stack(out)
 
 
+#: Depths (metres, left camera frame) at which the renderer draws the LEDs of a station.
+DEPTH_RANGE_M = (0.3, 2.0)
+
+
 def marker_in_view(rig, marker_points, cam2marker, *, rectified: bool = False, margin_px: float = 20.0,
-                   depth_range=(0.3, 2.0)) -> bool:
+                   depth_range=DEPTH_RANGE_M) -> bool:
     """True when every LED projects inside both views, ``margin_px`` from the border, within ``depth_range``.
 
     Parameters

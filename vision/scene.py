@@ -202,8 +202,7 @@ class _Sampler:
             ang = np.degrees(rotation_angle(prev[:3, :3].T @ pose[:3, :3]))
             if not lo <= ang <= hi:
                 return False
-        return self._in_view(self.rig, self.points, pose, rectified=self.rectified, margin_px=lim.margin_px,
-                             depth_range=(0.3, 2.0))
+        return self._in_view(self.rig, self.points, pose, rectified=self.rectified, margin_px=lim.margin_px)
 
     def stations(self, n: int, *, step=None, max_tries: int = 20000) -> list:
         poses, roll, prev = [], None, None
@@ -285,7 +284,7 @@ def approach_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 35
         rng, n, distance=(far, near), gripper_step=gripper_step, step_angle_deg=lim.step_angle,
         max_view_angle_deg=lim.max_view_angle, roll_step_deg=lim.roll_step, gaze_deg=lim.tilt, lateral=lateral,
         cam2gripper=X, marker2base=M, centre=sampler.centre, rig_centre=0.5 * sampler.centre_right,
-        accept=lambda pose: sampler.acceptable(pose, None), max_tries=5000, restarts=20)
+        accept=lambda pose: sampler.acceptable(pose, None), max_tries=5000, restarts=3)
     t = 1.0 + dwell_s * np.arange(n)
     Q = _to_gripper(cams, X, M)
     return StationPath("approach", t, Q, t.copy(), Q.copy(), cams, X, M)

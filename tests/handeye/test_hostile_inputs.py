@@ -907,11 +907,21 @@ def _gen_render():
         "--time-offset": ["nan", "inf", "0.5"],
         "--bit-depth": ["12"],
         "--mode": ["spiral"],
+        "--approach-distance": ["nan,0.5", "0.5,0.6", "5,0.5", "x", "1,2,3", "inf,0.5", "1.5,0.1"],
+        "--approach-move": ["0,1", "nan,0.1", "x", "0.1", "0.05,1e9"],
+        "--approach-lateral": ["0", "-1", "nan", "inf", "x"],
+        "--approach-rotation": ["40,10", "nan,10", "0,1000", "-5,10"],
     }
     for opt, values in bad.items():
         for v in values:
-            extra = (opt, v) + (("--mode", "continuous") if opt in ("--fps", "--robot-rate", "--time-offset") else ())
+            mode = ("continuous" if opt in ("--fps", "--robot-rate", "--time-offset")
+                    else "approach" if opt.startswith("--approach-") else None)
+            extra = (opt, v) + (("--mode", mode) if mode else ())
             case(f"render/{opt}={v}", render(*extra), names=[opt])
+    for opt, v in (("--approach-lateral", "0.06"), ("--approach-move", "free")):
+        case(f"render/{opt}-without-approach-mode", render(opt, v), names=[opt])
+    case("render/approach-that-cannot-be-placed", render("--mode", "approach", "--approach-lateral", "1e-9"),
+         names=["--approach-lateral"])
     case("render/--frames-with-continuous-1e7-fps", render("--mode", "continuous", "--fps", "1e7"), names=["--fps"])
     case("render/ok-small", render(), "ok", writes=ok_w,
          check=lambda ctx, rc, lines: None if (ctx.outdir / "session" / "session.yaml").is_file() else "no session")
