@@ -31,6 +31,11 @@ What the data can tell
   tells the *ratio* of the two files' units; it cannot tell "both in mm" from
   "both in m" (the relation is homogeneous in the translations): that is what
   the plausibility of X's translation (``max_offset_m``) is for.
+* Metre files read as millimetres (both) fit exactly as well: every length
+  is 1000 times too short. Where both unknowns then come out implausibly
+  short (:data:`TINY_OFFSET_M`), a note says so; it is not refused, since a
+  tool frame taught at the camera and a user frame taught at the marker
+  would give such numbers too.
 * The relation is symmetric under ``(Q, P, X, M) -> (inv Q, inv P, M, X)``:
   inverting *both* files fits exactly as well, with X and M exchanged; and a
   wrong camera direction fits as well fixed by inverting the robot poses
@@ -79,6 +84,7 @@ __all__ = [
     "UNITS",
     "SETUPS",
     "MAX_OFFSET_M",
+    "TINY_OFFSET_M",
     "Reading",
     "ReadingFit",
     "ConventionConfig",
@@ -101,6 +107,11 @@ SETUPS = ("eye-in-hand", "eye-to-hand")
 #: a camera on a flange is within an arm's reach of it) or from the base (eye-to-hand, a
 #: tracker across a robot cell).
 MAX_OFFSET_M = {"eye-in-hand": 2.0, "eye-to-hand": 10.0}
+#: Both unknowns' translations below these (metres: the one on the gripper, the one across the cell)
+#: read as millimetres look like metre files: a camera within 2 mm of the flange *and* a marker (or a
+#: static camera) within 2 cm of the robot's base is no rig, while metres read as millimetres shrink
+#: every length 1000 times (a 0.1 m offset to 0.1 mm, a marker 0.6 m away to 0.6 mm).
+TINY_OFFSET_M = (0.002, 0.02)
 
 _SCALE = {"m": 1.0, "mm": 1e-3}
 # Median of the chi distribution with 3 degrees of freedom (the median norm of an isotropic
@@ -733,6 +744,16 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
             notes.append(f"{x_name} is {near(stated_fit):.3g} m from the flange; with both files inverted "
                          f"({' '.join(e.reading.options(stated))}) the data fit as well with {near(e):.3g} m "
                          f"(X and the other unknown exchanged)")
+    if (not refused and stated_fit.consistent and stated_estimate is not None
+            and stated.camera_units == stated.robot_units == "mm"):
+        near_m = float(np.linalg.norm(stated_estimate.cam2gripper[:3, 3]))
+        across_m = float(np.linalg.norm(stated_estimate.marker2base[:3, 3]))
+        if near_m < TINY_OFFSET_M[0] and across_m < TINY_OFFSET_M[1]:
+            as_m = replace(stated, camera_units="m", robot_units="m")
+            across_name = "marker2base" if stated.setup == "eye-in-hand" else "cam2base"
+            notes.append(f"{x_name} is {1e3 * near_m:.3g} mm from the flange and {across_name} {1e3 * across_m:.3g} "
+                         f"mm from the robot's base: if the files are in metres (read as millimetres every "
+                         f"length is 1000 times too short), give {' '.join(as_m.options(stated))}")
     if unit_note and not refused:
         notes.append(unit_note)
 

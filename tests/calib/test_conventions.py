@@ -225,6 +225,24 @@ def test_implausible_offset_names_units_and_max_offset():
     assert c.refused and "cam2gripper translation 140" in c.message and c.message.endswith("add --units mm")
 
 
+def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
+    # Read as mm, metre files fit exactly as well (every length 1000 times shorter): not refused, but
+    # a camera 0.14 mm from the flange and a marker 0.7 mm from the base is no rig, and the note says so.
+    P, Q, X, M = stations(24, n=30)
+    c = check_reading(P, Q, Reading(camera_units="mm", robot_units="mm"))
+    assert not c.refused
+    note = [n for n in c.notes if "1000 times" in n]
+    assert len(note) == 1 and note[0].endswith("give --units m")
+    assert f"{1e3 * np.linalg.norm(X[:3, 3]) * 1e-3:.3g} mm from the flange" in note[0]
+    assert all("1000 times" not in n for n in check_reading(P, Q).notes)            # read as metres: no note
+    Pm, Qm = as_files(P, Q, WRONG["mm in both"])                                     # true mm files: no note
+    assert all("1000 times" not in n for n in check_reading(Pm, Qm, Reading(camera_units="mm",
+                                                                            robot_units="mm")).notes)
+    Pe, Qe, _, _ = stations(25, n=30, setup="eye-to-hand")
+    c = check_reading(Pe, Qe, Reading(camera_units="mm", robot_units="mm", setup="eye-to-hand"))
+    assert not c.refused and any("cam2base" in n and n.endswith("give --units m") for n in c.notes)
+
+
 def test_data_that_do_not_rotate_are_not_judged():
     s = simulate_stream(3, 30, motion="pure-translation")
     Pf, Qf = as_files(s.cam2marker, s.gripper2base, WRONG["camera direction"])
