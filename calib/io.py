@@ -43,6 +43,7 @@ __all__ = [
     "PoseFile",
     "PoseLog",
     "detect_pose_layout",
+    "read_tum_text",
     "read_csv_rows",
     "read_matrix_text",
     "read_pose_file",
@@ -244,10 +245,16 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
 # pairs"). Each reader returns the poses as written: no direction or unit is assumed (what
 # they mean is calib.conventions' business). One reader per layout, one dispatcher.
 
-#: Layouts :func:`detect_pose_layout` recognises: the track CSV, robot.csv, a quaternion CSV, 4x4 matrix text.
-POSE_LAYOUTS = ("track", "robot", "quaternion", "matrix")
+#: Layouts :func:`detect_pose_layout` recognises: the track CSV, robot.csv, a quaternion CSV, 4x4 matrix
+#: text, and lines of ``t x y z qx qy qz qw`` without a header (the TUM trajectory format, which ETH's
+#: hand_eye_calibration also writes, comma-separated).
+POSE_LAYOUTS = ("track", "robot", "quaternion", "matrix", "tum")
 #: Columns a quaternion CSV must name (any order, more allowed); ``qx..qw`` scalar-last.
 QUATERNION_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+#: Other spellings of :data:`QUATERNION_COLUMNS` in a header (matched after lower-casing and removing
+#: spaces and underscores, so ``q_x`` and ``QX`` are ``qx``): ``timestamp`` and ``time`` for ``t``,
+#: ``tx, ty, tz`` for ``x, y, z`` (the TUM header).
+QUATERNION_ALIASES = {"timestamp": "t", "time": "t", "tx": "x", "ty": "y", "tz": "z"}
 #: Leading columns of robot.csv (``robot.replay.ROBOT_COLUMNS``; calib does not import robot).
 ROBOT_VECTOR_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
 #: A row whose translation is longer than this (in the file's units, metres or millimetres) is
@@ -331,13 +338,20 @@ def _floats(tokens) -> list[float] | None:
 _SEPARATORS = re.compile(r"[\s,]+")
 
 
+def _quaternion_header(fields) -> list[str]:
+    """A quaternion CSV's column names as :data:`QUATERNION_COLUMNS` spells them (see :data:`QUATERNION_ALIASES`)."""
+    names = [re.sub(r"[\s_]+", "", f).lower().lstrip("#") for f in fields]
+    return [QUATERNION_ALIASES.get(n, n) for n in names]
+
+
 def detect_pose_layout(path, what: str = "pose") -> str:
     """The layout of a pose file, from its content: one of :data:`POSE_LAYOUTS`.
 
-    ``"matrix"``: the first line that is not blank or a ``#`` comment holds 16 numbers.
+    ``"matrix"``: the first line that is not blank or a ``#`` comment holds 16 numbers;
+    ``"tum"``: it holds 8 (``t x y z qx qy qz qw``, spaces or commas).
     Otherwise the first line is a CSV header: ``t,ok,x,y,z,rx,ry,rz,...`` is ``"track"``,
     ``t,x,y,z,rx,ry,rz,...`` is ``"robot"``, a header naming all of
-    :data:`QUATERNION_COLUMNS` (any order) is ``"quaternion"``.
+    :data:`QUATERNION_COLUMNS` (any order, :data:`QUATERNION_ALIASES` allowed) is ``"quaternion"``.
 
     Raises
     ------
@@ -351,12 +365,14 @@ def detect_pose_layout(path, what: str = "pose") -> str:
     tokens = [v for v in _SEPARATORS.split(line.strip()) if v]
     if len(tokens) == 16 and _floats(tokens) is not None:
         return "matrix"
+    if len(tokens) == 8 and _floats(tokens) is not None:
+        return "tum"
     header = [h.strip() for h in next(csv.reader([line]))]
     if tuple(header[:len(POSE_COLUMNS)]) == POSE_COLUMNS:
         return "track"
     if tuple(header[:len(ROBOT_VECTOR_COLUMNS)]) == ROBOT_VECTOR_COLUMNS:
         return "robot"
-    if set(QUATERNION_COLUMNS) <= {h.lower() for h in header}:
+    if set(QUATERNION_COLUMNS) <= set(_quaternion_header(header)):
         return "quaternion"
     if _floats(tokens) is not None:
         got = f"a line of {len(tokens)} numbers"
@@ -364,7 +380,8 @@ def detect_pose_layout(path, what: str = "pose") -> str:
         got = f"header {line.strip()[:80]}"
     native = ROBOT_VECTOR_COLUMNS if what == "robot" else POSE_COLUMNS
     raise HandeyeError(f"{path}: expected header {','.join(native)} (or t,x,y,z,qx,qy,qz,qw in any order, or "
-                       f"lines of 16 numbers: row-major 4x4 matrices) in a {what} file; got {got}")
+                       f"lines of 16 numbers: row-major 4x4 matrices, or lines of 8: t x y z qx qy qz qw) in a "
+                       f"{what} file; got {got}")
 
 
 def _time_order(t, lines, duplicates, path, what, warnings, warn) -> list[int]:
@@ -473,7 +490,7 @@ def read_quaternion_csv(path, *, what: str = "pose", warn: Callable[[str], None]
     head = next((k for k, r in enumerate(rows) if r and any(f.strip() for f in r)), None)
     if head is None:
         raise HandeyeError(f"{path}: expected a {what} CSV with header t,x,y,z,qx,qy,qz,qw, got an empty file")
-    header = [h.strip().lower() for h in rows[head]]
+    header = _quaternion_header(rows[head])
     missing = [c for c in QUATERNION_COLUMNS if c not in header]
     if missing:
         raise HandeyeError(f"{path}: expected a {what} CSV whose header names t,x,y,z,qx,qy,qz,qw (any order), "
@@ -502,27 +519,71 @@ def read_quaternion_csv(path, *, what: str = "pose", warn: Callable[[str], None]
             if ok == 0.0:
                 out.without_pose += 1
                 continue
-        names = QUATERNION_COLUMNS[1:]
-        values = _floats([fields[col[c]] for c in names])
-        if values is None or not all(math.isfinite(v) for v in values):
-            got = ",".join(fields[col[c]].strip() for c in names)
-            out.skip(lineno, f"expected 7 finite numbers x,y,z,qx,qy,qz,qw, got {got[:60]!r}")
-            continue
-        absurd = _absurd_translation(values[:3])
-        if absurd:
-            out.skip(lineno, absurd)
-            continue
-        norm = math.hypot(*values[3:])
-        if abs(norm - 1.0) > QUATERNION_NORM_TOL:
-            out.skip(lineno, f"quaternion norm {norm:.6g}: expected a unit quaternion (within {QUATERNION_NORM_TOL:g})")
-            continue
-        if not out.time(lineno, t):
-            continue
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_quat(values[3:]).as_matrix()
-        T[:3, 3] = values[:3]
-        out.add(lineno, t, T)
+        _add_quaternion_row(out, lineno, t, [fields[col[c]] for c in QUATERNION_COLUMNS[1:]])
     return out.result("quaternion")
+
+
+def _add_quaternion_row(out: _Collector, lineno: int, t: float, fields) -> None:
+    """Check one row's ``x, y, z, qx, qy, qz, qw`` (text fields) and add its pose, or skip it naming why."""
+    values = _floats(fields)
+    if values is None or not all(math.isfinite(v) for v in values):
+        got = ",".join(f.strip() for f in fields)
+        out.skip(lineno, f"expected 7 finite numbers x,y,z,qx,qy,qz,qw, got {got[:60]!r}")
+        return
+    absurd = _absurd_translation(values[:3])
+    if absurd:
+        out.skip(lineno, absurd)
+        return
+    norm = math.hypot(*values[3:])
+    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+        out.skip(lineno, f"quaternion norm {norm:.6g}: expected a unit quaternion (within {QUATERNION_NORM_TOL:g})")
+        return
+    if not out.time(lineno, t):
+        return
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(values[3:]).as_matrix()
+    T[:3, 3] = values[:3]
+    out.add(lineno, t, T)
+
+
+def _lines_of_numbers(text: str, count: int, meaning: str, out: _Collector):
+    """(index from 0, line number from 1, tokens) of each line of a header-less text file.
+
+    Blank lines and ``#`` comments are passed over (they keep their number); a line without
+    ``count`` tokens (spaces or commas) is skipped, named through ``out``.
+    """
+    for k, line in enumerate(text.splitlines()):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        tokens = [v for v in _SEPARATORS.split(line.strip()) if v]
+        if len(tokens) != count:
+            out.skip(k + 1, f"expected {count} numbers {meaning}, got {len(tokens)}")
+            continue
+        yield k, k + 1, tokens
+
+
+def read_tum_text(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
+    """Read lines of ``t x y z qx qy qz qw`` without a header: the TUM trajectory format.
+
+    Separated by spaces or commas (ETH's hand_eye_calibration writes this order as CSV); blank
+    lines and ``#`` comments are skipped. The quaternion is scalar-last (Hamilton), as in the
+    quaternion CSV, with the same checks: a row that is not 8 finite numbers, whose quaternion
+    is off unit norm by more than :data:`QUATERNION_NORM_TOL` or whose translation is absurd
+    is damaged.
+
+    Returns
+    -------
+    PoseFile
+        ``layout = "tum"``; ``poses`` as written (direction and unit of the file).
+    """
+    out = _Collector(path, what, warn)
+    for _, lineno, tokens in _lines_of_numbers(_read_text(path, what), 8, "t x y z qx qy qz qw", out):
+        t = (_floats(tokens[:1]) or [math.nan])[0]
+        if not math.isfinite(t):
+            out.skip(lineno, f"t: expected a finite number, got {tokens[0][:30]!r}")
+            continue
+        _add_quaternion_row(out, lineno, t, tokens[1:])
+    return out.result("tum")
 
 
 def read_matrix_text(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
@@ -541,16 +602,9 @@ def read_matrix_text(path, *, what: str = "pose", warn: Callable[[str], None] | 
     PoseFile
         ``layout = "matrix"``; ``poses`` as written (direction and unit of the file).
     """
-    text = _read_text(path, what)
     out = _Collector(path, what, warn)
-    for k, line in enumerate(text.splitlines()):
-        lineno = k + 1
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        tokens = [v for v in _SEPARATORS.split(line.strip()) if v]
-        if len(tokens) != 16:
-            out.skip(lineno, f"expected 16 numbers (a row-major 4x4 matrix), got {len(tokens)}")
-            continue
+    for k, lineno, tokens in _lines_of_numbers(_read_text(path, what), 16, "(a row-major 4x4 matrix)", out):
+        line = " ".join(tokens)
         values = _floats(tokens)
         if values is None or not all(math.isfinite(v) for v in values):
             out.skip(lineno, f"expected 16 finite numbers, got {line.strip()[:60]!r}")
@@ -582,7 +636,7 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
     """Read a pose file in any layout but robot.csv's: the dispatcher of :func:`detect_pose_layout`.
 
     ``"track"`` goes to :func:`read_poses_csv`, ``"quaternion"`` to :func:`read_quaternion_csv`,
-    ``"matrix"`` to :func:`read_matrix_text`. The robot.csv layout (``t,x,y,z,rx,ry,rz``) has its
+    ``"matrix"`` to :func:`read_matrix_text`, ``"tum"`` to :func:`read_tum_text`. The robot.csv layout (``t,x,y,z,rx,ry,rz``) has its
     own reader, ``robot.replay.read_robot_csv``, which a robot file in that layout goes to (calib
     does not import robot): asked to read one here, this raises, naming the file (with
     ``what="pose"`` it is likely the two files swapped). A track CSV given as the robot file is
@@ -615,6 +669,8 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
                         rows_duplicate=log.rows_duplicate, warnings=log.warnings)
     if layout == "quaternion":
         return read_quaternion_csv(path, what=what, warn=warn)
+    if layout == "tum":
+        return read_tum_text(path, what=what, warn=warn)
     return read_matrix_text(path, what=what, warn=warn)
 
 

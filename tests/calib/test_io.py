@@ -98,6 +98,48 @@ def test_quaternion_csv_scalar_last_is_pinned(tmp_path):
     np.testing.assert_allclose(T @ [1, 0, 0, 1], [1, 3, 3, 1], atol=1e-12)
 
 
+@pytest.mark.parametrize("style", ["tum", "eth-csv", "eth-header", "tum-header"])
+def test_tum_and_eth_files_are_the_same_poses(tmp_path, style):
+    # TUM's trajectory format (`timestamp tx ty tz qx qy qz qw`, '#' comments) and ETH hand_eye_calibration's
+    # CSV (`t, x, y, z, q_x, q_y, q_z, q_w`, with or without that header): the poses that were written.
+    t, P = _poses(seed=5, n=7)
+    q = Rotation.from_matrix(P[:, :3, :3]).as_quat()
+    sep = " " if style.startswith("tum") else ", "
+    head = {"tum": "# timestamp tx ty tz qx qy qz qw", "eth-csv": "", "eth-header": "t, x, y, z, q_x, q_y, q_z, q_w",
+            "tum-header": "timestamp tx ty tz qx qy qz qw"}[style]
+    lines = [head] if head else []
+    lines += [sep.join(repr(float(v)) for v in (ti, *Pi[:3, 3], *qi)) for ti, Pi, qi in zip(t, P, q)]
+    p = tmp_path / "poses.txt"
+    p.write_text("\n".join(lines) + "\n")
+    if style == "tum-header":          # a header with spaces is not a CSV header: it is named, not guessed
+        with pytest.raises(ValueError, match="lines of 8: t x y z qx qy qz qw"):
+            read_pose_file(p)
+        return
+    got = read_pose_file(p, warn=lambda s: None)
+    assert got.layout == ("quaternion" if style == "eth-header" else "tum") and got.rows_skipped == 0
+    np.testing.assert_allclose(got.t, t)
+    np.testing.assert_allclose(got.poses, P, atol=1e-12)
+
+
+def test_tum_damaged_rows_are_skipped_and_named(tmp_path):
+    p = tmp_path / "traj.txt"
+    p.write_text("# a comment\n"
+                 "0 0 0 0.5 0 0 0 1\n"
+                 "1 0 0 0.5 0 0 0 1.2\n"              # not a unit quaternion
+                 "2 0 0 0.5 0 0 0\n"                  # 7 numbers
+                 "\n"
+                 "3 0 0 x 0 0 0 1\n"                  # not a number
+                 "nan 0 0 0.5 0 0 0 1\n"              # t not finite
+                 "5 0 0 0.5 0 0 0.7071068 0.7071068\n")
+    warned = []
+    got = read_pose_file(p, warn=warned.append)
+    assert got.layout == "tum" and got.t.tolist() == [0.0, 5.0] and got.lines.tolist() == [2, 8]
+    assert got.rows_skipped == 4 and len(warned) == 4
+    assert "line 3" in warned[0] and "quaternion norm" in warned[0] and "line 4" in warned[1] and "got 7" in warned[1]
+    assert "line 6" in warned[2] and "line 7" in warned[3] and "t:" in warned[3]
+    np.testing.assert_allclose(got.poses[1][:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-6)   # 90 deg about z
+
+
 def test_quaternion_damaged_rows_and_duplicates(tmp_path):
     p = tmp_path / "q.csv"
     p.write_text("t,ok,x,y,z,qx,qy,qz,qw\n"

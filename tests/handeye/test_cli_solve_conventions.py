@@ -68,6 +68,27 @@ def test_marker2cam_quaternions_refused_then_right_with_the_option(tmp_path, cap
     assert r["inputs"]["poses_layout"] == "quaternion" and r["inputs_reading"]["camera_poses"] == "marker2cam"
 
 
+def test_eth_and_tum_files_as_those_tools_write_them(tmp_path, capsys):
+    # ETH hand_eye_calibration's CSV (t, x, y, z, q_x, q_y, q_z, q_w; here without a header) for the camera
+    # and a TUM trajectory (space-separated, '#' header) for the robot, sampled at other times: joined by t.
+    t, P, Q, X = _stations(4, n=40)
+    qc, qr = Rotation.from_matrix(P[:, :3, :3]).as_quat(), Rotation.from_matrix(Q[:, :3, :3]).as_quat()
+    with open(tmp_path / "eye.csv", "w") as f:
+        for ti, Ti, qi in zip(t, P, qc):
+            f.write(", ".join(repr(float(v)) for v in (ti, *Ti[:3, 3], *qi)) + "\n")
+    with open(tmp_path / "hand.txt", "w") as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        for ti, Ti, qi in zip(t, Q, qr):
+            f.write(" ".join(repr(float(v)) for v in (ti, *Ti[:3, 3], *qi)) + "\n")
+    out = tmp_path / "r.json"
+    code, _, err = _solve(capsys, tmp_path / "eye.csv", tmp_path / "hand.txt", "--out", out)
+    assert code == 0, err
+    r = json.loads(out.read_text())
+    assert r["inputs"]["poses_layout"] == "tum" and r["frames_used"] == 40
+    assert tf.rotation_error_deg(np.array(r["cam2gripper"]), X) < 0.1
+    assert 1e3 * tf.translation_error(np.array(r["cam2gripper"]), X) < 2.0
+
+
 @pytest.mark.parametrize("truth,option", [
     ({"robot": "mm"}, ["--robot-units", "mm"]),
     ({"robot": "mm", "camera": "mm"}, ["--units", "mm"]),
