@@ -25,9 +25,11 @@ test a reading of the Main Algorithm, the two paper policies with the base
 station of the motion sought moving on after every failed candidate
 ("sliding": each candidate a single step) instead of staying fixed while j
 grows (steps 6 and 12, as written and as ``calib.selection`` implements
-them). The claim holds on a path when Shi makes at most 1 calibration and
-adaptive at least 4. Written: ``OUT.md`` (tables), ``OUT.json`` (every
-cell), ``OUT.png`` (the figure).
+them), and, to find what caps the adaptive policy, adaptive without step
+15's tightening after a calibration ("steady"), with either base. The
+claim holds on a path when Shi makes at most 1 calibration and adaptive at
+least 4. Written: ``OUT.md`` (tables), ``OUT.json`` (every cell),
+``OUT.png`` (the figure).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ import numpy as np  # noqa: E402
 from calib.errors import HandeyeError  # noqa: E402
 from calib.online import OnlineCalibrator  # noqa: E402
 from calib.selection import PaperSelector  # noqa: E402
+from calib.thresholds import ThresholdConfig  # noqa: E402
 from calib.synthetic import approach_stream  # noqa: E402
 from handeye.executor import map_tasks  # noqa: E402
 
@@ -54,7 +57,10 @@ LATERALS = (None, 0.12, 0.06)                    # metres from the marker's norm
 STEPS = {"growing 4-12 cm": (0.04, 0.12), "constant 4 cm": (0.04, 0.04), "free": None}
 ROTATIONS = ((5.0, 15.0), (10.0, 40.0))
 NOISES = {"0.02 deg, 0.2 mm": (0.02, 0.2), "0.1 deg, 1 mm": (0.1, 1.0)}
-POLICIES = ("shi", "adaptive", "adaptive+", "shi-sliding", "adaptive-sliding")
+POLICIES = ("shi", "adaptive", "adaptive+", "shi-sliding", "adaptive-sliding", "adaptive-steady",
+            "adaptive-sliding-steady")
+#: The ablation: the paper's adaptive policy without step 15's tightening after a calibration ("steady").
+STEADY = ThresholdConfig(tighten=1.0, shrink_d=1.0)
 
 
 class SlidingSelector(PaperSelector):
@@ -93,10 +99,13 @@ def run_cell(task: dict) -> dict:
             continue                             # this setting cannot place the path: left out, counted
         placed += 1
         for p in POLICIES:
-            base = p.replace("-sliding", "")
+            base = p.replace("-sliding", "").replace("-steady", "")
             cal = OnlineCalibrator(base, rms="paper", fuse=False)
-            if p.endswith("-sliding"):
-                cal._selector = SlidingSelector(adaptive=base == "adaptive")
+            config = STEADY if p.endswith("-steady") else None
+            if "-sliding" in p:
+                cal._selector = SlidingSelector(adaptive=base == "adaptive", config=config)
+            elif config is not None:
+                cal._selector = PaperSelector(adaptive=True, config=config)
             for k in range(len(s.t)):
                 cal.add(s.t[k], s.cam2marker[k], s.gripper2base[k])
             counts[p].append(len(cal.calibrations))
@@ -112,6 +121,12 @@ def run_cell(task: dict) -> dict:
     out["claim_sliding"] = float(np.mean((sl_sh <= 1) & (sl_ad >= 4))) if placed else None
     out["adaptive_beats_shi"] = float(np.mean(ad > sh)) if placed else None
     out["claim_weak"] = float(np.mean((sh <= 1) & (ad >= 2))) if placed else None
+    for p in ("adaptive-steady", "adaptive-sliding-steady"):
+        a = np.array(counts[p])
+        out[f"claim_{p}"] = float(np.mean((sh <= 1) & (a >= 4))) if placed else None
+    # the same reading of the base for both: Shi sliding too
+    out["claim_both_sliding_steady"] = (float(np.mean((sl_sh <= 1) & (np.array(counts["adaptive-sliding-steady"]) >= 4)))
+                                        if placed else None)
     for p, r in rules.items():
         vals, n = np.unique(r, return_counts=True) if r else ([], [])
         out[f"stops_{p}"] = {str(v): int(c) for v, c in zip(vals, n)}
@@ -128,13 +143,18 @@ def write_outputs(cells: list[dict], out: Path, seeds: int, seconds: float) -> N
              "policies under the sliding-base reading), the fraction of paths where the claim holds (Shi <= 1,",
              "adaptive >= 4) as written / sliding, the fraction where adaptive makes more than Shi and where",
              "Shi makes at most 1 and adaptive at least 2 (the claim, weakened), and the rule the faithful",
-             "adaptive search was failing at the end (R1 axes, R2 rotation, R3 translation; paths counted).", ""]
+             "adaptive search was failing at the end (R1 axes, R2 rotation, R3 translation; paths counted);",
+             "then the ablation: adaptive without step 15's tightening after a calibration, with the base as",
+             "written and sliding, and the claim's fraction for each (against Shi as written; last, against",
+             "Shi with the sliding base too).", ""]
     for noise in NOISES:
         for rot in ROTATIONS:
             lines += [f"## rotation {rot[0]:g}-{rot[1]:g} deg per station, tracker noise {noise}", "",
                       "| span | lateral | move | paths | shi | adaptive | adaptive+ | shi sliding | adaptive sliding "
-                      "| claim | claim sliding | adaptive > shi | shi <= 1, adaptive >= 2 | adaptive stops at |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                      "| claim | claim sliding | adaptive > shi | shi <= 1, adaptive >= 2 | adaptive stops at "
+                      "| no step 15 | no step 15, sliding | claim, no step 15 | claim, no step 15, sliding "
+                      "| the same against Shi sliding |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for c in cells:
                 if c["noise_name"] != noise or tuple(c["rotation"]) != rot:
                     continue
@@ -144,7 +164,10 @@ def write_outputs(cells: list[dict], out: Path, seeds: int, seconds: float) -> N
                 lines.append(f"| {c['span']:g} m | {lat} | {c['step_name']} | {c['paths']} | {_fmt(m['shi'])} | "
                              f"{_fmt(m['adaptive'])} | {_fmt(m['adaptive+'])} | {_fmt(m['shi-sliding'])} | "
                              f"{_fmt(m['adaptive-sliding'])} | {_fmt(c['claim'])} | {_fmt(c['claim_sliding'])} | "
-                             f"{_fmt(c['adaptive_beats_shi'])} | {_fmt(c['claim_weak'])} | {stops} |")
+                             f"{_fmt(c['adaptive_beats_shi'])} | {_fmt(c['claim_weak'])} | {stops} | "
+                             f"{_fmt(m['adaptive-steady'])} | {_fmt(m['adaptive-sliding-steady'])} | "
+                             f"{_fmt(c['claim_adaptive-steady'])} | {_fmt(c['claim_adaptive-sliding-steady'])} | "
+                             f"{_fmt(c['claim_both_sliding_steady'])} |")
             lines.append("")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     out.with_suffix(".json").write_text(json.dumps({"seeds": seeds, "seconds": round(seconds, 1), "cells": cells},
@@ -161,7 +184,8 @@ def write_outputs(cells: list[dict], out: Path, seeds: int, seconds: float) -> N
     rows = [(sp, la) for sp in SPANS for la in LATERALS]
     cols = [(st, rot) for rot in ROTATIONS for st in STEPS]
     panels = [("shi", "Shi (as written)"), ("adaptive", "adaptive (as written)"), ("adaptive+", "adaptive+ (ours)"),
-              ("adaptive-sliding", "adaptive, sliding-base reading")]
+              ("adaptive-sliding", "adaptive, sliding-base reading"),
+              ("adaptive-sliding-steady", "adaptive, sliding base, no step 15")]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 5.2), sharey=True)
     index = {(c["span"], c["lateral"], c["step_name"], tuple(c["rotation"])): c for c in cells
              if c["noise_name"] == noise}
@@ -213,6 +237,14 @@ def main(argv=None) -> int:
           f"at most {max(c['claim'] or 0 for c in cells):.2f} of their paths; under the sliding reading: "
           f"{sum((c['claim_sliding'] or 0) > 0 for c in cells)} cells, at most "
           f"{max(c['claim_sliding'] or 0 for c in cells):.2f}")
+    for p in ("adaptive-steady", "adaptive-sliding-steady"):
+        key = f"claim_{p}"
+        print(f"claim with {p} (no step 15 tightening): on {sum((c[key] or 0) > 0 for c in cells)} cells, at most "
+              f"{max(c[key] or 0 for c in cells):.2f} of their paths; mean calibrations "
+              f"{np.mean([c['mean'][p] for c in cells]):.2f}, most on one path {max(c['max'][p] for c in cells)}")
+    print(f"claim with adaptive-sliding-steady against shi-sliding: on "
+          f"{sum((c['claim_both_sliding_steady'] or 0) > 0 for c in cells)} cells, at most "
+          f"{max(c['claim_both_sliding_steady'] or 0 for c in cells):.2f} of their paths")
     print(f"adaptive ahead of Shi the most: {best['mean']['adaptive']:.2f} per path (shi {best['mean']['shi']:.2f}; "
           f"ahead on {best['adaptive_beats_shi']:.2f} of the paths) at span "
           f"{best['span']} m, lateral {best['lateral']}, move {best['step_name']}, rotation {best['rotation']}, "
