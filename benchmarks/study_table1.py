@@ -125,8 +125,8 @@ def run_cell(task: dict) -> dict:
         a = np.array(counts[p])
         out[f"claim_{p}"] = float(np.mean((sh <= 1) & (a >= 4))) if placed else None
     # the same reading of the base for both: Shi sliding too
-    out["claim_both_sliding_steady"] = (float(np.mean((sl_sh <= 1) & (np.array(counts["adaptive-sliding-steady"]) >= 4)))
-                                        if placed else None)
+    sl_st = np.array(counts["adaptive-sliding-steady"])
+    out["claim_both_sliding_steady"] = float(np.mean((sl_sh <= 1) & (sl_st >= 4))) if placed else None
     for p, r in rules.items():
         vals, n = np.unique(r, return_counts=True) if r else ([], [])
         out[f"stops_{p}"] = {str(v): int(c) for v, c in zip(vals, n)}

@@ -604,10 +604,9 @@ def read_matrix_text(path, *, what: str = "pose", warn: Callable[[str], None] | 
     """
     out = _Collector(path, what, warn)
     for k, lineno, tokens in _lines_of_numbers(_read_text(path, what), 16, "(a row-major 4x4 matrix)", out):
-        line = " ".join(tokens)
         values = _floats(tokens)
         if values is None or not all(math.isfinite(v) for v in values):
-            out.skip(lineno, f"expected 16 finite numbers, got {line.strip()[:60]!r}")
+            out.skip(lineno, f"expected 16 finite numbers, got {' '.join(tokens)[:60]!r}")
             continue
         T = np.array(values, dtype=float).reshape(4, 4)
         R = T[:3, :3]
@@ -636,11 +635,11 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
     """Read a pose file in any layout but robot.csv's: the dispatcher of :func:`detect_pose_layout`.
 
     ``"track"`` goes to :func:`read_poses_csv`, ``"quaternion"`` to :func:`read_quaternion_csv`,
-    ``"matrix"`` to :func:`read_matrix_text`, ``"tum"`` to :func:`read_tum_text`. The robot.csv layout (``t,x,y,z,rx,ry,rz``) has its
-    own reader, ``robot.replay.read_robot_csv``, which a robot file in that layout goes to (calib
-    does not import robot): asked to read one here, this raises, naming the file (with
-    ``what="pose"`` it is likely the two files swapped). A track CSV given as the robot file is
-    refused the same way.
+    ``"matrix"`` to :func:`read_matrix_text`, ``"tum"`` to :func:`read_tum_text`. The robot.csv
+    layout (``t,x,y,z,rx,ry,rz``) has its own reader, ``robot.replay.read_robot_csv``, which a
+    robot file in that layout goes to (calib does not import robot): asked to read one here,
+    this raises, naming the file (with ``what="pose"`` it is likely the two files swapped). A
+    track CSV given as the robot file is refused the same way.
 
     Parameters
     ----------

@@ -62,6 +62,11 @@ def _pair_or_free(text: str):
     return None if text.strip().lower() == "free" else _pair(text)
 
 
+#: The approach mode's options and their defaults (the literal reading of Sec. 4.2).
+APPROACH_DEFAULTS = {"approach_distance": (1.15, 0.55), "approach_move": (0.04, 0.12), "approach_lateral": None,
+                     "approach_rotation": (10.0, 40.0)}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", metavar="OUT", help="session directory to write")
     p.add_argument("--mode", choices=("stopgo", "continuous", "approach"), default="stopgo",
@@ -95,16 +100,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="X and the marker pose drawn from the seed (default) or the fixed defaults")
     p.add_argument("--force", action="store_true", help="write into OUT even if it is not empty")
     a = p.add_argument_group("approach mode (the paper's Sec. 4.2; calib.synthetic.approach_poses)")
-    a.add_argument("--approach-distance", type=_pair, default=(1.15, 0.55), metavar="FAR,NEAR",
+    a.add_argument("--approach-distance", type=_pair, default=APPROACH_DEFAULTS["approach_distance"],
+                   metavar="FAR,NEAR",
                    help="distance of the stereo pair from the marker at the first and last station, metres "
                         "(default 1.15,0.55)")
-    a.add_argument("--approach-move", type=_pair_or_free, default=(0.04, 0.12), metavar="FIRST,LAST|free",
+    a.add_argument("--approach-move", type=_pair_or_free, default=APPROACH_DEFAULTS["approach_move"],
+                   metavar="FIRST,LAST|free",
                    help="the gripper's move between stations, growing from FIRST to LAST metres (+-30 %%), or "
                         "free (default 0.04,0.12)")
-    a.add_argument("--approach-lateral", type=float, default=None, metavar="M",
+    a.add_argument("--approach-lateral", type=float, default=APPROACH_DEFAULTS["approach_lateral"],
+                   metavar="M",
                    help="keep the stereo pair within M metres of the marker's axis (default: anywhere within "
                         "45 degrees of it)")
-    a.add_argument("--approach-rotation", type=_pair, default=(10.0, 40.0), metavar="LO,HI",
+    a.add_argument("--approach-rotation", type=_pair, default=APPROACH_DEFAULTS["approach_rotation"],
+                   metavar="LO,HI",
                    help="rotation between stations, degrees (default 10,40)")
 
 
@@ -176,17 +185,15 @@ def run(args) -> int:
                                    f"got {first:g},{last:g}")
         lo, hi = args.approach_rotation
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi <= 90.0):
-            raise HandeyeError(f"--approach-rotation: expected LO,HI degrees with 0 <= LO < HI <= 90, got {lo:g},{hi:g}")
+            raise HandeyeError(f"--approach-rotation: expected LO,HI degrees with 0 <= LO < HI <= 90, "
+                               f"got {lo:g},{hi:g}")
         if args.approach_lateral is not None:
             _finite("--approach-lateral", args.approach_lateral, 0.0, 3.0, lo_open=True)
         approach = {"distance": (far, near), "gripper_step": args.approach_move, "lateral": args.approach_lateral,
                     "limits": scene.ViewLimits(step_angle=(lo, hi))}
     else:
-        given = [opt for opt, value, default in (
-            ("--approach-distance", args.approach_distance, (1.15, 0.55)),
-            ("--approach-move", args.approach_move, (0.04, 0.12)),
-            ("--approach-lateral", args.approach_lateral, None),
-            ("--approach-rotation", args.approach_rotation, (10.0, 40.0))) if value != default]
+        given = ["--" + name.replace("_", "-") for name, default in APPROACH_DEFAULTS.items()
+                 if getattr(args, name) != default]
         if given:
             raise HandeyeError(f"{', '.join(given)}: needs --mode approach, got --mode {args.mode}")
 
