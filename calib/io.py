@@ -39,6 +39,8 @@ __all__ = [
     "MAX_ABS_TRANSLATION",
     "MAX_ROTATION_VECTOR",
     "MAX_ABS_TIME",
+    "time_unit_hint",
+    "skipped_detail",
     "QUATERNION_NORM_TOL",
     "PoseFile",
     "PoseLog",
@@ -191,7 +193,8 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
         except ValueError:
             t = math.nan
         if not math.isfinite(t) or abs(t) > MAX_ABS_TIME:
-            skip(lineno, f"t: expected a finite number of seconds (|t| <= {MAX_ABS_TIME:g}), got {fields[0][:30]!r}")
+            skip(lineno, f"t: expected a finite number of seconds (|t| <= {MAX_ABS_TIME:g}), got {fields[0][:30]!r}"
+                 f"{time_unit_hint(t) if math.isfinite(t) else ''}")
             continue
         ok_field = fields[1].strip()
         try:
@@ -265,6 +268,26 @@ MAX_ABS_TRANSLATION = 1e6
 MAX_ROTATION_VECTOR = 4.0 * math.pi
 #: Largest |t| (seconds) of a pose or robot row: a controller's time since boot or a Unix time stay far below.
 MAX_ABS_TIME = 1e10
+
+
+def skipped_detail(warnings, path) -> str:
+    """For an error that no usable row is left: '; the first skipped: line N: why' ('' if none was skipped)."""
+    first = next((w for w in warnings if ": skipped " in w), None)
+    return "" if first is None else f"; the first skipped: {first.removeprefix(f'{path}: ')}"
+
+
+def time_unit_hint(t: float) -> str:
+    """For a |t| beyond :data:`MAX_ABS_TIME`: the unit it looks like, as a clause for a message ('' if none).
+
+    A Unix time of today is 1.7e9 s, so 1.7e12, 1.7e15 and 1.7e18 are the same instant in
+    milliseconds, microseconds and nanoseconds (a ROS or logger export).
+    """
+    a = abs(float(t))
+    for lo, unit, factor in ((1e17, "nanoseconds", "1e9"), (1e14, "microseconds", "1e6"),
+                             (1e11, "milliseconds", "1e3")):
+        if lo <= a < lo * 1e3:
+            return f" ({unit}? times must be seconds: divide by {factor})"
+    return ""
 #: Largest | |q| - 1 | of a quaternion row: quaternions written with 3 decimals stay well inside,
 #: a corrupted component does not. Rows inside are normalised (SciPy), rows outside are damaged.
 QUATERNION_NORM_TOL = 1e-2
@@ -434,9 +457,12 @@ class _Collector:
         self.warn(msg)
 
     def time(self, lineno: int, t: float) -> bool:
-        """Check a row's ``t``: True if the row may be used (it is then the newest time)."""
+        """Check a row's ``t``: True if the row may be used (finite seconds within :data:`MAX_ABS_TIME`)."""
         if not math.isfinite(t):
             self.skip(lineno, f"t: expected a finite number, got {t!r}")
+            return False
+        if abs(t) > MAX_ABS_TIME:
+            self.skip(lineno, f"t: expected seconds (|t| <= {MAX_ABS_TIME:g}), got {t:.6g}{time_unit_hint(t)}")
             return False
         return True
 

@@ -66,7 +66,7 @@ def _load_truth(path):
 
 def _read_robot(path, max_gap: float):
     """(PoseTrack of the robot poses as written, damaged rows) in any layout."""
-    from calib.io import detect_pose_layout, read_pose_file
+    from calib.io import detect_pose_layout, read_pose_file, skipped_detail
     from robot.replay import read_robot_csv
     from robot.track import PoseTrack
 
@@ -75,7 +75,8 @@ def _read_robot(path, max_gap: float):
         return robot.track, robot.rows_skipped
     pf = read_pose_file(path, what="robot", warn=_warn)
     if len(pf.t) < 2:
-        raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(pf.t)}")
+        raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(pf.t)}"
+                           f"{skipped_detail(pf.warnings, path)}")
     return PoseTrack(pf.t, pf.poses, max_gap=max_gap), pf.rows_skipped + pf.rows_duplicate
 
 
@@ -83,7 +84,7 @@ def run(args) -> int:
     from types import SimpleNamespace
 
     from calib.files import check_not_an_input, check_output_path
-    from calib.io import read_pose_file
+    from calib.io import read_pose_file, skipped_detail
     from handeye.options import reading_from_args
     from handeye.result_json import write_result
     from handeye.solving import (POSE_ROW_KEY, StreamSolver, apply_reading, check_names, format_summary,
@@ -105,7 +106,8 @@ def run(args) -> int:
     track, robot_rows_skipped = _read_robot(args.robot, args.max_gap)
     if poses.t.size == 0:
         raise HandeyeError(f"{args.poses}: no usable pose rows ({poses.rows_skipped} damaged, "
-                           f"{poses.rows_without_pose} without the marker)")
+                           f"{poses.rows_without_pose} without the marker"
+                           f"{skipped_detail(poses.warnings, args.poses)})")
     # joined as written; the reading is applied to the joined stations
     rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="")
             for t, P in zip(poses.t, poses.poses)]

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.io import read_csv_rows
+from calib.io import MAX_ABS_TIME, MAX_ABS_TRANSLATION, read_csv_rows, skipped_detail, time_unit_hint
 from calib.transforms import pose_vector_to_matrix
 from robot.track import PoseTrack
 
@@ -64,14 +64,14 @@ class RobotLog:
 #: overflow the arithmetic downstream. |t| in seconds (UNIX time is 1.7e9 s; 1e10 keeps 2 us of
 #: resolution), |x, y, z| in metres (no robot reaches 1000 km: ``calib.io.MAX_ABS_TRANSLATION``),
 #: |rx, ry, rz| in radians (a rotation vector is at most pi, 2 pi for an equivalent axis-angle).
-ROW_LIMITS = {"t": 1e10, "translation": 1e6, "rotation": 4 * math.pi}
+ROW_LIMITS = {"t": MAX_ABS_TIME, "translation": MAX_ABS_TRANSLATION, "rotation": 4 * math.pi}
 
 
 def _absurd_row(values) -> str:
     """Why a row of 7 finite numbers is out of :data:`ROW_LIMITS`, or ''."""
     t, x, y, z, rx, ry, rz = values
     if abs(t) > ROW_LIMITS["t"]:
-        return f"t={t:.4g} s is beyond {ROW_LIMITS['t']:g} s"
+        return f"t={t:.4g} s is beyond {ROW_LIMITS['t']:g} s{time_unit_hint(t)}"
     reach = math.hypot(x, y, z)  # hypot, not a sum of squares: no overflow
     if reach > ROW_LIMITS["translation"]:
         return f"translation of {reach:.4g} m is beyond {ROW_LIMITS['translation']:g} m"
@@ -125,7 +125,8 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
         pose_list.append(values[1:])
 
     if len(t_list) < 2:
-        raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(t_list)}")
+        raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(t_list)}"
+                           f"{skipped_detail(warnings, path)}")
     vectors = np.array(pose_list)
     track = PoseTrack(np.array(t_list), pose_vector_to_matrix(vectors), max_gap=max_gap)
     return RobotLog(track=track, rows_read=len(t_list), rows_skipped=len(warnings), warnings=tuple(warnings),

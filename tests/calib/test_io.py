@@ -140,6 +140,23 @@ def test_tum_damaged_rows_are_skipped_and_named(tmp_path):
     np.testing.assert_allclose(got.poses[1][:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-6)   # 90 deg about z
 
 
+def test_times_in_milli_micro_or_nanoseconds_are_named(tmp_path):
+    from calib.io import time_unit_hint
+    assert time_unit_hint(1.7e9) == "" and time_unit_hint(5e10) == "" and time_unit_hint(1e25) == ""
+    assert "milliseconds" in time_unit_hint(1.7e12) and "divide by 1e3" in time_unit_hint(-1.7e12)
+    assert "microseconds" in time_unit_hint(1.7e15) and "nanoseconds" in time_unit_hint(1.7e18)
+    p = tmp_path / "q.csv"
+    p.write_text("t,x,y,z,qx,qy,qz,qw\n1700000000000,0,0,0.5,0,0,0,1\n1.5,0,0,0.5,0,0,0,1\n")
+    warned = []
+    got = read_quaternion_csv(p, warn=warned.append)
+    assert got.t.tolist() == [1.5] and got.rows_skipped == 1
+    assert "line 2" in warned[0] and "milliseconds? times must be seconds" in warned[0]
+    p = tmp_path / "traj.txt"
+    p.write_text("1700000000000000000 0 0 0.5 0 0 0 1\n")
+    warned = []
+    assert read_pose_file(p, warn=warned.append).t.size == 0 and "nanoseconds" in warned[0]
+
+
 def test_quaternion_damaged_rows_and_duplicates(tmp_path):
     p = tmp_path / "q.csv"
     p.write_text("t,ok,x,y,z,qx,qy,qz,qw\n"

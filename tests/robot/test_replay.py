@@ -126,3 +126,19 @@ def test_absurd_but_finite_rows_are_skipped_without_numpy_warnings(tmp_path):
     assert "1e+160 m" in seen[0] and "1e+300 rad" in seen[1] and "4 pi" in seen[4] and "t=1e+300" in seen[3]
     np.testing.assert_allclose(log.pose_vectors, np.array(good)[:, 1:])
     assert np.all(np.isfinite(poses))
+
+
+def test_a_log_in_nanoseconds_is_refused_naming_the_unit(tmp_path):
+    # A ROS or logger export stamps in ns since 1970: every row is skipped, each one saying so, and the
+    # error names the first row's reason.
+    t0 = 1_700_000_000_000_000_000
+    rows = [f"{t0 + k * 8_000_000},0.4,-0.1,0.3,0.1,2.0,-0.5" for k in range(5)]
+    path = tmp_path / "robot.csv"
+    path.write_text("t,x,y,z,rx,ry,rz\n" + "\n".join(rows) + "\n")
+    seen = []
+    with pytest.raises(ValueError) as err:
+        read_robot_csv(path, warn=seen.append)
+    assert len(seen) == 5 and all("nanoseconds? times must be seconds: divide by 1e9" in w for w in seen)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: expected at least 2 usable robot rows, got 0; the first skipped: line 2")
+    assert "nanoseconds" in msg and "\n" not in msg
