@@ -2,7 +2,10 @@
 
 Synthetic station sets (``calib.synthetic.simulate_stream``, known X) are written as a user
 would have them under each wrong reading (camera direction, robot direction, mm in both files,
-mm in one), and checked under the default reading. A diagnosis is right when the check refuses
+mm in one, and quaternions written scalar-first in a header-less file that is read
+scalar-last), and checked under the default reading (the quaternion order first,
+``check_quaternion_order``, as ``handeye solve`` does for such files; a false alarm of it
+on any other case counts as wrong). A diagnosis is right when the check refuses
 and its proposed reading is the true one (its message then names the option that fixes it);
 on the true reading, right means not refused. With the proposed reading, the fused estimate
 (``calib.fused.FusedEstimator``) must come back to the true X.
@@ -28,7 +31,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from calib.conventions import Reading, check_reading, estimator_inputs  # noqa: E402
+from calib.conventions import Reading, check_quaternion_order, check_reading, estimator_inputs  # noqa: E402
 from calib.fused import FusedEstimator  # noqa: E402
 from calib.synthetic import simulate_stream  # noqa: E402
 from calib.transforms import invert, rotation_error_deg, translation_error  # noqa: E402
@@ -41,7 +44,12 @@ CASES = {
     "mm in both": {"camera_units": "mm", "robot_units": "mm"},
     "robot in mm": {"robot_units": "mm"},
     "camera in mm": {"camera_units": "mm"},
+    # header-less t x y z + 4 files (the TUM layout) written scalar-first, read scalar-last
+    "robot quaternions wxyz": {"robot_quaternions": "wxyz"},
+    "camera quaternions wxyz": {"camera_quaternions": "wxyz"},
 }
+#: The keys of CASES that are not Reading fields: the quaternion order, judged by check_quaternion_order.
+ORDER_KEYS = {"camera_quaternions": "--camera-quaternion-order wxyz", "robot_quaternions": "--robot-quaternion-order wxyz"}
 
 CAM2BASE_EYE_TO_HAND = np.eye(4)
 CAM2BASE_EYE_TO_HAND[:3, :3] = Rotation.from_rotvec([2.2, 0.3, -0.4]).as_matrix()
@@ -92,7 +100,19 @@ def write_as(P, Q, truth: dict):
         P[:, :3, 3] *= 1e3
     if truth.get("robot_units") == "mm":
         Q[:, :3, 3] *= 1e3
+    # scalar-first numbers read scalar-last: q's numbers rolled by one
+    if truth.get("camera_quaternions") == "wxyz":
+        P = _rolled(P)
+    if truth.get("robot_quaternions") == "wxyz":
+        Q = _rolled(Q)
     return P, Q
+
+
+def _rolled(T):
+    out = T.copy()
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    out[:, :3, :3] = Rotation.from_quat(np.roll(q, 1, axis=1)).as_matrix()
+    return out
 
 
 def fused_error(P, Q, reading, X_true):
@@ -115,6 +135,16 @@ def run_one(seed, n, motion, noise, setup, case):
     truth = CASES[case]
     P, Q = write_as(P0, Q0, truth)
     stated = Reading(setup=setup)
+    # the files as TUM-layout files read scalar-last: the quaternion order is judged first (as solve does)
+    q_msg = check_quaternion_order(P, Q, stated, camera="xyzw", robot="xyzw")
+    order = [ORDER_KEYS[k] for k in truth if k in ORDER_KEYS]
+    if order:
+        ok = bool(q_msg) and q_msg.endswith("add " + " ".join(order))
+        err_r, err_t, sig = fused_error(P0, Q0, stated, X) if ok else (np.nan, np.nan, np.nan)
+        x_ok = bool(ok and np.isfinite(err_r) and (sig <= 5.0 or (err_r < 0.1 and err_t < 1.0)))
+        return ("right" if ok else "wrong"), q_msg, x_ok, (err_r, err_t, sig)
+    if q_msg:
+        return "wrong", q_msg, False, (np.nan, np.nan, np.nan)
     right = Reading(setup=setup, **truth)
     c = check_reading(P, Q, stated)
     if case == "right":

@@ -73,6 +73,7 @@ from __future__ import annotations
 
 from calib.errors import HandeyeError
 
+import itertools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -93,6 +94,7 @@ __all__ = [
     "result_frames",
     "camera_offset_m",
     "check_reading",
+    "check_quaternion_order",
 ]
 
 #: ``--camera-poses`` values: what a camera pose in the file is (the first is the default).
@@ -577,6 +579,90 @@ def _x_name(setup: str) -> str:
 
 def _changes(a: Reading, b: Reading) -> int:
     return sum(getattr(a, k) != getattr(b, k) for k in ("camera_poses", "robot_poses", "camera_units", "robot_units"))
+
+
+def _reordered(poses: np.ndarray, stated: str) -> np.ndarray:
+    """The poses with each rotation's quaternion numbers read in the other order (``calib.io.QUATERNION_ORDERS``).
+
+    A file of ``c1 c2 c3 c4`` read scalar-last gave q = (c1, c2, c3, c4); read scalar-first
+    it gives (c2, c3, c4, c1), q's numbers rolled back by one, and the other way round. The
+    sign of q (either is the rotation) does not matter.
+    """
+    q = Rotation.from_matrix(poses[:, :3, :3]).as_quat()
+    out = poses.copy()
+    out[:, :3, :3] = Rotation.from_quat(np.roll(q, -1 if stated == "xyzw" else 1, axis=1)).as_matrix()
+    return out
+
+
+def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = None, *, camera: str | None = None,
+                           robot: str | None = None, max_offset_m: float | None = None,
+                           config: ConventionConfig | None = None, what: str = "") -> str:
+    """Whether the quaternions of a header-less file were read in their order: '' or a one-line refusal.
+
+    ``camera``, ``robot``: the order a file's quaternions were read in (``"xyzw"`` or ``"wxyz"``),
+    or None for a file whose rotations are not four numbers of unknown order (a header names
+    them, or they are rotation vectors or matrices). Four numbers read in the wrong order are
+    another rotation: the numbers permuted, an improper orthogonal map of the unit
+    quaternions, i.e. ``q -> a conj(q) b`` for fixed unit a, b. The motion angles (the
+    quaternions' dot products) do not see it; the hand-eye relation does, as an inverted
+    rotation whose translations no longer fit. So :func:`check_reading` is asked under every
+    order of the files in question, and the order as read is refused when another order's
+    translation residual (the fit with a free unit ratio, whatever the directions and units)
+    is at least ``min_factor`` times smaller and some reading is consistent and plausible
+    with it, or when the stated reading does not fit as read and fits, with a smaller
+    residual, under another order (with translation noise as large as 1 % of the lengths,
+    the residuals alone differ by less). The directions and units are then judged as usual
+    (named after ``then``).
+    """
+    from calib.io import QUATERNION_ORDERS
+
+    stated = Reading() if stated is None else stated
+    P, Q = _stack(camera_poses, "camera poses"), _stack(robot_poses, "robot poses")
+    free = [(name, order) for name, order in (("camera", camera), ("robot", robot)) if order is not None]
+    for name, order in free:
+        if order not in QUATERNION_ORDERS:
+            raise HandeyeError(f"--{name}-quaternion-order: expected one of {', '.join(QUATERNION_ORDERS)}, "
+                               f"got {order!r}")
+    if not free or len(P) < 3 or len(P) != len(Q):
+        return ""
+
+    cfg = config or ConventionConfig()
+
+    def check(flips) -> ConventionCheck:
+        Pf, Qf = P, Q
+        for (name, order), flip in zip(free, flips):
+            if flip and name == "camera":
+                Pf = _reordered(P, order)
+            elif flip:
+                Qf = _reordered(Q, order)
+        return check_reading(Pf, Qf, stated, max_offset_m=max_offset_m, config=cfg)
+
+    as_read = check((False,) * len(free))
+    if not as_read.determined or not np.isfinite(as_read.noise_translation_mm):
+        return ""
+    others = [(flips, check(flips)) for flips in itertools.product((False, True), repeat=len(free)) if any(flips)]
+    others = [(flips, c) for flips, c in others if np.isfinite(c.noise_translation_mm)
+              and any(f.consistent and f.plausible for f in c.fits)]
+    if not others:
+        return ""
+    # the order under which the stated reading itself fits comes first, then the smallest residual
+    flips, c = min(others, key=lambda fc: (not (fc[1].stated.consistent and fc[1].stated.plausible),
+                                           fc[1].noise_translation_mm))
+    # ... as long as no reading in the stated units fits as read (a wrong direction would: a quaternion
+    # read in the wrong order turns its rotation as an inverse does, and only the translations tell)
+    same_units = any(f.consistent and f.plausible and f.reading.camera_units == stated.camera_units
+                     and f.reading.robot_units == stated.robot_units for f in as_read.fits)
+    fixes_stated = (c.stated.consistent and c.stated.plausible and not same_units
+                    and c.noise_translation_mm < as_read.noise_translation_mm)
+    if not fixes_stated and c.noise_translation_mm * cfg.min_factor > as_read.noise_translation_mm:
+        return ""
+    opts = [f"--{name}-quaternion-order {next(o for o in QUATERNION_ORDERS if o != order)}"
+            for (name, order), flip in zip(free, flips) if flip]
+    then = f"; then {c.message.split(': add ', 1)[-1]}" if c.refused and ": add " in c.message else ""
+    prefix = f"{what}: " if what else ""
+    return (f"{prefix}the translations fit {as_read.noise_translation_mm / c.noise_translation_mm:.3g}x better "
+            f"with the quaternions read in the other order (residual {as_read.noise_translation_mm:.3g} mm as "
+            f"read, {c.noise_translation_mm:.3g} mm so): add {' '.join(opts)}{then}")
 
 
 def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, max_offset_m: float | None = None,

@@ -35,6 +35,7 @@ __all__ = [
     "POSE_COLUMNS",
     "POSE_LAYOUTS",
     "QUATERNION_COLUMNS",
+    "QUATERNION_ORDERS",
     "ROBOT_VECTOR_COLUMNS",
     "MAX_ABS_TRANSLATION",
     "MAX_ROTATION_VECTOR",
@@ -252,6 +253,9 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
 #: text, and lines of ``t x y z qx qy qz qw`` without a header (the TUM trajectory format, which ETH's
 #: hand_eye_calibration also writes, comma-separated).
 POSE_LAYOUTS = ("track", "robot", "quaternion", "matrix", "tum")
+#: Orders of the four quaternion numbers of a header-less ``"tum"`` line: scalar-last (TUM, ROS, SciPy)
+#: or scalar-first (Eigen, MATLAB, EuRoC). A quaternion CSV's header names its columns instead.
+QUATERNION_ORDERS = ("xyzw", "wxyz")
 #: Columns a quaternion CSV must name (any order, more allowed); ``qx..qw`` scalar-last.
 QUATERNION_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
 #: Other spellings of :data:`QUATERNION_COLUMNS` in a header (matched after lower-casing and removing
@@ -588,27 +592,34 @@ def _lines_of_numbers(text: str, count: int, meaning: str, out: _Collector):
         yield k, k + 1, tokens
 
 
-def read_tum_text(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
+def read_tum_text(path, *, what: str = "pose", warn: Callable[[str], None] | None = None,
+                  order: str = "xyzw") -> PoseFile:
     """Read lines of ``t x y z qx qy qz qw`` without a header: the TUM trajectory format.
 
     Separated by spaces or commas (ETH's hand_eye_calibration writes this order as CSV); blank
-    lines and ``#`` comments are skipped. The quaternion is scalar-last (Hamilton), as in the
-    quaternion CSV, with the same checks: a row that is not 8 finite numbers, whose quaternion
-    is off unit norm by more than :data:`QUATERNION_NORM_TOL` or whose translation is absurd
-    is damaged.
+    lines and ``#`` comments are skipped. The quaternion is scalar-last (Hamilton) by default;
+    ``order="wxyz"`` reads ``t x y z qw qx qy qz`` (scalar-first, as EuRoC's files and Eigen
+    write it). The checks are the quaternion CSV's: a row that is not 8 finite numbers, whose
+    quaternion is off unit norm by more than :data:`QUATERNION_NORM_TOL` or whose translation
+    is absurd is damaged.
 
     Returns
     -------
     PoseFile
         ``layout = "tum"``; ``poses`` as written (direction and unit of the file).
     """
+    if order not in QUATERNION_ORDERS:
+        raise HandeyeError(f"quaternion order: expected one of {', '.join(QUATERNION_ORDERS)}, got {order!r}")
+    scalar_first = order == "wxyz"
+    meaning = "t x y z qw qx qy qz" if scalar_first else "t x y z qx qy qz qw"
     out = _Collector(path, what, warn)
-    for _, lineno, tokens in _lines_of_numbers(_read_text(path, what), 8, "t x y z qx qy qz qw", out):
+    for _, lineno, tokens in _lines_of_numbers(_read_text(path, what), 8, meaning, out):
         t = (_floats(tokens[:1]) or [math.nan])[0]
         if not math.isfinite(t):
             out.skip(lineno, f"t: expected a finite number, got {tokens[0][:30]!r}")
             continue
-        _add_quaternion_row(out, lineno, t, tokens[1:])
+        fields = tokens[1:4] + tokens[5:8] + tokens[4:5] if scalar_first else tokens[1:]
+        _add_quaternion_row(out, lineno, t, fields)
     return out.result("tum")
 
 
@@ -657,7 +668,8 @@ def read_matrix_text(path, *, what: str = "pose", warn: Callable[[str], None] | 
     return out.result("matrix")
 
 
-def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | None = None) -> PoseFile:
+def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | None = None,
+                   quaternion_order: str = "xyzw") -> PoseFile:
     """Read a pose file in any layout but robot.csv's: the dispatcher of :func:`detect_pose_layout`.
 
     ``"track"`` goes to :func:`read_poses_csv`, ``"quaternion"`` to :func:`read_quaternion_csv`,
@@ -674,6 +686,8 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
         ``"pose"`` (camera poses) or ``"robot"``: for the messages and the layout checks.
     warn : callable(str), optional
         Receives one line per skipped row (default: print it to stderr).
+    quaternion_order : str
+        Of a ``"tum"`` file (:data:`QUATERNION_ORDERS`); other layouts say what their numbers are.
 
     Returns
     -------
@@ -695,7 +709,7 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
     if layout == "quaternion":
         return read_quaternion_csv(path, what=what, warn=warn)
     if layout == "tum":
-        return read_tum_text(path, what=what, warn=warn)
+        return read_tum_text(path, what=what, warn=warn, order=quaternion_order)
     return read_matrix_text(path, what=what, warn=warn)
 
 

@@ -37,6 +37,13 @@ def add_arguments(parser) -> None:
                         help="true cam2gripper (a session's truth.yaml): enables --rms truth and reports the error")
     parser.add_argument("--max-gap", type=float, default=0.5, metavar="SECONDS",
                         help="longest gap between robot samples to interpolate across (default 0.5 s)")
+    parser.add_argument("--quaternion-order", default=None, metavar="ORDER",
+                        help="the quaternions of header-less t,x,y,z + 4 files (TUM layout): xyzw (default, "
+                             "scalar-last: TUM, ROS) or wxyz (scalar-first: EuRoC, Eigen), both files")
+    parser.add_argument("--camera-quaternion-order", default=None, metavar="ORDER",
+                        help="the same for the camera file alone (overrides --quaternion-order)")
+    parser.add_argument("--robot-quaternion-order", default=None, metavar="ORDER",
+                        help="the same for the robot file alone (overrides --quaternion-order)")
 
 
 def _warn(line: str) -> None:
@@ -64,26 +71,40 @@ def _load_truth(path):
     return X
 
 
-def _read_robot(path, max_gap: float):
-    """(PoseTrack of the robot poses as written, damaged rows) in any layout."""
+def _read_robot(path, max_gap: float, quaternion_order: str):
+    """(PoseTrack of the robot poses as written, damaged rows, layout) in any layout."""
     from calib.io import detect_pose_layout, read_pose_file, skipped_detail
     from robot.replay import read_robot_csv
     from robot.track import PoseTrack
 
     if detect_pose_layout(path, "robot") == "robot":
         robot = read_robot_csv(path, warn=_warn, max_gap=max_gap)
-        return robot.track, robot.rows_skipped
-    pf = read_pose_file(path, what="robot", warn=_warn)
+        return robot.track, robot.rows_skipped, "robot"
+    pf = read_pose_file(path, what="robot", warn=_warn, quaternion_order=quaternion_order)
     if len(pf.t) < 2:
         raise HandeyeError(f"{path}: expected at least 2 usable robot rows, got {len(pf.t)}"
                            f"{skipped_detail(pf.warnings, path)}")
-    return PoseTrack(pf.t, pf.poses, max_gap=max_gap), pf.rows_skipped + pf.rows_duplicate
+    return PoseTrack(pf.t, pf.poses, max_gap=max_gap), pf.rows_skipped + pf.rows_duplicate, pf.layout
+
+
+def _quaternion_orders(args) -> tuple[str, str]:
+    """(camera, robot) quaternion order of the TUM layout, from the three options."""
+    from calib.io import QUATERNION_ORDERS
+
+    both = args.quaternion_order or "xyzw"
+    orders = (args.camera_quaternion_order or both, args.robot_quaternion_order or both)
+    for opt, value in (("--quaternion-order", both), ("--camera-quaternion-order", orders[0]),
+                       ("--robot-quaternion-order", orders[1])):
+        if value not in QUATERNION_ORDERS:
+            raise HandeyeError(f"{opt}: expected one of {', '.join(QUATERNION_ORDERS)}, got {value!r}")
+    return orders
 
 
 def run(args) -> int:
     from types import SimpleNamespace
 
     from calib.files import check_not_an_input, check_output_path
+    from calib.conventions import check_quaternion_order
     from calib.io import read_pose_file, skipped_detail
     from handeye.options import reading_from_args
     from handeye.result_json import write_result
@@ -96,14 +117,15 @@ def run(args) -> int:
     if not (args.max_gap > 0 and args.max_gap < float("inf")):
         raise HandeyeError(f"--max-gap: expected a positive number of seconds, got {args.max_gap}")
     reading = reading_from_args(args)
+    camera_order, robot_order = _quaternion_orders(args)
     truth = _load_truth(args.truth) if args.truth else None
     if args.rms == "truth" and truth is None:
         raise HandeyeError("--rms truth needs --truth TRUTH.yaml")
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth, use_fused=not args.no_fuse,
                           setup=reading.setup)
 
-    poses = read_pose_file(args.poses, what="pose", warn=_warn)
-    track, robot_rows_skipped = _read_robot(args.robot, args.max_gap)
+    poses = read_pose_file(args.poses, what="pose", warn=_warn, quaternion_order=camera_order)
+    track, robot_rows_skipped, robot_layout = _read_robot(args.robot, args.max_gap, robot_order)
     if poses.t.size == 0:
         raise HandeyeError(f"{args.poses}: no usable pose rows ({poses.rows_skipped} damaged, "
                            f"{poses.rows_without_pose} without the marker"
@@ -121,12 +143,22 @@ def run(args) -> int:
     solver.count_unused_from(unused)
     solver.count_unused(POSE_ROW_KEY, poses.rows_skipped + poses.rows_duplicate)
     solver.count_unused("marker not found", poses.rows_without_pose)
+    # four numbers of unknown order (the TUM layout) are asked first: a wrong order spoils every reading
+    refused = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
+                                     camera=camera_order if poses.layout == "tum" else None,
+                                     robot=robot_order if robot_layout == "tum" else None,
+                                     max_offset_m=args.max_offset_m, what=f"{args.poses} + {args.robot}")
+    if refused:
+        raise HandeyeError(refused)
     stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
                                       what=f"{args.poses} + {args.robot}", warn=_warn)
     for t, cam2marker, gripper2base in stations:
         solver.add(t, cam2marker, gripper2base)
     extra = {"robot_rows_skipped": robot_rows_skipped,
-             "inputs": {"poses": str(args.poses), "robot": str(args.robot), "poses_layout": poses.layout},
+             "inputs": {"poses": str(args.poses), "robot": str(args.robot), "poses_layout": poses.layout,
+                        "robot_layout": robot_layout,
+                        **({"poses_quaternion_order": camera_order} if poses.layout == "tum" else {}),
+                        **({"robot_quaternion_order": robot_order} if robot_layout == "tum" else {})},
              **checked}
     result = solver.result(extra)
     write_result(args.out, result)

@@ -243,6 +243,41 @@ def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
     assert not c.refused and any("cam2base" in n and n.endswith("give --units m") for n in c.notes)
 
 
+def _quaternions_rolled(T, k):
+    """The poses as a header-less file of another quaternion order reads them: q's numbers rolled by k."""
+    out = T.copy()
+    out[:, :3, :3] = Rotation.from_quat(np.roll(Rotation.from_matrix(T[:, :3, :3]).as_quat(), k, axis=1)).as_matrix()
+    return out
+
+
+@pytest.mark.parametrize("wrong", ["robot", "camera", "both"])
+def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong):
+    # A scalar-first file (w, x, y, z) read scalar-last: the motion angles agree all the same (a
+    # permutation keeps the quaternions' dot products), the hand-eye relation does not.
+    from calib.conventions import check_quaternion_order
+    P, Q, X, _ = stations(31, n=30)
+    Pf = _quaternions_rolled(P, 1) if wrong in ("camera", "both") else P     # w-first numbers, read xyzw
+    Qf = _quaternions_rolled(Q, 1) if wrong in ("robot", "both") else Q
+    msg = check_quaternion_order(Pf, Qf, camera="xyzw", robot="xyzw", what="a + b")
+    want = {"robot": ["--robot-quaternion-order wxyz"], "camera": ["--camera-quaternion-order wxyz"],
+            "both": ["--camera-quaternion-order wxyz", "--robot-quaternion-order wxyz"]}[wrong]
+    assert msg.startswith("a + b: ") and msg.endswith("add " + " ".join(want)), msg
+    assert check_quaternion_order(P, Q, camera="xyzw", robot="xyzw") == ""            # the right order
+    assert check_quaternion_order(Pf, Qf) == ""                                        # no file in question
+    # a file read scalar-first that was scalar-last: the other way round
+    assert check_quaternion_order(P, _quaternions_rolled(Q, -1), robot="wxyz").endswith(
+        "add --robot-quaternion-order xyzw")
+    with pytest.raises(ValueError, match="--robot-quaternion-order"):
+        check_quaternion_order(P, Q, robot="wxzy")
+
+
+def test_a_wrong_quaternion_order_and_a_wrong_direction_are_both_named():
+    from calib.conventions import check_quaternion_order
+    P, Q, _, _ = stations(32, n=30)
+    msg = check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw")
+    assert "add --robot-quaternion-order wxyz; then --camera-poses marker2cam" in msg, msg
+
+
 def test_data_that_do_not_rotate_are_not_judged():
     s = simulate_stream(3, 30, motion="pure-translation")
     Pf, Qf = as_files(s.cam2marker, s.gripper2base, WRONG["camera direction"])

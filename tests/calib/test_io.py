@@ -121,6 +121,19 @@ def test_tum_and_eth_files_are_the_same_poses(tmp_path, style):
     np.testing.assert_allclose(got.poses, P, atol=1e-12)
 
 
+def test_tum_scalar_first_order_reads_the_poses_written(tmp_path):
+    t, P = _poses(seed=6, n=5)
+    q = Rotation.from_matrix(P[:, :3, :3]).as_quat()
+    p = tmp_path / "euroc.txt"     # t x y z qw qx qy qz, as EuRoC and Eigen write quaternions
+    p.write_text("".join(" ".join(repr(float(v)) for v in (ti, *Pi[:3, 3], qi[3], *qi[:3])) + "\n"
+                         for ti, Pi, qi in zip(t, P, q)))
+    got = read_pose_file(p, quaternion_order="wxyz")
+    np.testing.assert_allclose(got.poses, P, atol=1e-12)
+    assert not np.allclose(read_pose_file(p).poses, P, atol=1e-3)      # read scalar-last: other rotations
+    with pytest.raises(ValueError, match="quaternion order"):
+        read_pose_file(p, quaternion_order="zyxw")
+
+
 def test_tum_damaged_rows_are_skipped_and_named(tmp_path):
     p = tmp_path / "traj.txt"
     p.write_text("# a comment\n"

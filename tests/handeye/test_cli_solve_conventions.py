@@ -39,6 +39,18 @@ def _write_quaternions(path, t, T):
             f.write(",".join(repr(float(v)) for v in (*qi, ti, *Ti[:3, 3])) + "\n")
 
 
+def _write_tum(path, t, T, *, sep=" ", header=None, scalar_first=False):
+    """Header-less lines t x y z qx qy qz qw (TUM, ETH), or t x y z qw qx qy qz (EuRoC, Eigen)."""
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    if scalar_first:
+        q = np.roll(q, 1, axis=1)
+    with open(path, "w") as f:
+        if header:
+            f.write(header + "\n")
+        for ti, Ti, qi in zip(t, T, q):
+            f.write(sep.join(repr(float(v)) for v in (ti, *Ti[:3, 3], *qi)) + "\n")
+
+
 def _write_matrices(path, T, sep=" "):
     with open(path, "w") as f:
         for Ti in T:
@@ -72,14 +84,8 @@ def test_eth_and_tum_files_as_those_tools_write_them(tmp_path, capsys):
     # ETH hand_eye_calibration's CSV (t, x, y, z, q_x, q_y, q_z, q_w; here without a header) for the camera
     # and a TUM trajectory (space-separated, '#' header) for the robot, sampled at other times: joined by t.
     t, P, Q, X = _stations(4, n=40)
-    qc, qr = Rotation.from_matrix(P[:, :3, :3]).as_quat(), Rotation.from_matrix(Q[:, :3, :3]).as_quat()
-    with open(tmp_path / "eye.csv", "w") as f:
-        for ti, Ti, qi in zip(t, P, qc):
-            f.write(", ".join(repr(float(v)) for v in (ti, *Ti[:3, 3], *qi)) + "\n")
-    with open(tmp_path / "hand.txt", "w") as f:
-        f.write("# timestamp tx ty tz qx qy qz qw\n")
-        for ti, Ti, qi in zip(t, Q, qr):
-            f.write(" ".join(repr(float(v)) for v in (ti, *Ti[:3, 3], *qi)) + "\n")
+    _write_tum(tmp_path / "eye.csv", t, P, sep=", ")
+    _write_tum(tmp_path / "hand.txt", t, Q, header="# timestamp tx ty tz qx qy qz qw")
     out = tmp_path / "r.json"
     code, _, err = _solve(capsys, tmp_path / "eye.csv", tmp_path / "hand.txt", "--out", out)
     assert code == 0, err
@@ -87,6 +93,28 @@ def test_eth_and_tum_files_as_those_tools_write_them(tmp_path, capsys):
     assert r["inputs"]["poses_layout"] == "tum" and r["frames_used"] == 40
     assert tf.rotation_error_deg(np.array(r["cam2gripper"]), X) < 0.1
     assert 1e3 * tf.translation_error(np.array(r["cam2gripper"]), X) < 2.0
+
+
+def test_a_scalar_first_robot_file_is_refused_then_right_with_the_option(tmp_path, capsys):
+    # EuRoC-style lines (t x y z qw qx qy qz under a '#' header) read as TUM's scalar-last order
+    t, P, Q, X = _stations(5, n=40)
+    _write_tum(tmp_path / "eye.txt", t, P)
+    _write_tum(tmp_path / "hand.csv", t, Q, sep=",", header="#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z",
+               scalar_first=True)
+    out = tmp_path / "r.json"
+    code, _, err = _solve(capsys, tmp_path / "eye.txt", tmp_path / "hand.csv", "--out", out)
+    assert code == 2 and len(err) == 1 and err[0].endswith("add --robot-quaternion-order wxyz"), err
+    assert not out.exists()
+    code, _, err = _solve(capsys, tmp_path / "eye.txt", tmp_path / "hand.csv", "--out", out,
+                          "--robot-quaternion-order", "wxyz")
+    assert code == 0, err
+    r = json.loads(out.read_text())
+    assert r["inputs"]["robot_quaternion_order"] == "wxyz" and r["inputs"]["poses_quaternion_order"] == "xyzw"
+    assert tf.rotation_error_deg(np.array(r["cam2gripper"]), X) < 0.1
+    assert 1e3 * tf.translation_error(np.array(r["cam2gripper"]), X) < 2.0
+    code, _, err = _solve(capsys, tmp_path / "eye.txt", tmp_path / "hand.csv", "--out", out,
+                          "--quaternion-order", "wzyx")
+    assert code == 2 and len(err) == 1 and "--quaternion-order" in err[0]
 
 
 @pytest.mark.parametrize("truth,option", [
