@@ -91,8 +91,9 @@ def _quaternion_orders(args) -> tuple[str, str]:
     """(camera, robot) quaternion order of the TUM layout, from the three options."""
     from calib.io import QUATERNION_ORDERS
 
-    both = args.quaternion_order or "xyzw"
-    orders = (args.camera_quaternion_order or both, args.robot_quaternion_order or both)
+    both = "xyzw" if args.quaternion_order is None else args.quaternion_order
+    orders = tuple(both if one is None else one for one in (args.camera_quaternion_order,
+                                                            args.robot_quaternion_order))
     for opt, value in (("--quaternion-order", both), ("--camera-quaternion-order", orders[0]),
                        ("--robot-quaternion-order", orders[1])):
         if value not in QUATERNION_ORDERS:

@@ -73,12 +73,15 @@ def reading_from_args(args, setup_default: str = "eye-in-hand"):
     from calib.conventions import UNITS, Reading
     from calib.errors import HandeyeError
 
-    units = getattr(args, "units", None) or "m"
+    def given(name, default):       # an option left out is None; an empty value is a value, and refused
+        value = getattr(args, name, None)
+        return default if value is None else value
+
+    units = given("units", "m")
     if units not in UNITS:
         raise HandeyeError(f"--units: expected one of {', '.join(UNITS)}, got {units!r}")
-    camera_units = getattr(args, "camera_units", None) or (units if hasattr(args, "camera_poses") else "m")
-    return Reading(camera_poses=getattr(args, "camera_poses", None) or "cam2marker",
-                   robot_poses=getattr(args, "robot_poses", None) or "gripper2base",
-                   camera_units=camera_units,
-                   robot_units=getattr(args, "robot_units", None) or units,
-                   setup=getattr(args, "setup", None) or setup_default)
+    return Reading(camera_poses=given("camera_poses", "cam2marker"),
+                   robot_poses=given("robot_poses", "gripper2base"),
+                   camera_units=given("camera_units", units if hasattr(args, "camera_poses") else "m"),
+                   robot_units=given("robot_units", units),
+                   setup=given("setup", setup_default))

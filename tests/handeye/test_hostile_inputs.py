@@ -765,6 +765,14 @@ def _gen_solve():
         exp = "any" if val == "1e308" else "error"
         case(f"solve/--max-gap={val}", solve(extra=("--max-gap", val)), exp, names=["--max-gap"],
              writes=REPLAY_WRITES)
+    for opt in ("--quaternion-order", "--camera-quaternion-order", "--robot-quaternion-order", "--units",
+                "--camera-units", "--robot-units", "--camera-poses", "--robot-poses", "--setup"):
+        for val in ("wzyx", "", "XYZW "):
+            case(f"solve/{opt}={val!r}", solve(extra=(opt, val)), names=[opt])
+    for val in ("1e12", "1.7e18"):        # a header-less file stamped in ms or ns since 1970
+        case(f"solve/tum-times-{val}", lambda ctx, v=val: [
+            "solve", ctx.put("eye.txt", "".join(f"{float(v) + k} 0 0 0.5 0 0 0 1\n" for k in range(4))),
+            str(ctx.base["robot"]), "--out", ctx.out()], names=["eye.txt"])
     for vid, out in _out_family():
         case(f"solve/--out/{vid}", lambda ctx, out=out: ["solve", str(ctx.base["poses"]), str(ctx.base["robot"]),
                                                          "--out", out(ctx)], names=["--out"])
