@@ -596,8 +596,14 @@ def _reordered(poses: np.ndarray, stated: str) -> np.ndarray:
 
 def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = None, *, camera: str | None = None,
                            robot: str | None = None, max_offset_m: float | None = None,
-                           config: ConventionConfig | None = None, what: str = "") -> str:
-    """Whether the quaternions of a header-less file were read in their order: '' or a one-line refusal.
+                           config: ConventionConfig | None = None, what: str = "") -> tuple[str, str]:
+    """Whether the quaternions of a header-less file were read in their order.
+
+    Returns ``(refusal, also)``: a one-line refusal naming the option, or ''; and, where the
+    order is not refused, the stated reading does not fit as read and another order gives a
+    consistent, plausible reading with a translation residual within ``min_factor`` times
+    the one as read, that order's options (for the caller to name beside the reading
+    check's own verdict: the data do not tell the two apart), or ''.
 
     ``camera``, ``robot``: the order a file's quaternions were read in (``"xyzw"`` or ``"wxyz"``),
     or None for a file whose rotations are not four numbers of unknown order (a header names
@@ -624,7 +630,7 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
             raise HandeyeError(f"--{name}-quaternion-order: expected one of {', '.join(QUATERNION_ORDERS)}, "
                                f"got {order!r}")
     if not free or len(P) < 3 or len(P) != len(Q):
-        return ""
+        return "", ""
 
     cfg = config or ConventionConfig()
 
@@ -639,12 +645,12 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
 
     as_read = check((False,) * len(free))
     if not as_read.determined or not np.isfinite(as_read.noise_translation_mm):
-        return ""
+        return "", ""
     others = [(flips, check(flips)) for flips in itertools.product((False, True), repeat=len(free)) if any(flips)]
     others = [(flips, c) for flips, c in others if np.isfinite(c.noise_translation_mm)
               and any(f.consistent and f.plausible for f in c.fits)]
     if not others:
-        return ""
+        return "", ""
     # the order under which the stated reading itself fits comes first, then the smallest residual
     flips, c = min(others, key=lambda fc: (not (fc[1].stated.consistent and fc[1].stated.plausible),
                                            fc[1].noise_translation_mm))
@@ -654,15 +660,18 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
                      and f.reading.robot_units == stated.robot_units for f in as_read.fits)
     fixes_stated = (c.stated.consistent and c.stated.plausible and not same_units
                     and c.noise_translation_mm < as_read.noise_translation_mm)
-    if not fixes_stated and c.noise_translation_mm * cfg.min_factor > as_read.noise_translation_mm:
-        return ""
     opts = [f"--{name}-quaternion-order {next(o for o in QUATERNION_ORDERS if o != order)}"
             for (name, order), flip in zip(free, flips) if flip]
+    if not fixes_stated and c.noise_translation_mm * cfg.min_factor > as_read.noise_translation_mm:
+        # not decided: where the stated reading does not fit and the other order fits about as well,
+        # the caller names it beside the reading check's verdict
+        close = c.noise_translation_mm <= cfg.min_factor * as_read.noise_translation_mm
+        return "", (" ".join(opts) if close and not as_read.stated.consistent else "")
     then = f"; then {c.message.split(': add ', 1)[-1]}" if c.refused and ": add " in c.message else ""
     prefix = f"{what}: " if what else ""
     return (f"{prefix}the translations fit {as_read.noise_translation_mm / c.noise_translation_mm:.3g}x better "
             f"with the quaternions read in the other order (residual {as_read.noise_translation_mm:.3g} mm as "
-            f"read, {c.noise_translation_mm:.3g} mm so): add {' '.join(opts)}{then}")
+            f"read, {c.noise_translation_mm:.3g} mm so): add {' '.join(opts)}{then}"), ""
 
 
 def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, max_offset_m: float | None = None,

@@ -145,14 +145,22 @@ def run(args) -> int:
     solver.count_unused(POSE_ROW_KEY, poses.rows_skipped + poses.rows_duplicate)
     solver.count_unused("marker not found", poses.rows_without_pose)
     # four numbers of unknown order (the TUM layout) are asked first: a wrong order spoils every reading
-    refused = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
-                                     camera=camera_order if poses.layout == "tum" else None,
-                                     robot=robot_order if robot_layout == "tum" else None,
-                                     max_offset_m=args.max_offset_m, what=f"{args.poses} + {args.robot}")
+    refused, also = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
+                                           camera=camera_order if poses.layout == "tum" else None,
+                                           robot=robot_order if robot_layout == "tum" else None,
+                                           max_offset_m=args.max_offset_m, what=f"{args.poses} + {args.robot}")
     if refused:
         raise HandeyeError(refused)
-    stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
-                                      what=f"{args.poses} + {args.robot}", warn=_warn)
+    # not decided, but the other order fits too while no reading in the stated units does: said beside
+    other_order = f" (or the quaternions are in the other order: add {also})" if also else ""
+    try:
+        stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
+                                          what=f"{args.poses} + {args.robot}", warn=_warn)
+    except HandeyeError as exc:
+        raise HandeyeError(f"{exc}{other_order}") from None
+    if also:
+        _warn(f"{args.poses} + {args.robot}: the poses do not fit as stated, and they fit about as well with the "
+              f"quaternions read in the other order: if that is what the files hold, add {also}")
     for t, cam2marker, gripper2base in stations:
         solver.add(t, cam2marker, gripper2base)
     extra = {"robot_rows_skipped": robot_rows_skipped,
