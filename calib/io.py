@@ -272,6 +272,12 @@ MAX_ABS_TRANSLATION = 1e6
 MAX_ROTATION_VECTOR = 4.0 * math.pi
 #: Largest |t| (seconds) of a pose or robot row: a controller's time since boot or a Unix time stay far below.
 MAX_ABS_TIME = 1e10
+#: Largest | |q| - 1 | of a quaternion row: quaternions written with 3 decimals stay well inside,
+#: a corrupted component does not. Rows inside are normalised (SciPy), rows outside are damaged.
+QUATERNION_NORM_TOL = 1e-2
+#: Largest |R^T R - I| (elementwise) and |last row - [0, 0, 0, 1]| of a matrix row: 4x4 matrices
+#: written with 4 decimals stay inside. Rows inside get the nearest rotation (SVD).
+MATRIX_RIGID_TOL = 1e-3
 
 
 def skipped_detail(warnings, path) -> str:
@@ -292,12 +298,6 @@ def time_unit_hint(t: float) -> str:
         if lo <= a < lo * 1e3:
             return f" ({unit}? times must be seconds: divide by {factor})"
     return ""
-#: Largest | |q| - 1 | of a quaternion row: quaternions written with 3 decimals stay well inside,
-#: a corrupted component does not. Rows inside are normalised (SciPy), rows outside are damaged.
-QUATERNION_NORM_TOL = 1e-2
-#: Largest |R^T R - I| (elementwise) and |last row - [0, 0, 0, 1]| of a matrix row: 4x4 matrices
-#: written with 4 decimals stay inside. Rows inside get the nearest rotation (SVD).
-MATRIX_RIGID_TOL = 1e-3
 
 
 @dataclass(frozen=True)
