@@ -136,7 +136,7 @@ def run_one(seed, n, motion, noise, setup, case):
     P, Q = write_as(P0, Q0, truth)
     stated = Reading(setup=setup)
     # the files as TUM-layout files read scalar-last: the quaternion order is judged first (as solve does)
-    q_msg, _ = check_quaternion_order(P, Q, stated, camera="xyzw", robot="xyzw")
+    q_msg, _, _ = check_quaternion_order(P, Q, stated, camera="xyzw", robot="xyzw")
     order = [ORDER_KEYS[k] for k in truth if k in ORDER_KEYS]
     if order:
         ok = bool(q_msg) and q_msg.endswith("add " + " ".join(order))

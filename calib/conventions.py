@@ -596,14 +596,17 @@ def _reordered(poses: np.ndarray, stated: str) -> np.ndarray:
 
 def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = None, *, camera: str | None = None,
                            robot: str | None = None, max_offset_m: float | None = None,
-                           config: ConventionConfig | None = None, what: str = "") -> tuple[str, str]:
+                           config: ConventionConfig | None = None,
+                           what: str = "") -> tuple[str, str, ConventionCheck | None]:
     """Whether the quaternions of a header-less file were read in their order.
 
-    Returns ``(refusal, also)``: a one-line refusal naming the option, or ''; and, where the
+    Returns ``(refusal, also, as_read)``: a one-line refusal naming the option, or ''; and, where the
     order is not refused, the stated reading does not fit as read and another order gives a
     consistent, plausible reading with a translation residual within ``min_factor`` times
     the one as read, that order's options (for the caller to name beside the reading
-    check's own verdict: the data do not tell the two apart), or ''.
+    check's own verdict: the data do not tell the two apart), or ''; and the
+    :func:`check_reading` of the files as read (``what`` in its message), for the caller to
+    use rather than compute again, or None where none was made.
 
     ``camera``, ``robot``: the order a file's quaternions were read in (``"xyzw"`` or ``"wxyz"``),
     or None for a file whose rotations are not four numbers of unknown order (a header names
@@ -630,27 +633,27 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
             raise HandeyeError(f"--{name}-quaternion-order: expected one of {', '.join(QUATERNION_ORDERS)}, "
                                f"got {order!r}")
     if not free or len(P) < 3 or len(P) != len(Q):
-        return "", ""
+        return "", "", None
 
     cfg = config or ConventionConfig()
 
-    def check(flips) -> ConventionCheck:
+    def check(flips, what="") -> ConventionCheck:
         Pf, Qf = P, Q
         for (name, order), flip in zip(free, flips):
             if flip and name == "camera":
                 Pf = _reordered(P, order)
             elif flip:
                 Qf = _reordered(Q, order)
-        return check_reading(Pf, Qf, stated, max_offset_m=max_offset_m, config=cfg)
+        return check_reading(Pf, Qf, stated, max_offset_m=max_offset_m, config=cfg, what=what)
 
-    as_read = check((False,) * len(free))
+    as_read = check((False,) * len(free), what)
     if not as_read.determined or not np.isfinite(as_read.noise_translation_mm):
-        return "", ""
+        return "", "", as_read
     others = [(flips, check(flips)) for flips in itertools.product((False, True), repeat=len(free)) if any(flips)]
     others = [(flips, c) for flips, c in others if np.isfinite(c.noise_translation_mm)
               and any(f.consistent and f.plausible for f in c.fits)]
     if not others:
-        return "", ""
+        return "", "", as_read
     # the order under which the stated reading itself fits comes first, then the smallest residual
     flips, c = min(others, key=lambda fc: (not (fc[1].stated.consistent and fc[1].stated.plausible),
                                            fc[1].noise_translation_mm))
@@ -666,12 +669,12 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
         # not decided: where the stated reading does not fit and the other order fits about as well,
         # the caller names it beside the reading check's verdict
         close = c.noise_translation_mm <= cfg.min_factor * as_read.noise_translation_mm
-        return "", (" ".join(opts) if close and not as_read.stated.consistent else "")
+        return "", (" ".join(opts) if close and not as_read.stated.consistent else ""), as_read
     then = f"; then {c.message.split(': add ', 1)[-1]}" if c.refused and ": add " in c.message else ""
     prefix = f"{what}: " if what else ""
     return (f"{prefix}the translations fit {as_read.noise_translation_mm / c.noise_translation_mm:.3g}x better "
             f"with the quaternions read in the other order (residual {as_read.noise_translation_mm:.3g} mm as "
-            f"read, {c.noise_translation_mm:.3g} mm so): add {' '.join(opts)}{then}"), ""
+            f"read, {c.noise_translation_mm:.3g} mm so): add {' '.join(opts)}{then}"), "", as_read
 
 
 def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, max_offset_m: float | None = None,

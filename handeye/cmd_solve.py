@@ -145,17 +145,18 @@ def run(args) -> int:
     solver.count_unused(POSE_ROW_KEY, poses.rows_skipped + poses.rows_duplicate)
     solver.count_unused("marker not found", poses.rows_without_pose)
     # four numbers of unknown order (the TUM layout) are asked first: a wrong order spoils every reading
-    refused, also = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
-                                           camera=camera_order if poses.layout == "tum" else None,
-                                           robot=robot_order if robot_layout == "tum" else None,
-                                           max_offset_m=args.max_offset_m, what=f"{args.poses} + {args.robot}")
+    refused, also, as_read = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
+                                                    camera=camera_order if poses.layout == "tum" else None,
+                                                    robot=robot_order if robot_layout == "tum" else None,
+                                                    max_offset_m=args.max_offset_m,
+                                                    what=f"{args.poses} + {args.robot}")
     if refused:
         raise HandeyeError(refused)
     # not decided, but the other order fits too while no reading in the stated units does: said beside
     other_order = f" (or the quaternions are in the other order: add {also})" if also else ""
     try:
         stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
-                                          what=f"{args.poses} + {args.robot}", warn=_warn)
+                                          what=f"{args.poses} + {args.robot}", warn=_warn, check=as_read)
     except HandeyeError as exc:
         raise HandeyeError(f"{exc}{other_order}") from None
     if also:

@@ -117,7 +117,7 @@ def join_robot(rows, robot_track, *, stopgo: bool | None = None, time_offset: fl
     return pairs, skipped
 
 
-def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=None):
+def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=None, check=None):
     """The joined stations as the estimator takes them, once what the files hold is checked against them.
 
     Parameters
@@ -132,6 +132,9 @@ def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=Non
         Names the files in the message.
     warn : callable(str), optional
         Receives the check's notes (lines worth a warning when not refused).
+    check : calib.conventions.ConventionCheck, optional
+        ``check_reading`` of these pairs under ``reading`` already made (by
+        ``check_quaternion_order``): used instead of making it again.
 
     Returns
     -------
@@ -155,7 +158,7 @@ def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=Non
                                 "camera_units": reading.camera_units, "robot_units": reading.robot_units,
                                 "setup": reading.setup}}
     if len(pairs) >= 3:
-        c = check_reading(P, Q, reading, max_offset_m=max_offset_m, what=what)
+        c = check if check is not None else check_reading(P, Q, reading, max_offset_m=max_offset_m, what=what)
         if c.refused:
             raise HandeyeError(c.message)
         if warn is not None:

@@ -258,12 +258,12 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
     P, Q, X, _ = stations(31, n=30)
     Pf = _quaternions_rolled(P, 1) if wrong in ("camera", "both") else P     # w-first numbers, read xyzw
     Qf = _quaternions_rolled(Q, 1) if wrong in ("robot", "both") else Q
-    msg, also = check_quaternion_order(Pf, Qf, camera="xyzw", robot="xyzw", what="a + b")
+    msg, also, _ = check_quaternion_order(Pf, Qf, camera="xyzw", robot="xyzw", what="a + b")
     want = {"robot": ["--robot-quaternion-order wxyz"], "camera": ["--camera-quaternion-order wxyz"],
             "both": ["--camera-quaternion-order wxyz", "--robot-quaternion-order wxyz"]}[wrong]
     assert msg.startswith("a + b: ") and msg.endswith("add " + " ".join(want)) and also == "", msg
-    assert check_quaternion_order(P, Q, camera="xyzw", robot="xyzw") == ("", "")      # the right order
-    assert check_quaternion_order(Pf, Qf) == ("", "")                                  # no file in question
+    assert check_quaternion_order(P, Q, camera="xyzw", robot="xyzw")[:2] == ("", "")   # the right order
+    assert check_quaternion_order(Pf, Qf) == ("", "", None)                            # no file in question
     # a file read scalar-first that was scalar-last: the other way round
     assert check_quaternion_order(P, _quaternions_rolled(Q, -1), robot="wxyz")[0].endswith(
         "add --robot-quaternion-order xyzw")
@@ -274,7 +274,7 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
 def test_a_wrong_quaternion_order_and_a_wrong_direction_are_both_named():
     from calib.conventions import check_quaternion_order
     P, Q, _, _ = stations(32, n=30)
-    msg, _ = check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw")
+    msg, _, _ = check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw")
     assert "add --robot-quaternion-order wxyz; then --camera-poses marker2cam" in msg, msg
 
 
@@ -285,7 +285,7 @@ def test_when_the_translations_cannot_tell_the_other_order_is_named_beside():
     rng = np.random.default_rng(8000)
     s = simulate_stream(rng, 8, motion="bench-sweep", marker2base=CAM2BASE)
     P, Q = _quaternions_rolled(invert(s.cam2marker), 1), s.gripper2base
-    refused, also = check_quaternion_order(P, Q, Reading(setup="eye-to-hand"), camera="xyzw", robot="xyzw")
+    refused, also, _ = check_quaternion_order(P, Q, Reading(setup="eye-to-hand"), camera="xyzw", robot="xyzw")
     assert refused == "" and also == "--camera-quaternion-order wxyz"
     assert check_reading(P, Q, Reading(setup="eye-to-hand")).refused        # the reading check's own verdict
 
