@@ -35,10 +35,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from calib.fused import FusedEstimator  # noqa: E402
-from calib.online import OnlineCalibrator  # noqa: E402
-from calib.synthetic import simulate_stream  # noqa: E402
-from calib.transforms import invert  # noqa: E402
+from irhandeye.calib.fused import FusedEstimator  # noqa: E402
+from irhandeye.calib.online import OnlineCalibrator  # noqa: E402
+from irhandeye.calib.synthetic import simulate_stream  # noqa: E402
+from irhandeye.calib.transforms import invert  # noqa: E402
 
 CHECKPOINTS = (100, 1000, 10000)
 

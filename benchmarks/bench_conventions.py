@@ -31,10 +31,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from calib.conventions import Reading, check_quaternion_order, check_reading, estimator_inputs  # noqa: E402
-from calib.fused import FusedEstimator  # noqa: E402
-from calib.synthetic import simulate_stream  # noqa: E402
-from calib.transforms import invert, rotation_error_deg, translation_error  # noqa: E402
+from irhandeye.calib.conventions import Reading, check_quaternion_order, check_reading, estimator_inputs  # noqa: E402
+from irhandeye.calib.fused import FusedEstimator  # noqa: E402
+from irhandeye.calib.synthetic import simulate_stream  # noqa: E402
+from irhandeye.calib.transforms import invert, rotation_error_deg, translation_error  # noqa: E402
 
 #: True content of the files -> (what the user states, the reading that fixes it).
 CASES = {

@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from handeye.recorder import SessionRecorder  # noqa: E402
+from irhandeye.recorder import SessionRecorder  # noqa: E402
 
 
 def _frames(n: int, size: tuple[int, int]):

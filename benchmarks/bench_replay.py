@@ -37,7 +37,7 @@ FIXTURES = ("stopgo-raw", "continuous-rectified", "approach-35")
 
 
 def _handeye(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "handeye", *args], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "irhandeye", *args], capture_output=True, text=True)
 
 
 def _replay(session: Path, out: Path, policy: str = "adaptive") -> tuple[dict, float]:
@@ -53,7 +53,7 @@ def _errors(res: dict, session: Path) -> tuple[float, float]:
     import numpy as np
     import yaml
 
-    from calib.transforms import rotation_error_deg, translation_error
+    from irhandeye.calib.transforms import rotation_error_deg, translation_error
 
     X = np.array(res["cam2gripper"])
     X_true = np.array(yaml.safe_load((session / "truth.yaml").read_text())["cam2gripper"])
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     approach = ROOT / "fixtures" / "approach-35"
     print("\n| policy | calibrations | fused X vs truth |")
     print("| --- | --- | --- |")
-    from calib.online import POLICIES
+    from irhandeye.calib.online import POLICIES
 
     for policy in POLICIES:
         res, _ = _replay(approach, args.out_dir / f"approach-{policy}.json", policy)

@@ -4,10 +4,10 @@ Usage::
 
     python benchmarks/bench_scale.py [--trials 16] [--stations 500] [--repeats 1]
 
-Each configuration maps ``handeye.cmd_simulate.run_task`` over the same
+Each configuration maps ``irhandeye.cmd_simulate.run_task`` over the same
 ``--trials`` seeded trials (default motion model, the three policies, the
 fused X and the batch optimum; no OpenCV anchors) through
-``handeye.executor.map_tasks`` and times it (best of ``--repeats``). Ray runs
+``irhandeye.executor.map_tasks`` and times it (best of ``--repeats``). Ray runs
 on a local instance started once with every CPU here (its start-up time is
 printed apart, not counted); ``jobs`` bounds its tasks in flight. The results
 of every configuration are checked to be identical to the 1-worker local
@@ -25,8 +25,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from handeye.executor import default_jobs, map_tasks  # noqa: E402
-from handeye.cmd_simulate import run_task  # noqa: E402
+from irhandeye.executor import default_jobs, map_tasks  # noqa: E402
+from irhandeye.cmd_simulate import run_task  # noqa: E402
 
 
 def tasks_for(n: int, stations: int) -> list[dict]:

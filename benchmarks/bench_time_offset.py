@@ -7,7 +7,7 @@ cameras, 125 Hz robot, 120 frames, seeds and paths that no test or fixture
 uses), runs the vision pipeline on each once (``handeye track``), and then, for
 every camera clock offset in [-80, 80] ms, pairs the marker poses with the
 robot log three ways and calibrates each as ``handeye replay`` does (the online
-calibrator's fused X, ``handeye.cmd_replay.StreamSolver``):
+calibrator's fused X, ``irhandeye.cmd_replay.StreamSolver``):
 
 * ``0``: the robot pose at the frame's stamp (today's replay);
 * ``true``: at ``frame_t - offset`` with the true offset given as a number;
@@ -17,7 +17,7 @@ calibrator's fused X, ``handeye.cmd_replay.StreamSolver``):
 
 A session "rendered with offset tau" differs from the same session with none
 only in the stamps of ``frames.csv`` (the images are the same bytes:
-``tests/handeye/test_cli_render_time_offset.py``), so each session is rendered
+``tests/irhandeye/test_cli_render_time_offset.py``), so each session is rendered
 and tracked once and its stamps shifted; ``--check-render`` renders one session
 with ``--time-offset`` and checks that the tracked poses are the same.
 
@@ -56,14 +56,14 @@ FIXTURES = ("stopgo-raw", "approach-35", "continuous-rectified")
 
 
 def _handeye(*args: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", "handeye", *args], capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run([sys.executable, "-m", "irhandeye", *args], capture_output=True, text=True, cwd=ROOT)
     if proc.returncode != 0:
         raise SystemExit(f"handeye {' '.join(args)} failed: {proc.stderr.strip()[-400:]}")
 
 
 def track(session: Path, poses: Path, skip: bool) -> tuple[np.ndarray, np.ndarray]:
     """(t (n,), cam2marker (n, 4, 4)) of the frames where the marker was found."""
-    from calib.transforms import pose_vector_to_matrix
+    from irhandeye.calib.transforms import pose_vector_to_matrix
 
     if not (skip and poses.exists()):
         _handeye("track", str(session), "--out", str(poses))
@@ -75,8 +75,8 @@ def track(session: Path, poses: Path, skip: bool) -> tuple[np.ndarray, np.ndarra
 
 def solve(ft, P, robot, offset: float):
     """The X of ``handeye replay``'s result from the poses paired at ``ft - offset`` (None if no calibration)."""
-    from calib.errors import HandeyeError
-    from handeye.solving import StreamSolver
+    from irhandeye.calib.errors import HandeyeError
+    from irhandeye.solving import StreamSolver
 
     Q, ok = robot.track.poses_at(ft - offset)
     solver = StreamSolver("adaptive", "residual")
@@ -90,7 +90,7 @@ def solve(ft, P, robot, offset: float):
 
 
 def errors(X, X_true) -> tuple[float, float]:
-    from calib.transforms import rotation_error_deg, translation_error
+    from irhandeye.calib.transforms import rotation_error_deg, translation_error
 
     if X is None:
         return float("nan"), float("nan")
@@ -110,8 +110,8 @@ def main(argv=None) -> int:
                     help="also render t1 with --time-offset 0.04 and check its tracked poses equal t1's")
     args = ap.parse_args(argv)
 
-    from calib.time_offset import estimate_time_offset, offset_to_use
-    from robot.replay import read_robot_csv
+    from irhandeye.calib.time_offset import estimate_time_offset, offset_to_use
+    from irhandeye.robot.replay import read_robot_csv
 
     out = args.out_dir
     out.mkdir(parents=True, exist_ok=True)

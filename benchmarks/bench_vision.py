@@ -74,22 +74,22 @@ from pathlib import Path  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from calib.transforms import invert, rotation_error_deg  # noqa: E402
+from irhandeye.calib.transforms import invert, rotation_error_deg  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from vision.blobs import detect_blobs, frame_levels  # noqa: E402
-from vision.identify import identify  # noqa: E402
-from vision.pipeline import MarkerTracker  # noqa: E402
-from vision.pose import kabsch  # noqa: E402
-from vision.rig import make_rig  # noqa: E402
-from vision.session import load_session  # noqa: E402
-from vision.stereo import disparity_range, plausible_pairs  # noqa: E402
-from vision.track import read_frame_image  # noqa: E402
+from irhandeye.vision.blobs import detect_blobs, frame_levels  # noqa: E402
+from irhandeye.vision.identify import identify  # noqa: E402
+from irhandeye.vision.pipeline import MarkerTracker  # noqa: E402
+from irhandeye.vision.pose import kabsch  # noqa: E402
+from irhandeye.vision.rig import make_rig  # noqa: E402
+from irhandeye.vision.session import load_session  # noqa: E402
+from irhandeye.vision.stereo import disparity_range, plausible_pairs  # noqa: E402
+from irhandeye.vision.track import read_frame_image  # noqa: E402
 
 
 def render(out: Path, size: str, frames: int, seed: int, extra=()) -> Path:
-    from handeye.cli import main
+    from irhandeye.cli import main
 
     args = ["render", str(out), "--frames", str(frames), "--size", size, "--distortion", "--seed", str(seed),
             "--strays", "2", "--force", *extra]
@@ -184,7 +184,7 @@ class RemapOurs:
 def load_frames(session):
     imgs = [(read_frame_image(f.left), read_frame_image(f.right)) for f in session.frames]
     data = np.loadtxt(session.path / "truth_frames.csv", delimiter=",", skiprows=1, ndmin=2)
-    from calib.transforms import pose_vector_to_matrix
+    from irhandeye.calib.transforms import pose_vector_to_matrix
 
     truth = pose_vector_to_matrix(data[:, 1:7])
     return imgs, truth
@@ -260,8 +260,8 @@ def _visible_both(session):
 
 
 def sweep(root: Path, frames: int) -> int:
-    from vision.marker import make_marker
-    from vision.render import RenderConfig, render_views
+    from irhandeye.vision.marker import make_marker
+    from irhandeye.vision.render import RenderConfig, render_views
 
     print(f"acceptance sweep: {len(SWEEP)} sessions x {frames} frames, fresh seeds")
     print(f"  {'session':40s} {'eligible':>8s} {'found':>13s}  at 0.5-1.2 m: rot p95 / max, pos p95 / max"
@@ -323,7 +323,7 @@ def sweep(root: Path, frames: int) -> int:
 def end_to_end(session, tracker, jobs_list, repeats):
     """Frames per second of ``track_session`` (read, decode, track) per number of decoding
     threads, interleaved, best of ``repeats``."""
-    from vision.track import track_session
+    from irhandeye.vision.track import track_session
 
     best = {j: np.inf for j in jobs_list}
     for _ in range(repeats):
@@ -345,7 +345,7 @@ def first_run(root: Path) -> int:
     cache = root / "numba-cache"
     cache.mkdir()
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
-    cmd = [sys.executable, "-m", "handeye", "replay", str(here / "fixtures" / "stopgo-raw"), "--out",
+    cmd = [sys.executable, "-m", "irhandeye", "replay", str(here / "fixtures" / "stopgo-raw"), "--out",
            str(root / "r.json")]
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; empty NUMBA_CACHE_DIR")
     t0 = time.perf_counter()
@@ -496,7 +496,7 @@ def accuracy_against_plain(root: Path, frames: int) -> int:
     LEDs; over the frames where the reference sees all 5 LEDs in both views and the pipeline
     reports a pose. Also the pipeline's blob centres through the reference's fit, which
     separates the centre estimator from the fit."""
-    from calib.transforms import pose_vector_to_matrix
+    from irhandeye.calib.transforms import pose_vector_to_matrix
 
     print(f"pipeline vs the plain reference (threshold, connected components, centroid above 25 % of the "
           f"peak over the local background, known correspondences, cv2.projectPoints fit in both images)")
@@ -611,7 +611,7 @@ def main(argv=None) -> int:
         print(f"  blob centre error vs true projection: median {np.median(ce):.4f} px, "
               f"p95 {np.percentile(ce, 95):.4f} px ({len(ce)} unoccluded LED images)")
         if size == "1280x1024":
-            from vision.track import default_jobs
+            from irhandeye.vision.track import default_jobs
 
             n = max(default_jobs(), 2)
             rate = end_to_end(s, ours, (1, n), max(2, args.repeats // 2))

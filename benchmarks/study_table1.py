@@ -45,12 +45,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from calib.errors import HandeyeError  # noqa: E402
-from calib.online import OnlineCalibrator  # noqa: E402
-from calib.selection import PaperSelector  # noqa: E402
-from calib.thresholds import ThresholdConfig  # noqa: E402
-from calib.synthetic import approach_stream  # noqa: E402
-from handeye.executor import map_tasks  # noqa: E402
+from irhandeye.calib.errors import HandeyeError  # noqa: E402
+from irhandeye.calib.online import OnlineCalibrator  # noqa: E402
+from irhandeye.calib.selection import PaperSelector  # noqa: E402
+from irhandeye.calib.thresholds import ThresholdConfig  # noqa: E402
+from irhandeye.calib.synthetic import approach_stream  # noqa: E402
+from irhandeye.executor import map_tasks  # noqa: E402
 
 SPANS = (0.6, 0.2, 0.05)                         # far - near, metres (near = 0.55 m)
 LATERALS = (None, 0.12, 0.06)                    # metres from the marker's normal, None = the whole cap

@@ -22,13 +22,13 @@ rounding (see ``tests/calib/test_andreff.py``).
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from calib.transforms import project_to_rotation
+from irhandeye.calib.transforms import project_to_rotation
 
 __all__ = ["AndreffSolution", "DegenerateMotionError", "andreff_solution", "solve_andreff"]
 

@@ -71,7 +71,7 @@ always judged, and the offset bound applies to that estimate's translation.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import itertools
 from dataclasses import dataclass, replace
@@ -543,7 +543,7 @@ def _rotation_spread(RQ: np.ndarray) -> np.ndarray:
 
 def _fused_estimate(P: np.ndarray, Q: np.ndarray, reading: Reading):
     """The fused estimator's estimate under a reading (calib.fused.FusedEstimator), or None."""
-    from calib.fused import FusedEstimator
+    from irhandeye.calib.fused import FusedEstimator
 
     Pe, Qe = estimator_inputs(P, Q, reading)
     est = FusedEstimator()
@@ -623,7 +623,7 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
     the residuals alone differ by less). The directions and units are then judged as usual
     (named after ``then``).
     """
-    from calib.io import QUATERNION_ORDERS
+    from irhandeye.calib.io import QUATERNION_ORDERS
 
     stated = Reading() if stated is None else stated
     P, Q = _stack(camera_poses, "camera poses"), _stack(robot_poses, "robot poses")

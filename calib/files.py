@@ -26,7 +26,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 __all__ = ["check_output_path", "atomic_write", "write_text_atomic", "write_bytes_atomic", "check_input_file",
            "read_input_bytes", "read_input_text", "load_yaml", "check_not_an_input", "yaml_flow_depth",

@@ -67,7 +67,7 @@ residuals.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import math
 from dataclasses import dataclass
@@ -76,7 +76,7 @@ import numpy as np
 from scipy.optimize import least_squares, nnls
 from scipy.spatial.transform import Rotation
 
-from calib.transforms import project_to_rotation, rigid_violation_unchecked
+from irhandeye.calib.transforms import project_to_rotation, rigid_violation_unchecked
 
 __all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
 

@@ -14,7 +14,7 @@ batch.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import csv
 import io
@@ -28,8 +28,8 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.files import atomic_write, read_input_text
-from calib.transforms import pose_vector_to_matrix
+from irhandeye.calib.files import atomic_write, read_input_text
+from irhandeye.calib.transforms import pose_vector_to_matrix
 
 __all__ = [
     "POSE_COLUMNS",
@@ -724,7 +724,7 @@ def write_track_csv(path, rows, what: str = "--out") -> Path:
 
     Written atomically (``calib.files.atomic_write``).
     """
-    from calib.transforms import matrix_to_pose_vector
+    from irhandeye.calib.transforms import matrix_to_pose_vector
 
     with atomic_write(path, what, newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")

@@ -26,18 +26,18 @@ stations except the history (one entry per event).
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from calib.andreff import andreff_solution
-from calib.residuals import RMS_SIGNALS, heldout_rms, rms_ax_xb, rms_truth
-from calib.selection import diagnose_selection, features_between, make_selector
-from calib.thresholds import Thresholds
-from calib.transforms import relative_angle_unchecked, rigid_violation_unchecked, rotation_axis
+from irhandeye.calib.andreff import andreff_solution
+from irhandeye.calib.residuals import RMS_SIGNALS, heldout_rms, rms_ax_xb, rms_truth
+from irhandeye.calib.selection import diagnose_selection, features_between, make_selector
+from irhandeye.calib.thresholds import Thresholds
+from irhandeye.calib.transforms import relative_angle_unchecked, rigid_violation_unchecked, rotation_axis
 
 __all__ = ["POLICIES", "GuardConfig", "Calibration", "OnlineCalibrator"]
 
@@ -169,14 +169,14 @@ class OnlineCalibrator:
         self.guard = guard or GuardConfig()
         self._X_true = None
         if cam2gripper_true is not None:
-            from calib.transforms import as_transform
+            from irhandeye.calib.transforms import as_transform
             self._X_true = as_transform(cam2gripper_true, "cam2gripper_true")
         if rms == "truth" and self._X_true is None:
             raise HandeyeError("rms='truth' needs cam2gripper_true")
         self._selector = make_selector(policy, config)
         self._fused_est = None
         if fuse:
-            from calib.fused import FusedEstimator
+            from irhandeye.calib.fused import FusedEstimator
             self._fused_est = FusedEstimator(fused_config)
         self._fused_cache = (-1, None)
         self._fused_t: list[float] = []       # time of each station given to the fused estimator
@@ -505,7 +505,7 @@ class OnlineCalibrator:
         self._selector.feedback(True, rr, rt)
         err_r = err_t = None
         if self._X_true is not None:
-            from calib.transforms import rotation_error_deg, translation_error
+            from irhandeye.calib.transforms import rotation_error_deg, translation_error
             err_r = rotation_error_deg(X, self._X_true)
             err_t = 1000.0 * translation_error(X, self._X_true)
         cal = Calibration(number=len(self._calibrations) + 1, t=t, station_i=i, station_j=j, station_k=k,

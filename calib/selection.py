@@ -66,7 +66,7 @@ it in terms of the data.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import math
 from collections import deque
@@ -74,8 +74,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.thresholds import ThresholdConfig, Thresholds, initial_thresholds, predict_thresholds
-from calib.transforms import angle_axis_unchecked, axes_sin_cos_unchecked
+from irhandeye.calib.thresholds import ThresholdConfig, Thresholds, initial_thresholds, predict_thresholds
+from irhandeye.calib.transforms import angle_axis_unchecked, axes_sin_cos_unchecked
 
 __all__ = [
     "Candidate",

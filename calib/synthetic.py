@@ -64,14 +64,14 @@ independently to Q_i and P_i.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.transforms import angle_axis_unchecked, project_to_rotation
+from irhandeye.calib.transforms import angle_axis_unchecked, project_to_rotation
 
 __all__ = [
     "MOTIONS",

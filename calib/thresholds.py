@@ -20,7 +20,7 @@ would always be overridden by the ``alfaMin`` line and have no effect).
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import math
 from dataclasses import dataclass, replace

@@ -56,7 +56,7 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.spatial.transform import Rotation, Slerp
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 __all__ = [
     "TimeOffsetConfig",
@@ -704,7 +704,7 @@ def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config
         data do not show it (stop-and-go, a still robot, too few frames, X not
         determined, a std above ``config.max_std_s``).
     """
-    from calib.fused import FusedConfig, FusedEstimator
+    from irhandeye.calib.fused import FusedConfig, FusedEstimator
 
     cfg = config or TimeOffsetConfig()
     ft, P, track = _inputs(frame_t, cam2marker, robot_t, gripper2base, cfg)

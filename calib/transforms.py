@@ -15,7 +15,7 @@ and ``robot.csv`` stores.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import math
 

@@ -1,6 +1,6 @@
 """The child process that owns the ``ur_rtde`` client (see :mod:`robot.ur`).
 
-Run as ``python -m robot._ur_client ARGS`` with its stdout and stderr (where
+Run as ``python -m irhandeye.robot._ur_client ARGS`` with its stdout and stderr (where
 ``ur_rtde`` prints) sent to /dev/null. It imports only the standard library
 and ``rtde_receive``, and talks to the parent through a
 ``multiprocessing.connection.Connection`` on an inherited pipe. Messages (tuples):
@@ -52,7 +52,7 @@ def _silence_stdio() -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m robot._ur_client '[host, port, frequency, variables, fd, probe_timeout]'``."""
+    """``python -m irhandeye.robot._ur_client '[host, port, frequency, variables, fd, probe_timeout]'``."""
     import json
     from multiprocessing.connection import Connection
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from calib.transforms import rotation_angle
+from irhandeye.calib.transforms import rotation_angle
 
 __all__ = ["EndOfStream", "MotionDetector", "RobotSample", "RobotSource"]
 

@@ -14,7 +14,7 @@ used.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import math
 from collections.abc import Callable
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.io import MAX_ABS_TIME, MAX_ABS_TRANSLATION, read_csv_rows, skipped_detail, time_unit_hint
-from calib.transforms import pose_vector_to_matrix
-from robot.track import PoseTrack
+from irhandeye.calib.io import MAX_ABS_TIME, MAX_ABS_TRANSLATION, read_csv_rows, skipped_detail, time_unit_hint
+from irhandeye.calib.transforms import pose_vector_to_matrix
+from irhandeye.robot.track import PoseTrack
 
 __all__ = ["ROBOT_COLUMNS", "ROBOT_HEADER_LINE", "RobotLog", "read_robot_csv", "robot_csv_line", "write_robot_csv"]
 
@@ -154,8 +154,8 @@ def write_robot_csv(path, t, gripper2base=None, *, pose_vectors=None, what: str 
     -------
     Path of the file written.
     """
-    from calib.files import atomic_write
-    from calib.transforms import matrix_to_pose_vector
+    from irhandeye.calib.files import atomic_write
+    from irhandeye.calib.transforms import matrix_to_pose_vector
 
     t = np.asarray(t, dtype=float).reshape(-1)
     if (gripper2base is None) == (pose_vectors is None):

@@ -59,9 +59,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.errors import HandeyeError
-from calib.transforms import matrix_to_pose_vector
-from robot.replay import read_robot_csv
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.transforms import matrix_to_pose_vector
+from irhandeye.robot.replay import read_robot_csv
 
 __all__ = [
     "OUTPUT_TYPES",

@@ -54,8 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.errors import HandeyeError
-from robot.base import MotionDetector, RobotSample, RobotSource
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.robot.base import MotionDetector, RobotSample, RobotSource
 
 __all__ = ["LineFormat", "SerialSource", "nmea_checksum", "parse_pose_line"]
 

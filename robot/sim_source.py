@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from calib.errors import HandeyeError
-from robot.base import EndOfStream, MotionDetector, RobotSample, RobotSource
-from robot.replay import read_robot_csv
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.robot.base import EndOfStream, MotionDetector, RobotSample, RobotSource
+from irhandeye.robot.replay import read_robot_csv
 
 __all__ = ["SimSource"]
 

@@ -27,11 +27,11 @@ import math
 from pathlib import Path
 from urllib.parse import parse_qsl, unquote, urlsplit
 
-from calib.errors import HandeyeError
-from robot.base import RobotSource
-from robot.serial_source import SerialSource
-from robot.sim_source import SimSource
-from robot.ur import RTDE_PORT, URSource
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.robot.base import RobotSource
+from irhandeye.robot.serial_source import SerialSource
+from irhandeye.robot.sim_source import SimSource
+from irhandeye.robot.ur import RTDE_PORT, URSource
 
 __all__ = ["open_source"]
 

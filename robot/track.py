@@ -19,7 +19,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 __all__ = ["OutOfSpanError", "PoseTrack"]
 

@@ -12,7 +12,7 @@ Why a child process
     ``ur_rtde``'s constructor waits without a timeout for the first data
     package and holds Python's GIL while it waits: against a silent host it
     blocks the whole process for ever. So the client lives in a child
-    process (:mod:`robot._ur_client`) that streams samples to this one over a
+    process (:mod:`irhandeye.robot._ur_client`) that streams samples to this one over a
     pipe; every wait here is bounded by our own timeout, and a stuck child is
     killed. After a drop (the controller closed the connection, or stopped
     sending: ``ur_rtde`` gives up after about 2.5 s without data) a new child
@@ -30,9 +30,9 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-from calib.errors import HandeyeError
-from calib.transforms import pose_vector_to_matrix
-from robot.base import MotionDetector, RobotSample, RobotSource
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.transforms import pose_vector_to_matrix
+from irhandeye.robot.base import MotionDetector, RobotSample, RobotSource
 
 __all__ = ["RTDE_PORT", "UR_VARIABLES", "URSource", "SAFETY_MODES"]
 
@@ -121,19 +121,16 @@ class URSource(RobotSource):
     def _spawn(self) -> None:
         # A fresh interpreter (not multiprocessing's spawn, which re-imports
         # the caller's main module) that only imports the stdlib and ur_rtde.
-        # The child imports robot._ur_client from where this package lives.
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        env = dict(os.environ)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        # The child imports irhandeye.robot._ur_client from the installed package.
         r, w = os.pipe()
         # The child's TCP probe reports a refusal at once; a host that never answers is this side's
         # deadline to call (TimeoutError, "host unreachable or filtered"), so the probe waits longer.
         args = json.dumps([self.host, RTDE_PORT, self.frequency, list(UR_VARIABLES), w, self.timeout + 1.0])
         try:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "robot._ur_client", args],
+                [sys.executable, "-m", "irhandeye.robot._ur_client", args],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                pass_fds=(w,), close_fds=True, env=env,
+                pass_fds=(w,), close_fds=True,
             )
         except OSError:
             os.close(r)

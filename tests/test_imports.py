@@ -15,18 +15,28 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("calib", "vision", "robot", "handeye")
+#: Source folder -> the import name it installs as (pyproject's package-dir).
+PACKAGES = {"calib": "irhandeye.calib", "vision": "irhandeye.vision", "robot": "irhandeye.robot",
+            "irhandeye": "irhandeye"}
 #: The packages whose modules are imported one by one in a fresh interpreter.
-FRESH = ("robot", "handeye")
-#: Modules that run something when imported (``python -m handeye``).
-NOT_IMPORTED = {"handeye.__main__"}
+FRESH = ("irhandeye.robot", "irhandeye")
+#: Modules that run something when imported (``python -m irhandeye``).
+NOT_IMPORTED = {"irhandeye.__main__"}
+
+
+def stage(mod: str) -> str:
+    """``calib``, ``vision``, ``robot`` or ``cli`` (the command line, ``irhandeye`` itself)."""
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in ("calib", "vision", "robot") else "cli"
 
 
 def _modules(root: Path = ROOT, packages=PACKAGES) -> dict[str, Path]:
+    if not isinstance(packages, dict):
+        packages = {p: p for p in packages}
     out = {}
-    for pkg in packages:
-        for path in sorted((root / pkg).rglob("*.py")):
-            parts = path.relative_to(root).with_suffix("").parts
+    for folder, name0 in packages.items():
+        for path in sorted((root / folder).rglob("*.py")):
+            parts = (name0, *path.relative_to(root / folder).with_suffix("").parts)
             name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
             out[name] = path
     return out
@@ -113,7 +123,7 @@ def test_function_level_and_relative_imports_are_edges(tmp_path):
     graph = import_graph(tmp_path, ("pkg",))
     assert graph["pkg.sources"] == {"pkg", "pkg.ur"} and graph["pkg.ur"] == {"pkg", "pkg.sources"}
     assert find_cycle(graph) == ["pkg.sources", "pkg.ur", "pkg.sources"]
-    assert "robot.ur" in import_graph()["robot.sources"]  # the factory imports every source
+    assert "irhandeye.robot.ur" in import_graph()["irhandeye.robot.sources"]  # the factory imports every source
 
 
 def test_no_import_cycle():
@@ -126,23 +136,23 @@ def test_the_stages_import_one_way():
     imports the URL factory that opens it."""
     graph = import_graph()
     for mod, targets in graph.items():
-        top = {t.split(".")[0] for t in targets}
-        if mod.startswith("calib"):
-            assert not top & {"vision", "robot", "handeye"}, (mod, sorted(targets))
-        if mod.startswith(("vision", "robot")):
-            assert "handeye" not in top, (mod, sorted(targets))
-        if mod.startswith("robot.") and mod != "robot.sources":
-            assert "robot.sources" not in targets, (mod, sorted(targets))
+        top = {stage(t) for t in targets if t != "irhandeye"}
+        if stage(mod) == "calib":
+            assert not top & {"vision", "robot", "cli"}, (mod, sorted(targets))
+        if stage(mod) in ("vision", "robot"):
+            assert "cli" not in top, (mod, sorted(targets))
+        if mod.startswith("irhandeye.robot.") and mod != "irhandeye.robot.sources":
+            assert "irhandeye.robot.sources" not in targets, (mod, sorted(targets))
 
 
 def test_each_module_imports_on_its_own_in_a_fresh_interpreter():
     """Every module of robot/ and handeye/ imports first, alone (the project's modules are dropped
     from ``sys.modules`` before each one, so none rides on another's import order)."""
-    names = [m for m in sorted(_modules()) if m.split(".")[0] in FRESH and m not in NOT_IMPORTED]
-    assert "robot.base" in names and "handeye.capture" in names
+    names = [m for m in sorted(_modules()) if m.rpartition(".")[0] in FRESH and m not in NOT_IMPORTED]
+    assert "irhandeye.robot.base" in names and "irhandeye.capture" in names
     script = (
         "import importlib, sys\n"
-        f"pkgs = {PACKAGES!r}\n"
+        "pkgs = ('irhandeye',)\n"
         "bad = []\n"
         "for name in sys.argv[1:]:\n"
         "    for m in [m for m in sys.modules if m.split('.')[0] in pkgs]:\n"
@@ -159,7 +169,27 @@ def test_each_module_imports_on_its_own_in_a_fresh_interpreter():
     assert p.returncode == 0, p.stdout + p.stderr
 
 
-@pytest.mark.parametrize("mod", ["robot.ur", "robot.serial_source", "robot.sim_source"])
+@pytest.mark.parametrize("mod", ["irhandeye.robot.ur", "irhandeye.robot.serial_source", "irhandeye.robot.sim_source"])
 def test_each_source_imports_only_the_base_of_robot(mod):
     graph = import_graph()
-    assert {t for t in graph[mod] if t.startswith("robot.")} <= {"robot.base", "robot.replay", "robot.track"}
+    assert {t for t in graph[mod] if t.startswith("irhandeye.robot.")} <= {"irhandeye.robot.base", "irhandeye.robot.replay", "irhandeye.robot.track"}
+
+
+
+def test_the_install_takes_no_generic_top_level_name(tmp_path):
+    """Installed, the stages are ``irhandeye.vision``, ``.robot`` and ``.calib``: outside the source
+    tree none of ``robot`` (Robot Framework's name), ``vision``, ``calib`` or ``handeye`` resolves to a
+    file of this project, and the stages import under ``irhandeye``."""
+    script = (
+        "import importlib.util\n"
+        "import irhandeye.calib.fused, irhandeye.vision.rig, irhandeye.robot.track\n"
+        "for n in ('robot', 'vision', 'calib', 'handeye'):\n"
+        "    spec = importlib.util.find_spec(n)\n"
+        "    print(n, spec.origin if spec else None)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    origins = dict(line.split(" ", 1) for line in p.stdout.strip().splitlines())
+    assert set(origins) == {"robot", "vision", "calib", "handeye"}
+    for name, origin in origins.items():  # another package of that name may be installed: never ours
+        assert origin == "None" or str(ROOT) not in origin, (name, origin)

@@ -39,13 +39,13 @@ are rejected (their centre would be biased).
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import check_backend, njit
+from irhandeye.vision.jit import check_backend, njit
 
 __all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_levels", "frame_thresholds", "render_spots"]
 

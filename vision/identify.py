@@ -11,15 +11,15 @@ is refused, and so is a layout that fits only as a mirror image.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import check_backend, njit
-from vision.marker import MarkerModel
-from vision.pose import kabsch_arrays
+from irhandeye.vision.jit import check_backend, njit
+from irhandeye.vision.marker import MarkerModel
+from irhandeye.vision.pose import kabsch_arrays
 
 __all__ = ["IdentifyConfig", "Identification", "identify"]
 

@@ -23,7 +23,7 @@ import os
 import subprocess
 import sys
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 __all__ = ["njit", "BACKENDS", "check_backend", "cache_state", "start_cache_warmer", "BackendChoice"]
 

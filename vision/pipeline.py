@@ -23,20 +23,20 @@ they are cached, and numpy while a background process compiles them.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from vision.blobs import BlobConfig, detect_blobs
-from vision.identify import IdentifyConfig, identify
-from vision.jit import BackendChoice, cache_state, start_cache_warmer
-from vision.marker import MarkerModel
-from vision.pose import LED_OFF, RESIDUAL, RMS, fit_leds
-from vision.rig import StereoRig
-from vision.stereo import StereoConfig, disparity_range, plausible_pairs
-from vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
+from irhandeye.vision.blobs import BlobConfig, detect_blobs
+from irhandeye.vision.identify import IdentifyConfig, identify
+from irhandeye.vision.jit import BackendChoice, cache_state, start_cache_warmer
+from irhandeye.vision.marker import MarkerModel
+from irhandeye.vision.pose import LED_OFF, RESIDUAL, RMS, fit_leds
+from irhandeye.vision.rig import StereoRig
+from irhandeye.vision.stereo import StereoConfig, disparity_range, plausible_pairs
+from irhandeye.vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
 
 __all__ = ["PipelineConfig", "FrameResult", "MarkerTracker", "prepare_pipeline", "kernels_cached",
            "compile_kernels", "start_kernel_compilation"]
@@ -173,7 +173,7 @@ class MarkerTracker:
         bool
             True if every rendered pair gave a pose (all kernels compiled).
         """
-        from vision.render import RenderConfig, render_views
+        from irhandeye.vision.render import RenderConfig, render_views
 
         rig, pts = self.rig, np.asarray(self.marker.points, dtype=float)
         # the rig centred 0.8 m in front of the marker (LED axes +z), looking back at it
@@ -300,7 +300,7 @@ def kernels_cached() -> str:
     """Whether numba's cache holds every kernel of :meth:`MarkerTracker.process` (both bit
     depths): ``"cached"``, ``"cold"`` or ``"none"`` (no on-disk cache), as
     :func:`vision.jit.cache_state`."""
-    from vision import blobs, identify as ident, pose, stereo, triangulation
+    from irhandeye.vision import blobs, identify as ident, pose, stereo, triangulation
 
     states = [cache_state(blobs._frame_regions, "array(uint8, 2d, C)", "array(uint16, 2d, C)"),
               cache_state(stereo._plausible_pairs), cache_state(triangulation._triangulate_pairs),
@@ -316,7 +316,7 @@ def compile_kernels() -> bool:
     :meth:`~MarkerTracker.warm_up` on the renderer's default rig (distorted) and 5-LED
     marker (the kernels' argument types do not depend on the rig). The background
     process of ``backend="auto"`` runs this. True when every rendered pair gave a pose."""
-    from vision.render import default_marker, default_rig
+    from irhandeye.vision.render import default_marker, default_rig
 
     return MarkerTracker(default_rig(distortion=True), default_marker(5), backend="compiled").warm_up()
 
@@ -324,6 +324,6 @@ def compile_kernels() -> bool:
 def start_kernel_compilation():
     """:func:`compile_kernels` in a background process (``vision.jit.start_cache_warmer``):
     the Popen, or None."""
-    from vision import blobs
+    from irhandeye.vision import blobs
 
-    return start_cache_warmer(blobs._frame_regions, "vision.pipeline:compile_kernels")
+    return start_cache_warmer(blobs._frame_regions, "irhandeye.vision.pipeline:compile_kernels")

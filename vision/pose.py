@@ -14,13 +14,13 @@ the left and ``(fx Y1 + t2)/Y3 + cx2`` on the right, with ``t1, t2 = P1[0,3], P2
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import check_backend, njit
+from irhandeye.vision.jit import check_backend, njit
 
 __all__ = ["kabsch", "kabsch_arrays", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame",
            "fit_leds", "LedFit"]

@@ -23,7 +23,7 @@ Output is deterministic given the seed: the same call writes the same bytes.
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import csv
 import os
@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from scipy.special import ndtr
 
-from calib.transforms import as_transform, invert, matrix_to_pose_vector, pose_vector_to_matrix
+from irhandeye.calib.transforms import as_transform, invert, matrix_to_pose_vector, pose_vector_to_matrix
 
 __all__ = [
     "RenderConfig",
@@ -157,7 +157,7 @@ def default_rig(
     """
     from scipy.spatial.transform import Rotation
 
-    from vision.rig import make_rig
+    from irhandeye.vision.rig import make_rig
 
     w, h = int(width), int(height)
     if w < 64 or h < 48:
@@ -194,7 +194,7 @@ def default_marker(n: int = 4):
     -------
     vision.marker.MarkerModel, points in metres (marker frame: z is the LEDs' axis).
     """
-    from vision.marker import make_marker
+    from irhandeye.vision.marker import make_marker
 
     if n == 4:
         return make_marker(_MARKER4, name="ir-marker-4 (rendered)")
@@ -462,7 +462,7 @@ def _fmt(v: float) -> str:
 
 
 def _write_csv(path: Path, header, rows) -> None:
-    from calib.files import atomic_write
+    from irhandeye.calib.files import atomic_write
 
     with atomic_write(path, "session file", newline="") as fh:
         wr = csv.writer(fh, lineterminator="\n")
@@ -585,11 +585,11 @@ def render_session(
     import cv2
     import yaml
 
-    from calib.files import atomic_write, write_text_atomic
-    from vision.marker import write_marker_yaml
-    from vision.rig import write_rig_yaml
-    from robot.replay import write_robot_csv
-    from vision.session import write_frames_csv, write_session_yaml, write_truth_yaml
+    from irhandeye.calib.files import atomic_write, write_text_atomic
+    from irhandeye.vision.marker import write_marker_yaml
+    from irhandeye.vision.rig import write_rig_yaml
+    from irhandeye.robot.replay import write_robot_csv
+    from irhandeye.vision.session import write_frames_csv, write_session_yaml, write_truth_yaml
 
     config = config or RenderConfig()
     rig = default_rig() if rig is None else rig
@@ -674,7 +674,7 @@ def render_session(
     _write_csv(out / "truth_frames.csv", ["t", "x", "y", "z", "rx", "ry", "rz"], truth_rows)
     _write_csv(out / "truth_blobs.csv", ["t", "cam", "led", "stray", "u", "v", "visible"], blob_rows)
     settings = {
-        "generator": "vision.render.render_session",
+        "generator": "irhandeye.vision.render.render_session",
         "mode": mode,
         "seed": int(seed),
         "rectified": bool(rectified),

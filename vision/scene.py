@@ -24,14 +24,14 @@ Three kinds of path:
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib.transforms import as_transform, invert, make_transform, rotation_angle
+from irhandeye.calib.transforms import as_transform, invert, make_transform, rotation_angle
 
 __all__ = [
     "ViewLimits",
@@ -160,7 +160,7 @@ class _Sampler:
     """Draws camera stations that keep the marker in view, each a bounded rotation from the last."""
 
     def __init__(self, rng, rig, marker_points, limits: ViewLimits, rectified: bool):
-        from vision.render import marker_in_view
+        from irhandeye.vision.render import marker_in_view
 
         self.rng = rng
         self.rig = rig
@@ -269,7 +269,7 @@ def approach_path(rng, rig, marker_points, cam2gripper, marker2base, n: int = 35
     of the marker's axis if given. Here every station must also keep each LED
     in both views, ``limits.margin_px`` from the border.
     """
-    from calib.synthetic import approach_poses
+    from irhandeye.calib.synthetic import approach_poses
 
     X, M = _check_truth(cam2gripper, marker2base)
     if n < 2:
@@ -310,7 +310,7 @@ def continuous_path(rng, rig, marker_points, cam2gripper, marker2base, n_frames:
     from scipy.interpolate import CubicSpline
     from scipy.spatial.transform import RotationSpline
 
-    from vision.render import marker_in_view
+    from irhandeye.vision.render import marker_in_view
 
     X, M = _check_truth(cam2gripper, marker2base)
     if n_frames < 2:

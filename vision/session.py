@@ -11,7 +11,7 @@ one line naming the file; a damaged ``frames.csv`` row is skipped, counted in
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 import csv
 import io
 import math
@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.files import read_input_text, write_text_atomic
-from vision.marker import MarkerModel, load_marker
-from vision.rig import StereoRig, load_rig
+from irhandeye.calib.files import read_input_text, write_text_atomic
+from irhandeye.vision.marker import MarkerModel, load_marker
+from irhandeye.vision.rig import StereoRig, load_rig
 
 __all__ = [
     "FORMAT",
@@ -102,7 +102,7 @@ class Session:
 
 
 def _read_yaml(path: Path):
-    from calib.files import load_yaml
+    from irhandeye.calib.files import load_yaml
 
     return load_yaml(path, "YAML file")
 
@@ -186,7 +186,7 @@ TRUTH_KEYS = {"eye-in-hand": ("cam2gripper", "marker2base"), "eye-to-hand": ("ca
 def _truth(path: Path, setup: str = "eye-in-hand") -> dict | None:
     if not path.exists() and not path.is_symlink():  # a dangling link is a damaged file, not no file
         return None
-    from calib.transforms import as_transform
+    from irhandeye.calib.transforms import as_transform
 
     keys = TRUTH_KEYS[setup]
     data = _read_yaml(path)

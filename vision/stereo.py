@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import check_backend, njit
+from irhandeye.vision.jit import check_backend, njit
 
 __all__ = ["StereoConfig", "disparity_range", "plausible_pairs"]
 

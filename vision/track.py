@@ -10,7 +10,7 @@ reader left out count as skipped too. The output is the spec's track CSV,
 
 from __future__ import annotations
 
-from calib.errors import HandeyeError
+from irhandeye.calib.errors import HandeyeError
 
 import contextlib
 import os
@@ -78,7 +78,7 @@ def read_image_bytes(path) -> bytes:
     (opened non-blocking, then ``fstat``), and so is a file over :data:`MAX_FILE_BYTES`.
 
     The one reader of image files: the session's frames here and the live
-    image-sequence camera (``handeye.cameras``) alike. Raises ``HandeyeError``
+    image-sequence camera (``irhandeye.cameras``) alike. Raises ``HandeyeError``
     naming the file.
     """
     try:
@@ -306,7 +306,7 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     -------
     TrackLog
     """
-    from vision.pipeline import MarkerTracker
+    from irhandeye.vision.pipeline import MarkerTracker
 
     warn = warn or _default_warn
     if tracker is None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vision.jit import check_backend, njit
+from irhandeye.vision.jit import check_backend, njit
 
 __all__ = ["triangulate_rectified", "rectified_triangulation_matrix", "triangulate_pairs"]
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib import transforms as tf
+from irhandeye.calib import transforms as tf
 
 
 def random_rotation(rng, scale=None):

@@ -2,8 +2,8 @@ import cv2
 import numpy as np
 import pytest
 
-from calib import transforms as tf
-from calib.andreff import DegenerateMotionError, andreff_solution, solve_andreff
+from irhandeye.calib import transforms as tf
+from irhandeye.calib.andreff import DegenerateMotionError, andreff_solution, solve_andreff
 
 from .conftest import all_pair_motions, make_stream
 

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.conventions import (MAX_OFFSET_M, ConventionConfig, Reading, check_reading, estimator_inputs,
+from irhandeye.calib.conventions import (MAX_OFFSET_M, ConventionConfig, Reading, check_reading, estimator_inputs,
                                result_frames)
-from calib.fused import FusedEstimator, batch_optimum
-from calib.io import read_pose_file
-from calib.synthetic import simulate_stream
-from calib.transforms import invert, matrix_to_pose_vector, rotation_error_deg, translation_error
+from irhandeye.calib.fused import FusedEstimator, batch_optimum
+from irhandeye.calib.io import read_pose_file
+from irhandeye.calib.synthetic import simulate_stream
+from irhandeye.calib.transforms import invert, matrix_to_pose_vector, rotation_error_deg, translation_error
 
 #: cam2base of a static tracker 2.3 m from the robot base (eye-to-hand sets).
 CAM2BASE = np.eye(4)
@@ -254,7 +254,7 @@ def _quaternions_rolled(T, k):
 def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong):
     # A scalar-first file (w, x, y, z) read scalar-last: the motion angles agree all the same (a
     # permutation keeps the quaternions' dot products), the hand-eye relation does not.
-    from calib.conventions import check_quaternion_order
+    from irhandeye.calib.conventions import check_quaternion_order
     P, Q, X, _ = stations(31, n=30)
     Pf = _quaternions_rolled(P, 1) if wrong in ("camera", "both") else P     # w-first numbers, read xyzw
     Qf = _quaternions_rolled(Q, 1) if wrong in ("robot", "both") else Q
@@ -272,7 +272,7 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
 
 
 def test_a_wrong_quaternion_order_and_a_wrong_direction_are_both_named():
-    from calib.conventions import check_quaternion_order
+    from irhandeye.calib.conventions import check_quaternion_order
     P, Q, _, _ = stations(32, n=30)
     msg, _, _ = check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw")
     assert "add --robot-quaternion-order wxyz; then --camera-poses marker2cam" in msg, msg
@@ -281,7 +281,7 @@ def test_a_wrong_quaternion_order_and_a_wrong_direction_are_both_named():
 def test_when_the_translations_cannot_tell_the_other_order_is_named_beside():
     # The paper's noise (1 % of every translation), eye-to-hand, the camera file scalar-first: a wrong
     # camera direction fits about as well, so the order is not refused, but it is offered beside.
-    from calib.conventions import check_quaternion_order
+    from irhandeye.calib.conventions import check_quaternion_order
     rng = np.random.default_rng(8000)
     s = simulate_stream(rng, 8, motion="bench-sweep", marker2base=CAM2BASE)
     P, Q = _quaternions_rolled(invert(s.cam2marker), 1), s.gripper2base

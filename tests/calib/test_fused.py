@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.fused import FusedConfig, FusedEstimator, batch_optimum
-from calib.synthetic import random_cam2gripper, simulate_stream
-from calib.transforms import invert, rotation_error_deg, translation_error
+from irhandeye.calib.fused import FusedConfig, FusedEstimator, batch_optimum
+from irhandeye.calib.synthetic import random_cam2gripper, simulate_stream
+from irhandeye.calib.transforms import invert, rotation_error_deg, translation_error
 
 
 def feed(stream, cam2marker=None, estimator=None):
@@ -107,8 +107,10 @@ def test_reported_std_is_a_function_of_the_data_not_of_the_queries():
     s = simulate_stream(np.random.default_rng(16), 60, motion="random-walk", rot_noise=0.004, trans_noise=0.01)
     once, last = asked_once_and_at_every_station(s)
     assert once is not None and last is not None
-    assert last.std_rotation_deg == pytest.approx(once.std_rotation_deg, rel=1e-9)
-    assert last.std_translation_mm == pytest.approx(once.std_translation_mm, rel=1e-9)
+    # (rel 1e-7: the sums are added in another order when asked at every station; the old
+    # recomputation moved the std by percents)
+    assert last.std_rotation_deg == pytest.approx(once.std_rotation_deg, rel=1e-7)
+    assert last.std_translation_mm == pytest.approx(once.std_translation_mm, rel=1e-7)
     np.testing.assert_allclose(last.cam2gripper, once.cam2gripper, atol=1e-12)
 
 

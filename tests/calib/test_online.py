@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib import transforms as tf
-from calib.online import POLICIES, OnlineCalibrator
-from calib.synthetic import simulate_stream
+from irhandeye.calib import transforms as tf
+from irhandeye.calib.online import POLICIES, OnlineCalibrator
+from irhandeye.calib.synthetic import simulate_stream
 
 from .conftest import make_stream
 
@@ -68,7 +68,7 @@ def translation_then_rotation_stream(n_translation=12, n=120, seed=0):
 
 
 def test_adaptive_plus_recovers_from_a_start_of_pure_translations():
-    from calib.selection import AdaptivePlusConfig
+    from irhandeye.calib.selection import AdaptivePlusConfig
     Q, P, X = translation_then_rotation_stream()
     first = {}
     for name, cfg in (("floor", None), ("no floor", AdaptivePlusConfig(min_rotation=0.0))):
@@ -87,7 +87,7 @@ def test_adaptive_plus_recovers_from_a_start_of_pure_translations():
 
 @pytest.mark.parametrize("policy", ["shi", "adaptive"])
 def test_the_papers_policies_say_why_a_start_of_pure_translations_makes_nothing(policy):
-    from calib.selection import diagnose_selection
+    from irhandeye.calib.selection import diagnose_selection
     Q, P, X = translation_then_rotation_stream()
     cal = run(OnlineCalibrator(policy, rms="paper", fuse=False), P, Q)
     assert cal.calibrations == []           # faithful: thresholds from noise, a noise A' kept for ever
@@ -98,7 +98,7 @@ def test_the_papers_policies_say_why_a_start_of_pure_translations_makes_nothing(
 
 
 def test_diagnosis_of_shis_fixed_thresholds_names_the_rules_that_fail():
-    from calib.selection import diagnose_selection
+    from irhandeye.calib.selection import diagnose_selection
     s = simulate_stream(np.random.default_rng(0), 200, motion="paper", rot_noise=0.0, trans_noise=0.0)
     cal = run(OnlineCalibrator("shi", rms="paper", fuse=False), s.cam2marker, s.gripper2base)
     assert cal.calibrations == []
@@ -223,7 +223,7 @@ def test_a_bad_first_reference_is_dropped_after_three_mismatches():
 
 
 def test_rms_signal_parameter_picks_the_signal():
-    from calib.residuals import rms_ax_xb, rms_truth
+    from irhandeye.calib.residuals import rms_ax_xb, rms_truth
     s = simulate_stream(np.random.default_rng(13), 300)
     P, Q = s.cam2marker, s.gripper2base
     for rms in ("paper", "truth", "residual"):

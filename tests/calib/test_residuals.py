@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib import transforms as tf
-from calib.residuals import heldout_motions, heldout_rms, rms_ax_xb, rms_truth
+from irhandeye.calib import transforms as tf
+from irhandeye.calib.residuals import heldout_motions, heldout_rms, rms_ax_xb, rms_truth
 
 from .conftest import make_stream
 
@@ -51,7 +51,7 @@ def test_heldout_motions_exclude_the_used_ones():
 
 def test_heldout_residual_exposes_an_overfit_calibration():
     # Two noisy motions: Andreff fits them closely whatever the noise; held-out motions do not agree.
-    from calib.andreff import solve_andreff
+    from irhandeye.calib.andreff import solve_andreff
     s = make_stream(np.random.default_rng(4), 10, rot_step=0.3, rot_noise=2e-3, trans_noise=2e-2)
     Q, P = s["Q"], s["P"]
     A = np.stack([tf.motion(Q[0], Q[1]), tf.motion(Q[1], Q[2])])

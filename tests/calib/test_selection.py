@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib import transforms as tf
-from calib.selection import (AdaptivePlusSelector, PaperSelector, features_between, make_selector,
+from irhandeye.calib import transforms as tf
+from irhandeye.calib.selection import (AdaptivePlusSelector, PaperSelector, features_between, make_selector,
                              motion_features)
-from calib.thresholds import ThresholdConfig
+from irhandeye.calib.thresholds import ThresholdConfig
 
 PHI = math.asin(0.3)                                  # axes 17.46 deg apart: sin(alpha) = 0.3
 AX_A = np.array([1.0, 0.0, 0.0])

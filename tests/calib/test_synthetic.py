@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.synthetic import (DEGENERATE_MOTIONS, MOTIONS, add_pose_noise, random_cam2gripper,
+from irhandeye.calib.synthetic import (DEGENERATE_MOTIONS, MOTIONS, add_pose_noise, random_cam2gripper,
                              simulate_stream)
-from calib.transforms import invert, motion, rotation_angle, rotation_axis
+from irhandeye.calib.transforms import invert, motion, rotation_angle, rotation_axis
 
 
 @pytest.mark.parametrize("model", MOTIONS + DEGENERATE_MOTIONS)
@@ -138,7 +138,7 @@ def test_bad_arguments():
 def test_approach_rotation_is_mostly_a_roll_that_changes_from_station_to_station():
     # "mostly a roll about the optical axis, up to roll_step_deg": the roll must move on at every station
     # (it once stayed at the first station's, leaving only the view's turn and the gaze).
-    from calib.synthetic import approach_poses
+    from irhandeye.calib.synthetic import approach_poses
     P = approach_poses(np.random.default_rng(1), 35, step_angle_deg=(10.0, 40.0), roll_step_deg=35.0)
     R = P[:, :3, :3]
     rel = Rotation.from_matrix(np.swapaxes(R[:-1], 1, 2) @ R[1:]).as_rotvec(degrees=True)   # camera frame
@@ -148,7 +148,7 @@ def test_approach_rotation_is_mostly_a_roll_that_changes_from_station_to_station
 
 
 def test_approach_poses_places_the_rig_centre_and_asks_accept_of_every_station():
-    from calib.synthetic import approach_poses
+    from irhandeye.calib.synthetic import approach_poses
     centre, rig_centre = np.array([0.01, -0.02, 0.0]), np.array([0.07, 0.0, 0.0])
     asked = []
 
@@ -174,7 +174,7 @@ def test_approach_poses_places_the_rig_centre_and_asks_accept_of_every_station()
 
 
 def test_approach_stream_follows_the_papers_description():
-    from calib.synthetic import approach_stream
+    from irhandeye.calib.synthetic import approach_stream
     s = approach_stream(np.random.default_rng(1), 35, distance=(1.15, 0.55), gripper_step=(0.04, 0.12),
                         step_angle_deg=(10.0, 40.0), cam_noise=(0.0, 0.0), robot_noise=(0.0, 0.0))
     np.testing.assert_allclose(s.gripper2base_true @ s.cam2gripper, s.marker2base @ s.cam2marker_true, atol=1e-12)

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from calib.thresholds import (ThresholdConfig, Thresholds, _wrap_angle, eval_cubic, fit_cubic,
+from irhandeye.calib.thresholds import (ThresholdConfig, Thresholds, _wrap_angle, eval_cubic, fit_cubic,
                               initial_thresholds, normalise, predict_beta0, predict_d0,
                               predict_sin_alpha0, predict_thresholds)
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.errors import HandeyeError
-from calib.fused import batch_optimum
-from calib.time_offset import (OnlineTimeOffset, RobotTrack, TimeOffsetConfig, coarse_time_offset, offset_to_use,
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.fused import batch_optimum
+from irhandeye.calib.time_offset import (OnlineTimeOffset, RobotTrack, TimeOffsetConfig, coarse_time_offset, offset_to_use,
                                estimate_time_offset, x_std_with_offset)
-from calib.transforms import make_transform, rotation_error_deg, translation_error
+from irhandeye.calib.transforms import make_transform, rotation_error_deg, translation_error
 
 
 def robot_path(rng, duration=9.0):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib import transforms as tf
+from irhandeye.calib import transforms as tf
 
 
 def random_transform(rng):

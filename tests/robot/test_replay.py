@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot.replay import RobotLog, read_robot_csv, write_robot_csv
-from robot.track import PoseTrack
+from irhandeye.robot.replay import RobotLog, read_robot_csv, write_robot_csv
+from irhandeye.robot.track import PoseTrack
 
 
 def ur_to_matrix(row):

@@ -6,8 +6,8 @@ import struct
 import numpy as np
 import pytest
 
-from robot.replay import read_robot_csv
-from robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, free_loopback_host
+from irhandeye.robot.replay import read_robot_csv
+from irhandeye.robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, free_loopback_host
 
 # real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
 pytestmark = pytest.mark.xdist_group("realtime-a")

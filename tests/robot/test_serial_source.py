@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from robot.serial_source import LineFormat, nmea_checksum, parse_pose_line
-from robot.sources import open_source
+from irhandeye.robot.serial_source import LineFormat, nmea_checksum, parse_pose_line
+from irhandeye.robot.sources import open_source
 
 # real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
 pytestmark = pytest.mark.xdist_group("realtime-a")

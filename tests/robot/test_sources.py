@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot.replay import write_robot_csv
-from robot.base import EndOfStream, MotionDetector, RobotSample
-from robot.sim_source import SimSource
-from robot.sources import open_source
+from irhandeye.robot.replay import write_robot_csv
+from irhandeye.robot.base import EndOfStream, MotionDetector, RobotSample
+from irhandeye.robot.sim_source import SimSource
+from irhandeye.robot.sources import open_source
 
 
 def make_csv(path, n=20, rate=50.0, t0=3.0):

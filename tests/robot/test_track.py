@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot.track import OutOfSpanError, PoseTrack
+from irhandeye.robot.track import OutOfSpanError, PoseTrack
 
 
 def analytic_path(t):

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from robot.rtde_server import (
+from irhandeye.robot.rtde_server import (
     RTDEServerProcess,
     ServedTrajectory,
     ServerConfig,
     free_loopback_host,
 )
-from robot.sources import open_source
-from robot.ur import URSource
+from irhandeye.robot.sources import open_source
+from irhandeye.robot.ur import URSource
 
 # real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
 pytestmark = pytest.mark.xdist_group("realtime-a")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vision.blobs import BlobConfig, _detect, detect_blobs, render_spots
+from irhandeye.vision.blobs import BlobConfig, _detect, detect_blobs, render_spots
 
 SHAPE = (582, 752)
 
@@ -183,7 +183,7 @@ def test_compiled_centroid_is_the_thresholded_intensity_centroid():
 def test_compiled_order_statistics_are_numpys_partition(dtype, hi):
     """The radix select of the background sample against np.partition: spread, flat
     (one value, the dark frame's case) and two-valued samples, odd and even sizes."""
-    from vision.blobs import _order_statistics
+    from irhandeye.vision.blobs import _order_statistics
 
     rng = np.random.default_rng(8)
     samples = [rng.integers(0, hi, n).astype(dtype) for n in (1, 2, 7, 1700, 1739)]
@@ -231,7 +231,7 @@ def test_an_integer_gain_gives_the_same_blobs(case, compiled):
 
 
 def test_quantum_of_a_scaled_image():
-    from vision.blobs import frame_levels
+    from irhandeye.vision.blobs import frame_levels
 
     rng = np.random.default_rng(3)
     img = render_spots(SHAPE, _spread_centres(rng, 4), 1.3, 200.0, background=6.0, noise=1.5, rng=rng)

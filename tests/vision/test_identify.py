@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vision.identify import identify
-from vision.marker import make_marker
+from irhandeye.vision.identify import identify
+from irhandeye.vision.marker import make_marker
 
 M4 = make_marker([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0]])
 M5 = make_marker([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0], [0.025, 0.02, 0.03]])
@@ -134,7 +134,7 @@ def _scene(rng, marker, kind):
 def test_compiled_search_meets_the_assignments_of_the_reference(marker):
     """The compiled interpretation tree finds the same assignments, in the same order, as the
     recursive reference search, scene for scene."""
-    from vision.identify import IdentifyConfig, _marker_tables, _search, _search_numpy
+    from irhandeye.vision.identify import IdentifyConfig, _marker_tables, _search, _search_numpy
 
     rng = np.random.default_rng(21)
     cfg = IdentifyConfig()

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from vision.jit import njit
+from irhandeye.vision.jit import njit
 
 
 def _band_max(a):
@@ -34,7 +34,7 @@ def test_cache_state_reads_the_index_of_a_kernel(tmp_path):
     when the source changes; "none" without an on-disk cache."""
     import importlib.util
 
-    from vision.jit import cache_state
+    from irhandeye.vision.jit import cache_state
 
     src = tmp_path / "kern_mod.py"
     src.write_text("from vision.jit import njit\n\n\n@njit\ndef f(a):\n    return a.sum()\n")
@@ -68,7 +68,7 @@ def test_one_cache_warmer_at_a_time(tmp_path, monkeypatch):
     import time
     from types import SimpleNamespace
 
-    from vision.jit import start_cache_warmer
+    from irhandeye.vision.jit import start_cache_warmer
 
     (tmp_path / "warm_mod.py").write_text(
         "import pathlib, time\n"

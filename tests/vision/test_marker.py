@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vision.marker import load_marker, make_marker, write_marker_yaml
+from irhandeye.vision.marker import load_marker, make_marker, write_marker_yaml
 
 PTS = [[0.0, 0.0, 0.0], [0.1, 0.055, 0.0], [0.005, 0.08, 0.0], [0.135, 0.105, 0.0], [0.025, 0.02, 0.03]]
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calib.transforms import invert, rotation_error_deg
-from vision.blobs import render_spots
-from vision.marker import make_marker
-from vision.pipeline import MarkerTracker
-from vision.rig import make_rig
+from irhandeye.calib.transforms import invert, rotation_error_deg
+from irhandeye.vision.blobs import render_spots
+from irhandeye.vision.marker import make_marker
+from irhandeye.vision.pipeline import MarkerTracker
+from irhandeye.vision.rig import make_rig
 
 M5 = make_marker([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0], [0.025, 0.02, 0.03]])
 M4 = make_marker(M5.points[:4])
@@ -137,10 +137,10 @@ def _visible_counts(session_dir):
     ],
 )
 def test_round_trip_render_then_track(tmp_path, args):
-    from handeye.cli import main
-    from vision.render import read_truth_frames
-    from vision.session import load_session
-    from vision.track import read_frame_image
+    from irhandeye.cli import main
+    from irhandeye.vision.render import read_truth_frames
+    from irhandeye.vision.session import load_session
+    from irhandeye.vision.track import read_frame_image
 
     out = tmp_path / "s"
     assert main(["render", str(out), "--force", *args]) == 0
@@ -164,7 +164,7 @@ def test_round_trip_render_then_track(tmp_path, args):
 
 def _fit_case(marker, rng, bad_led=None, bad_px=0.0):
     """Exact rectified observations of the marker, one LED moved by ``bad_px`` in the left image."""
-    from vision.pose import project_rectified_frame
+    from irhandeye.vision.pose import project_rectified_frame
 
     rig = _rig(rectified=True)
     R = Rotation.from_euler("xyz", [185, 10, 40], degrees=True).as_matrix()
@@ -180,7 +180,7 @@ def _fit_case(marker, rng, bad_led=None, bad_px=0.0):
 
 
 def _run_fit(marker, rig, start, O, Y, need, backend="compiled"):
-    from vision.pose import fit_leds
+    from irhandeye.vision.pose import fit_leds
 
     n = marker.n
     f = fit_leds(start, marker.points, np.arange(n), np.arange(n), O, Y, np.array(rig.R1, dtype=float), rig.P1,
@@ -192,7 +192,7 @@ def _run_fit(marker, rig, start, O, Y, need, backend="compiled"):
 def test_fit_is_refine_pose_and_drops_a_bad_led(backend):
     """The pipeline's fit step against vision.pose.refine_pose and kabsch, called here in
     the order the step documents: refine all LEDs; a bad one dropped, Kabsch, refine the rest."""
-    from vision.pose import kabsch, refine_pose
+    from irhandeye.vision.pose import kabsch, refine_pose
 
     rng = np.random.default_rng(15)
     rig, start, O, Y = _fit_case(M5, rng)
@@ -218,7 +218,7 @@ def test_fit_is_refine_pose_and_drops_a_bad_led(backend):
 
 @pytest.mark.parametrize("backend", ["compiled", "numpy"])
 def test_fit_refuses_what_it_cannot_drop(backend):
-    from vision.pose import LED_OFF as _LED_OFF, RESIDUAL as _RESIDUAL
+    from irhandeye.vision.pose import LED_OFF as _LED_OFF, RESIDUAL as _RESIDUAL
 
     rng = np.random.default_rng(16)
     # a 4-LED marker needs all four: the bad LED is reported, with its error
@@ -292,7 +292,7 @@ class _Warmer:
 
 
 def test_auto_runs_numpy_while_the_kernels_compile_then_switches(monkeypatch):
-    import vision.pipeline as pipeline
+    import irhandeye.vision.pipeline as pipeline
 
     state = {"cache": "cold", "started": 0}
 
@@ -328,15 +328,15 @@ def test_auto_runs_numpy_while_the_kernels_compile_then_switches(monkeypatch):
 
 def test_the_kernels_of_this_install_are_cached_after_a_compiled_frame():
     """kernels_cached reads numba's real index files: a compiled tracker's warm-up fills them."""
-    from vision.pipeline import kernels_cached
+    from irhandeye.vision.pipeline import kernels_cached
 
     MarkerTracker(_rig(), M5, backend="compiled").warm_up()
     assert kernels_cached() == "cached"
 
 
 def test_a_short_replay_runs_numpy_and_still_warms_the_cache(monkeypatch):
-    import vision.pipeline as pipeline
-    from vision.pipeline import SHORT_REPLAY_FRAMES, prepare_pipeline
+    import irhandeye.vision.pipeline as pipeline
+    from irhandeye.vision.pipeline import SHORT_REPLAY_FRAMES, prepare_pipeline
 
     started = []
     monkeypatch.setattr(pipeline, "start_kernel_compilation", lambda: started.append(1) or _Warmer())

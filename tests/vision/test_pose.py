@@ -7,8 +7,8 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from vision import pose
-from vision.pose import project_rectified_frame
+from irhandeye.vision import pose
+from irhandeye.vision.pose import project_rectified_frame
 
 P1 = np.array([[900.0, 0, 380, 0], [0, 900, 290, 0], [0, 0, 1, 0]])
 P2 = P1.copy()
@@ -78,7 +78,7 @@ def test_refinement_beats_the_3d_fit(backend):
     kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(3)
     err_k, err_r = [], []
-    from vision.triangulation import triangulate_rectified
+    from irhandeye.vision.triangulation import triangulate_rectified
 
     for _ in range(30):
         R = Rotation.from_euler("xyz", [180 + rng.uniform(-30, 30), rng.uniform(-30, 30), rng.uniform(0, 360)],

@@ -7,8 +7,8 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from vision import render, scene
-from vision.session import load_session
+from irhandeye.vision import render, scene
+from irhandeye.vision.session import load_session
 
 QUIET = dict(read_noise=0.0, shot_gain=0.0, dark_level=0.0, bit_depth=16)
 
@@ -107,7 +107,7 @@ def test_swapping_left_and_right_does_not_match():
     win = [np.asarray(right, float)[int(v) - 3:int(v) + 4, int(u) - 3:int(u) + 4].max() for u, v in uv_l[:, 0]]
     assert max(win) < 0.01 * left.max()
     # Rendering with the cameras swapped (R, T inverted, K/D exchanged) puts the spots elsewhere.
-    from vision.rig import make_rig
+    from irhandeye.vision.rig import make_rig
 
     swapped = make_rig(image_size=rig.image_size, K1=rig.K2, D1=rig.D2, K2=rig.K1, D2=rig.D1, R=rig.R.T,
                        T=-rig.R.T @ rig.T)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vision.rig import load_rig, make_rig, write_rig_yaml
+from irhandeye.vision.rig import load_rig, make_rig, write_rig_yaml
 
 K1 = np.array([[820.0, 0.0, 380.0], [0.0, 818.0, 287.0], [0.0, 0.0, 1.0]])
 K2 = np.array([[826.0, 0.0, 372.0], [0.0, 824.0, 294.0], [0.0, 0.0, 1.0]])

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from vision import render, scene
+from irhandeye.vision import render, scene
 
 
 @pytest.fixture(scope="module")

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from vision.marker import make_marker, write_marker_yaml
-from vision.rig import write_rig_yaml
-from vision.session import load_session, write_frames_csv, write_session_yaml, write_truth_yaml
+from irhandeye.vision.marker import make_marker, write_marker_yaml
+from irhandeye.vision.rig import write_rig_yaml
+from irhandeye.vision.session import load_session, write_frames_csv, write_session_yaml, write_truth_yaml
 
 K = np.array([[800.0, 0, 376], [0, 800, 291], [0, 0, 1]])
 

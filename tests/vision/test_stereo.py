@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vision.stereo import StereoConfig, disparity_range, plausible_pairs
+from irhandeye.vision.stereo import StereoConfig, disparity_range, plausible_pairs
 
 B = 0.12 * 800.0  # f * baseline, px * m
 

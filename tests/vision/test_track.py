@@ -6,15 +6,15 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.transforms import pose_vector_to_matrix, rotation_error_deg
-from vision.session import load_session
-from calib.io import write_track_csv
-from vision.track import read_frame_image, track_session
+from irhandeye.calib.transforms import pose_vector_to_matrix, rotation_error_deg
+from irhandeye.vision.session import load_session
+from irhandeye.calib.io import write_track_csv
+from irhandeye.vision.track import read_frame_image, track_session
 
 
 @pytest.fixture(scope="module")
 def session_dir(tmp_path_factory):
-    from handeye.cli import main
+    from irhandeye.cli import main
 
     out = tmp_path_factory.mktemp("track") / "s"
     assert main(["render", str(out), "--frames", "8", "--seed", "2001", "--strays", "1"]) == 0
@@ -34,7 +34,7 @@ def _damage(s):
 
 
 def test_tracks_clean_session_against_truth(session_dir):
-    from vision.render import read_truth_frames
+    from irhandeye.vision.render import read_truth_frames
 
     s = load_session(session_dir)
     lines = []
@@ -81,7 +81,7 @@ def test_read_frame_image_checks_the_png_header(tmp_path):
 
 
 def test_write_track_csv_format(tmp_path):
-    from vision.track import TrackRow
+    from irhandeye.vision.track import TrackRow
 
     T = pose_vector_to_matrix([0.1, -0.2, 0.9, 0.3, -0.1, 2.0])
     rows = [TrackRow(0.5, True, T, 0.00021), TrackRow(1.0, False, None, float("nan"), "3 points")]
@@ -93,7 +93,7 @@ def test_write_track_csv_format(tmp_path):
     assert float(got[1][8]) == pytest.approx(0.00021)
     assert got[2] == ["1.0", "0", "", "", "", "", "", "", ""]
     # the calibrator's reader takes it
-    from calib.io import read_poses_csv
+    from irhandeye.calib.io import read_poses_csv
 
     log = read_poses_csv(p)
     assert len(log.t) == 1 and np.allclose(log.cam2marker[0], T, atol=1e-8)
@@ -124,7 +124,7 @@ def test_parallel_decoding_gives_the_rows_of_one_thread_in_order(session_dir):
 
 def test_read_ahead_is_bounded(session_dir):
     """The decoders run at most 2 x jobs pairs ahead of the caller."""
-    from vision.track import read_frame_pairs
+    from irhandeye.vision.track import read_frame_pairs
 
     frames = load_session(session_dir).frames
     seen = []
@@ -218,7 +218,7 @@ def test_libpng_lines_do_not_reach_stderr(session_dir, tmp_path):
     bad[5:15] = b"\xff" * 10
     frames[1].left.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 752, 582, 8, 0, 0, 0, 0))
                                + chunk(b"IDAT", bytes(bad)) + chunk(b"IEND", b""))
-    proc = subprocess.run([sys.executable, "-m", "handeye", "track", str(s), "--out", str(tmp_path / "p.csv"),
+    proc = subprocess.run([sys.executable, "-m", "irhandeye", "track", str(s), "--out", str(tmp_path / "p.csv"),
                            "--quiet", "--backend", "numpy"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stderr.strip().splitlines()

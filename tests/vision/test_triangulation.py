@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vision.rig import make_rig
-from vision.triangulation import rectified_triangulation_matrix, triangulate_pairs, triangulate_rectified
+from irhandeye.vision.rig import make_rig
+from irhandeye.vision.triangulation import rectified_triangulation_matrix, triangulate_pairs, triangulate_rectified
 
 K1 = np.array([[930.0, 0.0, 378.7], [0.0, 963.5, 288.4], [0.0, 0.0, 1.0]])
 K2 = np.array([[936.0, 0.0, 371.0], [0.0, 969.0, 292.2], [0.0, 0.0, 1.0]])

@@ -1,5 +1,0 @@
-import sys
-
-from handeye.cli import main
-
-sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from irhandeye.cli import main
+
+sys.exit(main())

@@ -1,0 +1,286 @@
+"""Stereo cameras for live capture: two sources read as one pair.
+
+A source is a device index (``0``), an image-sequence pattern
+(``frames/%06d_left.png``), or anything else ``cv2.VideoCapture`` opens (a
+video file, a GStreamer pipeline). Colour frames are converted to grey.
+
+Image sequences
+    :class:`ImageSequence` reads image ``pattern % k`` for k = 0, 1, ... (from
+    1 when there is no image 0, as OpenCV's ``CAP_IMAGES`` does) with
+    ``cv2.imdecode(..., IMREAD_UNCHANGED)``: 8-bit and 16-bit PNGs come back
+    bit for bit (checked by ``tests/irhandeye/test_record.py``). The sequence
+    ends at the first missing image. An image that is there but cannot be
+    used (truncated or not an image, a FIFO or other non-regular file, more
+    than ``vision.track.MAX_FILE_BYTES``, not 8/16-bit) is a *damaged frame*: the pair
+    is skipped and counted (:attr:`StereoCameras.frames_damaged`), the reader
+    says which image and why (:class:`DamagedFrame`), and the sequence goes on
+    with the next image. ``CAP_IMAGES`` would instead end the sequence there.
+
+Devices and videos
+    Both cameras are ``grab()``-ed before either is ``retrieve()``-d, which
+    keeps the two exposures as close as the drivers allow; hardware-triggered
+    cameras are better still. A failed ``grab`` ends the source (end of the
+    video, device unplugged); a grab whose ``retrieve`` gives no image is a
+    damaged frame. After :data:`MAX_DAMAGED_IN_A_ROW` damaged frames in a row
+    the cameras end (a source that only gives damaged frames would otherwise
+    loop for ever).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import cv2
+import numpy as np
+
+from irhandeye.calib.errors import HandeyeError
+
+__all__ = ["DamagedFrame", "ImageSequence", "MAX_DAMAGED_IN_A_ROW", "StereoCameras",
+           "open_camera"]
+
+#: Largest image file of a sequence read, bytes (a 1280x1024 16-bit PNG is under 3 MB).
+#: Damaged frames in a row after which the cameras are taken as ended.
+MAX_DAMAGED_IN_A_ROW = 10
+
+
+class DamagedFrame(Exception):
+    """A stereo frame that could not be used; the pair is skipped and counted, the cameras go on.
+
+    Attributes
+    ----------
+    index : int
+        The pair's place in the cameras' stream, from 0 (good and damaged pairs counted).
+    reason : str
+        Which camera, which image (for a sequence) and why, one line.
+    """
+
+    def __init__(self, index: int, reason: str):
+        super().__init__(f"damaged frame skipped (camera frame {index + 1}): {reason}")
+        self.index = index
+        self.reason = reason
+
+
+class _Unusable(Exception):
+    """One camera's image is unusable (the reason is the message)."""
+
+
+class ImageSequence:
+    """One camera read from an image-sequence pattern; see the module docstring.
+
+    The interface is the part of ``cv2.VideoCapture`` that :class:`StereoCameras`
+    uses: ``grab() -> bool`` (False: no image ``pattern % k``, the sequence has
+    ended), ``retrieve()`` (the decoded image; raises for a damaged one),
+    ``release()``, plus ``where``: the image that was grabbed last.
+
+    Raises
+    ------
+    OSError
+        A pattern that does not format an index, or no image 0 nor 1.
+    """
+
+    def __init__(self, pattern: str, name: str = "camera"):
+        self.pattern = str(pattern)
+        self.name = name
+        try:
+            first = [self.pattern % k for k in (0, 1)]
+        except (TypeError, ValueError):
+            raise OSError(f"{name} {self.pattern!r}: not an image-sequence pattern "
+                          "(expected one %d-style field, such as frames/%06d_left.png)") from None
+        if os.path.lexists(first[0]):
+            self.index = 0
+        elif os.path.lexists(first[1]):
+            self.index = 1
+        else:
+            raise OSError(f"{name} {self.pattern!r}: cannot open: no image {first[0]} (nor {first[1]})")
+        self.where = ""
+
+    def grab(self) -> bool:
+        path = self.pattern % self.index
+        if not os.path.lexists(path):
+            self.where = path
+            return False
+        self.where = path
+        self.index += 1
+        return True
+
+    def retrieve(self) -> np.ndarray:
+        from irhandeye.vision.track import read_image_bytes
+
+        path = self.where
+        try:
+            raw = read_image_bytes(path)  # a FIFO cannot hang it, an oversized file is refused
+        except HandeyeError as exc:
+            raise _Unusable(str(exc)) from None
+        try:
+            img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:  # e.g. a header announcing more pixels than OpenCV decodes
+            text = " ".join(str(exc).split())
+            raise _Unusable(f"{path}: OpenCV cannot decode it ({text[-120:]})") from None
+        if img is None:
+            raise _Unusable(f"{path}: not a decodable image (truncated or damaged)")
+        return img
+
+    def release(self) -> None:
+        pass
+
+
+class _Capture:
+    """A ``cv2.VideoCapture`` (device, video) behind the same interface as :class:`ImageSequence`."""
+
+    def __init__(self, cap, src: str):
+        self._cap = cap
+        self.where = src
+        self._src = src
+
+    def grab(self) -> bool:
+        return bool(self._cap.grab())
+
+    def retrieve(self) -> np.ndarray:
+        ok, img = self._cap.retrieve()
+        if not ok or img is None:
+            raise _Unusable(f"{self._src}: the driver gave no image for a grabbed frame")
+        return img
+
+    def release(self) -> None:
+        self._cap.release()
+
+
+def open_camera(src: str, name: str = "camera"):
+    """Open one camera source.
+
+    Parameters
+    ----------
+    src : str
+        Device index (``"0"``), image-sequence pattern with a ``%d``-style
+        field (an :class:`ImageSequence`), or any source string
+        ``cv2.VideoCapture`` accepts.
+    name : str
+        Used in the error message (``"left camera"``).
+
+    Returns
+    -------
+    An object with ``grab() -> bool``, ``retrieve() -> ndarray``, ``release()`` and ``where``.
+
+    Raises
+    ------
+    OSError
+        The source cannot be opened.
+    """
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    src = str(src)
+    if "%" in src and not src.isdigit():
+        return ImageSequence(src, name)
+    cap = cv2.VideoCapture(int(src)) if src.isdigit() else cv2.VideoCapture(src)
+    if not cap.isOpened():
+        raise OSError(f"{name} {src!r}: cannot open (expected a device index, an image "
+                      "pattern such as frames/%06d_left.png, or a video source)")
+    return _Capture(cap, src)
+
+
+def _to_grey(img) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    elif a.ndim == 3 and a.shape[2] in (3, 4):
+        a = cv2.cvtColor(a, cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if a.ndim != 2 or a.dtype not in (np.uint8, np.uint16):
+        raise _Unusable(f"not a single-channel 8- or 16-bit image (dtype {a.dtype}, shape {a.shape})")
+    return np.ascontiguousarray(a)
+
+
+class StereoCameras:
+    """Two camera sources read as one stereo pair; see the module docstring.
+
+    Parameters
+    ----------
+    left, right : str
+        Camera sources (see :func:`open_camera`).
+    discard : int
+        Frames to grab and drop before each stop-and-go capture, so that a
+        device's buffer does not hand out a frame taken while moving. Use 0
+        for image sequences (every image is a frame to keep).
+
+    Attributes
+    ----------
+    frames_read, frames_damaged : int
+        Pairs returned, pairs skipped as damaged.
+    damaged : list of str
+        One line per damaged pair (:class:`DamagedFrame`'s message).
+    end_reason : str
+        Why the cameras ended (empty while they go on).
+    """
+
+    def __init__(self, left: str, right: str, *, discard: int = 0) -> None:
+        self.left_src, self.right_src = str(left), str(right)
+        self.discard = int(discard)
+        self._left = open_camera(left, "left camera")
+        try:
+            self._right = open_camera(right, "right camera")
+        except OSError:
+            self._left.release()
+            raise
+        self.frames_read = 0
+        self.frames_damaged = 0
+        self.damaged: list[str] = []
+        self.end_reason = ""
+        self._damaged_in_a_row = 0
+
+    def read(self, *, flush: bool = False):
+        """Return ``(left, right, received)``, or None when a source has no more frames.
+
+        ``received`` is ``time.monotonic()`` right after both grabs. When
+        None is returned, :attr:`end_reason` says which camera ended where.
+
+        Raises
+        ------
+        DamagedFrame
+            This pair could not be used (counted; the next read goes on).
+        """
+        if self.end_reason:
+            return None
+        if flush:
+            for _ in range(self.discard):
+                self._left.grab()
+                self._right.grab()
+        ok_l = self._left.grab()
+        ok_r = self._right.grab()
+        received = time.monotonic()
+        if not (ok_l and ok_r):
+            ended = [(name, cam) for name, cam, ok in (("left", self._left, ok_l), ("right", self._right, ok_r))
+                     if not ok]
+            what = "; ".join(f"{name} camera: no image {cam.where}" if isinstance(cam, ImageSequence)
+                             else f"{name} camera {cam.where}: no frame (end of the video or the device stopped)"
+                             for name, cam in ended)
+            self.end_reason = f"{what} after {self.frames_read} frames"
+            return None
+        images, why = [], []
+        for name, cam in (("left", self._left), ("right", self._right)):
+            try:
+                images.append(_to_grey(cam.retrieve()))
+            except _Unusable as exc:
+                where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
+                why.append(f"{name} camera: {where}{exc}")
+        if why:
+            index = self.frames_read + self.frames_damaged
+            self.frames_damaged += 1
+            self._damaged_in_a_row += 1
+            err = DamagedFrame(index, "; ".join(why))
+            self.damaged.append(str(err))
+            if self._damaged_in_a_row >= MAX_DAMAGED_IN_A_ROW:
+                self.end_reason = (f"{MAX_DAMAGED_IN_A_ROW} damaged frames in a row after {self.frames_read} "
+                                   f"frames (last: {err})")
+            raise err
+        self._damaged_in_a_row = 0
+        self.frames_read += 1
+        return images[0], images[1], received
+
+    def close(self) -> None:
+        self._left.release()
+        self._right.release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,301 @@
+"""The live capture loop shared by ``handeye record`` and ``handeye calibrate``.
+
+It reads a :class:`handeye.robot_feed.RobotFeed` and a
+:class:`handeye.cameras.StereoCameras` and yields one :class:`CapturedFrame`
+per stereo frame with the frame time in the robot's clock, the gripper pose at
+that time and the robot rows to log before it.
+
+Modes
+    ``stopgo``: a frame is taken once the robot has been still (every pose
+    within ``still_tol_mm`` / ``still_tol_deg`` of the newest, and the robot
+    not reporting motion) for ``still_time`` seconds; its time and pose are
+    those of the newest robot sample, logged as one robot row with the frame's
+    ``t``. The next frame waits until the robot has moved away by more than
+    twice the tolerance and come to rest again.
+
+    ``continuous``: frames are taken as fast as the cameras give them (at most
+    ``rate`` per second); the robot is logged at its own rate and a frame's
+    time is the robot clock at the moment the frame was received, interpolated
+    between the receipt times of the robot samples before and after it, minus
+    ``camera_latency``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.transforms import relative_angle_unchecked
+from irhandeye.cameras import DamagedFrame
+from irhandeye.robot.track import PoseTrack
+
+__all__ = ["CapturedFrame", "LoopConfig", "StopFlag", "capture_frames"]
+
+
+class StopFlag:
+    """A flag set by a signal handler (Ctrl-C) or a callback; the loop checks it."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.reason = ""
+
+    def set(self, reason: str = "stopped") -> None:
+        if not self._event.is_set():
+            self.reason = reason
+        self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()
+
+
+#: Ranges of the capture settings, (low, high, unit, what the bound stands for). Beyond them a value
+#: is a typo or a unit slip, not a setting: a robot that must stand still for an hour before each
+#: frame, a 0.1-second exposure-to-receipt latency written as 100, a camera above 1000 frames/s.
+LOOP_LIMITS = {
+    "still_time": (0.0, 60.0, "s", "seconds the robot must stand still"),
+    "still_tol_mm": (0.0, 100.0, "mm", "millimetres"),
+    "still_tol_deg": (0.0, 90.0, "deg", "degrees"),
+    "rate": (0.0, 1000.0, "Hz", "frames per second"),
+    "camera_latency": (0.0, 10.0, "s", "seconds from exposure to receipt"),
+}
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Capture settings (defaults suit a UR arm at 125 Hz and 30 fps cameras; ranges in :data:`LOOP_LIMITS`)."""
+
+    mode: str = "stopgo"
+    still_time: float = 0.5  #: seconds the robot must be still before a stop-and-go frame
+    still_tol_mm: float = 0.2  #: translation within which the robot counts as still
+    still_tol_deg: float = 0.05  #: rotation within which the robot counts as still
+    rate: float = 30.0  #: continuous mode: at most this many frames per second
+    camera_latency: float = 0.0  #: seconds between exposure and receipt of a frame
+    max_frames: int | None = None
+    robot_wait: float = 5.0  #: seconds to wait for the first robot sample
+
+    def __post_init__(self):
+        if self.mode not in ("stopgo", "continuous"):
+            raise HandeyeError(f"--mode: expected stopgo or continuous, got {self.mode!r}")
+        for name, (low, high, unit, what) in LOOP_LIMITS.items():
+            value = getattr(self, name)
+            low_ok = value >= low if name == "camera_latency" else value > low
+            if not (low_ok and value <= high):  # also refuses nan and inf
+                interval = f"[{low:g}, {high:g}]" if name == "camera_latency" else f"({low:g}, {high:g}]"
+                raise HandeyeError(f"--{name.replace('_', '-')}: expected {what} in {interval} {unit}, "
+                                   f"got {value!r}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise HandeyeError(f"--max-frames: expected a positive integer, got {self.max_frames}")
+
+
+@dataclass(frozen=True)
+class CapturedFrame:
+    """One stereo frame with its robot context.
+
+    Attributes
+    ----------
+    index : int
+        0, 1, ... in capture order.
+    t : float
+        Frame time, seconds, robot clock.
+    left, right : (h, w) uint8 or uint16 ndarray
+    gripper2base : (4, 4) ndarray
+        Gripper pose at ``t`` (the still pose, or interpolated).
+    robot_rows : tuple of (t, (4, 4) ndarray)
+        Robot samples to log before this frame (all new ones since the last frame).
+    """
+
+    index: int
+    t: float
+    left: np.ndarray
+    right: np.ndarray
+    gripper2base: np.ndarray
+    robot_rows: tuple = field(default=())
+
+
+def _pose_delta(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Translation (mm) and rotation (deg) between two poses (the stillness test runs it per sample:
+    the pure-Python angle of calib.transforms, accurate near 0 where arccos is not)."""
+    dt = float(np.linalg.norm(a[:3, 3] - b[:3, 3])) * 1000.0
+    return dt, math.degrees(relative_angle_unchecked(a[:3, :3].tolist(), b[:3, :3].tolist()))
+
+
+def _still_for(samples, cfg: LoopConfig, now: float) -> float:
+    """How long (seconds) the robot has been still up to its newest sample.
+
+    The streak is measured both in the robot clock and by receipt times up to
+    ``now``, the last time the source answered (so a starved thread never
+    counts as stillness); the larger is used (a replayed log may not advance
+    its clock while holding a pose).
+    """
+    newest = samples[-1]
+    if not newest.ok or newest.moving:
+        return 0.0
+    first = newest
+    for s in reversed(samples):
+        if not s.ok or s.moving:
+            break
+        dt, dr = _pose_delta(s.gripper2base, newest.gripper2base)
+        if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg:
+            break
+        first = s
+        if newest.t - first.t >= cfg.still_time:  # long enough: no need to look further back
+            break
+    return max(newest.t - first.t, now - first.received)
+
+
+def capture_frames(feed, cameras, cfg: LoopConfig, stop: StopFlag,
+                   *, progress=None):
+    """Yield :class:`CapturedFrame` until ``stop``, ``max_frames`` or the cameras end.
+
+    ``feed`` is a :class:`handeye.robot_feed.RobotFeed`, ``cameras`` a
+    :class:`handeye.cameras.StereoCameras`. When the cameras end, ``stop`` is
+    set to "cameras ended: " and which camera ended where. A damaged frame
+    (:class:`handeye.cameras.DamagedFrame`) is reported through ``progress``
+    and skipped (in stop-and-go it is that station's frame); the cameras count it.
+
+    The end of a replayed robot log (``sim://``) is a normal end (``stop`` is
+    set to "robot log ended"); any other error of the robot feed is raised (an
+    ``OSError`` such as ``TimeoutError`` for a silent robot). ``progress(str)``
+    gets status lines.
+    """
+    say = progress or (lambda line: None)
+    if cfg.mode == "stopgo":
+        frames = _stopgo(feed, cameras, cfg, stop, say)
+    else:
+        frames = _continuous(feed, cameras, cfg, stop, say)
+    try:
+        yield from frames
+    except Exception:
+        if feed.ended():
+            say("robot log ended")
+            stop.set("robot log ended")
+            return
+        raise
+
+
+def _cameras_ended(cameras, stop: StopFlag, say) -> None:
+    why = getattr(cameras, "end_reason", "") or f"no more frames after {cameras.frames_read}"
+    say(f"cameras ended: {why}")
+    stop.set(f"cameras ended: {why}")
+
+
+def _first_sample(feed, cfg, stop) -> bool:
+    if not feed.wait(lambda s: True, cfg.robot_wait):
+        feed.check()
+        if stop:
+            return False
+        raise TimeoutError(f"robot: no sample within {cfg.robot_wait} s")
+    return True
+
+
+def _stopgo(feed, cameras, cfg, stop, say):
+    if not _first_sample(feed, cfg, stop):
+        return
+    index = 0
+    last_t = -np.inf
+    last_pose = None
+    last_logged = -np.inf
+    while not stop and (cfg.max_frames is None or index < cfg.max_frames):
+        feed.check()
+        samples = feed.snapshot()
+        newest = samples[-1]
+        if last_pose is not None:
+            dt, dr = _pose_delta(newest.gripper2base, last_pose)
+            if dt <= 2 * cfg.still_tol_mm and dr <= 2 * cfg.still_tol_deg:
+                feed.wait(lambda s, n=newest: s[-1] is not n, 0.05)
+                continue  # still at the station already captured
+            last_pose = None
+        still = _still_for(samples, cfg, feed.last_read)
+        if still < cfg.still_time:
+            if time.monotonic() - last_logged > 2.0:
+                say(f"waiting for the robot to stop (still {still:.2f} of {cfg.still_time} s)")
+                last_logged = time.monotonic()
+            feed.wait(lambda s, n=newest: s[-1] is not n, 0.02)
+            continue
+        try:
+            got = cameras.read(flush=True)
+        except DamagedFrame as exc:
+            # this station's frame is lost; the next image goes with the next station
+            say(str(exc))
+            last_pose = newest.gripper2base
+            continue
+        if got is None:
+            _cameras_ended(cameras, stop, say)
+            return
+        left, right, _ = got
+        after = feed.snapshot()[-1]
+        dt, dr = _pose_delta(after.gripper2base, newest.gripper2base)
+        if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg or not after.ok or after.moving:
+            say("robot moved during the capture: frame dropped")
+            continue
+        t = newest.t
+        if t <= last_t:
+            t = float(np.nextafter(last_t, np.inf))
+        yield CapturedFrame(index, t, left, right, newest.gripper2base.copy(),
+                            ((t, newest.gripper2base.copy()),))
+        index += 1
+        last_t = t
+        last_pose = newest.gripper2base
+
+
+def _continuous(feed, cameras, cfg, stop, say):
+    if not _first_sample(feed, cfg, stop):
+        return
+    index = 0
+    last_t = -np.inf
+    logged_t = -np.inf
+    period = 1.0 / cfg.rate
+    next_time = time.monotonic()
+    while not stop and (cfg.max_frames is None or index < cfg.max_frames):
+        feed.check()
+        delay = next_time - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        next_time = max(next_time + period, time.monotonic())
+        try:
+            got = cameras.read()
+        except DamagedFrame as exc:
+            say(str(exc))
+            continue
+        if got is None:
+            _cameras_ended(cameras, stop, say)
+            return
+        left, right, received = got
+        received -= cfg.camera_latency
+        # wait for a robot sample received after the frame, to bracket it
+        if not feed.wait(lambda s, r=received: s[-1].received > r, 1.0):
+            feed.check()
+            say("robot: no sample after the frame: frame dropped")
+            continue
+        samples = feed.snapshot()
+        rec = [s.received for s in samples]
+        k = bisect.bisect_right(rec, received)
+        if k == 0:
+            say("frame older than the robot feed: dropped")
+            continue
+        s0, s1 = samples[k - 1], samples[k]
+        w = (received - s0.received) / max(s1.received - s0.received, 1e-12)
+        t = s0.t + w * (s1.t - s0.t)
+        rows = [s for s in samples if s.t > logged_t and s.ok]
+        if t <= last_t or not (s0.ok and s1.ok):
+            continue
+        usable = [s for s in samples if s.ok and s0.t - 1.0 <= s.t <= s1.t + 1.0]
+        try:
+            track = PoseTrack(np.array([s.t for s in usable]),
+                              np.array([s.gripper2base for s in usable]))
+            pose = track.pose_at(t)
+        except ValueError:
+            say("robot: no pose at the frame time: frame dropped")
+            continue
+        yield CapturedFrame(index, t, left, right, pose,
+                            tuple((s.t, s.gripper2base.copy()) for s in rows))
+        if rows:
+            logged_t = rows[-1].t
+        index += 1
+        last_t = t

@@ -1,0 +1,88 @@
+"""``handeye track SESSION --out POSES.csv``: the vision pipeline alone."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from irhandeye.calib.errors import HandeyeError
+
+HELP = "find the marker in every stereo frame of a session and write the camera poses (track CSV)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("session", metavar="SESSION", help="session directory (handeye-session/1)")
+    parser.add_argument("--out", required=True, metavar="POSES.csv",
+                        help="output CSV: t,ok,x,y,z,rx,ry,rz,residual_m (cam2marker per frame)")
+    add_vision_arguments(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def add_vision_arguments(parser) -> None:
+    """``--jobs`` and ``--backend``, shared with ``replay``."""
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="threads decoding the images (default: all cores)")
+    parser.add_argument("--backend", default="auto", choices=("auto", "compiled", "numpy"),
+                        help="vision kernels: auto (default: compiled when cached, numpy while they compile "
+                             "in the background), compiled, or numpy")
+
+
+def run(args) -> int:
+    from irhandeye.vision.session import load_session
+    from irhandeye.vision.pipeline import prepare_pipeline
+    from irhandeye.calib.files import check_not_an_input, check_output_path
+    from irhandeye.calib.io import write_track_csv
+    from irhandeye.vision.track import track_session
+
+    check_output_path(args.out, "--out")
+    session = load_session(args.session)
+    check_not_an_input(args.out, session.input_files(), "--out")
+    total = len(session.frames)
+    step = max(1, total // 10)
+    t0 = time.monotonic()
+    ok = [0]
+
+    def progress(done, n, row):
+        if row is not None and row.ok:
+            ok[0] += 1
+        if not args.quiet and (done % step == 0 or done == n):
+            print(f"track: {done}/{n} frames, {ok[0]} with the marker", file=sys.stderr)
+
+    say = None if args.quiet else (lambda line: print(f"track: {line}", file=sys.stderr))
+    if args.jobs is not None and args.jobs < 1:
+        raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {args.jobs}")
+    tracker = prepare_pipeline(session.rig, session.marker, say=say, backend=args.backend,
+                               frames=len(session.frames))
+    log = track_session(session, progress=progress, tracker=tracker, jobs=args.jobs, quiet_native=True)
+    write_track_csv(args.out, log.rows)
+    dt = time.monotonic() - t0
+    print(
+        f"track: {log.frames_ok} of {len(log.rows)} frames with the marker, {log.frames_skipped} skipped, "
+        f"{dt:.1f} s -> {args.out}",
+        file=sys.stderr,
+    )
+    truth = session.path / "truth_frames.csv"
+    if truth.is_file() and not args.quiet:  # a rendered session: how far the poses are from the true ones
+        print(_vs_truth(log.rows, truth), file=sys.stderr)
+    return 0
+
+
+def _vs_truth(rows, truth_csv) -> str:
+    """One line: the 95th percentiles of the poses' rotation and translation errors against truth_frames.csv."""
+    import numpy as np
+
+    from irhandeye.calib.transforms import rotation_error_deg, translation_error
+    from irhandeye.vision.render import read_truth_frames
+
+    t_true, P_true = read_truth_frames(truth_csv)
+    index = {float(t): k for k, t in enumerate(t_true)}
+    rot, trans = [], []
+    for r in rows:
+        k = index.get(float(r.t))
+        if r.ok and k is not None:
+            rot.append(rotation_error_deg(r.cam2marker, P_true[k]))
+            trans.append(1e3 * translation_error(r.cam2marker, P_true[k]))
+    if not rot:
+        return f"track: no pose to compare with {truth_csv}"
+    return (f"track: vs {truth_csv.name} (a rendered session): p95 {np.percentile(rot, 95):.4f} deg, "
+            f"{np.percentile(trans, 95):.3f} mm over {len(rot)} poses")

@@ -1,0 +1,274 @@
+"""Crash-safe writer of a recorded session (``handeye-session/1``).
+
+A :class:`SessionRecorder` writes a session directory in the format of
+``session-format.md`` as the frames arrive, so that a recording stopped at any
+instant -- Ctrl-C, a crash, ``SIGKILL`` -- is a valid session that replays as
+it is and has lost at most the frame that was being written:
+
+1. At start, ``session.yaml``, ``rig.yaml`` and ``marker.yaml`` are written
+   (each to a temporary name, then ``os.replace``), and ``frames.csv`` and
+   ``robot.csv`` get their header lines.
+2. Per frame, both PNG images are encoded and written to temporary names and
+   renamed into place first; then the frame's robot rows are appended to
+   ``robot.csv``, and only then its row to ``frames.csv``. Each append is one
+   ``write`` system call of whole lines on a file opened with ``O_APPEND``,
+   so a killed process never leaves half a row; with ``durable=True`` each
+   file is also ``fsync``-ed before the next step, so the order holds even
+   across a power loss.
+
+A frame row therefore never names an image that is not complete on disk, and
+never precedes the robot rows that give its pose. A robot row without its
+frame, or an image without its row, is harmless: readers ignore both.
+"""
+
+from __future__ import annotations
+
+from irhandeye.calib.errors import HandeyeError
+
+import datetime as _dt
+import os
+from pathlib import Path
+
+import numpy as np
+
+from irhandeye.robot.replay import ROBOT_HEADER_LINE, robot_csv_line
+from irhandeye.vision.session import FRAMES_COLUMNS, frames_csv_line, session_yaml_text
+
+__all__ = ["SessionRecorder", "check_session_path"]
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_atomic(path: Path, data: bytes, *, durable: bool) -> None:
+    """Write ``data`` to ``path`` through an exclusive temporary file in the same directory."""
+    from irhandeye.calib.files import write_bytes_atomic
+
+    write_bytes_atomic(path, data, str(path), fsync=durable)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+
+
+def _check_image(img, name: str) -> np.ndarray:
+    a = np.asarray(img)
+    if a.ndim != 2 or a.dtype not in (np.uint8, np.uint16):
+        raise HandeyeError(
+            f"{name} image: expected a single-channel uint8 or uint16 array, "
+            f"got dtype {a.dtype} and shape {a.shape}"
+        )
+    return a
+
+
+def check_session_path(path) -> Path:
+    """Check that ``path`` can become a new session directory (absent, or an empty directory).
+
+    ``record`` and ``calibrate --session`` call it before opening the robot and
+    the cameras; :class:`SessionRecorder` calls it again when it starts.
+
+    Raises
+    ------
+    HandeyeError
+        An empty name, or a path that exists and is not an empty directory.
+    """
+    if path is None or not str(path).strip():
+        raise HandeyeError("session: expected a directory name, got an empty one")
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise HandeyeError(f"{p}: exists and is not a directory")
+        if any(p.iterdir()):
+            raise HandeyeError(f"{p}: session directory exists and is not empty")
+    return p
+
+
+class SessionRecorder:
+    """Write a session directory frame by frame, safe against being killed.
+
+    Parameters
+    ----------
+    path : str or Path
+        Session directory to create. It may exist only if it is empty.
+    rig_path, marker_path : str or Path
+        ``rig.yaml`` and ``marker.yaml`` to copy into the session (byte for
+        byte; validate them before, e.g. with ``vision.rig.load_rig``).
+    description : str
+        Free text for ``session.yaml``.
+    rectified : bool
+        Whether the images written are already rectified (``frames_rectified``).
+    metadata : dict, optional
+        Extra ``session.yaml`` keys (scalars), e.g. ``{"mode": "stopgo"}``.
+    durable : bool
+        ``fsync`` every file before the next step (survives a power loss, not
+        only a killed process). Default True.
+
+    Raises
+    ------
+    ValueError
+        ``path`` exists and is not an empty directory.
+    OSError
+        A file cannot be read or written.
+    """
+
+    def __init__(
+        self,
+        path,
+        *,
+        rig_path,
+        marker_path,
+        description: str = "",
+        rectified: bool = False,
+        metadata: dict | None = None,
+        durable: bool = True,
+    ) -> None:
+        self.path = check_session_path(path)
+        self.durable = bool(durable)
+        rig_bytes = Path(rig_path).read_bytes()
+        marker_bytes = Path(marker_path).read_bytes()
+        self.frames_dir = self.path / "frames"
+        self.path.mkdir(exist_ok=True)
+        self.frames_dir.mkdir(exist_ok=True)
+
+        created = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        session_text = session_yaml_text(rectified=rectified, description=description,
+                                         metadata={"created": created, **(metadata or {})})
+        _write_atomic(self.path / "rig.yaml", rig_bytes, durable=self.durable)
+        _write_atomic(self.path / "marker.yaml", marker_bytes, durable=self.durable)
+        _write_atomic(self.path / "frames.csv", (",".join(FRAMES_COLUMNS) + "\n").encode(), durable=self.durable)
+        _write_atomic(self.path / "robot.csv", ROBOT_HEADER_LINE.encode(), durable=self.durable)
+        # session.yaml last: a directory without it is not a session yet.
+        _write_atomic(self.path / "session.yaml", session_text.encode(), durable=self.durable)
+        if self.durable:
+            _fsync_dir(self.path)
+
+        self._frames_fd = os.open(self.path / "frames.csv", os.O_WRONLY | os.O_APPEND)
+        self._robot_fd = os.open(self.path / "robot.csv", os.O_WRONLY | os.O_APPEND)
+        self._pending_robot: list[str] = []
+        self._last_robot_t = -np.inf
+        self._last_frame_t = -np.inf
+        self.n_frames = 0
+        self.n_robot_rows = 0
+        self._closed = False
+
+    # -- robot rows -----------------------------------------------------
+    def add_robot(self, t: float, gripper2base) -> None:
+        """Queue one ``robot.csv`` row; it is written with the next frame (or at close).
+
+        Parameters
+        ----------
+        t : float
+            Sample time, seconds, in the same clock as the frames; non-decreasing.
+        gripper2base : (4, 4) array_like
+            Gripper (TCP) pose in the robot base frame, metres.
+        """
+        from irhandeye.calib.transforms import as_transform, matrix_to_pose_vector
+
+        self._check_open()
+        t = float(t)
+        if not np.isfinite(t):
+            raise HandeyeError(f"robot sample: t must be finite, got {t}")
+        if t < self._last_robot_t:
+            raise HandeyeError(
+                f"robot sample: t must be non-decreasing, got {t!r} after {self._last_robot_t!r}"
+            )
+        pose = matrix_to_pose_vector(as_transform(gripper2base, "gripper2base"))
+        self._pending_robot.append(robot_csv_line(t, pose))
+        self._last_robot_t = t
+
+    def flush_robot(self) -> None:
+        """Write the queued robot rows now (one system call), fsync if durable."""
+        self._check_open()
+        if not self._pending_robot:
+            return
+        _write_all(self._robot_fd, "".join(self._pending_robot).encode())
+        if self.durable:
+            os.fsync(self._robot_fd)
+        self.n_robot_rows += len(self._pending_robot)
+        self._pending_robot.clear()
+
+    # -- frames -----------------------------------------------------------
+    def add_frame(self, t: float, left, right, *, robot=()) -> int:
+        """Write one stereo frame: images first, then its robot rows, then its row.
+
+        Parameters
+        ----------
+        t : float
+            Frame time, seconds, strictly increasing, in the robot's clock.
+        left, right : (h, w) uint8 or uint16 ndarray
+            The two single-channel images as the cameras gave them.
+        robot : iterable of (t, (4, 4) gripper2base), optional
+            Robot samples to append before the frame row (in stop-and-go, the
+            one sample taken while still, usually with the frame's ``t``).
+
+        Returns
+        -------
+        int
+            The index of the frame written (0, 1, ...).
+        """
+        import cv2
+
+        self._check_open()
+        t = float(t)
+        if not np.isfinite(t):
+            raise HandeyeError(f"frame: t must be finite, got {t}")
+        if t <= self._last_frame_t:
+            raise HandeyeError(f"frame: t must increase, got {t!r} after {self._last_frame_t!r}")
+        left = _check_image(left, "left")
+        right = _check_image(right, "right")
+        for t_r, pose in robot:
+            self.add_robot(t_r, pose)
+
+        index = self.n_frames
+        names = []
+        for side, img in (("left", left), ("right", right)):
+            ok, buf = cv2.imencode(".png", img)
+            if not ok:  # pragma: no cover - imencode fails only on bad input
+                raise OSError(f"{self.path}: cannot encode the {side} image of frame {index}")
+            name = f"{index:06d}_{side}.png"
+            _write_atomic(self.frames_dir / name, buf.tobytes(), durable=self.durable)
+            names.append(f"frames/{name}")
+        if self.durable:
+            _fsync_dir(self.frames_dir)
+        self.flush_robot()
+        _write_all(self._frames_fd, frames_csv_line(t, names[0], names[1]).encode())
+        if self.durable:
+            os.fsync(self._frames_fd)
+        self._last_frame_t = t
+        self.n_frames += 1
+        return index
+
+    # -- life cycle -------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise HandeyeError(f"{self.path}: recorder is closed")
+
+    def close(self) -> None:
+        """Write the queued robot rows and close the files (idempotent)."""
+        if self._closed:
+            return
+        try:
+            self.flush_robot()
+        finally:
+            self._closed = True
+            os.close(self._frames_fd)
+            os.close(self._robot_fd)
+
+    def __enter__(self) -> "SessionRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
