@@ -193,3 +193,12 @@ def test_the_install_takes_no_generic_top_level_name(tmp_path):
     assert set(origins) == {"robot", "vision", "calib", "handeye"}
     for name, origin in origins.items():  # another package of that name may be installed: never ours
         assert origin == "None" or str(ROOT) not in origin, (name, origin)
+
+
+def test_the_installed_command_runs_the_package(tmp_path):
+    """The ``handeye`` console script of this environment runs ``irhandeye.cli:main``."""
+    exe = Path(sys.executable).with_name("handeye")
+    if not exe.is_file():
+        pytest.skip("no console script beside this interpreter (not installed with pip)")
+    p = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert p.returncode == 0 and p.stdout.startswith("handeye "), p.stdout + p.stderr
