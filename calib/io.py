@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.files import atomic_write, read_input_text
+from irhandeye.formats.files import atomic_write, read_input_text
 from irhandeye.calib.transforms import pose_vector_to_matrix
 
 __all__ = [
@@ -722,7 +722,7 @@ def write_track_csv(path, rows, what: str = "--out") -> Path:
     rows : iterable of objects with ``t``, ``ok``, ``cam2marker`` ((4, 4) or None) and ``residual_m``
         One per frame pair (``vision.track.TrackRow``).
 
-    Written atomically (``calib.files.atomic_write``).
+    Written atomically (``formats.files.atomic_write``).
     """
     from irhandeye.calib.transforms import matrix_to_pose_vector
 

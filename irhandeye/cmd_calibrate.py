@@ -52,7 +52,7 @@ def run(args) -> int:
     from irhandeye.calib.transforms import matrix_to_pose_vector
     from irhandeye.cmd_record import (check_image_size, close_inputs, install_stop_handlers, loop_config,
                                     open_inputs, stop_reason)
-    from irhandeye.calib.files import check_output_path
+    from irhandeye.formats.files import check_output_path
     from irhandeye.result_json import write_result
     from irhandeye.calib.conventions import check_reading, estimator_inputs
     from irhandeye.options import reading_from_args

@@ -135,7 +135,7 @@ def run(args) -> int:
     if not out.exists() and not out.parent.is_dir():
         raise HandeyeError(f"{out}: directory {out.parent} does not exist")
     if out.is_dir():  # --force: nothing render replaces may be a link (it would write through it) or a special file
-        from irhandeye.calib.files import check_output_path
+        from irhandeye.formats.files import check_output_path
 
         frames = out / "frames"
         if frames.is_symlink() or (frames.exists() and not frames.is_dir()):

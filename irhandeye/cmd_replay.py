@@ -60,7 +60,7 @@ def quiet_opencv() -> None:
 
 
 def run(args) -> int:
-    from irhandeye.calib.files import check_output_path
+    from irhandeye.formats.files import check_output_path
 
     if args.out_dir is not None or len(args.session) > 1:
         return _run_many(args)
@@ -79,7 +79,7 @@ def run(args) -> int:
 
 def check_names_and_outputs(args) -> None:
     """What fails before the long part: names of the policy and signal, the output paths."""
-    from irhandeye.calib.files import check_output_path
+    from irhandeye.formats.files import check_output_path
     from irhandeye.solving import check_names
 
     check_names(args.policy, args.rms)
@@ -93,7 +93,7 @@ def check_names_and_outputs(args) -> None:
 
 def replay_session(args, session_path, out, poses=None) -> dict:
     """Track and solve one session, write its result to ``out``; return the result dict."""
-    from irhandeye.calib.files import check_not_an_input
+    from irhandeye.formats.files import check_not_an_input
     from irhandeye.calib.io import write_track_csv
     from irhandeye.result_json import write_result
     from irhandeye.options import reading_from_args
@@ -177,7 +177,7 @@ def _run_many(args) -> int:
     import io
     from pathlib import Path
 
-    from irhandeye.calib.files import check_output_path, write_text_atomic
+    from irhandeye.formats.files import check_output_path, write_text_atomic
     from irhandeye.executor import map_tasks
 
     if args.out_dir is None:

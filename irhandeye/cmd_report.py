@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from irhandeye.calib.files import check_not_an_input
+    from irhandeye.formats.files import check_not_an_input
     from irhandeye.result_json import read_result
 
     try:

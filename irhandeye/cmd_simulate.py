@@ -412,7 +412,7 @@ def _plot(path: str, results: list[dict], policies: list[str], fig3_trial: int) 
 
 
 def run(args) -> int:
-    from irhandeye.calib.files import check_output_path, write_text_atomic
+    from irhandeye.formats.files import check_output_path, write_text_atomic
     from irhandeye.calib.online import POLICIES
 
     if not 1 <= args.trials <= MAX_TRIALS:

@@ -55,7 +55,7 @@ def _load_truth(path):
 
     import numpy as np
 
-    from irhandeye.calib.files import load_yaml
+    from irhandeye.formats.files import load_yaml
     from irhandeye.calib.transforms import as_transform
 
     doc = load_yaml(path, "truth file")
@@ -104,7 +104,7 @@ def _quaternion_orders(args) -> tuple[str, str]:
 def run(args) -> int:
     from types import SimpleNamespace
 
-    from irhandeye.calib.files import check_not_an_input, check_output_path
+    from irhandeye.formats.files import check_not_an_input, check_output_path
     from irhandeye.calib.conventions import check_quaternion_order
     from irhandeye.calib.io import read_pose_file, skipped_detail
     from irhandeye.options import reading_from_args

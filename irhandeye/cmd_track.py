@@ -30,7 +30,7 @@ def add_vision_arguments(parser) -> None:
 def run(args) -> int:
     from irhandeye.vision.session import load_session
     from irhandeye.vision.pipeline import prepare_pipeline
-    from irhandeye.calib.files import check_not_an_input, check_output_path
+    from irhandeye.formats.files import check_not_an_input, check_output_path
     from irhandeye.calib.io import write_track_csv
     from irhandeye.vision.track import track_session
 

@@ -40,12 +40,12 @@ def figure_format(path, what: str = "--out") -> str:
     ------
     HandeyeError
         A suffix matplotlib cannot write (the message lists those it can), or a path
-        :func:`calib.files.check_output_path` refuses.
+        :func:`formats.files.check_output_path` refuses.
     """
     from pathlib import Path
 
     from irhandeye.calib.errors import HandeyeError
-    from irhandeye.calib.files import check_output_path
+    from irhandeye.formats.files import check_output_path
 
     p = check_output_path(path, what)
     suffix = Path(p).suffix.lower().lstrip(".")
@@ -64,10 +64,10 @@ def figure_format(path, what: str = "--out") -> str:
 def save_figure(fig, path, what: str = "--out", **kwargs) -> None:
     """Write ``fig`` to exactly ``path`` (the format from its suffix, PNG without one), atomically.
 
-    Goes through :func:`calib.files.atomic_write` like every writer of the tool: a
+    Goes through :func:`formats.files.atomic_write` like every writer of the tool: a
     temporary file in the destination, renamed over ``path`` once complete.
     """
-    from irhandeye.calib.files import atomic_write
+    from irhandeye.formats.files import atomic_write
 
     fmt = figure_format(path, what)
     with atomic_write(path, what, mode="wb") as f:

@@ -52,7 +52,7 @@ def _fsync_dir(path: Path) -> None:
 
 def _write_atomic(path: Path, data: bytes, *, durable: bool) -> None:
     """Write ``data`` to ``path`` through an exclusive temporary file in the same directory."""
-    from irhandeye.calib.files import write_bytes_atomic
+    from irhandeye.formats.files import write_bytes_atomic
 
     write_bytes_atomic(path, data, str(path), fsync=durable)
 

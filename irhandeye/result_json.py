@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
-from irhandeye.calib.files import write_text_atomic
+from irhandeye.formats.files import write_text_atomic
 
 __all__ = ["FORMAT", "write_result", "read_result", "jsonable"]
 
@@ -58,7 +58,7 @@ def write_result(path, result: dict, what: str = "--out") -> Path:
 
 def read_result(path) -> dict:
     """Read and check a result JSON; one-line ``HandeyeError`` naming the file otherwise."""
-    from irhandeye.calib.files import read_input_bytes
+    from irhandeye.formats.files import read_input_bytes
 
     p = Path(path)
     raw = read_input_bytes(p, "result file")  # a FIFO, a device, a directory: one line, no hang

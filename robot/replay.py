@@ -154,7 +154,7 @@ def write_robot_csv(path, t, gripper2base=None, *, pose_vectors=None, what: str 
     -------
     Path of the file written.
     """
-    from irhandeye.calib.files import atomic_write
+    from irhandeye.formats.files import atomic_write
     from irhandeye.calib.transforms import matrix_to_pose_vector
 
     t = np.asarray(t, dtype=float).reshape(-1)

@@ -17,17 +17,20 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 #: Source folder -> the import name it installs as (pyproject's package-dir).
 PACKAGES = {"calib": "irhandeye.calib", "vision": "irhandeye.vision", "robot": "irhandeye.robot",
-            "irhandeye": "irhandeye"}
+            "formats": "irhandeye.formats", "irhandeye": "irhandeye"}
 #: The packages whose modules are imported one by one in a fresh interpreter.
-FRESH = ("irhandeye.robot", "irhandeye")
+FRESH = ("irhandeye.robot", "irhandeye.formats", "irhandeye")
+#: The modules of calib that the file formats use: the error, and the pose-vector conversions and the
+#: rigid-transform check (both import nothing of the project but each other).
+FORMATS_USE = {"irhandeye", "irhandeye.calib", "irhandeye.calib.errors", "irhandeye.calib.transforms"}
 #: Modules that run something when imported (``python -m irhandeye``).
 NOT_IMPORTED = {"irhandeye.__main__"}
 
 
 def stage(mod: str) -> str:
-    """``calib``, ``vision``, ``robot`` or ``cli`` (the command line, ``irhandeye`` itself)."""
+    """``calib``, ``vision``, ``robot``, ``formats`` or ``cli`` (the command line, ``irhandeye`` itself)."""
     parts = mod.split(".")
-    return parts[1] if len(parts) > 1 and parts[1] in ("calib", "vision", "robot") else "cli"
+    return parts[1] if len(parts) > 1 and parts[1] in ("calib", "vision", "robot", "formats") else "cli"
 
 
 def _modules(root: Path = ROOT, packages=PACKAGES) -> dict[str, Path]:
@@ -132,17 +135,36 @@ def test_no_import_cycle():
 
 
 def test_the_stages_import_one_way():
-    """calib imports neither vision nor robot; no stage imports the command line; a source never
+    """calib imports neither vision, robot nor the file formats; the formats import of calib only its
+    error and transforms, and no other stage; no stage imports the command line; a source never
     imports the URL factory that opens it."""
     graph = import_graph()
     for mod, targets in graph.items():
         top = {stage(t) for t in targets if t != "irhandeye"}
         if stage(mod) == "calib":
             assert not top & {"vision", "robot", "cli"}, (mod, sorted(targets))
+        if stage(mod) == "formats":
+            assert {t for t in targets if stage(t) != "formats"} <= FORMATS_USE, (mod, sorted(targets))
+        if mod in FORMATS_USE - {"irhandeye", "irhandeye.calib"}:
+            assert targets <= FORMATS_USE, (mod, sorted(targets))
         if stage(mod) in ("vision", "robot"):
             assert "cli" not in top, (mod, sorted(targets))
         if mod.startswith("irhandeye.robot.") and mod != "irhandeye.robot.sources":
             assert "irhandeye.robot.sources" not in targets, (mod, sorted(targets))
+
+
+def test_calib_imports_numpy_and_scipy_only():
+    """Outside the standard library, the algorithm package imports numpy, scipy and itself: no file
+    format, no YAML, no OpenCV."""
+    allowed = {"numpy", "scipy", "irhandeye"} | set(sys.stdlib_module_names)
+    for mod, path in _modules().items():
+        if stage(mod) != "calib":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            for name in names:
+                assert name.split(".")[0] in allowed, (mod, name)
 
 
 def test_each_module_imports_on_its_own_in_a_fresh_interpreter():

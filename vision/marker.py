@@ -141,7 +141,7 @@ def load_marker(path) -> MarkerModel:
         One line naming the file: missing, unparseable, no ``points`` or an
         invalid layout (see :func:`make_marker`).
     """
-    from irhandeye.calib.files import load_yaml
+    from irhandeye.formats.files import load_yaml
 
     path = Path(path)
     src = str(path)
@@ -160,7 +160,7 @@ def write_marker_yaml(path, model: MarkerModel) -> Path:
     lines = [f"name: {_yaml_str(model.name)}", "points:"]
     for x, y, z in np.asarray(model.points, dtype=float):
         lines.append(f"  - [{float(x)!r}, {float(y)!r}, {float(z)!r}]")  # repr: exact round trip
-    from irhandeye.calib.files import write_text_atomic
+    from irhandeye.formats.files import write_text_atomic
 
     write_text_atomic(path, "\n".join(lines) + "\n", "marker file")
     return path

@@ -462,7 +462,7 @@ def _fmt(v: float) -> str:
 
 
 def _write_csv(path: Path, header, rows) -> None:
-    from irhandeye.calib.files import atomic_write
+    from irhandeye.formats.files import atomic_write
 
     with atomic_write(path, "session file", newline="") as fh:
         wr = csv.writer(fh, lineterminator="\n")
@@ -585,7 +585,7 @@ def render_session(
     import cv2
     import yaml
 
-    from irhandeye.calib.files import atomic_write, write_text_atomic
+    from irhandeye.formats.files import atomic_write, write_text_atomic
     from irhandeye.vision.marker import write_marker_yaml
     from irhandeye.vision.rig import write_rig_yaml
     from irhandeye.robot.replay import write_robot_csv

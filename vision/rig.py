@@ -435,7 +435,7 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
     """
     import cv2
 
-    from irhandeye.calib.files import MAX_YAML_BYTES, MAX_YAML_DEPTH, yaml_flow_depth, read_input_text
+    from irhandeye.formats.files import MAX_YAML_BYTES, MAX_YAML_DEPTH, yaml_flow_depth, read_input_text
 
     path = Path(path)
     src = str(path)
@@ -511,7 +511,7 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
     path = Path(path)
     make_rig(image_size=image_size, K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, R1=R1, P1=P1, P2=P2,
              rectified=R1 is not None, source=str(path))  # validate before writing
-    from irhandeye.calib.files import check_output_path, write_text_atomic
+    from irhandeye.formats.files import check_output_path, write_text_atomic
 
     check_output_path(path, "rig file")
     fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)

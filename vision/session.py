@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from irhandeye.calib.files import read_input_text, write_text_atomic
+from irhandeye.formats.files import read_input_text, write_text_atomic
 from irhandeye.vision.marker import MarkerModel, load_marker
 from irhandeye.vision.rig import StereoRig, load_rig
 
@@ -102,7 +102,7 @@ class Session:
 
 
 def _read_yaml(path: Path):
-    from irhandeye.calib.files import load_yaml
+    from irhandeye.formats.files import load_yaml
 
     return load_yaml(path, "YAML file")
 

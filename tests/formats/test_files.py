@@ -4,7 +4,7 @@ import stat
 import pytest
 
 from irhandeye.calib.errors import HandeyeError
-from irhandeye.calib.files import atomic_write, check_output_path, write_text_atomic
+from irhandeye.formats.files import atomic_write, check_output_path, write_text_atomic
 
 
 def test_write_replaces_atomically_with_the_umask_mode(tmp_path):
