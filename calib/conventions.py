@@ -582,7 +582,7 @@ def _changes(a: Reading, b: Reading) -> int:
 
 
 def _reordered(poses: np.ndarray, stated: str) -> np.ndarray:
-    """The poses with each rotation's quaternion numbers read in the other order (``calib.io.QUATERNION_ORDERS``).
+    """The poses with each rotation's quaternion numbers read in the other order (``transforms.QUATERNION_ORDERS``).
 
     A file of ``c1 c2 c3 c4`` read scalar-last gave q = (c1, c2, c3, c4); read scalar-first
     it gives (c2, c3, c4, c1), q's numbers rolled back by one, and the other way round. The
@@ -623,7 +623,7 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
     the residuals alone differ by less). The directions and units are then judged as usual
     (named after ``then``).
     """
-    from irhandeye.calib.io import QUATERNION_ORDERS
+    from irhandeye.calib.transforms import QUATERNION_ORDERS
 
     stated = Reading() if stated is None else stated
     P, Q = _stack(camera_poses, "camera poses"), _stack(robot_poses, "robot poses")

@@ -30,6 +30,7 @@ __all__ = [
     "matrix_to_pose_vector",
     "matrix_to_quaternion_xyzw",
     "quaternion_xyzw_to_matrix",
+    "QUATERNION_ORDERS",
     "motion",
     "rotation_angle",
     "rotation_axis",
@@ -44,6 +45,9 @@ __all__ = [
 ]
 
 _ORTHO_TOL = 1e-6
+#: Orders four quaternion numbers may be written in: scalar-last (ours, TUM, ROS, SciPy) or
+#: scalar-first (Eigen, MATLAB, EuRoC). A file whose header names its columns says which.
+QUATERNION_ORDERS = ("xyzw", "wxyz")
 
 
 def as_transform(T, name: str = "transform") -> np.ndarray:

@@ -94,7 +94,7 @@ def check_names_and_outputs(args) -> None:
 def replay_session(args, session_path, out, poses=None) -> dict:
     """Track and solve one session, write its result to ``out``; return the result dict."""
     from irhandeye.formats.files import check_not_an_input
-    from irhandeye.calib.io import write_track_csv
+    from irhandeye.formats.track_csv import write_track_csv
     from irhandeye.result_json import write_result
     from irhandeye.options import reading_from_args
     from irhandeye.solving import FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, apply_reading, join_robot, time_offset_for

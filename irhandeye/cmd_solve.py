@@ -73,7 +73,8 @@ def _load_truth(path):
 
 def _read_robot(path, max_gap: float, quaternion_order: str):
     """(PoseTrack of the robot poses as written, damaged rows, layout) in any layout."""
-    from irhandeye.calib.io import detect_pose_layout, read_pose_file, skipped_detail
+    from irhandeye.formats.pose_file import detect_pose_layout, read_pose_file
+    from irhandeye.formats.rows import skipped_detail
     from irhandeye.robot.replay import read_robot_csv
     from irhandeye.robot.track import PoseTrack
 
@@ -89,7 +90,7 @@ def _read_robot(path, max_gap: float, quaternion_order: str):
 
 def _quaternion_orders(args) -> tuple[str, str]:
     """(camera, robot) quaternion order of the TUM layout, from the three options."""
-    from irhandeye.calib.io import QUATERNION_ORDERS
+    from irhandeye.calib.transforms import QUATERNION_ORDERS
 
     both = "xyzw" if args.quaternion_order is None else args.quaternion_order
     orders = tuple(both if one is None else one for one in (args.camera_quaternion_order,
@@ -106,7 +107,8 @@ def run(args) -> int:
 
     from irhandeye.formats.files import check_not_an_input, check_output_path
     from irhandeye.calib.conventions import check_quaternion_order
-    from irhandeye.calib.io import read_pose_file, skipped_detail
+    from irhandeye.formats.pose_file import read_pose_file
+    from irhandeye.formats.rows import skipped_detail
     from irhandeye.options import reading_from_args
     from irhandeye.result_json import write_result
     from irhandeye.solving import (POSE_ROW_KEY, StreamSolver, apply_reading, check_names, format_summary,

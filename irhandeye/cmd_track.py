@@ -31,7 +31,7 @@ def run(args) -> int:
     from irhandeye.vision.session import load_session
     from irhandeye.vision.pipeline import prepare_pipeline
     from irhandeye.formats.files import check_not_an_input, check_output_path
-    from irhandeye.calib.io import write_track_csv
+    from irhandeye.formats.track_csv import write_track_csv
     from irhandeye.vision.track import track_session
 
     check_output_path(args.out, "--out")

@@ -49,7 +49,7 @@ def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, 
 
 def write_hold_trajectory(robot_csv, out_csv, **kwargs) -> None:
     """Write :func:`hold_trajectory` of ``robot_csv`` as a ``robot.csv`` file ``out_csv``."""
-    from irhandeye.robot.replay import write_robot_csv
+    from irhandeye.formats.robot_csv import write_robot_csv
 
     t, vec = hold_trajectory(robot_csv, **kwargs)
     write_robot_csv(out_csv, t, pose_vectors=vec)

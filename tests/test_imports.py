@@ -142,7 +142,7 @@ def test_the_stages_import_one_way():
     for mod, targets in graph.items():
         top = {stage(t) for t in targets if t != "irhandeye"}
         if stage(mod) == "calib":
-            assert not top & {"vision", "robot", "cli"}, (mod, sorted(targets))
+            assert not top & {"vision", "robot", "formats", "cli"}, (mod, sorted(targets))
         if stage(mod) == "formats":
             assert {t for t in targets if stage(t) != "formats"} <= FORMATS_USE, (mod, sorted(targets))
         if mod in FORMATS_USE - {"irhandeye", "irhandeye.calib"}:

@@ -588,7 +588,7 @@ def render_session(
     from irhandeye.formats.files import atomic_write, write_text_atomic
     from irhandeye.vision.marker import write_marker_yaml
     from irhandeye.vision.rig import write_rig_yaml
-    from irhandeye.robot.replay import write_robot_csv
+    from irhandeye.formats.robot_csv import write_robot_csv
     from irhandeye.vision.session import write_frames_csv, write_session_yaml, write_truth_yaml
 
     config = config or RenderConfig()

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 from irhandeye.calib.conventions import (MAX_OFFSET_M, ConventionConfig, Reading, check_reading, estimator_inputs,
                                result_frames)
 from irhandeye.calib.fused import FusedEstimator, batch_optimum
-from irhandeye.calib.io import read_pose_file
+from irhandeye.formats.pose_file import read_pose_file
 from irhandeye.calib.synthetic import simulate_stream
 from irhandeye.calib.transforms import invert, matrix_to_pose_vector, rotation_error_deg, translation_error
 

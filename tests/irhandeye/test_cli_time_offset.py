@@ -8,10 +8,10 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.io import write_track_csv
+from irhandeye.formats.track_csv import write_track_csv
 from irhandeye.calib.transforms import make_transform, rotation_error_deg, translation_error
 from irhandeye.cli import main
-from irhandeye.robot.replay import write_robot_csv
+from irhandeye.formats.robot_csv import write_robot_csv
 
 
 def smooth_path(seed):

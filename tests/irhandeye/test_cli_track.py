@@ -67,7 +67,7 @@ def test_track_on_a_rendered_session_reports_the_pose_error_against_its_truth(tm
     import numpy as np
     from scipy.spatial.transform import Rotation
 
-    from irhandeye.calib.io import read_poses_csv
+    from irhandeye.formats.track_csv import read_poses_csv
     from irhandeye.cli import main
 
     fixture = "fixtures/stopgo-raw"

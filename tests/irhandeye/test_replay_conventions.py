@@ -12,7 +12,8 @@ import yaml
 
 from irhandeye.calib.transforms import invert, rotation_error_deg, translation_error
 from irhandeye.cli import main
-from irhandeye.robot.replay import read_robot_csv, write_robot_csv
+from irhandeye.formats.robot_csv import write_robot_csv
+from irhandeye.robot.replay import read_robot_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURE = ROOT / "fixtures" / "stopgo-raw"

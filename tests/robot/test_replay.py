@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from irhandeye.robot.replay import RobotLog, read_robot_csv, write_robot_csv
+from irhandeye.formats.robot_csv import write_robot_csv
+from irhandeye.robot.replay import RobotLog, read_robot_csv
 from irhandeye.robot.track import PoseTrack
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from irhandeye.robot.replay import write_robot_csv
+from irhandeye.formats.robot_csv import write_robot_csv
 from irhandeye.robot.base import EndOfStream, MotionDetector, RobotSample
 from irhandeye.robot.sim_source import SimSource
 from irhandeye.robot.sources import open_source

@@ -8,7 +8,7 @@ import pytest
 
 from irhandeye.calib.transforms import pose_vector_to_matrix, rotation_error_deg
 from irhandeye.vision.session import load_session
-from irhandeye.calib.io import write_track_csv
+from irhandeye.formats.track_csv import write_track_csv
 from irhandeye.vision.track import read_frame_image, track_session
 
 
@@ -93,7 +93,7 @@ def test_write_track_csv_format(tmp_path):
     assert float(got[1][8]) == pytest.approx(0.00021)
     assert got[2] == ["1.0", "0", "", "", "", "", "", "", ""]
     # the calibrator's reader takes it
-    from irhandeye.calib.io import read_poses_csv
+    from irhandeye.formats.track_csv import read_poses_csv
 
     log = read_poses_csv(p)
     assert len(log.t) == 1 and np.allclose(log.cam2marker[0], T, atol=1e-8)

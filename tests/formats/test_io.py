@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.io import read_poses_csv
+from irhandeye.formats.track_csv import read_poses_csv
 
 
 def write_poses(path, rows, header="t,ok,x,y,z,rx,ry,rz,residual_m"):
@@ -62,8 +62,10 @@ def test_bad_files(tmp_path):
 
 # --------------------------------------------------------------------------- other pose layouts
 
-from irhandeye.calib.io import (MAX_ABS_TRANSLATION, detect_pose_layout, read_matrix_text, read_pose_file,  # noqa: E402
-                      read_quaternion_csv)
+from irhandeye.formats.matrix_text import read_matrix_text  # noqa: E402
+from irhandeye.formats.pose_file import detect_pose_layout, read_pose_file  # noqa: E402
+from irhandeye.formats.quaternion_csv import read_quaternion_csv  # noqa: E402
+from irhandeye.formats.rows import MAX_ABS_TRANSLATION  # noqa: E402
 from irhandeye.calib.synthetic import simulate_stream  # noqa: E402
 from irhandeye.calib.transforms import matrix_to_pose_vector  # noqa: E402
 
@@ -154,7 +156,7 @@ def test_tum_damaged_rows_are_skipped_and_named(tmp_path):
 
 
 def test_times_in_milli_micro_or_nanoseconds_are_named(tmp_path):
-    from irhandeye.calib.io import time_unit_hint
+    from irhandeye.formats.rows import time_unit_hint
     assert time_unit_hint(1.7e9) == "" and time_unit_hint(5e10) == "" and time_unit_hint(1e25) == ""
     assert "milliseconds" in time_unit_hint(1.7e12) and "divide by 1e3" in time_unit_hint(-1.7e12)
     assert "microseconds" in time_unit_hint(1.7e15) and "nanoseconds" in time_unit_hint(1.7e18)
