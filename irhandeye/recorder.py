@@ -31,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from irhandeye.formats.frames_csv import FRAMES_COLUMNS, frames_csv_line
 from irhandeye.formats.robot_csv import ROBOT_HEADER_LINE, robot_csv_line
-from irhandeye.vision.session import FRAMES_COLUMNS, frames_csv_line, session_yaml_text
+from irhandeye.formats.session_yaml import session_yaml_text
 
 __all__ = ["SessionRecorder", "check_session_path"]
 

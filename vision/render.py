@@ -589,7 +589,9 @@ def render_session(
     from irhandeye.vision.marker import write_marker_yaml
     from irhandeye.vision.rig import write_rig_yaml
     from irhandeye.formats.robot_csv import write_robot_csv
-    from irhandeye.vision.session import write_frames_csv, write_session_yaml, write_truth_yaml
+    from irhandeye.formats.frames_csv import write_frames_csv
+    from irhandeye.formats.session_yaml import write_session_yaml
+    from irhandeye.formats.truth_yaml import write_truth_yaml
 
     config = config or RenderConfig()
     rig = default_rig() if rig is None else rig

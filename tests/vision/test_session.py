@@ -5,7 +5,10 @@ import pytest
 
 from irhandeye.vision.marker import make_marker, write_marker_yaml
 from irhandeye.vision.rig import write_rig_yaml
-from irhandeye.vision.session import load_session, write_frames_csv, write_session_yaml, write_truth_yaml
+from irhandeye.formats.frames_csv import write_frames_csv
+from irhandeye.formats.session_yaml import write_session_yaml
+from irhandeye.formats.truth_yaml import write_truth_yaml
+from irhandeye.vision.session import load_session
 
 K = np.array([[800.0, 0, 376], [0, 800, 291], [0, 0, 1]])
 
