@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from irhandeye.formats import marker_yaml
+
 __all__ = ["MarkerModel", "make_marker", "load_marker", "write_marker_yaml", "MIN_DISTANCE_GAP_M"]
 
 #: Smallest accepted difference between two pairwise LED distances, metres.
@@ -133,7 +135,7 @@ def make_marker(points, name: str = "", source: str = "marker") -> MarkerModel:
 
 
 def load_marker(path) -> MarkerModel:
-    """Read ``marker.yaml`` (PyYAML) into a validated :class:`MarkerModel`.
+    """Read ``marker.yaml`` (:func:`formats.marker_yaml.read_marker_yaml`) into a validated :class:`MarkerModel`.
 
     Raises
     ------
@@ -141,32 +143,12 @@ def load_marker(path) -> MarkerModel:
         One line naming the file: missing, unparseable, no ``points`` or an
         invalid layout (see :func:`make_marker`).
     """
-    from irhandeye.formats.files import load_yaml
-
-    path = Path(path)
-    src = str(path)
-    data = load_yaml(path, "marker file")
-    if not isinstance(data, dict):
-        raise HandeyeError(f"{src}: expected a mapping with 'points', got {type(data).__name__}")
-    if "points" not in data:
-        raise HandeyeError(f"{src}: missing points")
-    return make_marker(data["points"], name=data.get("name") or "", source=src)
+    m = marker_yaml.read_marker_yaml(path)
+    return make_marker(m.points, name=m.name, source=str(Path(path)))
 
 
 def write_marker_yaml(path, model: MarkerModel) -> Path:
-    """Write ``marker.yaml`` for ``model`` (points in metres, written exactly)."""
+    """Check ``model`` (:func:`make_marker`) and write it as ``marker.yaml`` (:mod:`formats.marker_yaml`)."""
     path = Path(path)
     make_marker(model.points, model.name, source=str(path))
-    lines = [f"name: {_yaml_str(model.name)}", "points:"]
-    for x, y, z in np.asarray(model.points, dtype=float):
-        lines.append(f"  - [{float(x)!r}, {float(y)!r}, {float(z)!r}]")  # repr: exact round trip
-    from irhandeye.formats.files import write_text_atomic
-
-    write_text_atomic(path, "\n".join(lines) + "\n", "marker file")
-    return path
-
-
-def _yaml_str(s: str) -> str:
-    import yaml
-
-    return yaml.safe_dump(str(s), default_flow_style=True, width=1000).strip().removesuffix("...").strip()
+    return marker_yaml.write_marker_yaml(path, model.points, model.name)
