@@ -15,7 +15,6 @@ rotation, a baseline in metres) and computes the rectification.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,37 +23,10 @@ from irhandeye.calib.errors import HandeyeError
 from irhandeye.formats.files import (MAX_YAML_BYTES, MAX_YAML_DEPTH, check_output_path, read_input_text,
                                      write_text_atomic, yaml_flow_depth)
 
-__all__ = ["RigYaml", "read_rig_yaml", "write_rig_yaml"]
+__all__ = ["read_rig_yaml", "write_rig_yaml"]
 
 #: Most rows, columns or list entries of a matrix node (the largest, P1 and P2, are 3x4).
 _MAX_MATRIX_ELEMENTS = 16
-
-
-@dataclass(frozen=True, eq=False)
-class RigYaml:
-    """What :func:`read_rig_yaml` read: the numbers of ``rig.yaml``, not yet checked for what they mean.
-
-    Attributes
-    ----------
-    image_size : (float, float)
-        ``image_width``, ``image_height`` as written (pixels).
-    K1, D1, K2, D2, R, T : float ndarray
-        As written (shapes unchecked): camera matrices, distortion, left -> right rotation and
-        translation (metres).
-    R1, P1, P2 : float ndarray or None
-        The rectification, where the file holds it.
-    """
-
-    image_size: tuple
-    K1: np.ndarray
-    D1: np.ndarray
-    K2: np.ndarray
-    D2: np.ndarray
-    R: np.ndarray
-    T: np.ndarray
-    R1: np.ndarray | None = None
-    P1: np.ndarray | None = None
-    P2: np.ndarray | None = None
 
 
 def _read_node(fs, names):
@@ -132,8 +104,15 @@ def _cv_message(exc) -> str:
     return text[:160]
 
 
-def read_rig_yaml(path) -> RigYaml:
+def read_rig_yaml(path) -> dict:
     """Read ``rig.yaml`` (OpenCV FileStorage YAML): its numbers, each node checked for type and size.
+
+    Returns
+    -------
+    dict
+        The keyword arguments of ``vision.rig.make_rig`` as the file gives them, not yet checked
+        for what they mean: ``image_size`` (width, height), ``K1, D1, K2, D2, R, T`` (arrays of
+        the file's shapes; ``T`` in metres), and ``R1, P1, P2`` (None where the file has none).
 
     Parameters
     ----------
@@ -192,7 +171,8 @@ def read_rig_yaml(path) -> RigYaml:
         raise HandeyeError(f"{src}: not a rig file OpenCV can read ({_cv_message(exc)})") from None
     finally:
         fs.release()
-    return RigYaml(image_size=tuple(size), **values)
+    values["image_size"] = tuple(size)
+    return values
 
 
 def _dist_row(D) -> np.ndarray:

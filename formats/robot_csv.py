@@ -93,6 +93,7 @@ def read_robot_rows(path, *, warn: Callable[[str], None] | None = None) -> Robot
     Returns
     -------
     RobotRows
+        The rows used, at least 2.
 
     Raises
     ------

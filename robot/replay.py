@@ -49,10 +49,8 @@ def read_robot_csv(path, *, warn: Callable[[str], None] | None = None, max_gap: 
 
     Parameters
     ----------
-    path : str or Path
-        The CSV file.
-    warn : callable(str), optional
-        Receives one line per skipped row (default: print it to stderr).
+    path, warn
+        As for ``read_robot_rows``.
     max_gap : float, seconds
         Passed to :class:`PoseTrack`.
 

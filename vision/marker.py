@@ -1,12 +1,6 @@
-"""IR marker model: LED positions in the marker frame, read from ``marker.yaml``.
+"""IR marker model: LED positions in the marker frame, read from ``marker.yaml`` (:mod:`formats.marker_yaml`).
 
-```yaml
-name: any text
-points:            # n >= 4 LEDs, marker frame, metres
-  - [0.000, 0.000, 0.000]
-  - [0.050, 0.000, 0.000]
-```
-The pairwise distances must be distinct (by :data:`MIN_DISTANCE_GAP_M`), so
+At least 4 LEDs, in metres. The pairwise distances must be distinct (by :data:`MIN_DISTANCE_GAP_M`), so
 that triangulated points can be matched to the model by distances alone.
 """
 

@@ -359,10 +359,10 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
         One line naming the file and key: missing or unparseable file, missing
         key, wrong shape or value.
     """
-    v = rig_yaml.read_rig_yaml(path)
-    rectification = dict(R1=v.R1, P1=v.P1, P2=v.P2) if rectified else {}
-    return make_rig(image_size=v.image_size, K1=v.K1, D1=v.D1, K2=v.K2, D2=v.D2, R=v.R, T=v.T, **rectification,
-                    rectified=rectified, source=str(Path(path)))
+    values = rig_yaml.read_rig_yaml(path)
+    if not rectified:
+        values["R1"] = values["P1"] = values["P2"] = None
+    return make_rig(rectified=rectified, source=str(Path(path)), **values)
 
 
 def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, P2=None) -> Path:
