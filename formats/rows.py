@@ -132,7 +132,7 @@ def time_unit_hint(t: float) -> str:
 
 @dataclass(frozen=True)
 class PoseFile:
-    """What :func:`read_pose_file` read: timestamped rigid poses as written in the file.
+    """What a pose file reader (``pose_file.read_pose_file`` and each layout's) read: rigid poses as written.
 
     Attributes
     ----------
@@ -141,7 +141,7 @@ class PoseFile:
     poses : (n, 4, 4) float ndarray
         The poses, in the file's direction and translation unit.
     layout : str
-        One of :data:`POSE_LAYOUTS`.
+        One of ``pose_file.POSE_LAYOUTS``.
     lines : (n,) int ndarray
         Line number (from 1) of each pose in the file.
     rows_skipped : int
