@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/bench_scale.py [--trials 16] [--stations 500] [--repeats 1]
 
-Each configuration maps ``irhandeye.cmd_simulate.run_task`` over the same
+Each configuration maps ``irhandeye.simulation.run_task`` over the same
 ``--trials`` seeded trials (default motion model, the three policies, the
 fused X and the batch optimum; no OpenCV anchors) through
 ``irhandeye.executor.map_tasks`` and times it (best of ``--repeats``). Ray runs
@@ -26,7 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from irhandeye.executor import default_jobs, map_tasks  # noqa: E402
-from irhandeye.cmd_simulate import run_task  # noqa: E402
+from irhandeye.simulation import run_task  # noqa: E402
 
 
 def tasks_for(n: int, stations: int) -> list[dict]:

@@ -1,9 +1,12 @@
-"""``handeye robot-sim --trajectory ROBOT.csv [--host 127.0.0.1] [--rate 125] [--loop]``.
+"""``handeye robot-sim --trajectory ROBOT.csv [--hold SECONDS] [--host 127.0.0.1] [--rate 125] [--loop]``.
 
 Serves a recorded robot trajectory over RTDE (protocol version 2, port
 30004) the way a Universal Robots controller does, so that ``ur://HOST``
 sources (``handeye record``/``calibrate``) and any ``ur_rtde`` client can be
-dry-run without a robot. Runs until interrupted (Ctrl-C) or ``--duration``.
+dry-run without a robot. With ``--hold`` the CSV is a stop-and-go log, served
+standing still that long at each station (``robot.rtde_server.hold_trajectory``),
+so that ``record --mode stopgo`` over the session's images takes one frame per
+station. Runs until interrupted (Ctrl-C) or ``--duration``.
 """
 
 from __future__ import annotations
@@ -39,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="robot.csv to serve (header t,x,y,z,rx,ry,rz)")
     src.add_argument("--generate", type=float, metavar="SECONDS",
                      help="serve a generated smooth trajectory of this duration instead")
+    parser.add_argument("--hold", type=float, default=None, metavar="SECONDS",
+                        help="with --trajectory: a stop-and-go robot.csv, served standing still SECONDS at each "
+                             "station (1 s at the first) and moving to the next in 0.06 s (a dry run of record "
+                             "--mode stopgo over the session's images)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to listen on (default 127.0.0.1; any 127.0.0.x works locally)")
     parser.add_argument("--port", type=int, default=30004, help="TCP port (default 30004, the one ur_rtde uses)")
@@ -64,7 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import threading
 
-    from irhandeye.robot.rtde_server import MAX_RATE, MAX_ROWS, RTDEServer, ServedTrajectory, ServerConfig
+    from irhandeye.robot.rtde_server import (MAX_RATE, MAX_ROWS, RTDEServer, ServedTrajectory, ServerConfig,
+                                             hold_trajectory)
 
     if not (args.rate > 0 and args.rate <= MAX_RATE):  # also refuses nan and inf
         raise HandeyeError(f"--rate: expected a controller rate in (0, {MAX_RATE:g}] Hz (125 for a CB3, "
@@ -78,6 +86,14 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0 and args.duration <= MAX_DURATION):
         raise HandeyeError(f"--duration: expected seconds in (0, {MAX_DURATION:g}] (leave it out to serve until "
                            f"Ctrl-C), got {args.duration:g}")
+    if args.hold is not None:
+        if args.trajectory is None:
+            raise HandeyeError("--hold: only with --trajectory (a stop-and-go robot.csv)")
+        if args.resample:
+            raise HandeyeError("--hold: not with --resample (the held trajectory is made at --rate)")
+        if not (args.hold > 0 and args.hold * args.rate <= MAX_ROWS):
+            raise HandeyeError(f"--hold: expected seconds in (0, {MAX_ROWS / args.rate:g}] at --rate "
+                               f"{args.rate:g}, got {args.hold:g}")
     if not 0 < args.port < 65536:
         raise HandeyeError(f"--port: expected a TCP port in 1..65535, got {args.port}")
     if not args.host.strip():  # "" would listen on every interface of the machine
@@ -97,7 +113,11 @@ def run(args: argparse.Namespace) -> int:
                           drop_after=args.drop_after, stall_after=args.stall_after, silent=args.silent)
     stops = tuple(args.protective_stop)
     note = ""
-    if args.trajectory is not None:
+    if args.hold is not None:
+        t, vec = hold_trajectory(args.trajectory, rate=args.rate, hold=args.hold)
+        trajectory = ServedTrajectory.from_arrays(t, vec, protective_stops=stops)
+        what = f"{len(trajectory)} poses holding each station of {args.trajectory} for {args.hold:g} s"
+    elif args.trajectory is not None:
         trajectory = ServedTrajectory.from_csv(args.trajectory, rate=args.rate if args.resample else None,
                                                protective_stops=stops)
         what = f"{len(trajectory)} poses from {args.trajectory}"

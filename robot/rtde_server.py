@@ -41,9 +41,9 @@ Test knobs (:class:`ServerConfig`)
     never answer; protective-stop segments of the trajectory report
     ``safety_mode`` 3.
 
-Run it in another process than the client (:class:`RTDEServerProcess`, or
-``handeye robot-sim``): the ``ur_rtde`` constructor holds Python's GIL while it
-waits for the server, so a server thread in the client's process never runs.
+Run it in another process than the client (``handeye robot-sim``): the
+``ur_rtde`` constructor holds Python's GIL while it waits for the server, so a
+server thread in the client's process never runs.
 """
 
 from __future__ import annotations
@@ -67,7 +67,6 @@ __all__ = [
     "OUTPUT_TYPES",
     "RTDE_PORT",
     "RTDEServer",
-    "RTDEServerProcess",
     "ServerConfig",
     "ServedTrajectory",
     "SAFETY_MODE_NORMAL",
@@ -75,7 +74,7 @@ __all__ = [
     "ROBOT_MODE_RUNNING",
     "MAX_RATE",
     "MAX_ROWS",
-    "free_loopback_host",
+    "hold_trajectory",
     "smooth_path",
 ]
 
@@ -287,6 +286,45 @@ def smooth_path(t) -> np.ndarray:
     rv = np.stack([0.3 * np.sin(0.5 * t), 0.2 * np.cos(0.4 * t), 0.25 * np.sin(0.3 * t + 1.0)], axis=1)
     R = Rotation.from_rotvec([0.0, np.pi, 0.0]) * Rotation.from_rotvec(rv)
     return np.hstack([p, R.as_rotvec()])
+
+
+def hold_trajectory(robot_csv, *, rate: float = 125.0, first_hold: float = 1.0, hold: float = 0.5,
+                    move: float = 0.06, t0: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    """A robot path that stands still at each station of a stop-and-go ``robot.csv`` (``robot-sim --hold``).
+
+    Station k's pose is held exactly (the pose vector unchanged) for ``hold``
+    seconds (``first_hold`` for the first), then the arm moves to station k + 1
+    in ``move`` seconds (linear translation, slerp rotation). Served by
+    ``handeye robot-sim``, it drives ``handeye record --mode stopgo`` over the
+    session's image sequence, one frame per station, in order.
+
+    Returns
+    -------
+    t : (n,) float, seconds, ``t0 + k / rate``
+    pose_vectors : (n, 6) float, UR pose vectors (metres, rotation vector in radians)
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    _check_rate(rate, "hold trajectory: rate")
+    for name, value in (("first_hold", first_hold), ("hold", hold), ("move", move)):
+        if not (value >= 0 and value * rate <= MAX_ROWS):  # also refuses nan and inf
+            raise HandeyeError(f"--{name.replace('_', '-')}: expected seconds in [0, {MAX_ROWS / rate:g}], "
+                               f"got {value!r}")
+    vec = read_robot_csv(robot_csv).pose_vectors
+    rows = []
+    for k, v in enumerate(vec):
+        rows += [v] * max(1, int(round((first_hold if k == 0 else hold) * rate)))
+        if len(rows) > MAX_ROWS:
+            raise HandeyeError(f"{robot_csv}: held {hold:g} s at each station at {rate:g} Hz gives more than "
+                               f"the {MAX_ROWS} poses served at most")
+        if k + 1 < len(vec):
+            n_move = int(round(move * rate))
+            w = np.arange(1, n_move + 1) / (n_move + 1)
+            rv = Slerp([0.0, 1.0], Rotation.from_rotvec(np.stack([v[3:], vec[k + 1][3:]])))(w).as_rotvec()
+            for j in range(n_move):
+                rows.append(np.concatenate([(1 - w[j]) * v[:3] + w[j] * vec[k + 1][:3], rv[j]]))
+    rows = np.array(rows)
+    return t0 + np.arange(len(rows)) / float(rate), rows
 
 
 def _tcp_speed(t: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -647,100 +685,3 @@ class RTDEServer:
                 k += 1
         except OSError:
             return
-
-
-def free_loopback_host(port: int = RTDE_PORT, *, seed: int | None = None) -> str:
-    """A loopback address 127.a.b.c (Linux routes all of 127/8 locally) where ``port`` is free now.
-
-    Lets servers and tests run side by side, each on its own address.
-    """
-    import random
-
-    rng = random.Random(seed)
-    for _ in range(200):
-        host = f"127.{rng.randint(100, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        try:
-            s.bind((host, port))
-            return host
-        except OSError:
-            continue
-        finally:
-            s.close()
-    raise OSError(f"no free loopback address for port {port}")
-
-
-# ---------------------------------------------------------------------------
-# the server in another process
-# ---------------------------------------------------------------------------
-def _serve_in_child(trajectory: ServedTrajectory, config: ServerConfig, conn) -> None:
-    server = RTDEServer(trajectory, config)
-    try:
-        server.bind()
-    except OSError as exc:
-        conn.send(("error", str(exc)))
-        return
-    conn.send(("ready", None))
-    server.serve_forever()
-
-
-class RTDEServerProcess:
-    """Run an :class:`RTDEServer` in a separate process (``multiprocessing``, spawn).
-
-    Use as a context manager; ``__enter__`` returns once the server listens
-    (or raises ``OSError`` naming the address when it cannot).
-    """
-
-    def __init__(self, trajectory: ServedTrajectory, config: ServerConfig | None = None, *,
-                 start_timeout: float = 20.0):
-        self.trajectory = trajectory
-        self.config = config or ServerConfig()
-        self.start_timeout = float(start_timeout)
-        self._process = None
-
-    def start(self) -> "RTDEServerProcess":
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")
-        parent, child = ctx.Pipe(duplex=False)
-        self._process = ctx.Process(target=_serve_in_child, args=(self.trajectory, self.config, child),
-                                    name=f"rtde-server-{self.config.host}", daemon=True)
-        self._process.start()
-        child.close()
-        try:
-            if not parent.poll(self.start_timeout):
-                raise OSError(f"RTDE server on {self.config.host}: did not start within {self.start_timeout} s")
-            kind, msg = parent.recv()
-        except EOFError:
-            kind, msg = "error", f"RTDE server on {self.config.host}: process exited before listening"
-        finally:
-            parent.close()
-        if kind != "ready":
-            self.stop()
-            raise OSError(msg)
-        return self
-
-    @property
-    def pid(self) -> int | None:
-        return None if self._process is None else self._process.pid
-
-    def is_alive(self) -> bool:
-        return self._process is not None and self._process.is_alive()
-
-    def stop(self) -> None:
-        p = self._process
-        if p is None:
-            return
-        if p.is_alive():
-            p.terminate()
-            p.join(3.0)
-            if p.is_alive():
-                p.kill()
-                p.join(3.0)
-        self._process = None
-
-    def __enter__(self) -> "RTDEServerProcess":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()

@@ -8,7 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from irhandeye.robot.rtde_server import free_loopback_host
+from rtde_harness import free_loopback_host
 
 # real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
 pytestmark = pytest.mark.xdist_group("realtime-b")

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from irhandeye.calib.online import POLICIES
 from irhandeye.calib.synthetic import simulate_stream
 from irhandeye.cli import main
-from irhandeye.cmd_simulate import run_trial
+from irhandeye.simulation import run_trial
 
 METHOD_KEYS = {"mean_calibrations", "trials_without_calibration", "median_rotation_deg", "median_translation_mm",
                "final_rotation_deg", "final_translation_mm", "motion_pairs_per_calibration"}
@@ -60,7 +60,7 @@ def _rot_err_deg(A, B):
 
 def test_trial_numbers_match_an_independent_recomputation():
     # run_trial's anchors against cv2.calibrateHandEye called here on the same stream, with this test's own
-    # conversions (numpy inverse, scipy angle), none of cmd_simulate's functions.
+    # conversions (numpy inverse, scipy angle), none of irhandeye.simulation's functions.
     cv2 = pytest.importorskip("cv2")
     task = {"trial": 0, "seed": 5, "stations": 100, "motion": "jumpy", "rot_noise": 0.002, "trans_noise": 0.005,
             "random_x": True, "rms": "truth", "policies": ["adaptive"], "anchors": True, "fig3_trial": 0}

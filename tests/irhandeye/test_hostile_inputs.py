@@ -266,7 +266,7 @@ def base(tmp_path_factory):
     assert main(["track", str(s), "--out", str(poses), "--quiet"]) == 0
     result = root / "result.json"
     assert main(["replay", str(s), "--out", str(result), "--quiet"]) == 0
-    from irhandeye.dry_run import write_hold_trajectory
+    from rtde_harness import write_hold_trajectory
 
     hold = root / "hold.csv"  # the stations held still, for sim:// recordings
     write_hold_trajectory(s / "robot.csv", hold)

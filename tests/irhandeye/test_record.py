@@ -174,7 +174,7 @@ from pathlib import Path  # noqa: E402
 
 import yaml  # noqa: E402
 
-from irhandeye.robot.rtde_server import free_loopback_host  # noqa: E402
+from rtde_harness import free_loopback_host  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 RATE = 125.0
@@ -183,13 +183,13 @@ RATE = 125.0
 def _hold_trajectory(robot_csv: Path, **kw):
     """Stations held 0.3 s, twice what stillness takes (~0.15 s with --still-time 0.05), and the first
     0.6 s (the recorder is ready when it connects: the cameras are opened first)."""
-    from irhandeye.dry_run import hold_trajectory
+    from irhandeye.robot.rtde_server import hold_trajectory
 
     return hold_trajectory(robot_csv, rate=RATE, **{"first_hold": 0.6, "hold": 0.3, **kw})
 
 
 def test_hold_trajectory_holds_each_station_exactly():
-    from irhandeye.dry_run import hold_trajectory
+    from irhandeye.robot.rtde_server import hold_trajectory
 
     fixture = ROOT / "fixtures" / "stopgo-raw"
     vec = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1)[:, 1:7]
@@ -247,22 +247,25 @@ def _check_recorded(session: Path, fixture: Path, n: int):
 
 @pytest.fixture
 def emulator(tmp_path):
-    from irhandeye.robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig
-
+    """``handeye robot-sim --trajectory ROBOT.csv --hold 0.3``, the README's dry run, in another process."""
     started = []
 
     def start(fixture: Path) -> str:
-        """Serve the fixture's stations held still; returns the (free loopback) host."""
-        t, vec = _hold_trajectory(fixture / "robot.csv")
+        """Serve the fixture's stations held still; returns the (free loopback) host once it listens."""
         host = free_loopback_host()
-        srv = RTDEServerProcess(ServedTrajectory.from_arrays(t, vec), ServerConfig(host=host, rate=RATE))
-        srv.start()
+        srv = subprocess.Popen([sys.executable, "-m", "irhandeye", "robot-sim", "--trajectory",
+                                str(fixture / "robot.csv"), "--hold", "0.3", "--rate", str(RATE), "--host", host,
+                                "--quiet"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
         started.append(srv)
+        line = srv.stderr.readline()  # printed once the socket listens
+        assert line.startswith("robot-sim: serving") and "holding each station" in line, line
         return host
 
     yield start
     for srv in started:
-        srv.stop()
+        srv.terminate()
+        srv.wait(10)
+        srv.stderr.close()
 
 
 def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emulator):
@@ -399,7 +402,7 @@ def test_record_over_a_serial_controller_then_replay(tmp_path):
 def test_record_continuous_logs_the_served_robot_stream(tmp_path):
     """Continuous mode over the real ur_rtde client: the served samples between the first and the
     last frame are in robot.csv with their poses, and every frame lies inside the logged span."""
-    from irhandeye.robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, smooth_path
+    from irhandeye.robot.rtde_server import ServedTrajectory, ServerConfig, smooth_path
     from irhandeye.robot.replay import read_robot_csv
     from irhandeye.vision.session import load_session
 
@@ -515,7 +518,7 @@ def test_record_goes_on_past_damaged_images_and_says_why_it_ended(tmp_path, caps
     """A damaged image costs its station's frame; the next station gets the next image, the closing
     line says which camera ended where and how many frames were skipped."""
     from irhandeye.cli import main
-    from irhandeye.dry_run import write_hold_trajectory
+    from rtde_harness import write_hold_trajectory
 
     fixture, d = _damage(tmp_path)
     traj = tmp_path / "hold.csv"

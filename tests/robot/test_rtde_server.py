@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from irhandeye.robot.replay import read_robot_csv
-from irhandeye.robot.rtde_server import RTDEServerProcess, ServedTrajectory, ServerConfig, free_loopback_host
+from rtde_harness import RTDEServerProcess, free_loopback_host
+
+from irhandeye.robot.rtde_server import ServedTrajectory, ServerConfig
 
 # real time: one after the other in one worker under pytest-xdist (--dist loadgroup); two such groups
 pytestmark = pytest.mark.xdist_group("realtime-a")

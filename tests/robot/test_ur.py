@@ -6,12 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from irhandeye.robot.rtde_server import (
-    RTDEServerProcess,
-    ServedTrajectory,
-    ServerConfig,
-    free_loopback_host,
-)
+from rtde_harness import RTDEServerProcess, free_loopback_host
+
+from irhandeye.robot.rtde_server import ServedTrajectory, ServerConfig
 from irhandeye.robot.sources import open_source
 from irhandeye.robot.ur import URSource
 

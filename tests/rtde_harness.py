@@ -1,0 +1,119 @@
+"""Test harness of the RTDE emulator: the server in another process, on a free loopback address.
+
+The ``ur_rtde`` client holds Python's GIL while it waits for a server, so the
+tests run ``irhandeye.robot.rtde_server.RTDEServer`` in a spawned process.
+"""
+
+from __future__ import annotations
+
+import socket
+
+from irhandeye.robot.rtde_server import RTDE_PORT, RTDEServer, ServedTrajectory, ServerConfig
+
+__all__ = ["RTDEServerProcess", "free_loopback_host", "write_hold_trajectory"]
+
+
+def free_loopback_host(port: int = RTDE_PORT, *, seed: int | None = None) -> str:
+    """A loopback address 127.a.b.c (Linux routes all of 127/8 locally) where ``port`` is free now.
+
+    Lets servers and tests run side by side, each on its own address.
+    """
+    import random
+
+    rng = random.Random(seed)
+    for _ in range(200):
+        host = f"127.{rng.randint(100, 250)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.bind((host, port))
+            return host
+        except OSError:
+            continue
+        finally:
+            s.close()
+    raise OSError(f"no free loopback address for port {port}")
+
+
+# ---------------------------------------------------------------------------
+# the server in another process
+# ---------------------------------------------------------------------------
+def _serve_in_child(trajectory: ServedTrajectory, config: ServerConfig, conn) -> None:
+    server = RTDEServer(trajectory, config)
+    try:
+        server.bind()
+    except OSError as exc:
+        conn.send(("error", str(exc)))
+        return
+    conn.send(("ready", None))
+    server.serve_forever()
+
+
+class RTDEServerProcess:
+    """Run an :class:`RTDEServer` in a separate process (``multiprocessing``, spawn).
+
+    Use as a context manager; ``__enter__`` returns once the server listens
+    (or raises ``OSError`` naming the address when it cannot).
+    """
+
+    def __init__(self, trajectory: ServedTrajectory, config: ServerConfig | None = None, *,
+                 start_timeout: float = 20.0):
+        self.trajectory = trajectory
+        self.config = config or ServerConfig()
+        self.start_timeout = float(start_timeout)
+        self._process = None
+
+    def start(self) -> "RTDEServerProcess":
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=False)
+        self._process = ctx.Process(target=_serve_in_child, args=(self.trajectory, self.config, child),
+                                    name=f"rtde-server-{self.config.host}", daemon=True)
+        self._process.start()
+        child.close()
+        try:
+            if not parent.poll(self.start_timeout):
+                raise OSError(f"RTDE server on {self.config.host}: did not start within {self.start_timeout} s")
+            kind, msg = parent.recv()
+        except EOFError:
+            kind, msg = "error", f"RTDE server on {self.config.host}: process exited before listening"
+        finally:
+            parent.close()
+        if kind != "ready":
+            self.stop()
+            raise OSError(msg)
+        return self
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._process is None else self._process.pid
+
+    def is_alive(self) -> bool:
+        return self._process is not None and self._process.is_alive()
+
+    def stop(self) -> None:
+        p = self._process
+        if p is None:
+            return
+        if p.is_alive():
+            p.terminate()
+            p.join(3.0)
+            if p.is_alive():
+                p.kill()
+                p.join(3.0)
+        self._process = None
+
+    def __enter__(self) -> "RTDEServerProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def write_hold_trajectory(robot_csv, out_csv, **kwargs) -> None:
+    """``irhandeye.robot.rtde_server.hold_trajectory`` of a stop-and-go ``robot_csv`` written as a ``robot.csv`` (for ``sim://``)."""
+    from irhandeye.robot.replay import write_robot_csv
+    from irhandeye.robot.rtde_server import hold_trajectory
+
+    t, vec = hold_trajectory(robot_csv, **kwargs)
+    write_robot_csv(out_csv, t, pose_vectors=vec)
