@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from irhandeye.calib.conventions import Reading, check_quaternion_order, check_reading, estimator_inputs  # noqa: E402
+from irhandeye.options import check_message, check_notes, quaternion_order_words, reading_options  # noqa: E402
 from irhandeye.calib.fused import FusedEstimator  # noqa: E402
 from irhandeye.calib.synthetic import simulate_stream  # noqa: E402
 from irhandeye.calib.transforms import invert, rotation_error_deg, translation_error  # noqa: E402
@@ -136,7 +137,7 @@ def run_one(seed, n, motion, noise, setup, case):
     P, Q = write_as(P0, Q0, truth)
     stated = Reading(setup=setup)
     # the files as TUM-layout files read scalar-last: the quaternion order is judged first (as solve does)
-    q_msg, _, _ = check_quaternion_order(P, Q, stated, camera="xyzw", robot="xyzw")
+    q_msg, _ = quaternion_order_words(check_quaternion_order(P, Q, stated, camera="xyzw", robot="xyzw"))
     order = [ORDER_KEYS[k] for k in truth if k in ORDER_KEYS]
     if order:
         ok = bool(q_msg) and q_msg.endswith("add " + " ".join(order))
@@ -151,7 +152,7 @@ def run_one(seed, n, motion, noise, setup, case):
         ok = not c.refused
         use = stated
     else:
-        ok = c.refused and c.best.reading == right and f"add {' '.join(right.options(stated))}" in c.message
+        ok = c.refused and c.best.reading == right and f"add {' '.join(reading_options(right, stated))}" in check_message(c)
         use = c.best.reading if c.refused else stated
     err_r, err_t, sig = fused_error(P, Q, use, X)
     if ok:
@@ -163,7 +164,7 @@ def run_one(seed, n, motion, noise, setup, case):
     again = check_reading(P, Q, use)
     # X back: within 5 reported std of the truth (or 0.1 deg and 1 mm)
     x_ok = bool(not again.refused and np.isfinite(err_r) and (sig <= 5.0 or (err_r < 0.1 and err_t < 1.0)))
-    return outcome, c.message or "; ".join(c.notes), x_ok, (err_r, err_t, sig)
+    return outcome, check_message(c) or "; ".join(check_notes(c)), x_ok, (err_r, err_t, sig)
 
 
 def main(argv=None) -> int:

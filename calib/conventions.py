@@ -5,8 +5,8 @@ the direction of each pose (OpenCV's ``target2cam`` is ``marker2cam``, the
 inverse of our P_i = ``cam2marker``; some robots log ``base2gripper``) and the
 unit of the translations (metres or millimetres). :class:`Reading` is what the
 user says the files hold; :func:`estimator_inputs` turns the files' poses into
-the estimator's P_i, Q_i under a reading, and :func:`result_frames` names the
-estimator's X, M for the setup. :func:`check_reading` tries every reading on
+the estimator's P_i, Q_i under a reading (eye-to-hand, the estimator's X, M are
+then ``marker2gripper``, ``cam2base``). :func:`check_reading` tries every reading on
 the stations at hand and says whether the stated one is contradicted.
 
 Setups
@@ -43,7 +43,7 @@ What the data can tell
   setup. No data can tell these apart. The check proposes the reading that
   changes fewest options and, among equals, whose X is the nearer to the
   flange (the camera or marker rides on the gripper; the other unknown is
-  across the cell), and names the alternative in the message.
+  across the cell), and gives the alternative beside it.
 * The noise levels are estimated from the data themselves. Rotation: the
   rotation angle of A = inv(Q_i) Q_j equals that of B = inv(P_i) P_j under
   every reading (an inverse or a conjugate has the same angle), so the robust
@@ -90,8 +90,10 @@ __all__ = [
     "ReadingFit",
     "ConventionConfig",
     "ConventionCheck",
+    "Refusal",
+    "Note",
+    "QuaternionOrderCheck",
     "estimator_inputs",
-    "result_frames",
     "camera_offset_m",
     "check_reading",
     "check_quaternion_order",
@@ -163,29 +165,6 @@ class Reading:
     def robot_inverted(self) -> bool:
         return self.robot_poses == "base2gripper"
 
-    def options(self, relative_to: Reading | None = None) -> tuple[str, ...]:
-        """Command-line options that give this reading (those that differ from ``relative_to``, default the defaults).
-
-        Units the two files share are given as ``--units``.
-        """
-        ref = Reading() if relative_to is None else relative_to
-        out = []
-        if self.camera_poses != ref.camera_poses:
-            out.append(f"--camera-poses {self.camera_poses}")
-        if self.robot_poses != ref.robot_poses:
-            out.append(f"--robot-poses {self.robot_poses}")
-        cam, rob = self.camera_units != ref.camera_units, self.robot_units != ref.robot_units
-        if cam and rob and self.camera_units == self.robot_units:
-            out.append(f"--units {self.camera_units}")
-        else:
-            if cam:
-                out.append(f"--camera-units {self.camera_units}")
-            if rob:
-                out.append(f"--robot-units {self.robot_units}")
-        if self.setup != ref.setup:
-            out.append(f"--setup {self.setup}")
-        return tuple(out)
-
 
 def _stack(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
@@ -211,13 +190,13 @@ def estimator_inputs(camera_poses, robot_poses, reading: Reading) -> tuple[np.nd
     Translations are scaled to metres; the camera poses are inverted when they are
     ``marker2cam`` (eye-in-hand) or ``cam2marker`` (eye-to-hand: the estimator's camera pose
     is then ``inv(P_i)``); the robot poses when they are ``base2gripper``. With these the
-    fused estimator's relation ``Q_i X = M P_i`` holds in both setups, and
-    :func:`result_frames` names its X and M.
+    fused estimator's relation ``Q_i X = M P_i`` holds in both setups: its X and M are
+    ``cam2gripper`` and ``marker2base`` eye-in-hand, ``marker2gripper`` and ``cam2base`` eye-to-hand.
 
     Parameters
     ----------
     camera_poses, robot_poses : (n, 4, 4) float
-        The poses as read (e.g. :class:`calib.io.PoseFile` ``poses``), t-joined: station i is
+        The poses as read (e.g. :class:`formats.rows.PoseFile` ``poses``), t-joined: station i is
         ``camera_poses[i]`` with ``robot_poses[i]``.
     reading : Reading
 
@@ -239,35 +218,6 @@ def estimator_inputs(camera_poses, robot_poses, reading: Reading) -> tuple[np.nd
     if reading.robot_inverted:
         Q = _invert(Q)
     return P, Q
-
-
-def result_frames(cam2gripper, marker2base, setup: str) -> dict[str, np.ndarray]:
-    """Name the estimator's X and M for a setup: the inverse map of :func:`estimator_inputs`.
-
-    Parameters
-    ----------
-    cam2gripper, marker2base : (4, 4) float
-        The estimator's X and M (from inputs made by :func:`estimator_inputs`).
-    setup : str
-
-    Returns
-    -------
-    dict
-        Eye-in-hand ``{"cam2gripper": X, "marker2base": M}``; eye-to-hand
-        ``{"marker2gripper": X, "cam2base": M}`` (Z and Y of ``Q_i Z = Y inv(P_i)``). The first
-        key is the main result (its translation is what ``max_offset_m`` bounds for
-        eye-in-hand; for eye-to-hand that is ``cam2base``'s, see :func:`camera_offset_m`).
-        Standard deviations of X carry over unchanged (the same matrix).
-    """
-    if setup not in SETUPS:
-        raise HandeyeError(f"--setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
-    X = np.array(cam2gripper, dtype=float)
-    M = np.array(marker2base, dtype=float)
-    if X.shape != (4, 4) or M.shape != (4, 4):
-        raise HandeyeError(f"result_frames: expected two (4, 4) transforms, got {X.shape} and {M.shape}")
-    if setup == "eye-in-hand":
-        return {"cam2gripper": X, "marker2base": M}
-    return {"marker2gripper": X, "cam2base": M}
 
 
 def camera_offset_m(cam2gripper, marker2base, setup: str) -> float:
@@ -336,8 +286,9 @@ class ReadingFit:
     plausible : bool
         ``offset_m <= max_offset_m``.
     cam2gripper, marker2base : (4, 4) float ndarray
-        The fit's X and M as the estimator names them (see :func:`result_frames` for the setup's
-        names): a rough fit (rotation first, then translation), not the fused estimate.
+        The fit's X and M as the estimator names them (eye-to-hand: ``marker2gripper`` and
+        ``cam2base``, see :func:`estimator_inputs`): a rough fit (rotation first, then translation),
+        not the fused estimate.
     """
 
     reading: Reading
@@ -350,6 +301,69 @@ class ReadingFit:
     plausible: bool
     cam2gripper: np.ndarray
     marker2base: np.ndarray
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """Why :func:`check_reading` refuses the stated reading, and what it proposes.
+
+    Attributes
+    ----------
+    kind : str
+        ``"reading"``: another reading fits ``factor`` times better; ``"offset"``: the stated
+        reading fits, but its camera transform is longer than ``limit_m``.
+    proposal : Reading or None
+        The reading that fixes it (``"offset"``: the same directions in other units, where one
+        is consistent and plausible; else None).
+    factor : float
+        ``"reading"``: how many times better ``proposal`` fits (``ConventionCheck.factor``).
+    alternative : ReadingFit or None
+        ``"reading"``: a reading that changes as many options and fits as well (X and the
+        other unknown exchanged), else None.
+    alternative_offset_m, proposal_offset_m : float
+        |t| of X under ``alternative`` and under ``proposal`` (``"reading"``), metres.
+    setup_hint : str or None
+        ``"reading"`` with the camera direction changed: the other setup, which fits as well.
+    offset_m, limit_m : float
+        ``"offset"``: |t| of the camera transform of the fused estimate under the stated reading
+        and the bound it exceeds, metres.
+    """
+
+    kind: str
+    proposal: Reading | None
+    factor: float = float("nan")
+    alternative: ReadingFit | None = None
+    alternative_offset_m: float = float("nan")
+    proposal_offset_m: float = float("nan")
+    setup_hint: str | None = None
+    offset_m: float = float("nan")
+    limit_m: float = float("nan")
+
+
+@dataclass(frozen=True)
+class Note:
+    """Something :func:`check_reading` found worth a warning, without refusing.
+
+    Attributes
+    ----------
+    kind : str
+        ``"no-fit"``: no reading fits at the noise level (``stated`` and ``noise_rotation_deg``);
+        ``"exchanged"``: with both files inverted (``reading``) X is much nearer the flange
+        (``near_m`` stated, ``other_m`` so); ``"tiny"``: files read as millimetres whose X and
+        the other unknown are implausibly short (``near_m``, ``other_m``; ``reading`` the metres
+        reading); ``"unit-ratio"``: the two files' units differ by ``unit_ratio``, neither m nor mm.
+    stated : ReadingFit or None
+    reading : Reading or None
+    near_m, other_m, noise_rotation_deg, unit_ratio : float
+    """
+
+    kind: str
+    stated: ReadingFit | None = None
+    reading: Reading | None = None
+    near_m: float = float("nan")
+    other_m: float = float("nan")
+    noise_rotation_deg: float = float("nan")
+    unit_ratio: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -368,11 +382,12 @@ class ConventionCheck:
         (rotation where the directions differ in fit, else translation); < 1 when worse.
     refused : bool
         The data contradict the stated reading (or its X is implausible): do not return X.
-    message : str
-        One line naming the option(s) that fix it when refused, else ''.
-    notes : tuple of str
-        Lines worth printing when not refused (no reading fits; undecidable data; the
-        exchanged reading is nearer).
+    refusal : Refusal or None
+        Why, and the reading proposed instead, when refused (the command line words it:
+        ``irhandeye.options.check_message``).
+    notes : tuple of Note
+        What is worth a warning when not refused (no reading fits; the exchanged reading is
+        nearer; millimetres that look like metres; a unit ratio neither m nor mm).
     determined : bool
         The readings were judged: the robot's orientations spread about two axes well beyond
         the rotation noise, or the fused estimator determines X under the stated reading.
@@ -393,8 +408,8 @@ class ConventionCheck:
     best: ReadingFit
     factor: float
     refused: bool
-    message: str
-    notes: tuple[str, ...]
+    refusal: Refusal | None
+    notes: tuple[Note, ...]
     determined: bool
     noise_rotation_deg: float
     noise_translation_mm: float
@@ -555,28 +570,6 @@ def _fused_estimate(P: np.ndarray, Q: np.ndarray, reading: Reading):
     return est.estimate()
 
 
-def _describe(stated: Reading, other: Reading) -> str:
-    """What reading ``other`` says of the files, in the words of a message."""
-    parts = []
-    if other.camera_poses != stated.camera_poses:
-        parts.append(f"the camera poses as {other.camera_poses}")
-    if other.robot_poses != stated.robot_poses:
-        parts.append(f"the robot poses as {other.robot_poses}")
-    cam, rob = other.camera_units != stated.camera_units, other.robot_units != stated.robot_units
-    if cam and rob and other.camera_units == other.robot_units:
-        parts.append(f"both files' translations in {other.camera_units}")
-    else:
-        if cam:
-            parts.append(f"the camera translations in {other.camera_units}")
-        if rob:
-            parts.append(f"the robot translations in {other.robot_units}")
-    return " and ".join(parts) if parts else "as stated"
-
-
-def _x_name(setup: str) -> str:
-    return "cam2gripper" if setup == "eye-in-hand" else "marker2gripper"
-
-
 def _changes(a: Reading, b: Reading) -> int:
     return sum(getattr(a, k) != getattr(b, k) for k in ("camera_poses", "robot_poses", "camera_units", "robot_units"))
 
@@ -594,19 +587,45 @@ def _reordered(poses: np.ndarray, stated: str) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class QuaternionOrderCheck:
+    """The verdict of :func:`check_quaternion_order`.
+
+    Attributes
+    ----------
+    refused : bool
+        The order as read is refused: ``other_orders`` fits.
+    other_orders : tuple of (str, str)
+        The files (``"camera"``, ``"robot"``) whose quaternions the other order fits, each with
+        that order (``"xyzw"`` or ``"wxyz"``): the refusal's proposal, or where the data do not
+        tell the orders apart (``close``), the order to name beside the reading check's verdict.
+    close : bool
+        Not refused, the stated reading does not fit as read, and ``other_orders`` gives a
+        consistent, plausible reading with a translation residual within ``min_factor`` times
+        the one as read: the caller names it beside the reading check's own verdict.
+    residual_as_read_mm, residual_other_mm : float
+        The free-ratio translation residuals as read and under ``other_orders``, millimetres.
+    other : ConventionCheck or None
+        :func:`check_reading` under ``other_orders`` (where refused: the directions and units
+        then judged as usual).
+    as_read : ConventionCheck or None
+        :func:`check_reading` of the files as read, for the caller to use rather than compute
+        again; None where none was made.
+    """
+
+    refused: bool = False
+    other_orders: tuple[tuple[str, str], ...] = ()
+    close: bool = False
+    residual_as_read_mm: float = float("nan")
+    residual_other_mm: float = float("nan")
+    other: ConventionCheck | None = None
+    as_read: ConventionCheck | None = None
+
+
 def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = None, *, camera: str | None = None,
                            robot: str | None = None, max_offset_m: float | None = None,
-                           config: ConventionConfig | None = None,
-                           what: str = "") -> tuple[str, str, ConventionCheck | None]:
+                           config: ConventionConfig | None = None) -> QuaternionOrderCheck:
     """Whether the quaternions of a header-less file were read in their order.
-
-    Returns ``(refusal, also, as_read)``: a one-line refusal naming the option, or ''; and, where the
-    order is not refused, the stated reading does not fit as read and another order gives a
-    consistent, plausible reading with a translation residual within ``min_factor`` times
-    the one as read, that order's options (for the caller to name beside the reading
-    check's own verdict: the data do not tell the two apart), or ''; and the
-    :func:`check_reading` of the files as read (``what`` in its message), for the caller to
-    use rather than compute again, or None where none was made.
 
     ``camera``, ``robot``: the order a file's quaternions were read in (``"xyzw"`` or ``"wxyz"``),
     or None for a file whose rotations are not four numbers of unknown order (a header names
@@ -621,7 +640,11 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
     with it, or when the stated reading does not fit as read and fits, with a smaller
     residual, under another order (with translation noise as large as 1 % of the lengths,
     the residuals alone differ by less). The directions and units are then judged as usual
-    (named after ``then``).
+    (``QuaternionOrderCheck.other``).
+
+    Returns
+    -------
+    QuaternionOrderCheck
     """
     from irhandeye.calib.transforms import QUATERNION_ORDERS
 
@@ -633,27 +656,27 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
             raise HandeyeError(f"--{name}-quaternion-order: expected one of {', '.join(QUATERNION_ORDERS)}, "
                                f"got {order!r}")
     if not free or len(P) < 3 or len(P) != len(Q):
-        return "", "", None
+        return QuaternionOrderCheck()
 
     cfg = config or ConventionConfig()
 
-    def check(flips, what="") -> ConventionCheck:
+    def check(flips) -> ConventionCheck:
         Pf, Qf = P, Q
         for (name, order), flip in zip(free, flips):
             if flip and name == "camera":
                 Pf = _reordered(P, order)
             elif flip:
                 Qf = _reordered(Q, order)
-        return check_reading(Pf, Qf, stated, max_offset_m=max_offset_m, config=cfg, what=what)
+        return check_reading(Pf, Qf, stated, max_offset_m=max_offset_m, config=cfg)
 
-    as_read = check((False,) * len(free), what)
+    as_read = check((False,) * len(free))
     if not as_read.determined or not np.isfinite(as_read.noise_translation_mm):
-        return "", "", as_read
+        return QuaternionOrderCheck(as_read=as_read)
     others = [(flips, check(flips)) for flips in itertools.product((False, True), repeat=len(free)) if any(flips)]
     others = [(flips, c) for flips, c in others if np.isfinite(c.noise_translation_mm)
               and any(f.consistent and f.plausible for f in c.fits)]
     if not others:
-        return "", "", as_read
+        return QuaternionOrderCheck(as_read=as_read)
     # the order under which the stated reading itself fits comes first, then the smallest residual
     flips, c = min(others, key=lambda fc: (not (fc[1].stated.consistent and fc[1].stated.plausible),
                                            fc[1].noise_translation_mm))
@@ -663,22 +686,20 @@ def check_quaternion_order(camera_poses, robot_poses, stated: Reading | None = N
                      and f.reading.robot_units == stated.robot_units for f in as_read.fits)
     fixes_stated = (c.stated.consistent and c.stated.plausible and not same_units
                     and c.noise_translation_mm < as_read.noise_translation_mm)
-    opts = [f"--{name}-quaternion-order {next(o for o in QUATERNION_ORDERS if o != order)}"
-            for (name, order), flip in zip(free, flips) if flip]
+    other_orders = tuple((name, next(o for o in QUATERNION_ORDERS if o != order))
+                         for (name, order), flip in zip(free, flips) if flip)
+    verdict = dict(other_orders=other_orders, residual_as_read_mm=float(as_read.noise_translation_mm),
+                   residual_other_mm=float(c.noise_translation_mm), other=c, as_read=as_read)
     if not fixes_stated and c.noise_translation_mm * cfg.min_factor > as_read.noise_translation_mm:
         # not decided: where the stated reading does not fit and the other order fits about as well,
         # the caller names it beside the reading check's verdict
         close = c.noise_translation_mm <= cfg.min_factor * as_read.noise_translation_mm
-        return "", (" ".join(opts) if close and not as_read.stated.consistent else ""), as_read
-    then = f"; then {c.message.split(': add ', 1)[-1]}" if c.refused and ": add " in c.message else ""
-    prefix = f"{what}: " if what else ""
-    return (f"{prefix}the translations fit {as_read.noise_translation_mm / c.noise_translation_mm:.3g}x better "
-            f"with the quaternions read in the other order (residual {as_read.noise_translation_mm:.3g} mm as "
-            f"read, {c.noise_translation_mm:.3g} mm so): add {' '.join(opts)}{then}"), "", as_read
+        return QuaternionOrderCheck(refused=False, close=bool(close and not as_read.stated.consistent), **verdict)
+    return QuaternionOrderCheck(refused=True, **verdict)
 
 
 def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, max_offset_m: float | None = None,
-                  config: ConventionConfig | None = None, what: str = "") -> ConventionCheck:
+                  config: ConventionConfig | None = None) -> ConventionCheck:
     """Try every reading of the files on the stations and judge the stated one.
 
     Parameters
@@ -690,13 +711,11 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     max_offset_m : float, optional
         Longest plausible camera offset, metres (default :data:`MAX_OFFSET_M` of the setup).
     config : ConventionConfig, optional
-    what : str
-        Prefix of the message (e.g. the file names), '' for none.
 
     Returns
     -------
     ConventionCheck
-        ``refused`` with a one-line ``message`` naming the option that fixes the reading.
+        ``refused`` with the :class:`Refusal` (the reading proposed instead), or the notes.
 
     Raises
     ------
@@ -762,11 +781,8 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     _, unit_ratio, free_level = classes[best_class]
     s_c0 = _SCALE[stated.camera_units]
     # A unit ratio other than m/mm's shows as no reading of the best class fitting its translations.
-    unit_note = ""
     class_fits = [f for f in fits if (f.reading.camera_poses, f.reading.robot_poses) == best_class]
-    if min(f.translation_ratio for f in class_fits) > cfg.consistent_factor:
-        unit_note = (f"the camera file's translations are {unit_ratio:.4g} times the robot file's for the "
-                     f"same length: neither m nor mm")
+    unit_note = min(f.translation_ratio for f in class_fits) > cfg.consistent_factor
     stated_fit = next(f for f in fits if f.reading == stated)
     others = [f for f in fits if f.reading != stated]
 
@@ -788,11 +804,8 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
         return float(stated_fit.translation_ratio / max(f.translation_ratio, 1e-300))
 
     factor = factor_of(best)
-    notes: list[str] = []
-    prefix = f"{what}: " if what else ""
-    refused, message = False, ""
-    x_name = _x_name(stated.setup)
-    offset_name = "cam2gripper" if stated.setup == "eye-in-hand" else "cam2base"
+    notes: list[Note] = []
+    refusal = None
 
     # The fused estimate under the stated reading: what the estimator would return. Its X is
     # what the offset bound applies to, and if it returns one the data are judged even where
@@ -803,60 +816,43 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
         pass   # the estimator says why such data do not determine X; nothing to add here
     elif not stated_fit.consistent:
         if best.consistent and best.plausible and factor >= cfg.min_factor:
-            refused = True
-            opts = " ".join(best.reading.options(stated))
-            message = (f"{prefix}the poses fit {factor:.3g}x better read with {_describe(stated, best.reading)}: "
-                       f"add {opts}")
             mirror = [f for f in others[1:] if f.consistent and f.plausible
                       and _changes(stated, f.reading) == _changes(stated, best.reading)]
-            extra = []
-            if mirror:
-                m = mirror[0]
-                extra.append(f"{' '.join(m.reading.options(stated))} fits as well, with {x_name} "
-                             f"{near(m):.3g} m from the flange instead of {near(best):.3g} m")
+            hint = None
             if best.reading.camera_poses != stated.camera_poses:
-                other_setup = "eye-to-hand" if stated.setup == "eye-in-hand" else "eye-in-hand"
-                extra.append(f"if the camera is {'static' if other_setup == 'eye-to-hand' else 'on the gripper'}: "
-                             f"--setup {other_setup}")
-            if extra:
-                message += " (" + "; ".join(extra) + ")"
+                hint = "eye-to-hand" if stated.setup == "eye-in-hand" else "eye-in-hand"
+            refusal = Refusal(kind="reading", proposal=best.reading, factor=float(factor),
+                              alternative=mirror[0] if mirror else None,
+                              alternative_offset_m=near(mirror[0]) if mirror else float("nan"),
+                              proposal_offset_m=near(best), setup_hint=hint)
         else:
-            notes.append(f"no reading of the pose files fits at the noise level (stated: rotation residual "
-                         f"{stated_fit.rotation_deg:.3g} deg, translation {stated_fit.translation_mm:.3g} mm; "
-                         f"predicted noise {np.degrees(rot_level):.3g} deg)")
+            notes.append(Note(kind="no-fit", stated=stated_fit, noise_rotation_deg=float(np.degrees(rot_level))))
     offset = None if stated_estimate is None else camera_offset_m(stated_estimate.cam2gripper,
                                                                   stated_estimate.marker2base, stated.setup)
-    if not refused and stated_fit.consistent and offset is not None and offset > limit:
-        refused = True
+    if refusal is None and stated_fit.consistent and offset is not None and offset > limit:
         fix = [f for f in others if f.consistent and f.plausible
                and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
-        unit_fix = f": add {' '.join(fix[0].reading.options(stated))}" if fix else ""
-        message = (f"{prefix}{offset_name} translation {offset:.4g} m is implausible for "
-                   f"{stated.setup} (--max-offset-m {limit:g}): check --units (the translations' unit)"
-                   f"{unit_fix}")
+        refusal = Refusal(kind="offset", proposal=fix[0].reading if fix else None, offset_m=float(offset),
+                          limit_m=float(limit))
+    refused = refusal is not None
     if not refused and stated_fit.consistent and stated_fit.plausible and determined:
         exchanged = [f for f in others if f.consistent and f.plausible and _changes(stated, f.reading) == 2
                      and f.reading.camera_units == stated.camera_units and f.reading.robot_units == stated.robot_units]
         if exchanged and near(exchanged[0]) < 0.5 * near(stated_fit):
             e = exchanged[0]
-            notes.append(f"{x_name} is {near(stated_fit):.3g} m from the flange; with both files inverted "
-                         f"({' '.join(e.reading.options(stated))}) the data fit as well with {near(e):.3g} m "
-                         f"(X and the other unknown exchanged)")
+            notes.append(Note(kind="exchanged", reading=e.reading, near_m=near(stated_fit), other_m=near(e)))
     if (not refused and stated_fit.consistent and stated_estimate is not None
             and stated.camera_units == stated.robot_units == "mm"):
         near_m = float(np.linalg.norm(stated_estimate.cam2gripper[:3, 3]))
         across_m = float(np.linalg.norm(stated_estimate.marker2base[:3, 3]))
         if near_m < TINY_OFFSET_M[0] and across_m < TINY_OFFSET_M[1]:
-            as_m = replace(stated, camera_units="m", robot_units="m")
-            across_name = "marker2base" if stated.setup == "eye-in-hand" else "cam2base"
-            notes.append(f"{x_name} is {1e3 * near_m:.3g} mm from the flange and {across_name} {1e3 * across_m:.3g} "
-                         f"mm from the robot's base: if the files are in metres (read as millimetres every "
-                         f"length is 1000 times too short), give {' '.join(as_m.options(stated))}")
+            notes.append(Note(kind="tiny", reading=replace(stated, camera_units="m", robot_units="m"),
+                              near_m=near_m, other_m=across_m))
     if unit_note and not refused:
-        notes.append(unit_note)
+        notes.append(Note(kind="unit-ratio", unit_ratio=float(unit_ratio)))
 
     return ConventionCheck(
-        stated=stated_fit, best=best, factor=float(factor), refused=refused, message=message, notes=tuple(notes),
+        stated=stated_fit, best=best, factor=float(factor), refused=refused, refusal=refusal, notes=tuple(notes),
         determined=determined, noise_rotation_deg=float(np.degrees(rot_level)),
         noise_translation_mm=float(1e3 * free_level * s_c0),
         unit_ratio=float(unit_ratio), fits=tuple(fits))

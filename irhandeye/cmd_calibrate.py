@@ -54,8 +54,8 @@ def run(args) -> int:
                                     open_inputs, stop_reason)
     from irhandeye.formats.files import check_output_path
     from irhandeye.result_json import write_result
-    from irhandeye.calib.conventions import check_reading, estimator_inputs
-    from irhandeye.options import reading_from_args
+    from irhandeye.calib.conventions import check_reading
+    from irhandeye.options import check_message, reading_from_args
     from irhandeye.calib.time_offset import x_std_with_offset
     from irhandeye.solving import IMAGE_KEY, LivePairing, StreamSolver, format_summary, reason_key
     from irhandeye.capture import StopFlag, capture_frames
@@ -104,8 +104,7 @@ def run(args) -> int:
 
     def check(reading):
         nonlocal checked
-        c = check_reading(np.array(raw_P), np.array(raw_Q), reading, max_offset_m=args.max_offset_m,
-                          what="the robot's poses")
+        c = check_reading(np.array(raw_P), np.array(raw_Q), reading, max_offset_m=args.max_offset_m)
         if not c.refused:
             checked = True
             return
@@ -117,7 +116,7 @@ def run(args) -> int:
                 note = f" ({args.out}, written under that reading, was removed)"
             except OSError:
                 pass
-        raise HandeyeError(c.message + note)
+        raise HandeyeError(check_message(c, "the robot's poses") + note)
 
     def result(final=True):
         nonlocal damaged_counted

@@ -97,7 +97,7 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     from irhandeye.formats.track_csv import write_track_csv
     from irhandeye.result_json import write_result
     from irhandeye.options import reading_from_args
-    from irhandeye.solving import FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, apply_reading, join_robot, time_offset_for
+    from irhandeye.solving import FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, solve_stations
     from irhandeye.robot.replay import read_robot_csv
     from irhandeye.vision.pipeline import prepare_pipeline
     from irhandeye.vision.session import load_session
@@ -132,18 +132,12 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     if poses:
         write_track_csv(poses, log.rows, "--poses")
 
-    offset, offset_estimate = time_offset_for(args.time_offset, log.rows, robot.track, reading)
-    solver.set_time_offset(args.time_offset, offset, offset_estimate)
-    pairs, skipped = join_robot(log.rows, robot.track, time_offset=offset)
-    solver.count_unused_from(skipped)
     # frames the tracker could not read have no row; its count includes damaged frames.csv rows
-    solver.count_unused(FRAMES_ROW_KEY, session.frame_rows_skipped)
-    solver.count_unused(IMAGE_KEY, log.frames_skipped - session.frame_rows_skipped)
-    stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
-                                      what=f"{session.path}", warn=_stderr)
-    for t, cam2marker, gripper2base in stations:
-        solver.add(t, cam2marker, gripper2base)
-    res = solver.result({"session": str(session.path), "robot_rows_skipped": robot.rows_skipped, **checked})
+    res = solve_stations(solver, log.rows, robot.track, reading, time_offset=args.time_offset,
+                         unused={FRAMES_ROW_KEY: session.frame_rows_skipped,
+                                 IMAGE_KEY: log.frames_skipped - session.frame_rows_skipped},
+                         max_offset_m=args.max_offset_m, what=f"{session.path}", warn=_stderr,
+                         extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped})
     write_result(out, res, "--out")
     return res
 

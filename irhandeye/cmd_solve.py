@@ -4,7 +4,7 @@ POSES.csv is the track format (``t,ok,x,y,z,rx,ry,rz[,residual_m]``, P_i =
 ``cam2marker``), ROBOT.csv the ``robot.csv`` format (``t,x,y,z,rx,ry,rz``,
 Q_i = ``gripper2base``); either file may also be a CSV with quaternion
 columns ``qx,qy,qz,qw`` next to ``t,x,y,z`` or a text file of 4x4 matrices
-(``calib.io.detect_pose_layout``). Each pose row is joined with the robot pose
+(``formats.pose_file.detect_pose_layout``). Each pose row is joined with the robot pose
 at its ``t`` (interpolated between robot samples); rows outside the robot's
 time span are not used. What the files hold (``--camera-poses``,
 ``--robot-poses``, ``--units``, ``--setup``) is checked against the joined
@@ -106,13 +106,11 @@ def run(args) -> int:
     from types import SimpleNamespace
 
     from irhandeye.formats.files import check_not_an_input, check_output_path
-    from irhandeye.calib.conventions import check_quaternion_order
     from irhandeye.formats.pose_file import read_pose_file
     from irhandeye.formats.rows import skipped_detail
     from irhandeye.options import reading_from_args
     from irhandeye.result_json import write_result
-    from irhandeye.solving import (POSE_ROW_KEY, StreamSolver, apply_reading, check_names, format_summary,
-                                 join_robot, time_offset_for)
+    from irhandeye.solving import POSE_ROW_KEY, WITHOUT_MARKER_KEY, StreamSolver, check_names, format_summary, solve_stations
 
     check_names(args.policy, args.rms)
     check_output_path(args.out, "--out")
@@ -136,43 +134,18 @@ def run(args) -> int:
     # joined as written; the reading is applied to the joined stations
     rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="")
             for t, P in zip(poses.t, poses.poses)]
-    offset, offset_estimate = time_offset_for(args.time_offset, rows, track, reading)
-    solver.set_time_offset(args.time_offset, offset, offset_estimate)
-    pairs, unused = join_robot(rows, track, time_offset=offset)
-    if not pairs:
-        t0, t1 = track.span
-        raise HandeyeError(f"{args.poses}: no pose row matches a robot pose of {args.robot} "
-                           f"(robot span {t0:g}..{t1:g} s, pose rows span {poses.t[0]:g}..{poses.t[-1]:g} s)")
-    solver.count_unused_from(unused)
-    solver.count_unused(POSE_ROW_KEY, poses.rows_skipped + poses.rows_duplicate)
-    solver.count_unused("marker not found", poses.rows_without_pose)
+    inputs = {"poses": str(args.poses), "robot": str(args.robot), "poses_layout": poses.layout,
+              "robot_layout": robot_layout,
+              **({"poses_quaternion_order": camera_order} if poses.layout == "tum" else {}),
+              **({"robot_quaternion_order": robot_order} if robot_layout == "tum" else {})}
     # four numbers of unknown order (the TUM layout) are asked first: a wrong order spoils every reading
-    refused, also, as_read = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
-                                                    camera=camera_order if poses.layout == "tum" else None,
-                                                    robot=robot_order if robot_layout == "tum" else None,
-                                                    max_offset_m=args.max_offset_m,
-                                                    what=f"{args.poses} + {args.robot}")
-    if refused:
-        raise HandeyeError(refused)
-    # not decided, but the other order fits too while no reading in the stated units does: said beside
-    other_order = f" (or the quaternions are in the other order: add {also})" if also else ""
-    try:
-        stations, checked = apply_reading(pairs, reading, max_offset_m=args.max_offset_m,
-                                          what=f"{args.poses} + {args.robot}", warn=_warn, check=as_read)
-    except HandeyeError as exc:
-        raise HandeyeError(f"{exc}{other_order}") from None
-    if also:
-        _warn(f"{args.poses} + {args.robot}: the poses do not fit as stated, and they fit about as well with the "
-              f"quaternions read in the other order: if that is what the files hold, add {also}")
-    for t, cam2marker, gripper2base in stations:
-        solver.add(t, cam2marker, gripper2base)
-    extra = {"robot_rows_skipped": robot_rows_skipped,
-             "inputs": {"poses": str(args.poses), "robot": str(args.robot), "poses_layout": poses.layout,
-                        "robot_layout": robot_layout,
-                        **({"poses_quaternion_order": camera_order} if poses.layout == "tum" else {}),
-                        **({"robot_quaternion_order": robot_order} if robot_layout == "tum" else {})},
-             **checked}
-    result = solver.result(extra)
+    result = solve_stations(
+        solver, rows, track, reading, time_offset=args.time_offset, max_offset_m=args.max_offset_m,
+        unused={POSE_ROW_KEY: poses.rows_skipped + poses.rows_duplicate, WITHOUT_MARKER_KEY: poses.rows_without_pose},
+        what=f"{args.poses} + {args.robot}", warn=_warn, files=(args.poses, args.robot),
+        quaternion_orders=(camera_order if poses.layout == "tum" else None,
+                           robot_order if robot_layout == "tum" else None),
+        extra={"robot_rows_skipped": robot_rows_skipped, "inputs": inputs})
     write_result(args.out, result)
     print(f"handeye solve: {args.poses} + {args.robot} -> {args.out}")
     print(format_summary(result))

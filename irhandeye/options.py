@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-__all__ = ["add_solve_arguments", "add_reading_arguments", "reading_from_args", "time_offset_value"]
+__all__ = ["add_solve_arguments", "add_reading_arguments", "reading_from_args", "time_offset_value",
+           "reading_options", "check_message", "check_notes", "quaternion_order_words", "other_order_words"]
 
 
 def time_offset_value(text: str):
@@ -85,3 +86,145 @@ def reading_from_args(args, setup_default: str = "eye-in-hand"):
                    camera_units=given("camera_units", units if hasattr(args, "camera_poses") else "m"),
                    robot_units=given("robot_units", units),
                    setup=given("setup", setup_default))
+
+
+# --------------------------------------------------------------------------- the reading check, in words
+
+
+def reading_options(reading, relative_to=None) -> tuple[str, ...]:
+    """The options that give ``reading`` (``calib.conventions.Reading``): those that differ from ``relative_to``.
+
+    ``relative_to`` defaults to the defaults. Units the two files share are given as ``--units``.
+    """
+    from irhandeye.calib.conventions import Reading
+
+    ref = Reading() if relative_to is None else relative_to
+    out = []
+    if reading.camera_poses != ref.camera_poses:
+        out.append(f"--camera-poses {reading.camera_poses}")
+    if reading.robot_poses != ref.robot_poses:
+        out.append(f"--robot-poses {reading.robot_poses}")
+    cam, rob = reading.camera_units != ref.camera_units, reading.robot_units != ref.robot_units
+    if cam and rob and reading.camera_units == reading.robot_units:
+        out.append(f"--units {reading.camera_units}")
+    else:
+        if cam:
+            out.append(f"--camera-units {reading.camera_units}")
+        if rob:
+            out.append(f"--robot-units {reading.robot_units}")
+    if reading.setup != ref.setup:
+        out.append(f"--setup {reading.setup}")
+    return tuple(out)
+
+
+def _describe(stated, other) -> str:
+    """What reading ``other`` says of the files, in the words of a message."""
+    parts = []
+    if other.camera_poses != stated.camera_poses:
+        parts.append(f"the camera poses as {other.camera_poses}")
+    if other.robot_poses != stated.robot_poses:
+        parts.append(f"the robot poses as {other.robot_poses}")
+    cam, rob = other.camera_units != stated.camera_units, other.robot_units != stated.robot_units
+    if cam and rob and other.camera_units == other.robot_units:
+        parts.append(f"both files' translations in {other.camera_units}")
+    else:
+        if cam:
+            parts.append(f"the camera translations in {other.camera_units}")
+        if rob:
+            parts.append(f"the robot translations in {other.robot_units}")
+    return " and ".join(parts) if parts else "as stated"
+
+
+def _x_name(setup: str) -> str:
+    return "cam2gripper" if setup == "eye-in-hand" else "marker2gripper"
+
+
+def check_message(check, what: str = "") -> str:
+    """The one line of a refused ``calib.conventions.ConventionCheck``, naming the options that fix it ('' if not refused).
+
+    ``what`` (the files, e.g. ``poses.csv + robot.csv``) starts the line.
+    """
+    r = check.refusal
+    if r is None:
+        return ""
+    stated = check.stated.reading
+    prefix = f"{what}: " if what else ""
+    if r.kind == "offset":
+        offset_name = "cam2gripper" if stated.setup == "eye-in-hand" else "cam2base"
+        unit_fix = f": add {' '.join(reading_options(r.proposal, stated))}" if r.proposal is not None else ""
+        return (f"{prefix}{offset_name} translation {r.offset_m:.4g} m is implausible for "
+                f"{stated.setup} (--max-offset-m {r.limit_m:g}): check --units (the translations' unit)"
+                f"{unit_fix}")
+    message = (f"{prefix}the poses fit {r.factor:.3g}x better read with {_describe(stated, r.proposal)}: "
+               f"add {' '.join(reading_options(r.proposal, stated))}")
+    extra = []
+    if r.alternative is not None:
+        extra.append(f"{' '.join(reading_options(r.alternative.reading, stated))} fits as well, with "
+                     f"{_x_name(stated.setup)} {r.alternative_offset_m:.3g} m from the flange instead of "
+                     f"{r.proposal_offset_m:.3g} m")
+    if r.setup_hint is not None:
+        extra.append(f"if the camera is {'static' if r.setup_hint == 'eye-to-hand' else 'on the gripper'}: "
+                     f"--setup {r.setup_hint}")
+    if extra:
+        message += " (" + "; ".join(extra) + ")"
+    return message
+
+
+def check_notes(check) -> tuple[str, ...]:
+    """The notes of a ``calib.conventions.ConventionCheck`` in words (lines worth a warning)."""
+    stated = check.stated.reading
+    x_name = _x_name(stated.setup)
+    lines = []
+    for n in check.notes:
+        if n.kind == "no-fit":
+            lines.append(f"no reading of the pose files fits at the noise level (stated: rotation residual "
+                         f"{n.stated.rotation_deg:.3g} deg, translation {n.stated.translation_mm:.3g} mm; "
+                         f"predicted noise {n.noise_rotation_deg:.3g} deg)")
+        elif n.kind == "exchanged":
+            lines.append(f"{x_name} is {n.near_m:.3g} m from the flange; with both files inverted "
+                         f"({' '.join(reading_options(n.reading, stated))}) the data fit as well with "
+                         f"{n.other_m:.3g} m (X and the other unknown exchanged)")
+        elif n.kind == "tiny":
+            across_name = "marker2base" if stated.setup == "eye-in-hand" else "cam2base"
+            lines.append(f"{x_name} is {1e3 * n.near_m:.3g} mm from the flange and {across_name} "
+                         f"{1e3 * n.other_m:.3g} mm from the robot's base: if the files are in metres (read as "
+                         f"millimetres every length is 1000 times too short), give "
+                         f"{' '.join(reading_options(n.reading, stated))}")
+        elif n.kind == "unit-ratio":
+            lines.append(f"the camera file's translations are {n.unit_ratio:.4g} times the robot file's for the "
+                         f"same length: neither m nor mm")
+        else:
+            raise ValueError(f"check_notes: unknown note kind {n.kind!r}")
+    return tuple(lines)
+
+
+def quaternion_order_words(verdict, what: str = "") -> tuple[str, str]:
+    """A ``calib.conventions.QuaternionOrderCheck`` in words: ``(refusal, also)``.
+
+    ``refusal``: one line naming ``--camera-quaternion-order`` / ``--robot-quaternion-order`` (and,
+    after ``then``, what the reading check says under that order), or ''. ``also``: where the
+    orders are not told apart (``verdict.close``), the other order's options, for the caller to
+    name beside the reading check's verdict (:func:`other_order_words`), or ''.
+    """
+    opts = " ".join(f"--{name}-quaternion-order {order}" for name, order in verdict.other_orders)
+    if not verdict.refused:
+        return "", (opts if verdict.close else "")
+    c = verdict.other
+    message = check_message(c)
+    then = f"; then {message.split(': add ', 1)[-1]}" if c.refused and ": add " in message else ""
+    prefix = f"{what}: " if what else ""
+    return (f"{prefix}the translations fit {verdict.residual_as_read_mm / verdict.residual_other_mm:.3g}x better "
+            f"with the quaternions read in the other order (residual {verdict.residual_as_read_mm:.3g} mm as "
+            f"read, {verdict.residual_other_mm:.3g} mm so): add {opts}{then}"), ""
+
+
+def other_order_words(also: str, what: str = "") -> tuple[str, str]:
+    """``(suffix, warning)`` naming the other quaternion order beside the reading check's verdict ('' without ``also``).
+
+    ``suffix`` ends the reading check's refusal; ``warning`` is said when the reading is not refused.
+    """
+    if not also:
+        return "", ""
+    return (f" (or the quaternions are in the other order: add {also})",
+            f"{what}: the poses do not fit as stated, and they fit about as well with the quaternions read in "
+            f"the other order: if that is what the files hold, add {also}")

@@ -4,13 +4,17 @@
 ``calibrate`` (live) all go through this module, so that the same stations
 give the same result JSON with the same keys, whichever command made it:
 
-* :func:`join_robot` pairs each marker pose with the gripper pose at its time
-  (interpolated in a continuous robot log, never between two stations of a
-  stop-and-go log);
+* :func:`solve_stations` is the whole of it for recorded poses (``replay``,
+  ``solve``): the time offset chosen (:func:`time_offset_for`), each marker
+  pose joined with the gripper pose at its time (:func:`join_robot`:
+  interpolated in a continuous robot log, never between two stations of a
+  stop-and-go log), the frames not used counted, what the files hold checked
+  (:func:`apply_reading`), the stations added and the result built;
 * :class:`StreamSolver` feeds the stations to ``calib.online.OnlineCalibrator``,
   counts every frame not used under one reason, records ``fused_history``,
-  and :meth:`StreamSolver.result` builds the result dict (session format,
-  "Calibration result"), with the fused estimate of all stations as one batch;
+  and :meth:`StreamSolver.result` builds the result dict
+  (``irhandeye.result_json.result_dict``), with the fused estimate of all
+  stations as one batch; ``calibrate`` drives it live, with :class:`LivePairing`;
 * :func:`format_summary` is the summary every command prints.
 
 Every frame not used is counted once, with its reason in
@@ -27,24 +31,15 @@ and the others are listed in ``stations_dropped``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.result_json import (DAMAGED_KEYS, FRAMES_ROW_KEY, IMAGE_KEY, OUTSIDE_KEY, POSE_ROW_KEY, STOPGO_KEY,
+                                   WITHOUT_MARKER_KEY, SolvedEstimate, fused_entry)
 
 __all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
-           "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "LivePairing", "fused_entry",
-           "StreamSolver",
-           "format_summary"]
-
-STOPGO_KEY = "no robot row at the frame time (stop-and-go)"
-OUTSIDE_KEY = "no robot pose at the frame time (outside the log or in a gap)"
-FRAMES_ROW_KEY = "damaged frames.csv row"
-IMAGE_KEY = "damaged image (unreadable, missing, wrong size or depth)"
-POSE_ROW_KEY = "damaged pose row"
-WITHOUT_MARKER_KEY = "marker not found"
-DAMAGED_KEYS = (STOPGO_KEY, FRAMES_ROW_KEY, IMAGE_KEY, POSE_ROW_KEY)
+           "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "solve_stations",
+           "LivePairing", "StreamSolver", "format_summary"]
 
 
 def check_names(policy: str, rms: str) -> None:
@@ -148,6 +143,7 @@ def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=Non
         fixes it) or the camera's offset is implausible (it names ``--units``).
     """
     from irhandeye.calib.conventions import check_reading, estimator_inputs
+    from irhandeye.options import check_message, check_notes
 
     if not pairs:
         return [], {}
@@ -158,18 +154,19 @@ def apply_reading(pairs, reading, *, max_offset_m=None, what: str = "", warn=Non
                                 "camera_units": reading.camera_units, "robot_units": reading.robot_units,
                                 "setup": reading.setup}}
     if len(pairs) >= 3:
-        c = check if check is not None else check_reading(P, Q, reading, max_offset_m=max_offset_m, what=what)
+        c = check if check is not None else check_reading(P, Q, reading, max_offset_m=max_offset_m)
         if c.refused:
-            raise HandeyeError(c.message)
+            raise HandeyeError(check_message(c, what))
+        notes = check_notes(c)
         if warn is not None:
-            for note in c.notes:
+            for note in notes:
                 warn(f"warning: {note}")
         extra["conventions"] = {"determined": c.determined,
                                 "rotation_residual_deg": c.stated.rotation_deg,
                                 "translation_residual_mm": c.stated.translation_mm,
                                 "noise_rotation_deg": c.noise_rotation_deg,
                                 "noise_translation_mm": c.noise_translation_mm,
-                                "notes": list(c.notes)}
+                                "notes": list(notes)}
     P_est, Q_est = estimator_inputs(P, Q, reading)
     return list(zip(t, P_est, Q_est)), extra
 
@@ -210,6 +207,86 @@ def time_offset_for(spec, rows, robot_track, reading=None):
         Q = estimator_inputs(np.tile(np.eye(4), (len(Q), 1, 1)), Q, reading)[1]
     est = estimate_time_offset(np.array([r.t for r in ok], dtype=float), P, robot_track.t, Q)
     return offset_to_use(est), est
+
+
+def solve_stations(solver, rows, robot_track, reading, *, time_offset="auto", unused=None, max_offset_m=None,
+                   what: str = "", warn=None, quaternion_orders=(None, None), files=None,
+                   extra: dict | None = None) -> dict:
+    """Recorded marker poses and a robot log in, the result dict out (``replay``, ``solve``).
+
+    Parameters
+    ----------
+    solver : StreamSolver
+        A new solver (its policy, truth and setup).
+    rows : sequence of objects with ``t``, ``ok``, ``cam2marker``, ``reason``
+        The marker poses as the files hold them, in time order.
+    robot_track : robot.track.PoseTrack
+        The robot poses as the files hold them.
+    reading : calib.conventions.Reading
+        What the files hold (``irhandeye.options.reading_from_args``).
+    time_offset : "auto" or float
+        ``--time-offset`` (:func:`time_offset_for`).
+    unused : dict reason -> int, optional
+        Frames not used before the join (damaged rows and images, no marker pose).
+    max_offset_m : float, optional
+        ``--max-offset-m``.
+    what : str
+        Names the files in the messages.
+    warn : callable(str), optional
+        Receives the warnings (the reading check's notes).
+    quaternion_orders : (str or None, str or None)
+        The order the camera's and the robot's quaternions were read in where the file gives four
+        numbers of unknown order (the TUM layout), else None: the order is checked first
+        (``calib.conventions.check_quaternion_order``), since a wrong one spoils every reading.
+    files : (str, str), optional
+        The camera and robot file names: with them, no pose row at a robot pose's time is an
+        error naming both spans (without, it is "no calibration").
+    extra : dict, optional
+        Keys added to the result (before the reading check's ``inputs_reading`` and ``conventions``).
+
+    Returns
+    -------
+    dict
+        :meth:`StreamSolver.result`.
+
+    Raises
+    ------
+    HandeyeError
+        No pose row joined (with ``files``), the reading or the quaternion order refused, or no calibration.
+    """
+    from irhandeye.options import other_order_words, quaternion_order_words
+
+    offset, offset_estimate = time_offset_for(time_offset, rows, robot_track, reading)
+    solver.set_time_offset(time_offset, offset, offset_estimate)
+    pairs, skipped = join_robot(rows, robot_track, time_offset=offset)
+    if not pairs and files is not None:
+        t0, t1 = robot_track.span
+        raise HandeyeError(f"{files[0]}: no pose row matches a robot pose of {files[1]} "
+                           f"(robot span {t0:g}..{t1:g} s, pose rows span {rows[0].t:g}..{rows[-1].t:g} s)")
+    solver.count_unused_from(skipped)
+    solver.count_unused_from(unused or {})
+    as_read, other_order, note = None, "", ""
+    if any(order is not None for order in quaternion_orders):
+        from irhandeye.calib.conventions import check_quaternion_order
+
+        verdict = check_quaternion_order([p[1] for p in pairs], [p[2] for p in pairs], reading,
+                                         camera=quaternion_orders[0], robot=quaternion_orders[1],
+                                         max_offset_m=max_offset_m)
+        refusal, also = quaternion_order_words(verdict, what)
+        if refusal:
+            raise HandeyeError(refusal)
+        other_order, note = other_order_words(also, what)
+        as_read = verdict.as_read
+    try:
+        stations, checked = apply_reading(pairs, reading, max_offset_m=max_offset_m, what=what, warn=warn,
+                                          check=as_read)
+    except HandeyeError as exc:
+        raise HandeyeError(f"{exc}{other_order}") from None
+    if note and warn is not None:
+        warn(note)
+    for t, cam2marker, gripper2base in stations:
+        solver.add(t, cam2marker, gripper2base)
+    return solver.result({**(extra or {}), **checked})
 
 
 class LivePairing:
@@ -319,57 +396,6 @@ class LivePairing:
         solver.set_time_offset(self.spec, self.offset_s, self.estimate, reason=reason)
 
 
-def time_offset_keys(spec, used: float, est, reason: str | None = None) -> dict:
-    """The result's ``time_offset_*`` keys (session format, "Calibration result")."""
-    if spec != "auto":
-        return {"time_offset_s": float(used), "time_offset_std_s": None, "time_offset_source": "given"}
-    if est is None or est.time_offset_s is None:
-        why = reason or ("too few frames to estimate it" if est is None else est.reason)
-        return {"time_offset_s": None, "time_offset_std_s": None, "time_offset_source": "auto",
-                "time_offset_reason": why}
-    out = {"time_offset_s": float(used), "time_offset_std_s": _finite(est.time_offset_std_s),
-           "time_offset_source": "estimated" if used else "estimated, within 3 std of 0: 0 used",
-           "time_offset_estimate_s": float(est.time_offset_s)}
-    if len(est.curve_offsets_s):
-        out["time_offset_curve"] = {"offset_s": [float(v) for v in est.curve_offsets_s],
-                                    "cost": [float(v) for v in est.curve_cost]}
-    return out
-
-
-def fused_entry(station: int, fused, cam2gripper_true=None) -> dict:
-    """One ``fused_history`` entry: the fused X once station ``station`` (0-based) was added.
-
-    With ``cam2gripper_true`` (a synthetic session's truth) the entry also
-    holds the error against it, ``error_rotation_deg`` and ``error_translation_mm``.
-    """
-    from irhandeye.calib.transforms import (matrix_to_pose_vector, matrix_to_quaternion_xyzw, rotation_error_deg,
-                                  translation_error)
-
-    pose = matrix_to_pose_vector(fused.cam2gripper)
-    extra = {}
-    if cam2gripper_true is not None:
-        extra = {"error_rotation_deg": float(rotation_error_deg(fused.cam2gripper, cam2gripper_true)),
-                 "error_translation_mm": float(1000.0 * translation_error(fused.cam2gripper, cam2gripper_true))}
-    return {
-        "station": int(station),
-        "translation_m": [float(v) for v in pose[:3]],
-        "rotation_vector": [float(v) for v in pose[3:]],
-        "quaternion_xyzw": [float(v) for v in matrix_to_quaternion_xyzw(fused.cam2gripper)],
-        "std_rotation_deg": float(fused.std_rotation_deg),
-        "std_translation_mm": float(fused.std_translation_mm),
-        "stations_used": int(fused.stations_used),
-        "converged": bool(fused.converged),
-        **extra,
-    }
-
-
-def _finite(v):
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
 class StreamSolver:
     """Stations in, the result dict out: the one result path of ``replay``, ``solve`` and ``calibrate``.
 
@@ -448,8 +474,8 @@ class StreamSolver:
             self.count_unused(reason, n)
 
     # -- output --------------------------------------------------------------------------------
-    def result(self, extra: dict | None = None, *, final: bool = True) -> dict:
-        """The result dict (session format, "Calibration result"), the same keys from every command.
+    def estimate(self, *, final: bool = True) -> SolvedEstimate:
+        """What the stations gave: the reported X and everything the result says of it.
 
         ``final`` (default): the end of a run; the fused estimate is that of
         every station as one batch (O(n) once). ``final=False``: an
@@ -460,9 +486,6 @@ class StreamSolver:
         HandeyeError
             "no calibration: <why>" when there is neither a fused estimate nor a calibration.
         """
-        from irhandeye.calib.transforms import (matrix_to_quaternion_xyzw, rotation_error_deg, translation_error)
-        from irhandeye.result_json import FORMAT
-
         cal = self.calibrator
         fused = cal.finish() if final else cal.fused
         if final and fused is not None:
@@ -486,104 +509,27 @@ class StreamSolver:
             if self.use_fused and why_f and why_f not in why:
                 why = f"{why}; fused estimate: {why_f}"
             raise HandeyeError(f"no calibration: {why}")
-        unused = self.unused
-        fused_block = {"std_rotation_deg": None, "std_translation_mm": None, "converged": None,
-                       "stations_used": None}
-        if fused is not None:
-            fused_block = {"std_rotation_deg": _finite(fused.std_rotation_deg),
-                           "std_translation_mm": _finite(fused.std_translation_mm),
-                           "converged": bool(fused.converged), "stations_used": int(fused.stations_used),
-                           "std_marker_rotation_deg": _finite(fused.std_marker_rotation_deg),
-                           "std_marker_translation_mm": _finite(fused.std_marker_translation_mm),
-                           "residual_rotation_deg": _finite(fused.residual_rotation_deg),
-                           "residual_translation_mm": _finite(fused.residual_translation_mm)}
-        else:
-            fused_block["why_not"] = cal.fused_why_not()
-        offset_keys = {}
-        if self._time_offset is not None:
-            from irhandeye.calib.time_offset import x_std_with_offset
+        return SolvedEstimate(
+            cam2gripper=X, source=source, fused=fused,
+            fused_why_not=cal.fused_why_not() if fused is None else None,
+            calibrations=tuple(calibrations), policy=self.policy, rms=self.rms, frames_used=int(self.stations),
+            unused=dict(self.unused), stations_rejected=cal.n_rejected,
+            stations_dropped=cal.stations_dropped() if fused is not None else [],
+            fused_history=self.fused_history, history=cal.history, time_offset=self._time_offset,
+            cam2gripper_true=self.cam2gripper_true, setup=self.setup)
 
-            spec, used, est, why = self._time_offset
-            offset_keys = time_offset_keys(spec, used, est, why)
-            if fused is not None and est is not None and est.time_offset_s is not None:
-                r, t = x_std_with_offset(fused.std_rotation_deg, fused.std_translation_mm, est)
-                fused_block["std_rotation_deg"], fused_block["std_translation_mm"] = _finite(r), _finite(t)
-                fused_block["std_includes_time_offset"] = True
-        res = {
-            "format": FORMAT,
-            "setup": "eye-in-hand",
-            "cam2gripper": X.tolist(),
-            "translation_m": X[:3, 3].tolist(),
-            "quaternion_xyzw": matrix_to_quaternion_xyzw(X).tolist(),
-            "cam2gripper_source": source,
-            "marker2base": None if fused is None else np.asarray(fused.marker2base).tolist(),
-            "policy": self.policy,
-            "rms": self.rms,
-            "calibrations": len(calibrations),
-            "frames_used": int(self.stations),
-            "frames_skipped": int(sum(unused.get(k, 0) for k in DAMAGED_KEYS)),
-            "frames_without_marker": int(sum(v for k, v in unused.items()
-                                             if k not in DAMAGED_KEYS and k != OUTSIDE_KEY)),
-            "frames_outside_robot_span": int(unused.get(OUTSIDE_KEY, 0)),
-            "frames_unused_by_reason": {k: int(v) for k, v in sorted(unused.items())},
-            "stations_rejected": cal.n_rejected,
-            "stations_dropped": cal.stations_dropped() if fused is not None else [],
-            "fused": fused_block,
-            "fused_history": self.fused_history,
-            "history": cal.history,
-            **offset_keys,
-        }
-        if source == "last calibration":
-            res["last_calibration"] = self._last_calibration_check(calibrations[-1], fused)
-        if self.cam2gripper_true is not None:
-            res["error_vs_truth"] = {"rotation_deg": rotation_error_deg(X, self.cam2gripper_true),
-                                     "translation_mm": 1000.0 * translation_error(X, self.cam2gripper_true)}
-        if self.setup == "eye-to-hand":
-            res = _as_eye_to_hand(res)
+    def result(self, extra: dict | None = None, *, final: bool = True) -> dict:
+        """The result dict (session format, "Calibration result"), the same keys from every command.
+
+        :meth:`estimate` (``final`` as there) as ``irhandeye.result_json.result_dict`` words it,
+        with the keys of ``extra`` added.
+        """
+        from irhandeye.result_json import result_dict
+
+        res = result_dict(self.estimate(final=final))
         if extra:
             res.update(extra)
         return res
-
-    @staticmethod
-    def _last_calibration_check(c, fused) -> dict:
-        """The per-calibration X's own A X = X B residual and its distance from the fused X."""
-        from irhandeye.calib.transforms import rotation_error_deg, translation_error
-
-        block = {"number": c.number, "stations": [c.station_i, c.station_j, c.station_k],
-                 "motions": len(c.motions), "rms_rotation": _finite(c.rms_rotation),
-                 "rms_translation": _finite(c.rms_translation),
-                 "vs_fused_rotation_deg": None, "vs_fused_translation_mm": None, "vs_fused_sigmas": None}
-        if fused is not None:
-            dr = rotation_error_deg(c.cam2gripper, fused.cam2gripper)
-            dt = 1000.0 * translation_error(c.cam2gripper, fused.cam2gripper)
-            sig = max(dr / max(fused.std_rotation_deg, 1e-12), dt / max(fused.std_translation_mm, 1e-12))
-            block.update(vs_fused_rotation_deg=dr, vs_fused_translation_mm=dt, vs_fused_sigmas=sig)
-        return block
-
-
-def _as_eye_to_hand(res: dict) -> dict:
-    """An eye-in-hand result dict renamed for eye-to-hand: X is marker2gripper, M is cam2base (the main result)."""
-    from irhandeye.calib.transforms import matrix_to_quaternion_xyzw
-
-    out = {}
-    for key, value in res.items():
-        if key == "cam2gripper":
-            out["marker2gripper"] = value
-        elif key == "marker2base":
-            out["cam2base"] = value
-        elif key == "cam2gripper_source":
-            out["marker2gripper_source"] = value
-        else:
-            out[key] = value
-    out["setup"] = "eye-to-hand"
-    Y = out.get("cam2base")
-    if Y is not None:
-        Y = np.asarray(Y, dtype=float)
-        out["translation_m"] = Y[:3, 3].tolist()
-        out["quaternion_xyzw"] = matrix_to_quaternion_xyzw(Y).tolist()
-    else:
-        out["translation_m"] = out["quaternion_xyzw"] = None
-    return out
 
 
 def format_summary(res: dict) -> str:

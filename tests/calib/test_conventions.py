@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.conventions import (MAX_OFFSET_M, ConventionConfig, Reading, check_reading, estimator_inputs,
-                               result_frames)
+from irhandeye.calib.conventions import MAX_OFFSET_M, ConventionConfig, Reading, check_reading, estimator_inputs
+from irhandeye.options import check_message, check_notes, quaternion_order_words, reading_options
 from irhandeye.calib.fused import FusedEstimator, batch_optimum
 from irhandeye.formats.pose_file import read_pose_file
 from irhandeye.calib.synthetic import simulate_stream
@@ -26,6 +26,12 @@ WRONG = {
 }
 FIX = {"camera direction": "--camera-poses marker2cam", "robot direction": "--robot-poses base2gripper",
        "mm in both": "--units mm", "robot in mm": "--robot-units mm", "camera in mm": "--camera-units mm"}
+
+
+def order_words(verdict, what=""):
+    """``check_quaternion_order``'s verdict as the command line words it: (refusal, also, as read)."""
+    refusal, also = quaternion_order_words(verdict, what)
+    return refusal, also, verdict.as_read
 
 
 def _noisy(rng, poses, rot_deg=0.1, trans_m=1e-3):
@@ -92,23 +98,20 @@ def test_estimator_inputs_undo_every_convention(setup, truth):
     assert Pf is not Pe and not np.shares_memory(Pf, Pe)              # the files' arrays are not touched
 
 
-def test_eye_to_hand_relation_and_names():
+def test_eye_to_hand_relation():
     P, Q, Z, Y = stations(2, n=5, setup="eye-to-hand", noise=False)
     # the session format's relation: Q_i Z = Y inv(P_i), Y = cam2base, Z = marker2gripper
     np.testing.assert_allclose(Q @ Z, Y @ invert(P), atol=1e-9)
-    names = result_frames(Z, Y, "eye-to-hand")
-    assert list(names) == ["marker2gripper", "cam2base"]
-    assert list(result_frames(Z, Y, "eye-in-hand")) == ["cam2gripper", "marker2base"]
     # a convention test: the direction is pinned (swap it and the relation breaks)
     assert not np.allclose(Q @ Z, Y @ P, atol=1e-3)
 
 
 def test_reading_options_and_validation():
-    assert Reading().options() == ()
+    assert reading_options(Reading()) == ()
     r = Reading(camera_poses="marker2cam", camera_units="mm", robot_units="mm", setup="eye-to-hand")
-    assert r.options() == ("--camera-poses marker2cam", "--units mm", "--setup eye-to-hand")
-    assert Reading(robot_units="mm").options() == ("--robot-units mm",)
-    assert Reading(camera_units="mm").options(relative_to=Reading(camera_units="mm")) == ()
+    assert reading_options(r) == ("--camera-poses marker2cam", "--units mm", "--setup eye-to-hand")
+    assert reading_options(Reading(robot_units="mm")) == ("--robot-units mm",)
+    assert reading_options(Reading(camera_units="mm"), relative_to=Reading(camera_units="mm")) == ()
     with pytest.raises(ValueError, match=r"--camera-poses: expected one of cam2marker, marker2cam, got 'target2cam'"):
         Reading(camera_poses="target2cam")
     with pytest.raises(ValueError, match="--robot-units"):
@@ -133,18 +136,19 @@ def test_each_wrong_reading_is_refused_naming_the_option_and_the_option_gives_x(
     P, Q, X, M = stations(11, n=30, setup=setup)
     Pf, Qf = as_files(P, Q, WRONG[case])
     stated = Reading(setup=setup)
-    c = check_reading(Pf, Qf, stated, what="poses.csv + robot.csv")
+    c = check_reading(Pf, Qf, stated)
+    message = check_message(c, "poses.csv + robot.csv")
     assert c.refused and c.determined
-    assert f"add {FIX[case]}" in c.message or f"{FIX[case]}" in c.message.split("add ")[-1].split(" (")[0]
-    assert c.message.startswith("poses.csv + robot.csv: ") and "\n" not in c.message
+    assert f"add {FIX[case]}" in message or f"{FIX[case]}" in message.split("add ")[-1].split(" (")[0]
+    assert message.startswith("poses.csv + robot.csv: ") and "\n" not in message
     if case == "mm in both":
-        assert "--units" in c.message and "implausible" in c.message
+        assert "--units" in message and "implausible" in message
     else:
         assert c.factor > 10
     fixed = Reading(setup=setup, **WRONG[case])
     assert c.best.reading == fixed
     again = check_reading(Pf, Qf, fixed)
-    assert not again.refused and again.message == ""
+    assert not again.refused and check_message(again) == ""
     est = fused_x(Pf, Qf, fixed)
     assert rotation_error_deg(est.cam2gripper, X) < 0.1 and translation_error(est.cam2gripper, X) < 2e-3
 
@@ -154,8 +158,8 @@ def test_a_wrong_direction_names_the_equivalent_readings():
     # nor from the other setup: the message proposes the one with X near the flange and names the others.
     P, Q, X, M = stations(12, n=30)
     c = check_reading(*as_files(P, Q, WRONG["camera direction"]))
-    assert "add --camera-poses marker2cam (--robot-poses base2gripper fits as well" in c.message
-    assert "--setup eye-to-hand" in c.message
+    assert "add --camera-poses marker2cam (--robot-poses base2gripper fits as well" in check_message(c)
+    assert "--setup eye-to-hand" in check_message(c)
     mirror = next(f for f in c.fits if f.reading == Reading(robot_poses="base2gripper"))
     assert mirror.consistent and np.linalg.norm(mirror.cam2gripper[:3, 3]) == pytest.approx(
         np.linalg.norm(M[:3, 3]), abs=0.01)
@@ -168,8 +172,8 @@ def test_stop_and_go_with_8_stations_decides(motion):
         assert not check_reading(P, Q).refused, seed
         for case, truth in WRONG.items():
             c = check_reading(*as_files(P, Q, truth))
-            assert c.refused and c.best.reading == Reading(**truth), (seed, case, c.message, c.notes)
-            assert FIX[case] in c.message
+            assert c.refused and c.best.reading == Reading(**truth), (seed, case, check_message(c), check_notes(c))
+            assert FIX[case] in check_message(c)
 
 
 def test_no_false_alarm_at_1mm_and_a_tenth_of_a_degree():
@@ -182,7 +186,7 @@ def test_no_false_alarm_at_1mm_and_a_tenth_of_a_degree():
         P, Q, _, _ = stations(1000 + seed, n=n, motion=motion, setup=setup)
         c = check_reading(P, Q, Reading(setup=setup))
         if c.refused:
-            refused.append((seed, motion, n, setup, c.message))
+            refused.append((seed, motion, n, setup, check_message(c)))
         assert c.stated.rotation_ratio < 4.0 and c.stated.translation_ratio < 4.0, (seed, motion, n, setup)
     assert refused == []
 
@@ -200,7 +204,7 @@ def test_no_false_alarm_with_anisotropic_stereo_noise_and_an_outlier_station():
         P[5] = P[5] @ np.block([[Rotation.from_rotvec([0.3, 0, 0]).as_matrix(), np.array([[0.05], [0], [0]])],
                                 [np.zeros((1, 3)), np.ones((1, 1))]])   # one station 17 deg, 5 cm off
         c = check_reading(P, Q)
-        assert not c.refused, (seed, c.message)
+        assert not c.refused, (seed, check_message(c))
         assert check_reading(*as_files(P, Q, WRONG["camera direction"])).refused
 
 
@@ -210,19 +214,19 @@ def test_the_verdict_does_not_depend_on_the_row_order():
     a = check_reading(Pf, Qf)
     perm = np.random.default_rng(0).permutation(30)
     b = check_reading(Pf[perm], Qf[perm])
-    assert a.message == b.message and a.factor == b.factor and a.refused
+    assert check_message(a) == check_message(b) and a.factor == b.factor and a.refused
 
 
 def test_implausible_offset_names_units_and_max_offset():
     P, Q, X, _ = stations(22, n=30)
     c = check_reading(P, Q, max_offset_m=0.1)          # |t_X| = 0.140 m
-    assert c.refused and "--max-offset-m 0.1" in c.message and "--units" in c.message
+    assert c.refused and "--max-offset-m 0.1" in check_message(c) and "--units" in check_message(c)
     assert MAX_OFFSET_M == {"eye-in-hand": 2.0, "eye-to-hand": 10.0}
     c = check_reading(P, Q, Reading(setup="eye-to-hand"))
     assert c.refused   # eye-in-hand data read eye-to-hand: the camera direction's mirror fits
     Pm, Qm = as_files(P, Q, WRONG["mm in both"])
     c = check_reading(Pm, Qm)
-    assert c.refused and "cam2gripper translation 140" in c.message and c.message.endswith("add --units mm")
+    assert c.refused and "cam2gripper translation 140" in check_message(c) and check_message(c).endswith("add --units mm")
 
 
 def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
@@ -231,16 +235,16 @@ def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
     P, Q, X, M = stations(24, n=30)
     c = check_reading(P, Q, Reading(camera_units="mm", robot_units="mm"))
     assert not c.refused
-    note = [n for n in c.notes if "1000 times" in n]
+    note = [n for n in check_notes(c) if "1000 times" in n]
     assert len(note) == 1 and note[0].endswith("give --units m")
     assert f"{1e3 * np.linalg.norm(X[:3, 3]) * 1e-3:.3g} mm from the flange" in note[0]
-    assert all("1000 times" not in n for n in check_reading(P, Q).notes)            # read as metres: no note
+    assert all("1000 times" not in n for n in check_notes(check_reading(P, Q)))            # read as metres: no note
     Pm, Qm = as_files(P, Q, WRONG["mm in both"])                                     # true mm files: no note
-    assert all("1000 times" not in n for n in check_reading(Pm, Qm, Reading(camera_units="mm",
-                                                                            robot_units="mm")).notes)
+    assert all("1000 times" not in n for n in check_notes(check_reading(Pm, Qm, Reading(camera_units="mm",
+                                                                                        robot_units="mm"))))
     Pe, Qe, _, _ = stations(25, n=30, setup="eye-to-hand")
     c = check_reading(Pe, Qe, Reading(camera_units="mm", robot_units="mm", setup="eye-to-hand"))
-    assert not c.refused and any("cam2base" in n and n.endswith("give --units m") for n in c.notes)
+    assert not c.refused and any("cam2base" in n and n.endswith("give --units m") for n in check_notes(c))
 
 
 def _quaternions_rolled(T, k):
@@ -258,14 +262,14 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
     P, Q, X, _ = stations(31, n=30)
     Pf = _quaternions_rolled(P, 1) if wrong in ("camera", "both") else P     # w-first numbers, read xyzw
     Qf = _quaternions_rolled(Q, 1) if wrong in ("robot", "both") else Q
-    msg, also, _ = check_quaternion_order(Pf, Qf, camera="xyzw", robot="xyzw", what="a + b")
+    msg, also, _ = order_words(check_quaternion_order(Pf, Qf, camera="xyzw", robot="xyzw"), "a + b")
     want = {"robot": ["--robot-quaternion-order wxyz"], "camera": ["--camera-quaternion-order wxyz"],
             "both": ["--camera-quaternion-order wxyz", "--robot-quaternion-order wxyz"]}[wrong]
     assert msg.startswith("a + b: ") and msg.endswith("add " + " ".join(want)) and also == "", msg
-    assert check_quaternion_order(P, Q, camera="xyzw", robot="xyzw")[:2] == ("", "")   # the right order
-    assert check_quaternion_order(Pf, Qf) == ("", "", None)                            # no file in question
+    assert order_words(check_quaternion_order(P, Q, camera="xyzw", robot="xyzw"))[:2] == ("", "")   # the right order
+    assert order_words(check_quaternion_order(Pf, Qf)) == ("", "", None)                            # no file in question
     # a file read scalar-first that was scalar-last: the other way round
-    assert check_quaternion_order(P, _quaternions_rolled(Q, -1), robot="wxyz")[0].endswith(
+    assert order_words(check_quaternion_order(P, _quaternions_rolled(Q, -1), robot="wxyz"))[0].endswith(
         "add --robot-quaternion-order xyzw")
     with pytest.raises(ValueError, match="--robot-quaternion-order"):
         check_quaternion_order(P, Q, robot="wxzy")
@@ -274,7 +278,7 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
 def test_a_wrong_quaternion_order_and_a_wrong_direction_are_both_named():
     from irhandeye.calib.conventions import check_quaternion_order
     P, Q, _, _ = stations(32, n=30)
-    msg, _, _ = check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw")
+    msg, _, _ = order_words(check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw"))
     assert "add --robot-quaternion-order wxyz; then --camera-poses marker2cam" in msg, msg
 
 
@@ -285,7 +289,8 @@ def test_when_the_translations_cannot_tell_the_other_order_is_named_beside():
     rng = np.random.default_rng(8000)
     s = simulate_stream(rng, 8, motion="bench-sweep", marker2base=CAM2BASE)
     P, Q = _quaternions_rolled(invert(s.cam2marker), 1), s.gripper2base
-    refused, also, _ = check_quaternion_order(P, Q, Reading(setup="eye-to-hand"), camera="xyzw", robot="xyzw")
+    refused, also, _ = order_words(check_quaternion_order(P, Q, Reading(setup="eye-to-hand"), camera="xyzw",
+                                                        robot="xyzw"))
     assert refused == "" and also == "--camera-quaternion-order wxyz"
     assert check_reading(P, Q, Reading(setup="eye-to-hand")).refused        # the reading check's own verdict
 
@@ -294,7 +299,7 @@ def test_data_that_do_not_rotate_are_not_judged():
     s = simulate_stream(3, 30, motion="pure-translation")
     Pf, Qf = as_files(s.cam2marker, s.gripper2base, WRONG["camera direction"])
     c = check_reading(Pf, Qf)
-    assert not c.determined and not c.refused and c.notes == ()
+    assert not c.determined and not c.refused and check_notes(c) == ()
     s = simulate_stream(3, 30, motion="single-axis")          # nor about a single axis (t_X undetermined along it)
     c = check_reading(*as_files(s.cam2marker, s.gripper2base, WRONG["mm in both"]))
     assert not c.refused
@@ -306,7 +311,7 @@ def test_no_reading_fits_cm_files():
     P[:, :3, 3] *= 100.0          # camera in cm: neither m nor mm
     c = check_reading(P, Q)
     assert not c.refused   # nothing else fits: not refused here (the estimate's residuals will tell)
-    assert any("neither m nor mm" in line for line in c.notes)
+    assert any("neither m nor mm" in line for line in check_notes(c))
     assert c.unit_ratio == pytest.approx(100.0, rel=0.2)   # weakly determined: the camera keeps its distance
 
 
@@ -350,10 +355,10 @@ def test_files_in_every_layout_marker2cam_in_mm_give_x(tmp_path, layout):
     rob = read_pose_file(tmp_path / "rob", what="robot", warn=pytest.fail)
     assert cam.t.tolist() == rob.t.tolist() == t.tolist()
     c = check_reading(cam.poses, rob.poses)
-    assert c.refused and "--camera-poses marker2cam" in c.message
+    assert c.refused and "--camera-poses marker2cam" in check_message(c)
     # with the camera direction fixed, the units are next: the check names them, and then passes
     c2 = check_reading(cam.poses, rob.poses, Reading(camera_poses="marker2cam"))
-    assert c2.refused and c2.message.endswith("add --units mm")
+    assert c2.refused and check_message(c2).endswith("add --units mm")
     right = Reading(**truth)
     assert not check_reading(cam.poses, rob.poses, right).refused
     Pe, Qe = estimator_inputs(cam.poses, rob.poses, right)
@@ -368,5 +373,5 @@ def test_both_files_inverted_fit_alike_and_a_note_says_so():
     c = check_reading(*as_files(P, Q, {"camera_poses": "marker2cam", "robot_poses": "base2gripper"}))
     assert not c.refused
     assert np.linalg.norm(c.stated.cam2gripper[:3, 3]) == pytest.approx(np.linalg.norm(M[:3, 3]), abs=0.01)
-    assert len(c.notes) == 1 and "--camera-poses marker2cam --robot-poses base2gripper" in c.notes[0]
-    assert not check_reading(P, Q).notes          # the right reading has no such note
+    assert len(check_notes(c)) == 1 and "--camera-poses marker2cam --robot-poses base2gripper" in check_notes(c)[0]
+    assert not check_notes(check_reading(P, Q))          # the right reading has no such note
