@@ -1,7 +1,8 @@
 """``handeye replay SESSION --out RESULT.json [--policy NAME]``: track, then solve.
 
 ``handeye replay SESSION... --out-dir DIR`` replays several sessions (a
-fleet's periodic checks), one result JSON each (``DIR/<session>.json``) and a
+fleet's periodic checks) into DIR (created if new, in an existing
+directory), one result JSON each (``DIR/<session>.json``) and a
 summary table (``DIR/summary.csv``, also printed), on ``--jobs N`` local
 processes or, with ``--executor ray [--address ADDR]``, on a Ray cluster
 (``handeye.executor``). A session that fails is one line in the table and
@@ -34,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="RESULT.json", help="result file to write (one session)")
     parser.add_argument("--out-dir", metavar="DIR",
                         help="several sessions: one DIR/<session>.json each and DIR/summary.csv; "
-                             "--jobs sessions at a time")
+                             "--jobs sessions at a time (DIR is created if its parent exists)")
     parser.add_argument("--executor", default="local", choices=("local", "ray"),
                         help="with --out-dir: local processes (default) or a Ray cluster")
     parser.add_argument("--address", default=None, metavar="ADDR",
@@ -184,6 +185,14 @@ def _run_many(args) -> int:
     if not str(args.out_dir).strip():  # Path("") is ".": the results would land in the working directory
         raise HandeyeError("--out-dir: expected a directory name, got an empty one")
     out_dir = Path(args.out_dir)
+    if not out_dir.exists() and not out_dir.is_symlink():  # a new directory, in one that exists
+        if not out_dir.parent.is_dir():
+            raise HandeyeError(f"--out-dir: {out_dir} does not exist, nor does its parent {out_dir.parent}: "
+                               f"expected a directory or a new one in an existing directory")
+        try:
+            out_dir.mkdir()
+        except OSError as exc:
+            raise HandeyeError(f"--out-dir: cannot create {out_dir} ({exc.strerror or exc})") from None
     if not out_dir.is_dir():
         raise HandeyeError(f"--out-dir: {out_dir} is not a directory")
     names: dict[str, int] = {}

@@ -39,7 +39,33 @@ from irhandeye.result_json import (DAMAGED_KEYS, FRAMES_ROW_KEY, IMAGE_KEY, OUTS
 
 __all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
            "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "solve_stations",
-           "LivePairing", "StreamSolver", "format_summary"]
+           "LivePairing", "StreamSolver", "format_summary", "format_time", "EPOCH_LIKE_S"]
+
+#: Time stamps at least this large (seconds; 1973-03-03 as Unix time) are read as Unix time and printed
+#: as UTC date and time; smaller ones are a clock of the session's own (seconds since its start).
+EPOCH_LIKE_S = 1e8
+
+
+def format_time(t: float) -> str:
+    """A time stamp as every summary and message prints it: ``49 s``, or ``2017-02-17 08:26:40.250 UTC`` for Unix time.
+
+    Unix time (at least :data:`EPOCH_LIKE_S`) printed as a number of seconds reads ``1.48732e+09 s``:
+    it is given as its UTC date and time, to the millisecond.
+    """
+    import datetime
+
+    t = float(t)
+    if not EPOCH_LIKE_S <= t < 253402300800.0:  # up to the year 9999; nan and inf as numbers
+        return f"{t:g} s"
+    ms = int(round(t * 1000.0))
+    stamp = datetime.datetime.fromtimestamp(ms // 1000, tz=datetime.timezone.utc)
+    return f"{stamp:%Y-%m-%d %H:%M:%S}.{ms % 1000:03d} UTC"
+
+
+def _span(t0: float, t1: float) -> str:
+    """``0..49 s``, or both ends as :func:`format_time` gives them for Unix time."""
+    a, b = format_time(t0), format_time(t1)
+    return f"{a[:-2]}..{b}" if a.endswith(" s") and b.endswith(" s") else f"{a} .. {b}"
 
 
 def check_names(policy: str, rms: str) -> None:
@@ -262,7 +288,7 @@ def solve_stations(solver, rows, robot_track, reading, *, time_offset="auto", un
     if not pairs and files is not None:
         t0, t1 = robot_track.span
         raise HandeyeError(f"{files[0]}: no pose row matches a robot pose of {files[1]} "
-                           f"(robot span {t0:g}..{t1:g} s, pose rows span {rows[0].t:g}..{rows[-1].t:g} s)")
+                           f"(robot span {_span(t0, t1)}, pose rows span {_span(rows[0].t, rows[-1].t)})")
     solver.count_unused_from(skipped)
     solver.count_unused_from(unused or {})
     as_read, other_order, note = None, "", ""
@@ -556,7 +582,7 @@ def format_summary(res: dict) -> str:
         worst = [d for d in dropped if d.get("rotation_deg") is not None]
         if worst:
             w = max(worst, key=lambda d: (d["rotation_deg"], d["translation_mm"] or 0.0))
-            line += (f" (worst at t = {w['t']:g} s: {w['rotation_deg']:.3g} deg, "
+            line += (f" (worst at t = {format_time(w['t'])}: {w['rotation_deg']:.3g} deg, "
                      f"{w['translation_mm']:.3g} mm)")
         elif dropped:
             line += f" ({dropped[0]['reason']})"

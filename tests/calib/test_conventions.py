@@ -147,6 +147,8 @@ def test_each_wrong_reading_is_refused_naming_the_option_and_the_option_gives_x(
         assert c.factor > 10
     fixed = Reading(setup=setup, **WRONG[case])
     assert c.best.reading == fixed
+    # the verdict itself, before any words: which kind, and the reading it proposes
+    assert c.refusal.kind == ("offset" if case == "mm in both" else "reading") and c.refusal.proposal == fixed
     again = check_reading(Pf, Qf, fixed)
     assert not again.refused and check_message(again) == ""
     est = fused_x(Pf, Qf, fixed)
@@ -161,6 +163,7 @@ def test_a_wrong_direction_names_the_equivalent_readings():
     assert "add --camera-poses marker2cam (--robot-poses base2gripper fits as well" in check_message(c)
     assert "--setup eye-to-hand" in check_message(c)
     mirror = next(f for f in c.fits if f.reading == Reading(robot_poses="base2gripper"))
+    assert c.refusal.alternative.reading == mirror.reading and c.refusal.setup_hint == "eye-to-hand"
     assert mirror.consistent and np.linalg.norm(mirror.cam2gripper[:3, 3]) == pytest.approx(
         np.linalg.norm(M[:3, 3]), abs=0.01)
 

@@ -141,6 +141,11 @@ def test_robot_sim_address_in_use_is_one_line(tmp_path):
         (["--generate", "5", "--duration", "1e300"], "--duration"),
         (["--generate", "5", "--duration", "-1"], "--duration"),
         (["--generate", "5", "--port", "70000"], "--port"),
+        (["--generate", "5", "--hold", "0.5"], "--hold: only with --trajectory"),
+        (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "0"], "--hold: expected seconds in (0, 8000]"),
+        (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "nan"], "--hold"),
+        (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "1e9"], "--hold"),
+        (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "0.5", "--resample"], "--hold: not with --resample"),
     ],
 )
 def test_robot_sim_absurd_values_are_one_line_exit_2(args, match, capsys):
@@ -169,3 +174,33 @@ def test_served_trajectory_sizes_are_bounded(tmp_path):
     with pytest.raises(HandeyeError, match=f"more than the {MAX_ROWS} served"):
         ServedTrajectory.from_csv(csv, rate=125.0)
     assert len(ServedTrajectory.generated(MAX_ROWS / 125.0 / 100, 125.0)) == MAX_ROWS // 100
+
+
+def test_robot_sim_hold_serves_each_station_still_for_the_hold():
+    """--hold: the stop-and-go log's poses, each served unchanged for hold x rate ticks (1 s at the first),
+    read back over the real ur_rtde client; between two stations the arm moves (a pose of neither)."""
+    from pathlib import Path
+
+    robot_csv = Path(__file__).resolve().parents[2] / "fixtures" / "stopgo-raw" / "robot.csv"
+    rows = np.loadtxt(robot_csv, delimiter=",", skiprows=1)[:, 1:7]
+    host = free_loopback_host()
+    proc, line = start_sim(["--trajectory", str(robot_csv), "--hold", "0.2", "--rate", "125", "--host", host,
+                            "--duration", "30", "--quiet"])
+    try:
+        assert "holding each station" in line, line
+        client = subprocess.run([sys.executable, "-c", CLIENT, host, "1.8"], capture_output=True, text=True,
+                                timeout=30)
+        got = np.array(json.loads(client.stderr.strip().splitlines()[-1]))
+    finally:
+        proc.terminate()
+        proc.wait(5)
+    # ticks from t0 = 100 s at 125 Hz: 125 at station 0, 8 moving (0.06 s: 7.5 ticks, rounded to even),
+    # 25 at station 1, 8 moving, 25 at station 2
+    tick = np.rint((got[:, 0] - 100.0) * 125.0).astype(int)
+    for k, (first, last) in enumerate(((0, 124), (133, 157), (166, 190))):
+        at = (tick >= first) & (tick <= last)
+        assert at.sum() > 5, (k, tick.min(), tick.max())
+        np.testing.assert_array_equal(got[at, 1:], np.repeat(rows[k:k + 1], at.sum(), axis=0))
+    moving = got[(tick > 124) & (tick < 133), 1:4]
+    assert len(moving) and np.all(np.linalg.norm(moving - rows[0, :3], axis=1) > 1e-6)
+    assert np.all(np.linalg.norm(moving - rows[1, :3], axis=1) > 1e-6)

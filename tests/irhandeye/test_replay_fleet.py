@@ -17,8 +17,7 @@ def _results(d):
 
 def test_several_sessions_one_result_each_the_same_as_alone_and_whatever_the_workers(tmp_path, capsys):
     one, two = tmp_path / "one", tmp_path / "two"
-    one.mkdir()
-    two.mkdir()
+    two.mkdir()                                                 # one is new: made by replay
     assert main(["replay", *SESSIONS, "--out-dir", str(one), "--jobs", "1", "--quiet"]) == 0
     assert main(["replay", *SESSIONS, "--out-dir", str(two), "--jobs", "2", "--quiet"]) == 0
     a, b = _results(one), _results(two)
@@ -32,6 +31,14 @@ def test_several_sessions_one_result_each_the_same_as_alone_and_whatever_the_wor
     rows = list(csv.DictReader((one / "summary.csv").open()))
     assert [r["session"] for r in rows] == SESSIONS and all(r["status"] == "ok" for r in rows)
     assert float(rows[0]["std_rotation_deg"]) == pytest.approx(ref["fused"]["std_rotation_deg"])
+
+
+def test_an_out_dir_whose_parent_is_missing_is_one_line_naming_both(tmp_path, capsys):
+    out = tmp_path / "no" / "dir"
+    assert main(["replay", *SESSIONS, "--out-dir", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("handeye replay: error: --out-dir: ") and str(out) in err[0], err
+    assert f"nor does its parent {tmp_path / 'no'}" in err[0] and not (tmp_path / "no").exists()
 
 
 def test_a_failing_session_is_one_line_and_the_others_go_on(tmp_path, capsys):

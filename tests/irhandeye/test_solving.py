@@ -56,6 +56,30 @@ def test_dropped_stations_are_listed_and_the_counts_add_up():
     assert f"{r['fused']['stations_used']} in the fused estimate, {len(dropped)} dropped" in text
 
 
+def test_summary_prints_unix_time_stamps_as_utc_date_and_time():
+    """A robot log in Unix time: the worst dropped station's t as a date (was ``t = 1.5e+09 s``); a
+    session's own clock (seconds from its start) stays a number of seconds."""
+    import time
+
+    s = simulate_stream(np.random.default_rng(19), 120)
+    P = s.cam2marker.copy()
+    for k in (30, 77):                                     # 4 deg off: outliers of the fused estimate
+        P[k, :3, :3] = P[k, :3, :3] @ Rotation.from_rotvec([np.radians(4.0), 0.0, 0.0]).as_matrix()
+    solver = StreamSolver()
+    for t, p, q in zip(s.t + 1487320000.25, P, s.gripper2base):
+        solver.add(t, p, q)
+    r = solver.result()
+    worst = max((d for d in r["stations_dropped"] if d["rotation_deg"] is not None), key=lambda d: d["rotation_deg"])
+    k = int(np.argmin(np.abs(s.t + 1487320000.25 - worst["t"])))
+    assert k in (30, 77) and worst["t"] == s.t[k] + 1487320000.25
+    ms = int(round(worst["t"] * 1000)) % 1000
+    want = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(int(round(worst["t"] * 1000)) // 1000)) + f".{ms:03d} UTC"
+    assert f"(worst at t = {want}: " in format_summary(r)
+    assert "e+09" not in format_summary(r)
+    own = solve(s, P).result()                                      # the session's own clock
+    assert f"(worst at t = {s.t[k]:g} s: " in format_summary(own)
+
+
 def test_no_fuse_reports_the_last_calibration_against_the_fused_x():
     s = simulate_stream(np.random.default_rng(11), 300)
     solver = solve(s, rms="paper", use_fused=False)
