@@ -152,7 +152,8 @@ def run_one(seed, n, motion, noise, setup, case):
         ok = not c.refused
         use = stated
     else:
-        ok = c.refused and c.best.reading == right and f"add {' '.join(reading_options(right, stated))}" in check_message(c)
+        ok = (c.refused and c.best.reading == right
+              and f"add {' '.join(reading_options(right, stated))}" in check_message(c))
         use = c.best.reading if c.refused else stated
     err_r, err_t, sig = fused_error(P, Q, use, X)
     if ok:

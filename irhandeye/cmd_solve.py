@@ -110,7 +110,8 @@ def run(args) -> int:
     from irhandeye.formats.rows import skipped_detail
     from irhandeye.options import reading_from_args
     from irhandeye.result_json import write_result
-    from irhandeye.solving import POSE_ROW_KEY, WITHOUT_MARKER_KEY, StreamSolver, check_names, format_summary, solve_stations
+    from irhandeye.solving import (POSE_ROW_KEY, WITHOUT_MARKER_KEY, StreamSolver, check_names, format_summary,
+                                   solve_stations)
 
     check_names(args.policy, args.rms)
     check_output_path(args.out, "--out")

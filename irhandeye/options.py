@@ -140,7 +140,7 @@ def _x_name(setup: str) -> str:
 
 
 def check_message(check, what: str = "") -> str:
-    """The one line of a refused ``calib.conventions.ConventionCheck``, naming the options that fix it ('' if not refused).
+    """The one line of a refused ``calib.conventions.ConventionCheck``, naming the options that fix it ('' if not).
 
     ``what`` (the files, e.g. ``poses.csv + robot.csv``) starts the line.
     """

@@ -17,8 +17,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-__all__ = ["SimulationRun", "simulation_tasks", "run_simulation", "PAPER", "OPENCV_METHODS", "MOTIONS", "DEGENERATE", "opencv_anchor", "trial_stream", "run_task",
-           "run_trial", "summarise", "opencv_criterion", "paired_comparison"]
+__all__ = ["SimulationRun", "simulation_tasks", "run_simulation", "PAPER", "OPENCV_METHODS", "MOTIONS", "DEGENERATE",
+           "opencv_anchor", "trial_stream", "run_task", "run_trial", "summarise", "opencv_criterion",
+           "paired_comparison"]
 
 #: The paper's figures (100 trials): calibrations per trial of adaptive and Shi, Shi's trials without one.
 PAPER = {"adaptive": 36.43, "shi": 3.12, "shi_trials_without": 29}

@@ -37,9 +37,9 @@ from irhandeye.calib.errors import HandeyeError
 from irhandeye.result_json import (DAMAGED_KEYS, FRAMES_ROW_KEY, IMAGE_KEY, OUTSIDE_KEY, POSE_ROW_KEY, STOPGO_KEY,
                                    WITHOUT_MARKER_KEY, SolvedEstimate, fused_entry)
 
-__all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "DAMAGED_KEYS",
-           "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for", "solve_stations",
-           "LivePairing", "StreamSolver", "format_summary", "format_time", "EPOCH_LIKE_S"]
+__all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "WITHOUT_MARKER_KEY",
+           "DAMAGED_KEYS", "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for",
+           "solve_stations", "LivePairing", "StreamSolver", "format_summary", "format_time", "EPOCH_LIKE_S"]
 
 #: Time stamps at least this large (seconds; 1973-03-03 as Unix time) are read as Unix time and printed
 #: as UTC date and time; smaller ones are a clock of the session's own (seconds since its start).

@@ -229,7 +229,8 @@ def test_implausible_offset_names_units_and_max_offset():
     assert c.refused   # eye-in-hand data read eye-to-hand: the camera direction's mirror fits
     Pm, Qm = as_files(P, Q, WRONG["mm in both"])
     c = check_reading(Pm, Qm)
-    assert c.refused and "cam2gripper translation 140" in check_message(c) and check_message(c).endswith("add --units mm")
+    message = check_message(c)
+    assert c.refused and "cam2gripper translation 140" in message and message.endswith("add --units mm")
 
 
 def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
@@ -270,7 +271,7 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
             "both": ["--camera-quaternion-order wxyz", "--robot-quaternion-order wxyz"]}[wrong]
     assert msg.startswith("a + b: ") and msg.endswith("add " + " ".join(want)) and also == "", msg
     assert order_words(check_quaternion_order(P, Q, camera="xyzw", robot="xyzw"))[:2] == ("", "")   # the right order
-    assert order_words(check_quaternion_order(Pf, Qf)) == ("", "", None)                            # no file in question
+    assert order_words(check_quaternion_order(Pf, Qf)) == ("", "", None)               # no file in question
     # a file read scalar-first that was scalar-last: the other way round
     assert order_words(check_quaternion_order(P, _quaternions_rolled(Q, -1), robot="wxyz"))[0].endswith(
         "add --robot-quaternion-order xyzw")

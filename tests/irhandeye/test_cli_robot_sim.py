@@ -145,7 +145,8 @@ def test_robot_sim_address_in_use_is_one_line(tmp_path):
         (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "0"], "--hold: expected seconds in (0, 8000]"),
         (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "nan"], "--hold"),
         (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "1e9"], "--hold"),
-        (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "0.5", "--resample"], "--hold: not with --resample"),
+        (["--trajectory", "fixtures/stopgo-raw/robot.csv", "--hold", "0.5", "--resample"],
+         "--hold: not with --resample"),
     ],
 )
 def test_robot_sim_absurd_values_are_one_line_exit_2(args, match, capsys):

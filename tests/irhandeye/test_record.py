@@ -174,7 +174,7 @@ from pathlib import Path  # noqa: E402
 
 import yaml  # noqa: E402
 
-from rtde_harness import free_loopback_host  # noqa: E402
+from rtde_harness import RTDEServerProcess, free_loopback_host  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 RATE = 125.0
