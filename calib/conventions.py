@@ -311,7 +311,9 @@ class Refusal:
     ----------
     kind : str
         ``"reading"``: another reading fits ``factor`` times better; ``"offset"``: the stated
-        reading fits, but its camera transform is longer than ``limit_m``.
+        reading fits, but its camera transform is longer than ``limit_m``; ``"offset-no-fit"``:
+        the stated reading does not fit at the noise level and its camera transform is longer
+        than ``limit_m`` (the bound holds whatever the fit).
     proposal : Reading or None
         The reading that fixes it (``"offset"``: the same directions in other units, where one
         is consistent and plausible; else None).
@@ -325,8 +327,11 @@ class Refusal:
     setup_hint : str or None
         ``"reading"`` with the camera direction changed: the other setup, which fits as well.
     offset_m, limit_m : float
-        ``"offset"``: |t| of the camera transform of the fused estimate under the stated reading
-        and the bound it exceeds, metres.
+        ``"offset"``, ``"offset-no-fit"``: |t| of the camera transform of the fused estimate under
+        the stated reading and the bound it exceeds, metres.
+    unit_ratio_off : bool
+        ``"offset-no-fit"``: the two files' unit ratio is neither m/m nor m/mm
+        (``ConventionCheck.unit_ratio``).
     """
 
     kind: str
@@ -338,6 +343,7 @@ class Refusal:
     setup_hint: str | None = None
     offset_m: float = float("nan")
     limit_m: float = float("nan")
+    unit_ratio_off: bool = False
 
 
 @dataclass(frozen=True)
@@ -756,29 +762,35 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
             RX, RM, theta = _rotation_fit(Qr[:, :3, :3], Pr[:, :3, :3])
             rot = _robust_rms3(theta)
             w, free = _free_ratio_fit(Qr[:, :3, :3], Qr[:, :3, 3], Pr[:, :3, :3], Pr[:, :3, 3], RX, RM)
-            classes[(cam_dir, rob_dir)] = (rot, w, free)
-            for cu in UNITS:
-                for ru in UNITS:
-                    reading = replace(base, camera_units=cu, robot_units=ru)
-                    Pu, Qu = estimator_inputs(P, Q, reading)
-                    X, M, res = _translation_fit(Qu[:, :3, :3], Qu[:, :3, 3], Pu[:, :3, :3], Pu[:, :3, 3], RX, RM)
-                    trans = _robust_rms3(res)
-                    # the free fit's level in this reading's metres, through either file's scale
-                    # (they agree for a reading at the data's unit ratio; else the smaller)
-                    via_cam = free * _SCALE[cu]
-                    via_rob = free / abs(w) * _SCALE[ru] if abs(w) > 1e-12 else via_cam
-                    t_level = max(min(via_cam, via_rob), 1e-12 * _SCALE[cu], 1e-300)
-                    rr, tr = rot / rot_level, trans / t_level
-                    offset = camera_offset_m(X, M, reading.setup)
-                    fits.append(ReadingFit(
-                        reading=reading, rotation_deg=float(np.degrees(rot)), translation_mm=1e3 * trans,
-                        rotation_ratio=float(rr), translation_ratio=float(tr),
-                        consistent=bool(rr <= cfg.consistent_factor and tr <= cfg.consistent_factor),
-                        offset_m=offset, plausible=bool(offset <= limit), cam2gripper=X, marker2base=M))
+            classes[(cam_dir, rob_dir)] = (rot, w, free, base, RX, RM)
+    # The translation noise of the data: the free-ratio fit of the direction class that fits the
+    # translations best (a wrong direction leaves more than noise even with the ratio free). Every
+    # reading is judged against this one level, as against the one rotation noise: against its own
+    # class's level a wrong direction's translations would always look consistent.
+    _, w, free, *_ = classes[min(classes, key=lambda k: classes[k][2])]
+    for rot, _w, _free, base, RX, RM in classes.values():
+        for cu in UNITS:
+            for ru in UNITS:
+                reading = replace(base, camera_units=cu, robot_units=ru)
+                Pu, Qu = estimator_inputs(P, Q, reading)
+                X, M, res = _translation_fit(Qu[:, :3, :3], Qu[:, :3, 3], Pu[:, :3, :3], Pu[:, :3, 3], RX, RM)
+                trans = _robust_rms3(res)
+                # the free fit's level in this reading's metres, through either file's scale
+                # (they agree for a reading at the data's unit ratio; else the smaller)
+                via_cam = free * _SCALE[cu]
+                via_rob = free / abs(w) * _SCALE[ru] if abs(w) > 1e-12 else via_cam
+                t_level = max(min(via_cam, via_rob), 1e-12 * _SCALE[cu], 1e-300)
+                rr, tr = rot / rot_level, trans / t_level
+                offset = camera_offset_m(X, M, reading.setup)
+                fits.append(ReadingFit(
+                    reading=reading, rotation_deg=float(np.degrees(rot)), translation_mm=1e3 * trans,
+                    rotation_ratio=float(rr), translation_ratio=float(tr),
+                    consistent=bool(rr <= cfg.consistent_factor and tr <= cfg.consistent_factor),
+                    offset_m=offset, plausible=bool(offset <= limit), cam2gripper=X, marker2base=M))
 
     # The unit ratio and translation noise the data show, in the best-fitting direction class.
     best_class = min(classes, key=lambda k: (classes[k][0], k != (stated.camera_poses, stated.robot_poses)))
-    _, unit_ratio, free_level = classes[best_class]
+    _, unit_ratio, free_level, *_ = classes[best_class]
     s_c0 = _SCALE[stated.camera_units]
     # A unit ratio other than m/mm's shows as no reading of the best class fitting its translations.
     class_fits = [f for f in fits if (f.reading.camera_poses, f.reading.robot_poses) == best_class]
@@ -797,11 +809,16 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     best = others[0]
 
     def factor_of(f: ReadingFit) -> float:
-        """How many times better f fits: in rotation where the rotations tell them apart, else in translation."""
+        """How many times better f fits: in rotation where the rotations tell them apart, else in
+        translation; for a consistent f, in whichever of the two the stated reading misses by more
+        (rotation noise can hide a wrong direction in the rotations, never in the translations)."""
         rot_f = stated_fit.rotation_ratio / max(f.rotation_ratio, 1e-300)
+        trans_f = stated_fit.translation_ratio / max(f.translation_ratio, 1e-300)
+        if f.consistent:
+            return float(max(rot_f, trans_f))
         if max(stated_fit.rotation_ratio, f.rotation_ratio) > cfg.consistent_factor:
             return float(rot_f)
-        return float(stated_fit.translation_ratio / max(f.translation_ratio, 1e-300))
+        return float(trans_f)
 
     factor = factor_of(best)
     notes: list[Note] = []
@@ -812,7 +829,12 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     # the rotation spread looked too small here (this noise level is the more cautious).
     stated_estimate = _fused_estimate(P, Q, stated)
     determined = rotates or stated_estimate is not None
-    if not determined:
+    # Rotations too small to tell the directions apart can still leave the translations to tell:
+    # a stated reading many times the data's translation noise while another reading fits both.
+    told_by_translations = bool(
+        stated_fit.translation_ratio > cfg.consistent_factor and best.consistent and best.plausible
+        and stated_fit.translation_ratio / max(best.translation_ratio, 1e-300) >= cfg.min_factor)
+    if not determined and not told_by_translations:
         pass   # the estimator says why such data do not determine X; nothing to add here
     elif not stated_fit.consistent:
         if best.consistent and best.plausible and factor >= cfg.min_factor:
@@ -829,11 +851,17 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
             notes.append(Note(kind="no-fit", stated=stated_fit, noise_rotation_deg=float(np.degrees(rot_level))))
     offset = None if stated_estimate is None else camera_offset_m(stated_estimate.cam2gripper,
                                                                   stated_estimate.marker2base, stated.setup)
-    if refusal is None and stated_fit.consistent and offset is not None and offset > limit:
-        fix = [f for f in others if f.consistent and f.plausible
-               and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
-        refusal = Refusal(kind="offset", proposal=fix[0].reading if fix else None, offset_m=float(offset),
-                          limit_m=float(limit))
+    if refusal is None and offset is not None and offset > limit:
+        # The bound holds whatever the fit: a camera farther than --max-offset-m is refused.
+        if stated_fit.consistent:
+            fix = [f for f in others if f.consistent and f.plausible
+                   and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
+            refusal = Refusal(kind="offset", proposal=fix[0].reading if fix else None, offset_m=float(offset),
+                              limit_m=float(limit))
+        else:
+            fix = [f for f in others if f.consistent and f.plausible]
+            refusal = Refusal(kind="offset-no-fit", proposal=fix[0].reading if fix else None,
+                              offset_m=float(offset), limit_m=float(limit), unit_ratio_off=bool(unit_note))
     refused = refusal is not None
     if not refused and stated_fit.consistent and stated_fit.plausible and determined:
         exchanged = [f for f in others if f.consistent and f.plausible and _changes(stated, f.reading) == 2

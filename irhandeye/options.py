@@ -155,6 +155,21 @@ def check_message(check, what: str = "") -> str:
         return (f"{prefix}{offset_name} translation {r.offset_m:.4g} m is implausible for "
                 f"{stated.setup} (--max-offset-m {r.limit_m:g}): check --units (the translations' unit)"
                 f"{unit_fix}")
+    if r.kind == "offset-no-fit":
+        offset_name = "cam2gripper" if stated.setup == "eye-in-hand" else "cam2base"
+        st = check.stated
+        if r.proposal is not None:
+            hint = (f"; the poses fit read with {_describe(stated, r.proposal)}: add "
+                    f"{' '.join(reading_options(r.proposal, stated))}")
+        elif r.unit_ratio_off:
+            hint = (f"; the camera file's translations are {check.unit_ratio:.4g} times the robot file's for "
+                    f"the same length, neither m nor mm: convert a file to m or mm")
+        else:
+            hint = "; check --camera-poses, --robot-poses and --units"
+        return (f"{prefix}{offset_name} translation {r.offset_m:.4g} m is implausible for {stated.setup} "
+                f"(--max-offset-m {r.limit_m:g}), and the poses do not fit as stated (residual "
+                f"{st.rotation_deg:.3g} deg, {st.translation_mm:.3g} mm against noise levels of "
+                f"{check.noise_rotation_deg:.3g} deg, {check.noise_translation_mm:.3g} mm){hint}")
     message = (f"{prefix}the poses fit {r.factor:.3g}x better read with {_describe(stated, r.proposal)}: "
                f"add {' '.join(reading_options(r.proposal, stated))}")
     extra = []

@@ -314,8 +314,9 @@ def test_no_reading_fits_cm_files():
     P = P.copy()
     P[:, :3, 3] *= 100.0          # camera in cm: neither m nor mm
     c = check_reading(P, Q)
-    assert not c.refused   # nothing else fits: not refused here (the estimate's residuals will tell)
-    assert any("neither m nor mm" in line for line in check_notes(c))
+    assert not check_reading(P, Q, max_offset_m=1e3).refused   # nothing else fits: the bound decides
+    # X comes out tens of metres from the flange: --max-offset-m refuses, naming the unit ratio
+    assert c.refused and "--max-offset-m 2" in check_message(c) and "neither m nor mm" in check_message(c)
     assert c.unit_ratio == pytest.approx(100.0, rel=0.2)   # weakly determined: the camera keeps its distance
 
 
@@ -379,3 +380,35 @@ def test_both_files_inverted_fit_alike_and_a_note_says_so():
     assert np.linalg.norm(c.stated.cam2gripper[:3, 3]) == pytest.approx(np.linalg.norm(M[:3, 3]), abs=0.01)
     assert len(check_notes(c)) == 1 and "--camera-poses marker2cam --robot-poses base2gripper" in check_notes(c)[0]
     assert not check_notes(check_reading(P, Q))          # the right reading has no such note
+
+
+def _off_axis_views(seed: int, n: int = 88, spread_deg: float = 6.0):
+    """Stations whose camera looks down at the marker from anywhere in a 0.6 m box (the marker
+    is seldom on the optical axis), turning a few degrees only; camera poses with heavy-tailed
+    rotation noise (Student t, 2 dof, 0.5 deg scale, plus 0.5 deg Gaussian), 2 mm translation
+    noise and one gross outlier station: rotations that barely tell a wrong direction, and
+    translations that do."""
+    rng = np.random.default_rng(seed)
+    X, M = simulate_stream(0, 1).cam2gripper, simulate_stream(0, 1).marker2base
+    P = np.tile(np.eye(4), (n, 1, 1))
+    P[:, :3, :3] = (Rotation.from_rotvec(rng.normal(0, np.radians(spread_deg), (n, 3)))
+                    * Rotation.from_rotvec([np.pi, 0, 0])).as_matrix()
+    P[:, :3, 3] = rng.uniform(-0.3, 0.3, (n, 3)) + [0, 0, 0.6]
+    Q = M @ P @ invert(X)
+    P[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(0.5), (n, 3))).as_matrix() @ P[:, :3, :3]
+    P[:, :3, 3] += rng.normal(0, 0.002, (n, 3))
+    P[40, :3, 3] += 0.3
+    P[:, :3, :3] = Rotation.from_rotvec(rng.standard_t(2, (n, 3)) * np.radians(0.5)).as_matrix() @ P[:, :3, :3]
+    return P, Q
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_a_wrong_direction_the_rotations_cannot_tell_is_refused_by_the_translations(seed):
+    # Judged against their own direction class's translation noise, the wrong direction's
+    # translations looked consistent (ratio ~1) and the rotations alone passed it (exit 0).
+    P, Q = _off_axis_views(seed)
+    c = check_reading(invert(P), Q)
+    assert c.refused and "--camera-poses marker2cam" in check_message(c)
+    assert c.stated.translation_ratio > 10 * ConventionConfig().consistent_factor / 4
+    right = check_reading(P, Q)
+    assert not right.refused and right.stated.consistent
