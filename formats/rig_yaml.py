@@ -180,7 +180,11 @@ def _dist_row(D) -> np.ndarray:
     return D if D.size else np.zeros((1, 5))
 
 
-def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, P2=None) -> Path:
+#: The keys of the calibration itself (an extra key may not take one of these names).
+_RIG_KEYS = ("image_width", "image_height", "K1", "D1", "K2", "D2", "R", "T", "R1", "P1", "P2", "M1", "M2")
+
+
+def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, P2=None, extra=None) -> Path:
     """Write ``rig.yaml`` with ``cv2.FileStorage`` in the session format, atomically.
 
     The values are written as given: ``vision.rig.write_rig_yaml`` checks them first (a
@@ -193,15 +197,25 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
     image_size : (width, height) ints.
     K1, D1, K2, D2, R, T : calibration as in ``vision.rig.StereoRig`` (``T`` metres).
     R1, P1, P2 : optional rectification (required for rectified sessions).
+    extra : mapping of str to int, float or str, optional
+        Further keys written after the calibration (``handeye rig`` writes
+        ``rms_px``, ``pairs``, ``board`` and ``distortion_model``); the reader ignores them.
 
     Returns
     -------
     Path of the written file.
     """
+    import re
+
     import cv2
 
     path = Path(path)
     check_output_path(path, "rig file")
+    for k, v in (extra or {}).items():
+        if k in _RIG_KEYS or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", str(k)):
+            raise HandeyeError(f"{path}: extra key {k!r} must be a new identifier (not one of {', '.join(_RIG_KEYS)})")
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, str, np.integer, np.floating)):
+            raise HandeyeError(f"{path}: extra key {k!r} must hold a number or a text, got {type(v).__name__}")
     fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
     try:
         fs.write("image_width", int(image_size[0]))
@@ -218,6 +232,8 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
             fs.write("P1", np.asarray(P1, dtype=float).reshape(3, 4))
         if P2 is not None:
             fs.write("P2", np.asarray(P2, dtype=float).reshape(3, 4))
+        for k, v in (extra or {}).items():
+            fs.write(str(k), v if isinstance(v, str) else (int(v) if isinstance(v, (int, np.integer)) else float(v)))
         text = fs.releaseAndGetString()
     finally:
         fs.release()

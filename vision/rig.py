@@ -365,7 +365,7 @@ def load_rig(path, rectified: bool = False) -> StereoRig:
     return make_rig(rectified=rectified, source=str(Path(path)), **values)
 
 
-def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, P2=None) -> Path:
+def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, P2=None, extra=None) -> Path:
     """Check a stereo calibration (:func:`make_rig`) and write it as ``rig.yaml`` (:mod:`formats.rig_yaml`).
 
     Parameters
@@ -375,6 +375,8 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
     image_size : (width, height) ints.
     K1, D1, K2, D2, R, T : calibration as in :class:`StereoRig` (``T`` metres).
     R1, P1, P2 : optional rectification (required for rectified sessions).
+    extra : mapping of str to int, float or str, optional
+        Further keys (``handeye rig``'s ``rms_px``, ``pairs``, ``board``), see :mod:`formats.rig_yaml`.
 
     Returns
     -------
@@ -384,4 +386,4 @@ def write_rig_yaml(path, *, image_size, K1, D1, K2, D2, R, T, R1=None, P1=None, 
     make_rig(image_size=image_size, K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T, R1=R1, P1=P1, P2=P2,
              rectified=R1 is not None, source=str(path))  # validate before writing
     return rig_yaml.write_rig_yaml(path, image_size=image_size, K1=K1, D1=D1, K2=K2, D2=D2, R=R, T=T,
-                                   R1=R1, P1=P1, P2=P2)
+                                   R1=R1, P1=P1, P2=P2, extra=extra)
