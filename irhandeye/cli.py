@@ -30,6 +30,7 @@ COMMANDS = (
     ("calibrate", "irhandeye.cmd_calibrate"),
     ("simulate", "irhandeye.cmd_simulate"),
     ("render", "irhandeye.cmd_render"),
+    ("rig", "irhandeye.cmd_rig"),
     ("robot-sim", "irhandeye.cmd_robot_sim"),
     ("report", "irhandeye.cmd_report"),
 )
