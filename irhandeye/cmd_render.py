@@ -99,6 +99,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth", choices=("random", "default"), default="random",
                    help="X and the marker pose drawn from the seed (default) or the fixed defaults")
     p.add_argument("--force", action="store_true", help="write into OUT even if it is not empty")
+    p.add_argument("--board", metavar="SPEC", default=None,
+                   help="render stereo pairs of a calibration board instead of a session: "
+                        "chessboard:COLSxROWS:SQUARE_MM or charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT; OUT gets "
+                        "left_NNN.png, right_NNN.png (raw views through the distorted lenses) and the true rig.yaml "
+                        "(--frames pairs, default 20; --size, --baseline, --toe-in, --seed apply)")
     a = p.add_argument_group("approach mode (the paper's Sec. 4.2; calib.synthetic.approach_poses)")
     a.add_argument("--approach-distance", type=_pair, default=APPROACH_DEFAULTS["approach_distance"],
                    metavar="FAR,NEAR",
@@ -143,6 +148,8 @@ def run(args) -> int:
         for entry in [*out.iterdir(), *(frames.iterdir() if frames.is_dir() else ())]:
             if entry != frames:
                 check_output_path(entry, "OUT")
+    if args.board is not None:
+        return _run_board(args, out)
     if args.frames is not None and not 2 <= args.frames <= MAX_FRAMES:
         raise HandeyeError(f"--frames: expected an integer from 2 to {MAX_FRAMES}, got {args.frames}")
     if not 0 <= args.strays <= MAX_STRAYS:
@@ -250,6 +257,39 @@ def run(args) -> int:
         time_offset_s=args.time_offset,
     )
     print(f"{out}: {description}")
+    return 0
+
+
+#: Options of a session that board pairs do not take (name -> default).
+_SESSION_ONLY = {"mode": "stopgo", "rectified": False, "marker": 4, "strays": 0, "hidden_prob": 0.0,
+                 "distortion": False, "bit_depth": 8, "read_noise": None, "robot_noise_mm": 0.0,
+                 "robot_noise_deg": 0.0, "fps": 10.0, "robot_rate": 125.0, "time_offset": 0.0,
+                 "setup": "eye-in-hand", "truth": "random", **APPROACH_DEFAULTS}
+
+
+def _run_board(args, out) -> int:
+    """``render OUT --board SPEC``: stereo pairs of a board through the default rig's distorted lenses."""
+    from irhandeye.vision import render
+    from irhandeye.vision.board import parse_board, render_board_pairs
+
+    board = parse_board(args.board)
+    given = ["--" + k.replace("_", "-") for k, v in _SESSION_ONLY.items() if getattr(args, k) != v]
+    if given:
+        raise HandeyeError(f"{', '.join(given)}: a session option; --board renders board pairs (it takes "
+                           "--frames, --size, --baseline, --toe-in, --seed, --force)")
+    n = 20 if args.frames is None else args.frames
+    if not 1 <= n <= 1000:
+        raise HandeyeError(f"--frames: expected 1 to 1000 board pairs, got {n}")
+    if args.seed < 0:
+        raise HandeyeError(f"--seed: expected an integer >= 0, got {args.seed}")
+    _finite("--baseline", args.baseline, 1e-3, 2.0)
+    _finite("--toe-in", args.toe_in, -45.0, 45.0)
+    out.mkdir(exist_ok=True)
+    rig = render.default_rig(*args.size, baseline_m=args.baseline, toe_in_deg=args.toe_in, distortion=True)
+    render_board_pairs(out, board, rig=rig, n_pairs=n, seed=args.seed,
+                       progress=lambda line: print(f"handeye render: {line}", file=sys.stderr))
+    print(f"{out}: {n} stereo pairs of {board.spec}, {args.size[0]}x{args.size[1]} raw distorted views "
+          f"(seed {args.seed}), the true rig in {out / 'rig.yaml'}")
     return 0
 
 

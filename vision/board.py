@@ -266,7 +266,7 @@ def _board_corners_3d(board: BoardSpec) -> np.ndarray:
 
 
 def random_board_poses(rng, rig, board: BoardSpec, n: int, *, margin_px: float = 12.0,
-                       max_tilt_deg: float = 40.0, max_roll_deg: float = 30.0, fill=(0.3, 0.65)) -> np.ndarray:
+                       max_tilt_deg: float = 40.0, max_roll_deg: float = 30.0, fill=(0.35, 0.75)) -> np.ndarray:
     """Board poses seen whole by both cameras, spread over the left image.
 
     Parameters
