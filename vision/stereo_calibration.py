@@ -35,9 +35,12 @@ __all__ = ["ViewDetection", "PairResult", "StereoCalibration", "MODELS", "detect
 #: ``findChessboardCornersSB`` takes ~1.5 s on a 1280x1024 image, 0.25 s on half of it, and
 #: ``cornerSubPix`` at full size then lands closer to the true corners (0.03 px vs 0.15 px on rendered views).
 DETECT_MAX_SIDE = 1000
-#: A pair is dropped when its RMS error exceeds median + OUTLIER_K * 1.4826 * MAD of all pairs
-#: (and exceeds 1.5 x the median: pairs all alike are kept).
+#: A pair is dropped when its RMS error exceeds median + OUTLIER_K * 1.4826 * MAD of all pairs, and
+#: also twice the median and the median + 0.1 px: pairs whose errors differ by hundredths of a pixel
+#: (views at different distances and angles) are all kept. One round: the median and the MAD are not
+#: moved by the outliers they find.
 OUTLIER_K = 5.0
+_OUTLIER_FLOOR_PX = 0.1
 #: Fewest pairs found in both views that a calibration takes.
 MIN_PAIRS = 5
 #: Distortion models: name -> (OpenCV flags, coefficients). 5 (k1 k2 p1 p2 k3) suits 3-10 mm lenses.
@@ -405,7 +408,7 @@ def coverage(views, image_size, cell: int = 8) -> Coverage:
 def _robust_outliers(errors: np.ndarray, k: float) -> tuple[np.ndarray, float]:
     med = float(np.median(errors))
     mad = 1.4826 * float(np.median(np.abs(errors - med)))
-    thr = max(med + k * mad, 1.5 * med)
+    thr = max(med + k * mad, 2.0 * med, med + _OUTLIER_FLOOR_PX)
     return errors > thr, thr
 
 
@@ -486,7 +489,9 @@ def calibrate_stereo(detections, image_size, board: BoardSpec, *, model: str = "
             obj, pl, pr, K[0].copy(), D[0].copy(), K[1].copy(), D[1].copy(), tuple(image_size), np.eye(3),
             np.zeros((3, 1)), flags=flags, criteria=crit)
         per_pair = np.sqrt(np.mean(np.asarray(per_view, dtype=float).reshape(-1, 2) ** 2, axis=1))
-        out, thr = _robust_outliers(per_pair, outlier_k) if np.isfinite(outlier_k) else (np.zeros(len(usable), bool), 0)
+        if dropped or not np.isfinite(outlier_k):
+            break
+        out, thr = _robust_outliers(per_pair, outlier_k)
         if not out.any():
             break
         med = float(np.median(per_pair))
