@@ -31,10 +31,11 @@ from irhandeye.vision.board import BoardSpec
 __all__ = ["ViewDetection", "PairResult", "StereoCalibration", "MODELS", "detect_view", "orient_chessboard",
            "detect_pairs", "calibrate_stereo", "coverage", "DETECT_MAX_SIDE", "OUTLIER_K", "MIN_PAIRS"]
 
-#: Chessboard detection runs on a copy no larger than this (px, longer side), then refines at full size:
-#: ``findChessboardCornersSB`` takes ~1.5 s on a 1280x1024 image, 0.25 s on half of it, and
-#: ``cornerSubPix`` at full size then lands closer to the true corners (0.03 px vs 0.15 px on rendered views).
-DETECT_MAX_SIDE = 1000
+#: Chessboard detection runs on a copy no larger than this (px, longer side), then refines at full size
+#: (and tries the full size when the copy shows no board): ``findChessboardCornersSB`` takes 0.18 s of
+#: CPU on a 1280x1024 view downscaled to 1000 px, 0.075 s at 640 px, and ``cornerSubPix`` at full size
+#: then lands closer to the true corners than SB's own (0.03 px vs 0.15 px RMS on rendered views).
+DETECT_MAX_SIDE = 640
 #: A pair is dropped when its RMS error exceeds median + OUTLIER_K * 1.4826 * MAD of all pairs, and
 #: also twice the median and the median + 0.1 px: pairs whose errors differ by hundredths of a pixel
 #: (views at different distances and angles) are all kept. One round: the median and the MAD are not
@@ -177,16 +178,20 @@ def detect_view(image, board: BoardSpec, *, max_side: int = DETECT_MAX_SIDE) -> 
     size = board.pattern_size
     h, w = img.shape[:2]
     scale = min(1.0, max_side / max(h, w))
-    small = img if scale == 1.0 else cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    ok, c = cv2.findChessboardCornersSB(small, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+    ok = False
+    for sc in dict.fromkeys((scale, 1.0)):  # the copy, then the full size
+        small = img if sc == 1.0 else cv2.resize(img, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA)
+        ok, c = cv2.findChessboardCornersSB(small, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if ok:
+            break
     if not ok:
-        ok, c = cv2.findChessboardCorners(small, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
-                                          | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        sc = 1.0
+        ok, c = cv2.findChessboardCorners(img, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok:
         return _missing("no board found")
     c = c.reshape(-1, 2).astype(np.float32)
-    if scale != 1.0:
-        c = (c + 0.5) / scale - 0.5
+    if sc != 1.0:
+        c = (c + 0.5) / sc - 0.5
     # refine at full size, always: on rendered views (blur 0.7 px, noise 2 DN) SB's own corners are
     # 0.13-0.27 px RMS from the truth, cornerSubPix's 0.04-0.06 px
     win = _subpix_window(c.reshape(size[1], size[0], 2))
