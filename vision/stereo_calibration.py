@@ -410,11 +410,13 @@ def coverage(views, image_size, cell: int = 8) -> Coverage:
     return Coverage(float(mask.mean()), tuple(named), mask)
 
 
-def _robust_outliers(errors: np.ndarray, k: float) -> tuple[np.ndarray, float]:
+def _robust_outliers(errors: np.ndarray, k: float) -> tuple[np.ndarray, float, str]:
+    """Which errors are far above the others, the limit (px) and the rule that set it."""
     med = float(np.median(errors))
     mad = 1.4826 * float(np.median(np.abs(errors - med)))
-    thr = max(med + k * mad, 2.0 * med, med + _OUTLIER_FLOOR_PX)
-    return errors > thr, thr
+    thr, rule = max((med + k * mad, f"median + {k:g} MAD"), (2.0 * med, "twice the median"),
+                    (med + _OUTLIER_FLOOR_PX, f"median + {_OUTLIER_FLOOR_PX:g} px"))
+    return errors > thr, thr, rule
 
 
 def calibrate_stereo(detections, image_size, board: BoardSpec, *, model: str = "5", intrinsics: str = "refine",
@@ -496,13 +498,12 @@ def calibrate_stereo(detections, image_size, board: BoardSpec, *, model: str = "
         per_pair = np.sqrt(np.mean(np.asarray(per_view, dtype=float).reshape(-1, 2) ** 2, axis=1))
         if dropped or not np.isfinite(outlier_k):
             break
-        out, thr = _robust_outliers(per_pair, outlier_k)
+        out, thr, rule = _robust_outliers(per_pair, outlier_k)
         if not out.any():
             break
         med = float(np.median(per_pair))
         for k, e in zip(np.array(usable)[out], per_pair[out]):
-            dropped[int(k)] = (f"{e:.3f} px, far above the others (median {med:.3f} px; limit {thr:.3f} px = "
-                               f"median + {outlier_k:g} MAD)")
+            dropped[int(k)] = f"{e:.3f} px, far above the others (median {med:.3f} px; limit {thr:.3f} px = {rule})"
     errors = dict(zip(usable, per_pair))
     pairs = []
     for k in range(n):

@@ -84,6 +84,28 @@ def test_reversed_and_mirrored_views_come_out_right(pairs):
         assert np.linalg.norm(fixed - truth, axis=1).max() < 0.3
 
 
+def test_the_classic_detector_is_put_in_board_order(pairs):
+    """findChessboardCorners (the fallback) reads boards from its own end: oriented, it lands on the truth."""
+    for k in (0, 5):
+        img = cv2.imread(str(pairs.left[k]), cv2.IMREAD_GRAYSCALE)
+        ok, c = cv2.findChessboardCorners(img, pairs.board.pattern_size)
+        assert ok
+        c = cv2.cornerSubPix(img, c, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 50, 1e-3))
+        fixed = orient_chessboard(img, c.reshape(-1, 2), pairs.board)
+        assert np.linalg.norm(fixed - _truth_corners(pairs, k)[0], axis=1).max() < 0.3
+
+
+def test_charuco_corners_carry_their_ids(tmp_path):
+    board = parse_board("charuco:8x6:30:22:DICT_5X5_100")
+    p = render_board_pairs(tmp_path, board, rig=default_rig(480, 360, distortion=True), n_pairs=2, seed=5)
+    for k in range(2):
+        truth = _truth_corners(p, k)
+        for side in (0, 1):
+            det = detect_view(cv2.imread(str((p.left, p.right)[side][k]), cv2.IMREAD_GRAYSCALE), board)
+            assert det.found and len(det.ids) >= 12
+            assert np.linalg.norm(det.corners - truth[side][det.ids], axis=1).max() < 0.5
+
+
 def test_a_view_without_contrast_is_dropped_not_guessed(pairs):
     img = cv2.imread(str(pairs.left[0]), cv2.IMREAD_GRAYSCALE)
     det = detect_view(img, pairs.board)
