@@ -134,13 +134,15 @@ def orient_chessboard(image, corners, board: BoardSpec):
     m = pts.reshape(-1, 2).astype(np.float32)
     vals = cv2.remap(np.asarray(image), m[:, 0].reshape(1, -1), m[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).astype(float).reshape(rows - 1, cols - 1, -1).mean(axis=2)
+    # neighbouring squares, even minus odd: local differences, so that uneven lighting cancels
     jj, ii = np.mgrid[0:rows - 1, 0:cols - 1]
-    even = vals[(ii + jj) % 2 == 0]
-    odd = vals[(ii + jj) % 2 == 1]
-    spread = np.sqrt((even.var() + odd.var()) / 2) + 1.0
-    if abs(even.mean() - odd.mean()) < 3.0 * spread:
-        return None
-    if even.mean() > odd.mean():  # the square at corner 0 is white: read from the far end
+    sign = np.where((ii + jj) % 2 == 0, 1.0, -1.0)
+    diffs = np.concatenate([((vals[:, :-1] - vals[:, 1:]) * sign[:, :-1]).ravel(),
+                            ((vals[:-1] - vals[1:]) * sign[:-1]).ravel()])
+    contrast = float(np.median(diffs))
+    if abs(contrast) < 5.0 or np.mean(np.sign(diffs) == np.sign(contrast)) < 0.9:
+        return None  # no clear black and white (a flat, washed-out or misread board)
+    if contrast > 0:  # the square at corner 0 is white: read from the far end
         g = g[::-1, ::-1]
     return np.ascontiguousarray(g.reshape(-1, 2), dtype=np.float32)
 
