@@ -39,7 +39,7 @@ def expand_pattern(pattern: str, what: str) -> list:
         names = [p for p in glob.glob("*".join(glob.escape(s) for s in parts)) if rx.fullmatch(p)]
     else:
         names = glob.glob(text)
-    names = [n for n in names if Path(n).is_file()]
+    names = [n for n in names if not Path(n).is_dir()]  # a FIFO or a device among them is named when read
 
     def natural(name):
         return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]

@@ -206,9 +206,16 @@ def detect_view(image, board: BoardSpec, *, max_side: int = DETECT_MAX_SIDE) -> 
 
 
 def _read_grey(path):
+    """One board image as 8-bit grey (any format OpenCV decodes: PNG, JPEG, ...)."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    from irhandeye.vision.track import read_image_bytes
+
+    raw = read_image_bytes(path)  # a FIFO, a device, a directory: one line, no hang
+    try:
+        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_GRAYSCALE)
+    except cv2.error:
+        img = None
     if img is None:
         raise HandeyeError(f"{path}: not an image OpenCV can read")
     return img

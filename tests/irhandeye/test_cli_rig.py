@@ -126,3 +126,34 @@ def test_render_board_refuses_session_options(tmp_path, capfd):
     rc = main(["render", str(tmp_path / "p"), "--board", BOARD, "--marker", "5"])
     assert rc == 2 and "--marker: a session option" in capfd.readouterr().err
     assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("damage, words", [
+    ("truncated", ["left_002.png", "not an image OpenCV can read"]),
+    ("fifo", ["left_002.png", "not a regular file"]),
+    ("text", ["left_002.png", "not an image OpenCV can read"]),
+])
+def test_damaged_image(board_dir, tmp_path, capfd, damage, words):
+    """In the style of test_hostile_inputs: one line naming the file, exit 2, nothing written."""
+    import os
+
+    d = tmp_path / "damaged"
+    shutil.copytree(board_dir, d)
+    victim = d / "left_002.png"
+    if damage == "truncated":
+        victim.write_bytes(victim.read_bytes()[:40])
+    elif damage == "fifo":
+        victim.unlink()
+        os.mkfifo(victim)
+    else:
+        victim.write_text("not a picture\n")
+    _bad(tmp_path, capfd, ["--left", str(d / "left_*.png"), "--right", str(d / "right_*.png"), "--board", BOARD],
+         words)
+
+
+def test_out_in_a_missing_directory(board_dir, tmp_path, capfd):
+    rc = main(["rig", "--left", str(board_dir / "left_*.png"), "--right", str(board_dir / "right_*.png"),
+               "--board", BOARD, "--out", str(tmp_path / "nowhere" / "rig.yaml")])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert rc == 2 and err[-1].startswith("handeye rig: error: ") and "nowhere" in err[-1]
+    assert not (tmp_path / "nowhere").exists()
