@@ -183,7 +183,7 @@ def detect_view(image, board: BoardSpec, *, max_side: int = DETECT_MAX_SIDE) -> 
     ok = False
     for sc in dict.fromkeys((scale, 1.0)):  # the copy, then the full size
         small = img if sc == 1.0 else cv2.resize(img, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA)
-        ok, c = cv2.findChessboardCornersSB(small, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        ok, c = cv2.findChessboardCornersSB(small, size)  # OpenCV's default flags: finds what a plain script finds
         if ok:
             break
     if not ok:

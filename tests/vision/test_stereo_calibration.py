@@ -149,6 +149,20 @@ def test_against_opencv_plain_script(pairs, detected):
     assert cal.baseline_m == pytest.approx(np.linalg.norm(T), rel=0.01)
 
 
+def test_a_process_pool_detects_the_same(pairs, detected):
+    dets, size = detect_pairs(pairs.left[:4], pairs.right[:4], pairs.board, workers=2)
+    assert size == detected[1]
+    for (a, b), (c, d) in zip(dets, detected[0][:4]):
+        assert np.array_equal(a.corners, c.corners) and np.array_equal(b.corners, d.corners)
+
+
+def test_a_process_pool_passes_on_bad_input(pairs, tmp_path):
+    bad = tmp_path / "bad.png"
+    bad.write_text("no image")
+    with pytest.raises(HandeyeError, match="bad.png: not an image"):
+        detect_pairs([*pairs.left[:2], bad], pairs.right[:3], pairs.board, workers=2)
+
+
 def test_fewer_than_five_pairs_refused(pairs):
     dets, size = detect_pairs(pairs.left[:4], pairs.right[:4], pairs.board, workers=1)
     with pytest.raises(HandeyeError, match="4 of 4 pairs.*at least 5"):
