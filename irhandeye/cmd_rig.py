@@ -74,7 +74,11 @@ def run(args) -> int:
     if args.report is not None:
         from irhandeye.plot import figure_format
 
-        figure_format(args.report, "--report")
+        try:
+            figure_format(args.report, "--report")
+        except ModuleNotFoundError:
+            raise HandeyeError("--report: matplotlib is not installed (pip install 'irhandeye[plot]' or pip "
+                               "install matplotlib)") from None
     lefts = expand_pattern(args.left, "--left")
     rights = expand_pattern(args.right, "--right")
     if len(lefts) != len(rights):
