@@ -157,3 +157,16 @@ def test_out_in_a_missing_directory(board_dir, tmp_path, capfd):
     err = capfd.readouterr().err.strip().splitlines()
     assert rc == 2 and err[-1].startswith("handeye rig: error: ") and "nowhere" in err[-1]
     assert not (tmp_path / "nowhere").exists()
+
+
+def test_patterns_pair_in_natural_order(tmp_path):
+    from irhandeye.cmd_rig import expand_pattern
+
+    for k in (10, 2, 1):
+        (tmp_path / f"left{k}.jpg").write_bytes(b"")
+    (tmp_path / "left_x.jpg").write_bytes(b"")
+    (tmp_path / "left3.jpg").mkdir()
+    names = [p.rsplit("/", 1)[1] for p in expand_pattern(str(tmp_path / "left%d.jpg"), "--left")]
+    assert names == ["left1.jpg", "left2.jpg", "left10.jpg"]
+    names = [p.rsplit("/", 1)[1] for p in expand_pattern(str(tmp_path / "left*.jpg"), "--left")]
+    assert names == ["left1.jpg", "left2.jpg", "left10.jpg", "left_x.jpg"]
