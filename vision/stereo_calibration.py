@@ -28,7 +28,7 @@ import numpy as np
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.vision.board import BoardSpec
 
-__all__ = ["ViewDetection", "PairResult", "StereoCalibration", "MODELS", "detect_view", "orient_chessboard",
+__all__ = ["ViewDetection", "PairResult", "Coverage", "StereoCalibration", "MODELS", "detect_view", "orient_chessboard",
            "detect_pairs", "calibrate_stereo", "coverage", "DETECT_MAX_SIDE", "OUTLIER_K", "MIN_PAIRS"]
 
 #: Chessboard detection runs on a copy no larger than this (px, longer side), then refines at full size
@@ -44,8 +44,9 @@ OUTLIER_K = 5.0
 _OUTLIER_FLOOR_PX = 0.1
 #: Fewest pairs found in both views that a calibration takes.
 MIN_PAIRS = 5
-#: Distortion models: name -> (OpenCV flags, coefficients). 5 (k1 k2 p1 p2 k3) suits 3-10 mm lenses.
-MODELS = {"5": (0, 5), "8": (None, 8), "rational": (None, 8)}
+#: Distortion models: name -> number of coefficients. 5 (k1 k2 p1 p2 k3) suits 3-10 mm lenses; 8 and
+#: "rational" are OpenCV's rational model (k1 k2 p1 p2 k3 k4 k5 k6).
+MODELS = {"5": 5, "8": 8, "rational": 8}
 #: Fewest ChArUco corners a view needs.
 MIN_CHARUCO_CORNERS = 6
 #: Coverage below this fraction of a region counts as none there.
@@ -57,7 +58,7 @@ def _model_flags(model: str) -> int:
     import cv2
 
     if model not in MODELS:
-        raise HandeyeError(f"--model: expected one of {', '.join(MODELS)}, got {model!r}")
+        raise HandeyeError(f"distortion model: expected one of {', '.join(MODELS)}, got {model!r}")
     return 0 if model == "5" else cv2.CALIB_RATIONAL_MODEL
 
 
@@ -270,18 +271,12 @@ def detect_pairs(lefts, rights, board: BoardSpec, *, progress=None, workers: int
                 results.append(r)
                 if progress:
                     progress(k + 1, len(jobs))
-    sizes = {}
-    for (dl, sl), (dr, sr) in results:
-        sizes.setdefault(sl, []).append(0)
-        sizes.setdefault(sr, []).append(0)
-    if len(sizes) > 1:
-        first = results[0][0][1]
-        for k, ((dl, sl), (dr, sr)) in enumerate(results):
-            for path, s in ((jobs[k][0], sl), (jobs[k][1], sr)):
-                if s != first:
-                    raise HandeyeError(f"{path}: image is {s[0]}x{s[1]}, {jobs[0][0]} is {first[0]}x{first[1]}; "
-                                       "all images of a rig must be one size (take them at one resolution)")
     size = results[0][0][1] if results else (0, 0)
+    for k, ((_, sl), (_, sr)) in enumerate(results):
+        for path, s in ((jobs[k][0], sl), (jobs[k][1], sr)):
+            if s != size:
+                raise HandeyeError(f"{path}: image is {s[0]}x{s[1]}, {jobs[0][0]} is {size[0]}x{size[1]}; "
+                                   "all images of a rig must be one size (take them at one resolution)")
     return [(dl, dr) for (dl, _), (dr, _) in results], size
 
 
