@@ -64,7 +64,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from irhandeye.calib.files import check_output_path
+    from irhandeye.formats.files import check_output_path
     from irhandeye.vision.board import parse_board
     from irhandeye.vision.rig import write_rig_yaml
     from irhandeye.vision.stereo_calibration import calibrate_stereo, detect_pairs

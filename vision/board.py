@@ -422,7 +422,7 @@ def render_board_pairs(out_dir, board: BoardSpec, *, rig=None, n_pairs: int = 20
     """
     import cv2
 
-    from irhandeye.calib.files import write_bytes_atomic
+    from irhandeye.formats.files import write_bytes_atomic
     from irhandeye.vision.render import default_rig
     from irhandeye.vision.rig import write_rig_yaml
 
