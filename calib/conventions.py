@@ -766,8 +766,13 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     # The translation noise of the data: the free-ratio fit of the direction class that fits the
     # translations best (a wrong direction leaves more than noise even with the ratio free). Every
     # reading is judged against this one level, as against the one rotation noise: against its own
-    # class's level a wrong direction's translations would always look consistent.
-    _, w, free, *_ = classes[min(classes, key=lambda k: classes[k][2])]
+    # class's level a wrong direction's translations would always look consistent. The stated
+    # class's mirror (both directions flipped: X and the other unknown exchanged) is left out: it
+    # is the same data through the relation's symmetry, whose translations carry the rotation
+    # noise over another lever arm, so its level is no measure of the stated class's noise.
+    mirror = (CAMERA_POSES[1 - CAMERA_POSES.index(stated.camera_poses)],
+              ROBOT_POSES[1 - ROBOT_POSES.index(stated.robot_poses)])
+    _, w, free, *_ = classes[min((k for k in classes if k != mirror), key=lambda k: classes[k][2])]
     for rot, _w, _free, base, RX, RM in classes.values():
         for cu in UNITS:
             for ru in UNITS:
