@@ -763,17 +763,7 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
             rot = _robust_rms3(theta)
             w, free = _free_ratio_fit(Qr[:, :3, :3], Qr[:, :3, 3], Pr[:, :3, :3], Pr[:, :3, 3], RX, RM)
             classes[(cam_dir, rob_dir)] = (rot, w, free, base, RX, RM)
-    # The translation noise of the data: the free-ratio fit of the direction class that fits the
-    # translations best (a wrong direction leaves more than noise even with the ratio free). Every
-    # reading is judged against this one level, as against the one rotation noise: against its own
-    # class's level a wrong direction's translations would always look consistent. The stated
-    # class's mirror (both directions flipped: X and the other unknown exchanged) is left out: it
-    # is the same data through the relation's symmetry, whose translations carry the rotation
-    # noise over another lever arm, so its level is no measure of the stated class's noise.
-    mirror = (CAMERA_POSES[1 - CAMERA_POSES.index(stated.camera_poses)],
-              ROBOT_POSES[1 - ROBOT_POSES.index(stated.robot_poses)])
-    _, w, free, *_ = classes[min((k for k in classes if k != mirror), key=lambda k: classes[k][2])]
-    for rot, _w, _free, base, RX, RM in classes.values():
+    for rot, w, free, base, RX, RM in classes.values():
         for cu in UNITS:
             for ru in UNITS:
                 reading = replace(base, camera_units=cu, robot_units=ru)
@@ -820,6 +810,10 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
         rot_f = stated_fit.rotation_ratio / max(f.rotation_ratio, 1e-300)
         trans_f = stated_fit.translation_ratio / max(f.translation_ratio, 1e-300)
         if f.consistent:
+            if (f.reading.camera_units, f.reading.robot_units) == (stated.camera_units, stated.robot_units):
+                # the same lengths: the residuals compare as they are (each ratio is against its own
+                # direction class's noise level, which a wrong direction inflates with its residual)
+                trans_f = max(trans_f, stated_fit.translation_mm / max(f.translation_mm, 1e-300))
             return float(max(rot_f, trans_f))
         if max(stated_fit.rotation_ratio, f.rotation_ratio) > cfg.consistent_factor:
             return float(rot_f)
@@ -837,8 +831,9 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     # Rotations too small to tell the directions apart can still leave the translations to tell:
     # a stated reading many times the data's translation noise while another reading fits both.
     told_by_translations = bool(
-        stated_fit.translation_ratio > cfg.consistent_factor and best.consistent and best.plausible
-        and stated_fit.translation_ratio / max(best.translation_ratio, 1e-300) >= cfg.min_factor)
+        not stated_fit.consistent and best.consistent and best.plausible
+        and (best.reading.camera_units, best.reading.robot_units) == (stated.camera_units, stated.robot_units)
+        and stated_fit.translation_mm / max(best.translation_mm, 1e-300) >= cfg.min_factor)
     if not determined and not told_by_translations:
         pass   # the estimator says why such data do not determine X; nothing to add here
     elif not stated_fit.consistent:

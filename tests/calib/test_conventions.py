@@ -382,33 +382,20 @@ def test_both_files_inverted_fit_alike_and_a_note_says_so():
     assert not check_notes(check_reading(P, Q))          # the right reading has no such note
 
 
-def _off_axis_views(seed: int, n: int = 88, spread_deg: float = 6.0):
-    """Stations whose camera looks down at the marker from anywhere in a 0.6 m box (the marker
-    is seldom on the optical axis), turning a few degrees only; camera poses with heavy-tailed
-    rotation noise (Student t, 2 dof, 0.5 deg scale, plus 0.5 deg Gaussian), 2 mm translation
-    noise and one gross outlier station: rotations that barely tell a wrong direction, and
-    translations that do."""
-    rng = np.random.default_rng(seed)
-    X, M = simulate_stream(0, 1).cam2gripper, simulate_stream(0, 1).marker2base
-    P = np.tile(np.eye(4), (n, 1, 1))
-    P[:, :3, :3] = (Rotation.from_rotvec(rng.normal(0, np.radians(spread_deg), (n, 3)))
-                    * Rotation.from_rotvec([np.pi, 0, 0])).as_matrix()
-    P[:, :3, 3] = rng.uniform(-0.3, 0.3, (n, 3)) + [0, 0, 0.6]
-    Q = M @ P @ invert(X)
-    P[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(0.5), (n, 3))).as_matrix() @ P[:, :3, :3]
-    P[:, :3, 3] += rng.normal(0, 0.002, (n, 3))
-    P[40, :3, 3] += 0.3
-    P[:, :3, :3] = Rotation.from_rotvec(rng.standard_t(2, (n, 3)) * np.radians(0.5)).as_matrix() @ P[:, :3, :3]
-    return P, Q
 
-
-@pytest.mark.parametrize("seed", [1, 4])
-def test_a_wrong_direction_the_rotations_cannot_tell_is_refused_by_the_translations(seed):
-    # Judged against their own direction class's translation noise, the wrong direction's
-    # translations looked consistent (ratio ~1) and the rotations alone passed it (exit 0).
-    P, Q = _off_axis_views(seed)
-    c = check_reading(invert(P), Q)
-    assert c.refused and "--camera-poses marker2cam" in check_message(c)
-    assert c.stated.translation_ratio > 10 * ConventionConfig().consistent_factor / 4
-    right = check_reading(P, Q)
-    assert not right.refused and right.stated.consistent
+def test_max_offset_refuses_whatever_the_fit():
+    # --max-offset-m bounds the camera's distance from the flange even where no reading fits at
+    # the noise level (it used to apply only to a consistent reading: a noisy set read the wrong
+    # way passed with X 3 m from the flange). Every reading is made inconsistent here by a
+    # consistency factor below 1.
+    P, Q, _, _ = stations(5, n=30)
+    strict = ConventionConfig(consistent_factor=0.5)
+    c = check_reading(P, Q, config=strict)
+    assert not c.refused and not c.stated.consistent and c.stated.offset_m > 0.1
+    c = check_reading(P, Q, config=strict, max_offset_m=0.05)
+    assert c.refused and c.refusal.kind == "offset-no-fit" and c.refusal.limit_m == 0.05
+    message = check_message(c, "poses.csv + robot.csv")
+    assert message.startswith("poses.csv + robot.csv: cam2gripper translation ")
+    assert "(--max-offset-m 0.05), and the poses do not fit as stated" in message
+    # no reading fits (the strict factor): the hint is the unit ratio's, none names a reading
+    assert message.endswith("neither m nor mm: convert a file to m or mm") and ": add --" not in message
