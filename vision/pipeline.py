@@ -38,7 +38,7 @@ from irhandeye.vision.rig import StereoRig
 from irhandeye.vision.stereo import StereoConfig, disparity_range, plausible_pairs
 from irhandeye.vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
 
-__all__ = ["PipelineConfig", "FrameResult", "MarkerTracker", "prepare_pipeline", "kernels_cached",
+__all__ = ["PipelineConfig", "FrameResult", "Candidates", "MarkerTracker", "prepare_pipeline", "kernels_cached",
            "compile_kernels", "start_kernel_compilation"]
 
 
@@ -91,6 +91,28 @@ class FrameResult:
     n_right: int
     n_leds: int = 0
     reprojection_rms_px: float = float("nan")
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """The triangulated candidate LEDs of one frame pair (steps 1-3).
+
+    Attributes
+    ----------
+    observations : (k, 4) float, pixels, rectified ``[ul, vl, ur, vr]`` of each stereo pair.
+    points : (k, 3) float, metres, the pairs triangulated in the rectified left frame.
+    left_index, right_index : (k,) int, the blob of each pair in either image.
+    n_left, n_right : int, blobs found in each image.
+    reason : str, why there are none ("" when there are).
+    """
+
+    observations: np.ndarray
+    points: np.ndarray
+    left_index: np.ndarray
+    right_index: np.ndarray
+    n_left: int
+    n_right: int
+    reason: str = ""
 
 
 class MarkerTracker:
@@ -215,21 +237,37 @@ class MarkerTracker:
                 return self._process(left, right, be)
         return self._process(left, right, be)
 
-    def _process(self, left, right, be: str) -> FrameResult:
+    def candidates(self, left, right, backend: str = "numpy") -> Candidates:
+        """Steps 1-3 alone (blobs, stereo pairs, triangulation): every candidate LED of one pair.
+
+        The images are not checked (see :meth:`check_image`). ``vision.marker_learning``
+        learns the layout from these, without the model's identification.
+        """
         cfg = self.config
-        bl = detect_blobs(left, cfg.blobs, backend=be)
-        br = detect_blobs(right, cfg.blobs, backend=be)
+        bl = detect_blobs(left, cfg.blobs, backend=backend)
+        br = detect_blobs(right, cfg.blobs, backend=backend)
         nl, nr = len(bl), len(br)
+        e = np.zeros(0, np.int64)
         if bl.flooded or br.flooded:
-            return self._fail("image flooded with bright pixels", nl, nr)
+            return Candidates(np.zeros((0, 4)), np.zeros((0, 3)), e, e, nl, nr, "image flooded with bright pixels")
         if nl < 3 or nr < 3:
-            return self._fail(f"too few blobs (left {nl}, right {nr})", nl, nr)
+            return Candidates(np.zeros((0, 4)), np.zeros((0, 3)), e, e, nl, nr,
+                              f"too few blobs (left {nl}, right {nr})")
         L = self.rig.rectify_points(bl.centers, "left")
         R = self.rig.rectify_points(br.centers, "right")
-        il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px, backend=be)
+        il, ir = plausible_pairs(L, R, self._disp_lo, self._disp_hi, cfg.stereo.row_tol_px, backend=backend)
         if len(il) < 3:
-            return self._fail(f"{len(il)} stereo pairs", nl, nr)
-        O, Xr = triangulate_pairs(L, R, il, ir, self._P1, self._P2, backend=be, matrix=self._tri)
+            return Candidates(np.zeros((0, 4)), np.zeros((0, 3)), il, ir, nl, nr, f"{len(il)} stereo pairs")
+        O, Xr = triangulate_pairs(L, R, il, ir, self._P1, self._P2, backend=backend, matrix=self._tri)
+        return Candidates(O, Xr, il, ir, nl, nr)
+
+    def _process(self, left, right, be: str) -> FrameResult:
+        cfg = self.config
+        c = self.candidates(left, right, be)
+        nl, nr = c.n_left, c.n_right
+        if c.reason:
+            return self._fail(c.reason, nl, nr)
+        O, Xr, il, ir = c.observations, c.points, c.left_index, c.right_index
         # identified in the rectified frame: distances, fit residuals and the side
         # the camera sees the LEDs from do not depend on the frame (x_cam = R1^T x_rect)
         ident = identify(Xr, self.marker, left_index=il, right_index=ir, config=cfg.identify, backend=be)
