@@ -57,13 +57,15 @@ def read_marker_yaml(path) -> MarkerYaml:
     return MarkerYaml(points=data["points"], name=data.get("name") or "")
 
 
-def write_marker_yaml(path, points, name: str = "") -> Path:
-    """Write ``marker.yaml``: ``name`` and ``points`` ((n, 3) float, metres, written exactly), atomically.
+def write_marker_yaml(path, points, name: str = "", *, comments=()) -> Path:
+    """Write ``marker.yaml``: ``name`` and ``points`` ((n, 3) float, metres, written exactly), atomically,
+    after ``comments`` (lines of text, each written as one ``# ...`` line at the top).
 
     The values are written as given: ``vision.marker.write_marker_yaml`` checks them first.
     """
     path = Path(path)
-    lines = [f"name: {_yaml_str(name)}", "points:"]
+    lines = [f"# {' '.join(str(c).split())}" for c in comments]
+    lines += [f"name: {_yaml_str(name)}", "points:"]
     for x, y, z in np.asarray(points, dtype=float):
         lines.append(f"  - [{float(x)!r}, {float(y)!r}, {float(z)!r}]")  # repr: exact round trip
     write_text_atomic(path, "\n".join(lines) + "\n", "marker file")

@@ -28,6 +28,7 @@ COMMANDS = (
     ("replay", "irhandeye.cmd_replay"),
     ("record", "irhandeye.cmd_record"),
     ("calibrate", "irhandeye.cmd_calibrate"),
+    ("marker", "irhandeye.cmd_marker"),
     ("simulate", "irhandeye.cmd_simulate"),
     ("render", "irhandeye.cmd_render"),
     ("rig", "irhandeye.cmd_rig"),

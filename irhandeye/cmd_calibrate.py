@@ -125,7 +125,8 @@ def run(args) -> int:
             solver.count_unused(IMAGE_KEY, new)
             damaged_counted += new
         pairing.set_on(solver)
-        return solver.result({"session": args.session, "robot": args.robot}, final=final)
+        return solver.result({"session": args.session, "robot": args.robot, "rig_file": str(args.rig),
+                              "marker_file": str(args.marker)}, final=final)
 
     try:
         if args.session:

@@ -43,9 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_solve_arguments(parser)
     add_reading_arguments(parser, camera=False)
     parser.add_argument("--poses", metavar="POSES.csv", help="also write the per-frame marker poses (track format)")
-    from irhandeye.cmd_track import add_vision_arguments
+    from irhandeye.cmd_track import add_file_arguments, add_vision_arguments
 
     add_vision_arguments(parser)
+    add_file_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr (warnings still)")
 
 
@@ -104,11 +105,14 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     from irhandeye.vision.session import load_session
     from irhandeye.vision.track import track_session
 
+    from irhandeye.cmd_track import session_with_files
+
     quiet_opencv()
-    session = load_session(session_path)
-    check_not_an_input(out, session.input_files(), "--out")
+    session, rig_file, marker_file = session_with_files(load_session(session_path), args)
+    inputs = session.input_files() + [rig_file, marker_file]
+    check_not_an_input(out, inputs, "--out")
     if poses is not None:
-        check_not_an_input(poses, session.input_files() + [out], "--poses")
+        check_not_an_input(poses, inputs + [out], "--poses")
     if args.rms == "truth" and session.truth is None:
         raise HandeyeError(f"--rms truth: {session.path} has no truth.yaml")
     reading = reading_from_args(args, setup_default=getattr(session, "setup", None) or "eye-in-hand")
@@ -129,16 +133,27 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     tracker = prepare_pipeline(session.rig, session.marker, backend=args.backend, frames=len(session.frames),
                                say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker,
-                        jobs=args.jobs, quiet_native=True)
+                        jobs=args.jobs, quiet_native=True, marker_file=getattr(args, "marker", None) or "marker.yaml")
+    if log.layout_mismatch:
+        _stderr(f"warning: {log.layout_mismatch}")
     if poses:
         write_track_csv(poses, log.rows, "--poses")
 
     # frames the tracker could not read have no row; its count includes damaged frames.csv rows
-    res = solve_stations(solver, log.rows, robot.track, reading, time_offset=args.time_offset,
-                         unused={FRAMES_ROW_KEY: session.frame_rows_skipped,
-                                 IMAGE_KEY: log.frames_skipped - session.frame_rows_skipped},
-                         max_offset_m=args.max_offset_m, what=f"{session.path}", warn=_stderr,
-                         extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped})
+    files = {"rig_file": rig_file, "marker_file": marker_file}
+    if log.layout_mismatch:
+        files["layout_mismatch"] = log.layout_mismatch
+    try:
+        res = solve_stations(solver, log.rows, robot.track, reading, time_offset=args.time_offset,
+                             unused={FRAMES_ROW_KEY: session.frame_rows_skipped,
+                                     IMAGE_KEY: log.frames_skipped - session.frame_rows_skipped},
+                             max_offset_m=args.max_offset_m, what=f"{session.path}", warn=_stderr,
+                             extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped,
+                                    **files})
+    except HandeyeError:
+        if log.layout_mismatch:  # the reason there are no stations
+            raise HandeyeError(log.layout_mismatch) from None
+        raise
     write_result(out, res, "--out")
     return res
 

@@ -15,7 +15,35 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="POSES.csv",
                         help="output CSV: t,ok,x,y,z,rx,ry,rz,residual_m (cam2marker per frame)")
     add_vision_arguments(parser)
+    add_file_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def add_file_arguments(parser) -> None:
+    """``--rig`` and ``--marker``: other files than the session's own (shared with ``replay``)."""
+    parser.add_argument("--rig", metavar="RIG.yaml", default=None,
+                        help="stereo calibration to use instead of the session's rig.yaml")
+    parser.add_argument("--marker", metavar="MARKER.yaml", default=None,
+                        help="LED layout to use instead of the session's marker.yaml (e.g. one learned by "
+                             "handeye marker)")
+
+
+def session_with_files(session, args):
+    """The session with ``--rig``/``--marker`` in place of its own files; and the two files used."""
+    import dataclasses
+
+    from irhandeye.vision.marker import load_marker
+    from irhandeye.vision.rig import load_rig
+
+    rig_file, marker_file = session.path / "rig.yaml", session.path / "marker.yaml"
+    changes = {}
+    if getattr(args, "rig", None):
+        rig_file = args.rig
+        changes["rig"] = load_rig(args.rig, rectified=session.rectified)
+    if getattr(args, "marker", None):
+        marker_file = args.marker
+        changes["marker"] = load_marker(args.marker)
+    return (dataclasses.replace(session, **changes) if changes else session), str(rig_file), str(marker_file)
 
 
 def add_vision_arguments(parser) -> None:
@@ -35,8 +63,8 @@ def run(args) -> int:
     from irhandeye.vision.track import track_session
 
     check_output_path(args.out, "--out")
-    session = load_session(args.session)
-    check_not_an_input(args.out, session.input_files(), "--out")
+    session, rig_file, marker_file = session_with_files(load_session(args.session), args)
+    check_not_an_input(args.out, session.input_files() + [rig_file, marker_file], "--out")
     total = len(session.frames)
     step = max(1, total // 10)
     t0 = time.monotonic()
@@ -58,9 +86,11 @@ def run(args) -> int:
     dt = time.monotonic() - t0
     print(
         f"track: {log.frames_ok} of {len(log.rows)} frames with the marker, {log.frames_skipped} skipped, "
-        f"{dt:.1f} s -> {args.out}",
+        f"{dt:.1f} s -> {args.out} (rig {rig_file}, marker {marker_file})",
         file=sys.stderr,
     )
+    if log.layout_mismatch:
+        print(f"track: warning: {log.layout_mismatch}", file=sys.stderr)
     truth = session.path / "truth_frames.csv"
     if truth.is_file() and not args.quiet:  # a rendered session: how far the poses are from the true ones
         print(_vs_truth(log.rows, truth), file=sys.stderr)

@@ -141,8 +141,9 @@ def load_marker(path) -> MarkerModel:
     return make_marker(m.points, name=m.name, source=str(Path(path)))
 
 
-def write_marker_yaml(path, model: MarkerModel) -> Path:
-    """Check ``model`` (:func:`make_marker`) and write it as ``marker.yaml`` (:mod:`formats.marker_yaml`)."""
+def write_marker_yaml(path, model: MarkerModel, *, comments=()) -> Path:
+    """Check ``model`` (:func:`make_marker`) and write it as ``marker.yaml`` (:mod:`formats.marker_yaml`),
+    after ``comments`` (lines of text, written as ``# ...`` at the top)."""
     path = Path(path)
     make_marker(model.points, model.name, source=str(path))
-    return marker_yaml.write_marker_yaml(path, model.points, model.name)
+    return marker_yaml.write_marker_yaml(path, model.points, model.name, comments=comments)

@@ -47,11 +47,15 @@ class TrackLog:
     rows : tuple of TrackRow, one per frame pair that could be read.
     frames_skipped : int, damaged frames (and damaged ``frames.csv`` rows).
     warnings : tuple of str, one line per skipped frame.
+    layout_mismatch : str
+        Where many frames lost the marker because its layout does not fit the
+        images: the one line that says so (``vision.marker_learning.diagnose_layout``).
     """
 
     rows: tuple
     frames_skipped: int
     warnings: tuple
+    layout_mismatch: str = ""
 
     @property
     def frames_ok(self) -> int:
@@ -282,7 +286,7 @@ def _default_warn(line: str) -> None:
 
 
 def track_session(session, *, progress=None, warn=None, config=None, tracker=None, jobs: int | None = None,
-                  quiet_native: bool = False) -> TrackLog:
+                  quiet_native: bool = False, marker_file: str = "marker.yaml") -> TrackLog:
     """Estimate ``cam2marker`` for every frame pair of a session.
 
     Parameters
@@ -301,6 +305,8 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     quiet_native : bool
         Silence native libraries' own stderr lines meanwhile (:func:`native_stderr_silenced`;
         the command line does).
+    marker_file : str
+        The layout's file, as :attr:`TrackLog.layout_mismatch` names it.
 
     Returns
     -------
@@ -315,7 +321,7 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     for line in session.warnings:
         warn(line)
     skipped = int(session.frame_rows_skipped)
-    rows = []
+    rows, read = [], []
     depth = None
     total = len(session.frames)
     quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
@@ -343,6 +349,20 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
                 r = tracker.process(left, right)
                 row = TrackRow(f.t, r.ok, r.cam2marker, r.residual_m, r.reason)
                 rows.append(row)
+                read.append(f)
             if progress is not None:
                 progress(i + 1, total, row)
-    return TrackLog(tuple(rows), skipped, tuple(warnings))
+    mismatch = ""
+    lost = [f for f, r in zip(read, rows) if not r.ok]
+    if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
+        from irhandeye.vision.marker_learning import diagnose_layout
+
+        mismatch = diagnose_layout(session, lost, rig=tracker.rig, marker=tracker.marker, marker_file=marker_file,
+                                   jobs=jobs)
+    return TrackLog(tuple(rows), skipped, tuple(warnings), mismatch)
+
+
+#: :func:`track_session` asks whether the layout fits the images where at least this many frames,
+#: and this fraction of the frames read, lost the marker.
+MISMATCH_MIN_FRAMES = 3
+MISMATCH_FRACTION = 0.25
