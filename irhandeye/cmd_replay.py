@@ -134,8 +134,6 @@ def replay_session(args, session_path, out, poses=None) -> dict:
                                say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker,
                         jobs=args.jobs, quiet_native=True, marker_file=getattr(args, "marker", None) or "marker.yaml")
-    if log.layout_mismatch:
-        _stderr(f"warning: {log.layout_mismatch}")
     if poses:
         write_track_csv(poses, log.rows, "--poses")
 
@@ -154,6 +152,8 @@ def replay_session(args, session_path, out, poses=None) -> dict:
         if log.layout_mismatch:  # the reason there are no stations
             raise HandeyeError(log.layout_mismatch) from None
         raise
+    if log.layout_mismatch:  # some frames found the marker all the same
+        _stderr(f"warning: {log.layout_mismatch}")
     write_result(out, res, "--out")
     return res
 
