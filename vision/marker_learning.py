@@ -514,21 +514,23 @@ DIAGNOSE_FRAMES = 50
 
 
 def diagnose_layout(session, frames, *, rig=None, marker=None, marker_file: str = "marker.yaml",
-                    jobs: int | None = None) -> str:
+                    jobs: int | None = None, which: str = "without the marker") -> str:
     """One line for frames that lost the marker because its layout does not fit the images, or "".
 
     Parameters
     ----------
     session : vision.session.Session
     frames : sequence of vision.session.FrameRef
-        Frames without the marker; at most :data:`DIAGNOSE_FRAMES` of them
-        (evenly spread) are read again.
+        Frames without the marker (or with it, but fitting it badly); at most
+        :data:`DIAGNOSE_FRAMES` of them (evenly spread) are read again.
     rig, marker : optional
         What the frames were tracked with (default the session's).
     marker_file : str
         The layout's file, as the message names it.
     jobs : int, optional
         Decoding threads.
+    which : str
+        What the frames are, as the message says it.
     """
     frames = list(frames)
     if len(frames) > DIAGNOSE_FRAMES:
@@ -538,6 +540,6 @@ def diagnose_layout(session, frames, *, rig=None, marker=None, marker_file: str 
     what, found, examined = layout_mismatch(obs, marker)
     if not what:
         return ""
-    return (f"{marker_file} does not fit the images: in {found} of {examined} frames without the marker {what}; "
+    return (f"{marker_file} does not fit the images: in {found} of {examined} frames {which} {what}; "
             f"learn the layout with: handeye marker {session.path} --out marker.yaml, "
             f"then replay --marker marker.yaml")

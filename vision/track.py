@@ -354,15 +354,24 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
                 progress(i + 1, total, row)
     mismatch = ""
     lost = [f for f, r in zip(read, rows) if not r.ok]
-    if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
+    found = [(f, r.residual_m) for f, r in zip(read, rows) if r.ok]
+    if lost or found:
         from irhandeye.vision.marker_learning import diagnose_layout
 
-        mismatch = diagnose_layout(session, lost, rig=tracker.rig, marker=tracker.marker, marker_file=marker_file,
-                                   jobs=jobs)
+        if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
+            mismatch = diagnose_layout(session, lost, rig=tracker.rig, marker=tracker.marker,
+                                       marker_file=marker_file, jobs=jobs)
+        if not mismatch and len(found) >= MISMATCH_MIN_FRAMES and \
+                float(np.median([res for _, res in found])) > MISMATCH_RESIDUAL_M:
+            mismatch = diagnose_layout(session, [f for f, _ in found], rig=tracker.rig, marker=tracker.marker,
+                                       marker_file=marker_file, jobs=jobs, which="with the marker")
     return TrackLog(tuple(rows), skipped, tuple(warnings), mismatch)
 
 
 #: :func:`track_session` asks whether the layout fits the images where at least this many frames,
-#: and this fraction of the frames read, lost the marker.
+#: and this fraction of the frames read, lost the marker ...
 MISMATCH_MIN_FRAMES = 3
 MISMATCH_FRACTION = 0.25
+#: ... or where the frames with the marker fit it by a median residual above this, metres (rendered
+#: sessions: 0.04-0.05 mm with the true layout, 0.5 mm with every LED moved by 0.3 mm).
+MISMATCH_RESIDUAL_M = 0.15e-3

@@ -77,8 +77,11 @@ def test_learned_layout_gives_the_true_layouts_x(session, tmp_path, capsys, mm, 
     # the plain 1.25x on full-size sessions). The start itself gives 0.04-0.5 deg, 1-20 mm.
     std_r, std_t = true_res["fused"]["std_rotation_deg"], 1e-3 * true_res["fused"]["std_translation_mm"]
     assert r_learned <= 1.25 * r_true + std_r and t_learned <= 1.25 * t_true + std_t
+    capsys.readouterr()
     assert main(["replay", str(s), "--marker", str(tmp_path / "start.yaml"), "--out", str(tmp_path / "s.json"),
                  "--quiet"]) in (0, 2)
+    # with the marker found or not, the start is named as not fitting the images
+    assert f"{tmp_path / 'start.yaml'} does not fit the images: in " in capsys.readouterr().err
     if (tmp_path / "s.json").exists():  # the start itself: far worse
         r_start, t_start = _errors(json.loads((tmp_path / "s.json").read_text()), X_true)
         assert r_start > 2 * (1.25 * r_true + std_r) or t_start > 2 * (1.25 * t_true + std_t)
