@@ -56,6 +56,9 @@ def run(args) -> int:
     from irhandeye.vision.session import load_session
 
     check_output_path(args.out, "--out")
+    for opt, value in (("--initial", args.initial), ("--rig", args.rig)):
+        if value is not None and not str(value).strip():
+            raise HandeyeError(f"{opt}: expected a file, got an empty value")
     if not (math.isfinite(args.tolerance_mm) and 0 < args.tolerance_mm <= 20):
         raise HandeyeError(f"--tolerance-mm: expected a number in (0, 20] mm, got {args.tolerance_mm!r}")
     if args.min_frames < 3:

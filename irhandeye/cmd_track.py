@@ -37,6 +37,9 @@ def session_with_files(session, args):
 
     rig_file, marker_file = session.path / "rig.yaml", session.path / "marker.yaml"
     changes = {}
+    for opt, value in (("--rig", getattr(args, "rig", None)), ("--marker", getattr(args, "marker", None))):
+        if value is not None and not str(value).strip():
+            raise HandeyeError(f"{opt}: expected a file, got an empty value")
     if getattr(args, "rig", None):
         rig_file = args.rig
         changes["rig"] = load_rig(args.rig, rectified=session.rectified)

@@ -126,3 +126,5 @@ def test_rig_override_is_used_and_named(session, tmp_path, capsys):
     capsys.readouterr()
     assert main(["replay", str(s), "--rig", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "x.json")]) == 2
     assert "none.yaml" in capsys.readouterr().err
+    assert main(["track", str(s), "--marker", "", "--out", str(tmp_path / "p.csv")]) == 2
+    assert "--marker: expected a file, got an empty value" in capsys.readouterr().err
