@@ -54,6 +54,7 @@ def run(args) -> int:
     from irhandeye.vision.marker_learning import LearnConfig, learn_layout, observe_frames
     from irhandeye.vision.rig import load_rig
     from irhandeye.vision.session import load_session
+    from irhandeye.vision.track import native_stderr_silenced, read_frame_pairs
 
     check_output_path(args.out, "--out")
     for opt, value in (("--initial", args.initial), ("--rig", args.rig)):
@@ -84,7 +85,9 @@ def run(args) -> int:
         if not args.quiet and (done % step == 0 or done == total):
             print(f"marker: {done}/{total} frames read", file=sys.stderr)
 
-    frames = observe_frames(session, jobs=args.jobs, progress=progress, rig=rig)
+    with native_stderr_silenced():
+        pairs = read_frame_pairs(session.frames, jobs=args.jobs, expected_size=tuple(rig.image_size))
+        frames = observe_frames(pairs, rig, initial, progress=progress, total=n)
     learned = learn_layout(frames, initial, rig, config=config, name=args.name)
     dt = time.monotonic() - t0
     comments = [f"learned by handeye marker from {session.path}: {learned.frames_used} frames, "

@@ -48,7 +48,7 @@ from irhandeye.vision.marker import MarkerModel, make_marker
 from irhandeye.vision.pose import kabsch_arrays, project_rectified_frame
 
 __all__ = ["LearnConfig", "FrameLeds", "LearnedLayout", "observe_frames", "identify_loose", "learn_layout",
-           "view_spread_deg", "layout_mismatch"]
+           "view_spread_deg", "layout_mismatch", "diagnose_layout", "DIAGNOSE_FRAMES"]
 
 
 @dataclass(frozen=True)
@@ -157,41 +157,38 @@ class LearnedLayout:
     cam2marker: np.ndarray
 
 
-def observe_frames(session, *, frames=None, jobs: int | None = None, backend: str = "numpy", progress=None,
-                   rig=None) -> list:
-    """Steps 1-3 on a session's frames: a :class:`FrameLeds` per frame that could be read.
+def observe_frames(pairs, rig, marker: MarkerModel, *, backend: str = "numpy", progress=None,
+                   total: int | None = None) -> list:
+    """Steps 1-3 on decoded frame pairs: a :class:`FrameLeds` per pair that could be read.
 
     Parameters
     ----------
-    session : vision.session.Session
-    frames : sequence of vision.session.FrameRef, optional
-        Default: all the session's frames.
-    jobs : int, optional
-        Decoding threads (``vision.track.read_frame_pairs``).
+    pairs : iterable of (frame, left, right, error)
+        As ``vision.track.read_frame_pairs`` yields them; pairs with an error
+        (or of two bit depths) are left out.
+    rig : vision.rig.StereoRig
+    marker : MarkerModel
+        The layout the frames are matched to later (steps 1-3 do not use it).
     backend : {"numpy", "compiled"}
     progress : callable(done, total), optional
-    rig : vision.rig.StereoRig, optional
-        Default the session's.
+    total : int, optional
+        The number of pairs, for ``progress``.
 
     Returns
     -------
-    list of FrameLeds (damaged frames are left out).
+    list of FrameLeds
     """
     from irhandeye.vision.pipeline import MarkerTracker
-    from irhandeye.vision.track import native_stderr_silenced, read_frame_pairs
 
-    rig = session.rig if rig is None else rig
-    frames = session.frames if frames is None else frames
-    tracker = MarkerTracker(rig, session.marker, backend="numpy")
+    tracker = MarkerTracker(rig, marker, backend="numpy")
     out = []
-    with native_stderr_silenced(), np.errstate(all="ignore"):
-        for i, (f, left, right, error) in enumerate(read_frame_pairs(frames, jobs=jobs,
-                                                                      expected_size=tuple(rig.image_size))):
+    with np.errstate(all="ignore"):
+        for i, (f, left, right, error) in enumerate(pairs):
             if error is None and left.dtype == right.dtype:
                 c = tracker.candidates(left, right, backend)
                 out.append(FrameLeds(float(f.t), c.observations, c.points, c.left_index, c.right_index, c.reason))
             if progress is not None:
-                progress(i + 1, len(frames))
+                progress(i + 1, total)
     return out
 
 
@@ -513,33 +510,30 @@ def layout_mismatch(frames, marker: MarkerModel, *, config: LearnConfig = LearnC
 DIAGNOSE_FRAMES = 50
 
 
-def diagnose_layout(session, frames, *, rig=None, marker=None, marker_file: str = "marker.yaml",
-                    jobs: int | None = None, which: str = "without the marker") -> str:
+def diagnose_layout(pairs, rig, marker: MarkerModel, *, session_path, marker_file: str = "marker.yaml",
+                    which: str = "without the marker") -> str:
     """One line for frames that lost the marker because its layout does not fit the images, or "".
 
     Parameters
     ----------
-    session : vision.session.Session
-    frames : sequence of vision.session.FrameRef
-        Frames without the marker (or with it, but fitting it badly); at most
-        :data:`DIAGNOSE_FRAMES` of them (evenly spread) are read again.
-    rig, marker : optional
-        What the frames were tracked with (default the session's).
+    pairs : iterable of (frame, left, right, error)
+        Decoded frames without the marker (or with it, but fitting it badly),
+        as ``vision.track.read_frame_pairs`` yields them (``vision.track``
+        hands at most :data:`DIAGNOSE_FRAMES`, evenly spread).
+    rig : vision.rig.StereoRig
+    marker : MarkerModel
+        What the frames were tracked with.
+    session_path : path-like
+        The session, as the message's command names it.
     marker_file : str
         The layout's file, as the message names it.
-    jobs : int, optional
-        Decoding threads.
     which : str
         What the frames are, as the message says it.
     """
-    frames = list(frames)
-    if len(frames) > DIAGNOSE_FRAMES:
-        frames = [frames[int(k)] for k in np.linspace(0, len(frames) - 1, DIAGNOSE_FRAMES)]
-    marker = session.marker if marker is None else marker
-    obs = observe_frames(session, frames=frames, jobs=jobs, rig=rig)
+    obs = observe_frames(pairs, rig, marker)
     what, found, examined = layout_mismatch(obs, marker)
     if not what:
         return ""
     return (f"{marker_file} does not fit the images: in {found} of {examined} frames {which} {what}; "
-            f"learn the layout with: handeye marker {session.path} --out marker.yaml, "
+            f"learn the layout with: handeye marker {session_path} --out marker.yaml, "
             f"then replay --marker marker.yaml")

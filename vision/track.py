@@ -355,17 +355,26 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     mismatch = ""
     lost = [f for f, r in zip(read, rows) if not r.ok]
     found = [(f, r.residual_m) for f, r in zip(read, rows) if r.ok]
-    if lost or found:
-        from irhandeye.vision.marker_learning import diagnose_layout
-
-        if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
-            mismatch = diagnose_layout(session, lost, rig=tracker.rig, marker=tracker.marker,
-                                       marker_file=marker_file, jobs=jobs)
-        if not mismatch and len(found) >= MISMATCH_MIN_FRAMES and \
-                float(np.median([res for _, res in found])) > MISMATCH_RESIDUAL_M:
-            mismatch = diagnose_layout(session, [f for f, _ in found], rig=tracker.rig, marker=tracker.marker,
-                                       marker_file=marker_file, jobs=jobs, which="with the marker")
+    args = (tracker, session.path, marker_file, jobs, quiet_native)
+    if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
+        mismatch = _layout_mismatch(lost, "without the marker", *args)
+    if not mismatch and len(found) >= MISMATCH_MIN_FRAMES and \
+            float(np.median([res for _, res in found])) > MISMATCH_RESIDUAL_M:
+        mismatch = _layout_mismatch([f for f, _ in found], "with the marker", *args)
     return TrackLog(tuple(rows), skipped, tuple(warnings), mismatch)
+
+
+def _layout_mismatch(frames, which, tracker, session_path, marker_file, jobs, quiet_native) -> str:
+    """``vision.marker_learning.diagnose_layout`` on at most ``DIAGNOSE_FRAMES`` of ``frames``, evenly spread."""
+    from irhandeye.vision.marker_learning import DIAGNOSE_FRAMES, diagnose_layout
+
+    if len(frames) > DIAGNOSE_FRAMES:
+        frames = [frames[int(k)] for k in np.linspace(0, len(frames) - 1, DIAGNOSE_FRAMES)]
+    quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
+    with quiet:
+        pairs = read_frame_pairs(frames, jobs=jobs, expected_size=tuple(tracker.rig.image_size))
+        return diagnose_layout(pairs, tracker.rig, tracker.marker, session_path=session_path,
+                               marker_file=marker_file, which=which)
 
 
 #: :func:`track_session` asks whether the layout fits the images where at least this many frames,

@@ -113,7 +113,7 @@ def test_replay_and_solve_give_the_same_result_keys_and_numbers(tmp_path, capsys
     b = json.loads((tmp_path / "solve.json").read_text())
     for key in ("fused_history", "frames_unused_by_reason", "stations_dropped", "marker2base", "setup", "fused"):
         assert key in a and key in b
-    only_one = (set(a) ^ set(b)) - {"session", "inputs"}
+    only_one = (set(a) ^ set(b)) - {"session", "inputs", "rig_file", "marker_file"}  # replay's vision inputs
     assert not only_one, only_one
     # the track CSV holds 9 significant digits: solve's poses differ from replay's by ~1e-9
     np.testing.assert_allclose(a["cam2gripper"], b["cam2gripper"], atol=1e-7)
