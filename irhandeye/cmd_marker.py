@@ -49,7 +49,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from irhandeye.calib.files import check_not_an_input, check_output_path
+    from irhandeye.formats.files import check_not_an_input, check_output_path
     from irhandeye.vision.marker import load_marker, write_marker_yaml
     from irhandeye.vision.marker_learning import LearnConfig, learn_layout, observe_frames
     from irhandeye.vision.rig import load_rig
