@@ -112,7 +112,7 @@ class RTDEServerProcess:
 
 def write_hold_trajectory(robot_csv, out_csv, **kwargs) -> None:
     """``rtde_server.hold_trajectory`` of a stop-and-go ``robot_csv``, written as a ``robot.csv`` (for ``sim://``)."""
-    from irhandeye.robot.replay import write_robot_csv
+    from irhandeye.formats.robot_csv import write_robot_csv
     from irhandeye.robot.rtde_server import hold_trajectory
 
     t, vec = hold_trajectory(robot_csv, **kwargs)
