@@ -786,6 +786,11 @@ class FusedEstimator:
         inl = np.asarray(self._inlier, dtype=bool)
         return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], np.asarray(self._b)[inl]
 
+    def inlier_indices(self) -> np.ndarray:
+        """Indices (m,) int, from 0 in the order of :meth:`add`, of the stations of :meth:`inlier_stations`."""
+        self._flush()
+        return np.flatnonzero(np.asarray(self._inlier, dtype=bool))
+
     def _to_estimate(self, sol: _Solution, ratios) -> FusedEstimate:
         cfg = self.config
         std_rot, std_t, std_mrot, std_mt = _x_stds(sol.cov, ratios)

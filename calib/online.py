@@ -251,6 +251,17 @@ class OnlineCalibrator:
         """Why there is no fused estimate (empty when there is one, or when fusing is off)."""
         return "" if self._fused_est is None else self._fused_est.why_not()
 
+    def fused_stations(self):
+        """The stations of the fused estimate: t (m,), gripper2base (m, 4, 4), cam2marker (m, 4, 4), weights (m,).
+
+        The inliers as the estimator holds them (``FusedEstimator.inlier_stations``), with their times;
+        None when fusing is off.
+        """
+        if self._fused_est is None:
+            return None
+        Q, P, b = self._fused_est.inlier_stations()
+        return np.asarray(self._fused_t, dtype=float)[self._fused_est.inlier_indices()], Q, P, b
+
     def stations_dropped(self) -> list[dict]:
         """Every station left out of the fused estimate, in time order.
 
