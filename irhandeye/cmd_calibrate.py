@@ -80,7 +80,7 @@ def run(args) -> int:
     fused_config = FusedConfig(target_std_rotation_deg=args.target_rotation_deg,
                                target_std_translation_mm=args.target_translation_mm)
     solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup,
-                          fused_config=fused_config)
+                          fused_config=fused_config, tool_point_mm=args.tool_point_mm)
     # what the robot's poses are (--robot-poses, --robot-units, --setup) is checked against the
     # stations as they come, on a doubling schedule (O(1) amortised), and once more at the end
     raw_P, raw_Q, next_check, checked = [], [], 16, False
@@ -157,7 +157,7 @@ def run(args) -> int:
                      f"after {used} frames: the stations paired again")
                 unused = dict(solver.unused)
                 solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup,
-                                      fused_config=fused_config)
+                                      fused_config=fused_config, tool_point_mm=args.tool_point_mm)
                 solver.unused.update(unused)
                 ready = pairing.stations()
             cal, changed = None, False

@@ -120,7 +120,7 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     truth_X = None if session.truth is None else session.truth.get(
         "marker2gripper" if reading.setup == "eye-to-hand" else "cam2gripper")
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X, use_fused=not args.no_fuse,
-                          setup=reading.setup)
+                          setup=reading.setup, tool_point_mm=getattr(args, "tool_point_mm", None))
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
     n = len(session.frames)

@@ -124,7 +124,7 @@ def run(args) -> int:
     if args.rms == "truth" and truth is None:
         raise HandeyeError("--rms truth needs --truth TRUTH.yaml")
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth, use_fused=not args.no_fuse,
-                          setup=reading.setup)
+                          setup=reading.setup, tool_point_mm=args.tool_point_mm)
 
     poses = read_pose_file(args.poses, what="pose", warn=_warn, quaternion_order=camera_order)
     track, robot_rows_skipped, robot_layout = _read_robot(args.robot, args.max_gap, robot_order)

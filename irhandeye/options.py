@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["add_solve_arguments", "add_reading_arguments", "reading_from_args", "time_offset_value",
+__all__ = ["add_solve_arguments", "point_mm_value", "add_reading_arguments", "reading_from_args", "time_offset_value",
            "reading_options", "check_message", "check_notes", "quaternion_order_words", "other_order_words"]
 
 
@@ -22,6 +22,20 @@ def time_offset_value(text: str):
     return value
 
 
+def point_mm_value(text: str):
+    """``--tool-point-mm``: three finite numbers ``X,Y,Z`` (millimetres) as a tuple of floats."""
+    import argparse
+    import math
+
+    try:
+        value = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        value = ()
+    if len(value) != 3 or not all(math.isfinite(v) for v in value):
+        raise argparse.ArgumentTypeError(f"expected three numbers X,Y,Z in millimetres such as 0,0,400, got {text!r}")
+    return value
+
+
 def add_solve_arguments(parser) -> None:
     """The options of the calibration stage, the same on ``solve``, ``replay`` and ``calibrate``."""
     parser.add_argument("--policy", default="adaptive", metavar="NAME",
@@ -35,6 +49,10 @@ def add_solve_arguments(parser) -> None:
                              "estimated with X in a continuous session (0 where the robot is still at the "
                              "frames, as in stop-and-go, or where the estimate is within 3 std of 0); "
                              "a number fixes it")
+    parser.add_argument("--tool-point-mm", type=point_mm_value, default=None, metavar="X,Y,Z",
+                        help="the point, in the camera frame (mm), whose position std in the gripper frame "
+                             "(eye-to-hand: the base frame) the result gives beside X's (fused.std_at_point_mm); "
+                             "default the marker's mean position")
     parser.add_argument("--no-fuse", action="store_true",
                         help="the paper's per-calibration path: cam2gripper is the last selected "
                              "calibration (compared with the fused X in the summary)")

@@ -77,6 +77,8 @@ class SolvedEstimate:
         The truth, where known (``error_vs_truth``).
     setup : str
         ``"eye-in-hand"`` or ``"eye-to-hand"`` (the keys are renamed for the latter).
+    validation : tuple or None
+        ``calib.validation.result_keys``: the ``validation`` block (or None) and the point's std keys of ``fused``.
     """
 
     cam2gripper: np.ndarray
@@ -95,6 +97,7 @@ class SolvedEstimate:
     time_offset: tuple | None = None
     cam2gripper_true: np.ndarray | None = None
     setup: str = "eye-in-hand"
+    validation: tuple | None = None
 
 
 def result_dict(estimate: SolvedEstimate) -> dict:
@@ -128,6 +131,8 @@ def result_dict(estimate: SolvedEstimate) -> dict:
             r, t = x_std_with_offset(fused.std_rotation_deg, fused.std_translation_mm, est)
             fused_block["std_rotation_deg"], fused_block["std_translation_mm"] = _finite(r), _finite(t)
             fused_block["std_includes_time_offset"] = True
+    if estimate.validation is not None:
+        fused_block.update(estimate.validation[1])
     res = {
         "format": FORMAT,
         "setup": "eye-in-hand",
@@ -150,6 +155,7 @@ def result_dict(estimate: SolvedEstimate) -> dict:
         "fused": fused_block,
         "fused_history": estimate.fused_history,
         "history": estimate.history,
+        "validation": None if estimate.validation is None else estimate.validation[0],
         **offset_keys,
     }
     if source == "last calibration":

@@ -444,13 +444,15 @@ class StreamSolver:
     """
 
     def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None,
-                 use_fused: bool = True, setup: str = "eye-in-hand", fused_config=None) -> None:
+                 use_fused: bool = True, setup: str = "eye-in-hand", fused_config=None,
+                 tool_point_mm=None) -> None:
         from irhandeye.calib.conventions import SETUPS
         from irhandeye.calib.online import OnlineCalibrator
 
         if setup not in SETUPS:
             raise HandeyeError(f"--setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
         self.setup = setup
+        self.tool_point_mm = tool_point_mm  # --tool-point-mm: the point of fused.std_at_point_mm (camera frame)
 
         check_names(policy, rms)
         if rms == "truth" and cam2gripper_true is None:
@@ -542,7 +544,8 @@ class StreamSolver:
             unused=dict(self.unused), stations_rejected=cal.n_rejected,
             stations_dropped=cal.stations_dropped() if fused is not None else [],
             fused_history=self.fused_history, history=cal.history, time_offset=self._time_offset,
-            cam2gripper_true=self.cam2gripper_true, setup=self.setup)
+            cam2gripper_true=self.cam2gripper_true, setup=self.setup,
+            validation=_validation(cal, fused, self.setup, self.tool_point_mm, self._time_offset))
 
     def result(self, extra: dict | None = None, *, final: bool = True) -> dict:
         """The result dict (session format, "Calibration result"), the same keys from every command.
@@ -556,6 +559,24 @@ class StreamSolver:
         if extra:
             res.update(extra)
         return res
+
+
+def _validation(cal, fused, setup: str, tool_point_mm, time_offset):
+    """``SolvedEstimate.validation``: the held-out validation and the point's std (``calib.validation``), or None."""
+    stations = cal.fused_stations() if fused is not None else None
+    if stations is None:
+        return None
+    from irhandeye.calib.validation import result_keys
+
+    std = None  # eye-to-hand: the std of cam2base, the fit's
+    if setup == "eye-in-hand":
+        std = (fused.std_rotation_deg, fused.std_translation_mm)
+        est = None if time_offset is None else time_offset[2]
+        if est is not None and est.time_offset_s is not None:  # the std of the result, as result_dict has it
+            from irhandeye.calib.time_offset import x_std_with_offset
+
+            std = x_std_with_offset(*std, est)
+    return result_keys(*stations, fused, setup=setup, std=std, point_mm=tool_point_mm)
 
 
 def format_summary(res: dict) -> str:
@@ -607,6 +628,10 @@ def format_summary(res: dict) -> str:
         lines.append(f"  {label:<11} {num(fused.get('std_rotation_deg'), '.4f')} deg, "
                      f"{num(fused.get('std_translation_mm'), '.3f')} mm "
                      f"({fused.get('stations_used', '?')} stations)")
+        if fused.get("std_at_point_mm") is not None:
+            p = fused["point_mm"]
+            lines.append(f"  at point    {fused['std_at_point_mm']:.3f} mm at [{p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}] mm "
+                         f"in the camera frame ({fused.get('point_source')})")
         lines.append(f"  converged   {'yes' if fused.get('converged') else 'no'}")
     last = res.get("last_calibration")
     if last:
@@ -619,6 +644,7 @@ def format_summary(res: dict) -> str:
             if last["vs_fused_sigmas"] > 3.0:
                 lines.append(f"warning       the last calibration is {last['vs_fused_sigmas']:.1f} fused std from "
                              f"the fused X: two motions are a poor estimate; drop --no-fuse to use every station")
+    lines.extend(_validation_lines(res.get("validation")))
     if "time_offset_source" in res:
         lines.append(_time_offset_line(res))
     M = res.get(m_name)
@@ -631,6 +657,17 @@ def format_summary(res: dict) -> str:
     if err:
         lines.append(f"error vs truth {err['rotation_deg']:.4f} deg, {err['translation_mm']:.3f} mm")
     return "\n".join(lines)
+
+
+def _validation_lines(v) -> list[str]:
+    """The summary line of the held-out validation, and its warning (``calib.validation``)."""
+    if not v:
+        return []
+    lines = [f"validation    held-out stations ({v['method']}, {v['stations']}): marker within {v['rms_mm']:.3g} mm RMS "
+             f"({v['expected_rms_mm']:.3g} expected), {v['rms_deg']:.3g} deg ({v['expected_rms_deg']:.3g} expected)"]
+    if v.get("warning"):
+        lines.append(f"warning       {v['warning']}")
+    return lines
 
 
 def _time_offset_line(res: dict) -> str:

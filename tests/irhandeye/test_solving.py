@@ -119,7 +119,7 @@ def test_replay_and_solve_give_the_same_result_keys_and_numbers(tmp_path, capsys
     np.testing.assert_allclose(a["cam2gripper"], b["cam2gripper"], atol=1e-7)
     assert a["fused"].keys() == b["fused"].keys()
     for k, v in a["fused"].items():
-        assert b["fused"][k] == (pytest.approx(v, rel=1e-4) if isinstance(v, float) else v), k
+        assert b["fused"][k] == (pytest.approx(v, rel=1e-4, abs=1e-6) if isinstance(v, (float, list)) else v), k
     assert len(a["fused_history"]) == len(b["fused_history"]) >= 1
     assert a["frames_used"] == b["frames_used"]
     # and report draws the solve result's fused estimate (it used to find none in a solve result)
