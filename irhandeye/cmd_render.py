@@ -85,6 +85,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--toe-in", type=float, default=4.0, metavar="DEG", help="convergence of the cameras (default 4)")
     p.add_argument("--baseline", type=float, default=0.14, metavar="M", help="baseline in metres (default 0.14)")
     p.add_argument("--bit-depth", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
+    p.add_argument("--spot", choices=("gaussian", "disk-halo", "oblique", "crowded", "defocus"), default="gaussian",
+                   help="LED spot model: Gaussian (default), a saturated disk with a halo, elliptic at oblique "
+                        "views, with wide overlapping halos, or defocused (vision.render.SPOT_MODELS)")
     p.add_argument("--read-noise", type=float, default=None, metavar="DN", help="read noise, 8-bit DN (default 0.2)")
     p.add_argument("--robot-noise-mm", type=float, default=0.0, help="noise added to robot.csv positions, mm")
     p.add_argument("--robot-noise-deg", type=float, default=0.0, help="noise added to robot.csv rotations, degrees")
@@ -230,7 +233,7 @@ def run(args) -> int:
 
         X, M, gripper2base, frame_gripper2base = _eye_to_hand(
             np.random.default_rng([args.seed, 5]), X, M, gripper2base, frame_gripper2base, invert)
-    cfg = {"strays": args.strays, "hidden_prob": args.hidden_prob, "bit_depth": args.bit_depth}
+    cfg = {"strays": args.strays, "hidden_prob": args.hidden_prob, "bit_depth": args.bit_depth, "spot": args.spot}
     if args.read_noise is not None:
         cfg["read_noise"] = args.read_noise
     config = render.RenderConfig(**cfg)
@@ -244,6 +247,8 @@ def run(args) -> int:
         description += (f", approach {far:g} -> {near:g} m, {move}, {lo:g}-{hi:g} deg per station"
                         + ("" if args.approach_lateral is None else f", within {args.approach_lateral:g} m of the "
                            "marker's axis"))
+    if args.spot != "gaussian":
+        description += f", {args.spot} spots"
     if args.setup == "eye-to-hand":
         description += ", eye-to-hand (static camera, marker on the flange)"
     if args.time_offset != 0.0:

@@ -11,7 +11,11 @@ distortion of ``rig.yaml``; rectified views through ``R1``/``P1``/``P2``.
 Each spot is the integral of an (anisotropic) 2-D Gaussian over every pixel of
 a small window around the exact projected LED centre (OpenCV pixel convention:
 pixel ``(x, y)`` covers ``[x - 0.5, x + 0.5] x [y - 0.5, y + 0.5]``), so the
-intensity-weighted centroid of a clean spot is the projected centre.
+intensity-weighted centroid of a clean spot is the projected centre. Other
+spot models (``RenderConfig.spot``, :data:`SPOT_MODELS`) draw what real LEDs
+look like: a saturated disk with a wide halo, elliptic when seen obliquely,
+neighbours' halos overlapping, defocus; each is point-symmetric about the
+projected centre, which stays the truth.
 
 The session follows ``session-format.md``; the truth goes alongside:
 ``truth.yaml`` (``cam2gripper``, ``marker2base``), ``truth_frames.csv``
@@ -44,6 +48,8 @@ __all__ = [
     "render_spots",
     "render_views",
     "render_session",
+    "SpotModel",
+    "SPOT_MODELS",
     "FULL_SCALE",
 ]
 
@@ -100,6 +106,8 @@ class RenderConfig:
     """8 or 16 bits per pixel PNG."""
     png_compression: int = 9
     """``cv2.IMWRITE_PNG_COMPRESSION`` (with the RLE strategy: fast, small and deterministic)."""
+    spot: str = "gaussian"
+    """Spot model of the LEDs, a key of :data:`SPOT_MODELS` (strays stay Gaussian glints)."""
 
     def __post_init__(self):
         if self.bit_depth not in FULL_SCALE:
@@ -120,6 +128,60 @@ class RenderConfig:
             raise HandeyeError(f"strays must be an integer >= 0, got {self.strays!r}")
         if not 0 <= int(self.png_compression) <= 9:
             raise HandeyeError(f"png_compression must be 0..9, got {self.png_compression!r}")
+        if self.spot not in SPOT_MODELS:
+            raise HandeyeError(f"spot: expected one of {', '.join(SPOT_MODELS)}, got {self.spot!r}")
+
+
+@dataclass(frozen=True)
+class SpotModel:
+    """How an LED's spot looks, besides the Gaussian model of :class:`RenderConfig`.
+
+    A disk model draws the LED's dome as a uniform disk of radius
+    ``radius_m`` (projected at the LED's depth), its edge blurred by the lens
+    (``psf_sigma_px``) and by defocus, supersampled over every pixel, plus a
+    Gaussian halo of ``halo_fraction`` of the energy and ``halo_px`` sigma.
+    Every model is point-symmetric about the projected LED centre, so the
+    truth of ``truth_blobs.csv`` stays the centre of each spot, whatever
+    overlaps it.
+
+    Attributes
+    ----------
+    disk : bool
+        A disk (True) or the Gaussian spot of :class:`RenderConfig` (False).
+    radius_m : float
+        Radius of the bright dome, metres.
+    flux_gain : float
+        Multiplies ``led_flux`` (a disk model's near spots saturate).
+    halo_fraction, halo_px : float
+        Share of the energy in the halo, and its Gaussian sigma in pixels (the
+        lens's scatter: the same at every distance).
+    oblique : bool
+        The disk seen obliquely: an ellipse whose minor axis lies along the
+        image of the LED's axis (marker +z), shortened by the cosine of the
+        angle between that axis and the view direction.
+    defocus_px : float
+        Defocus: the disk edge blurred by this much more (Gaussian sigma,
+        pixels, in quadrature with the lens blur).
+    """
+
+    disk: bool = False
+    radius_m: float = 0.0025
+    flux_gain: float = 4.0
+    halo_fraction: float = 0.15
+    halo_px: float = 4.0
+    oblique: bool = False
+    defocus_px: float = 0.0
+
+
+#: Spot models of ``handeye render --spot``. ``gaussian`` is the renderer's model of
+#: :class:`RenderConfig` (the bundled fixtures); the others are saturated disks with halos.
+SPOT_MODELS = {
+    "gaussian": SpotModel(),
+    "disk-halo": SpotModel(disk=True),
+    "oblique": SpotModel(disk=True, oblique=True),
+    "crowded": SpotModel(disk=True, oblique=True, halo_fraction=0.35, halo_px=14.0),
+    "defocus": SpotModel(disk=True, oblique=True, defocus_px=2.5, halo_px=6.0),
+}
 
 
 # ---------------------------------------------------------------------------
@@ -328,6 +390,57 @@ def render_spots(shape, spots, *, halo_fraction: float = 0.0, halo_scale: float 
     return img
 
 
+def _render_disks(img: np.ndarray, disks, edge_sigma: float, supersample: int = 5) -> None:
+    """Add disk spots to ``img`` (float DN, in place), each supersampled over every pixel.
+
+    Parameters
+    ----------
+    img : (height, width) float64
+    disks : iterable of ``(u, v, energy, S)``
+        Centre (pixels), energy (DN * px^2) and the (2, 2) shape ``S``: the disk is
+        ``c + S q`` for ``|q| <= 1``, its edge blurred by a Gaussian of ``edge_sigma`` px
+        across it (the profile ``ndtr(d / edge_sigma)`` of the distance ``d`` inside
+        the edge along the ray from the centre).
+    """
+    h, w = img.shape
+    ss = int(supersample)
+    sub = (np.arange(ss) + 0.5) / ss - 0.5
+    for u, v, energy, S in disks:
+        if not (np.isfinite(u) and np.isfinite(v)) or energy <= 0:
+            continue
+        S = np.asarray(S, dtype=float)
+        r = int(np.ceil(np.linalg.norm(S, 2) + 4.5 * edge_sigma)) + 1
+        x0, y0 = max(int(np.floor(u)) - r, 0), max(int(np.floor(v)) - r, 0)
+        x1, y1 = min(int(np.floor(u)) + r + 1, w), min(int(np.floor(v)) + r + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        xs = (np.arange(x0, x1)[:, None] + sub[None, :]).ravel() - u  # (nx * ss,)
+        ys = (np.arange(y0, y1)[:, None] + sub[None, :]).ravel() - v
+        dx, dy = np.meshgrid(xs, ys)
+        q = np.linalg.solve(S, np.stack([dx.ravel(), dy.ravel()]))  # (2, m)
+        rho = np.maximum(np.hypot(q[0], q[1]), 1e-12)
+        radius = np.hypot(*(S @ (q / rho)))  # the edge's distance from the centre along each ray, px
+        prof = ndtr((1.0 - rho) * radius / edge_sigma).reshape(y1 - y0, ss, x1 - x0, ss).mean((1, 3))
+        total = prof.sum()
+        if total > 0:
+            img[y0:y1, x0:x1] += energy / total * prof
+
+
+def _disk_shape(model: SpotModel, f, z, cos_view, axis_px) -> np.ndarray:
+    """(2, 2) shape ``S`` of an LED's disk (see :func:`_render_disks`): radius
+    ``model.radius_m`` at depth ``z`` through focal lengths ``f = (fx, fy)``, foreshortened
+    by ``cos_view`` along the image direction ``axis_px`` of the LED's axis (oblique models)."""
+    fx, fy = float(f[0]), float(f[1])
+    r = model.radius_m / z
+    if not model.oblique:
+        return np.diag([fx * r, fy * r])
+    e = np.array([axis_px[0] / fx, axis_px[1] / fy])
+    n = np.hypot(*e)
+    e = e / n if n > 1e-12 and np.isfinite(n) else np.array([1.0, 0.0])
+    p = np.array([-e[1], e[0]])
+    return np.diag([fx, fy]) @ np.stack([p, e], 1) @ np.diag([r, r * max(float(cos_view), 0.05)])
+
+
 def _sensor(signal: np.ndarray, rng, config: RenderConfig) -> np.ndarray:
     """Add shot and read noise and the dark level, quantise and saturate: float DN -> uint8/uint16."""
     img = signal.copy()
@@ -424,13 +537,17 @@ def render_views(rig, marker_points, cam2marker, rng, *, config: RenderConfig = 
     stray_on = rng.random((2, k)) < config.stray_presence
     stray_flicker = rng.uniform(0.5, 1.0, (2, k))
 
+    model = SPOT_MODELS[config.spot]
+    if model.disk:  # the image direction of each LED's axis (marker +z), for the oblique disks
+        axis_uv, _ = project_points(rig, X[:n] + 1e-3 * marker2cam[:3, 2], rectified=rectified)
+        axis_uv = axis_uv - uv[:, :n]
     images, blobs = [], []
     for cam in (0, 1):
         to_cam = centres[cam] - pts
         dist = np.linalg.norm(to_cam, axis=1)
         cos_emit = np.clip(to_cam[:, 2] / dist, 0.0, 1.0)
         z = np.maximum(depth[cam], 1e-6)
-        spots = []
+        spots, disks = [], []
         for i in range(n + k):
             stray = i >= n
             u, v = uv[cam, i]
@@ -447,9 +564,19 @@ def render_views(rig, marker_points, cam2marker, rng, *, config: RenderConfig = 
                 sy = float(np.hypot(f[cam, 1] * config.led_radius_m / z[i], config.psf_sigma_px))
             if valid[cam, i] and np.isfinite(u) and np.isfinite(v):
                 blobs.append((cam, i - n if stray else i, int(stray), float(u), float(v), int(on)))
-            if on:
+            if on and model.disk and not stray:
+                e = energy * model.flux_gain
+                disks.append((u, v, e * (1.0 - model.halo_fraction),
+                              _disk_shape(model, f[cam], z[i], cos_emit[i], axis_uv[cam, i])))
+                if model.halo_fraction > 0:
+                    spots.append((u, v, e * model.halo_fraction, model.halo_px, model.halo_px))
+            elif on:
                 spots.append((u, v, energy, sx, sy))
-        signal = render_spots((h, w), spots, halo_fraction=config.halo_fraction, halo_scale=config.halo_scale)
+        if model.disk:  # strays keep their glints; the halos are spots of their own
+            signal = render_spots((h, w), spots)
+            _render_disks(signal, disks, float(np.hypot(config.psf_sigma_px, model.defocus_px)))
+        else:
+            signal = render_spots((h, w), spots, halo_fraction=config.halo_fraction, halo_scale=config.halo_scale)
         images.append(_sensor(signal, rng, config))
     return images[0], images[1], blobs
 
@@ -687,7 +814,9 @@ def render_session(
         "robot_noise_deg": float(robot_noise_deg),
         "setup": setup,
         **({"time_offset_s": offset} if offset != 0.0 else {}),
-        "config": {k: (float(v) if isinstance(v, float) else v) for k, v in asdict(config).items()},
+        # (the spot model only when not the default: the bundled fixtures' render.yaml stays as it was)
+        "config": {k: (float(v) if isinstance(v, float) else v) for k, v in asdict(config).items()
+                   if k != "spot" or v != RenderConfig.spot},
     }
     write_text_atomic(out / "render.yaml", yaml.safe_dump(settings, sort_keys=False), "render.yaml")
     write_session_yaml(out, rectified=rectified, setup=setup, description=description or
