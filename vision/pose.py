@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from irhandeye.calib.errors import HandeyeError
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,15 +95,19 @@ def kabsch_arrays(A, B, backend: str = "compiled"):
 
 
 def _kabsch_numpy(A, B):
-    """:func:`kabsch_arrays` in numpy: the SVD of the cross-covariance, Umeyama's sign fix,
-    the residuals computed from the fitted points."""
+    """:func:`kabsch_arrays` by ``scipy``'s ``Rotation.align_vectors`` on the centred points:
+    the proper fit, and the best reflecting one as the proper fit of the mirrored model
+    (``z -> -z``) followed by the mirror; the residuals computed from the fitted points."""
+    from scipy.spatial.transform import Rotation
+
     ca, cb = A.mean(0), B.mean(0)
     A0, B0 = A - ca, B - cb
-    U, _, Vt = np.linalg.svd(B0.T @ A0)
-    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
     out = []
-    for sign in (d, -d):
-        R = U @ np.diag([1.0, 1.0, sign]) @ Vt
+    for mirror in (np.ones(3), np.array([1.0, 1.0, -1.0])):
+        with warnings.catch_warnings():  # a planar or collinear layout: the fit is still the least-squares one
+            warnings.simplefilter("ignore", UserWarning)
+            rot, _ = Rotation.align_vectors(B0, A0 * mirror)
+        R = rot.as_matrix() * mirror
         r = B0 - A0 @ R.T
         out.append((R, np.sqrt((r * r).sum() / len(A))))
     (R, rms), (_, rms_improper) = out

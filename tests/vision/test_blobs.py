@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from irhandeye.vision.blobs import BlobConfig, _detect, detect_blobs, render_spots
+from irhandeye.vision.blobs import BlobConfig, _detect, detect_blobs
+
+from .conftest import render_spots
 
 SHAPE = (582, 752)
 

@@ -7,10 +7,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.transforms import invert, rotation_error_deg
-from irhandeye.vision.blobs import render_spots
 from irhandeye.vision.marker import make_marker
 from irhandeye.vision.pipeline import MarkerTracker
 from irhandeye.vision.rig import make_rig
+
+from .conftest import render_spots
 
 M5 = make_marker([[0, 0, 0], [0.1, 0.055, 0], [0.005, 0.08, 0], [0.135, 0.105, 0], [0.025, 0.02, 0.03]])
 M4 = make_marker(M5.points[:4])

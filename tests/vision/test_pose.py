@@ -45,6 +45,35 @@ def test_kabsch_recovers_the_transform_and_fixes_reflections(backend):
     np.testing.assert_allclose(f.R, r.as_matrix(), atol=1e-9)
 
 
+def _umeyama(A, B):
+    """Independent oracle: the SVD of the cross-covariance with Umeyama's sign fix; the
+    proper and the best reflecting fit's RMS residuals."""
+    A0, B0 = A - A.mean(0), B - B.mean(0)
+    U, _, Vt = np.linalg.svd(B0.T @ A0)
+    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    fits = [U @ np.diag([1.0, 1.0, s]) @ Vt for s in (d, -d)]
+    rms = [np.sqrt(((B0 - A0 @ R.T) ** 2).sum() / len(A)) for R in fits]
+    return fits[0], B.mean(0) - fits[0] @ A.mean(0), rms[0], rms[1]
+
+
+def test_kabsch_matches_the_umeyama_svd_on_random_layouts(backend):
+    kabsch, _ = _fns(backend)
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        A = rng.normal(size=(int(rng.integers(3, 8)), 3)) * 0.1
+        if k % 3 == 0:
+            A[:, 2] = 0.0  # coplanar, as the 4-LED marker
+        B = A @ Rotation.random(random_state=k).as_matrix().T + rng.normal(size=3)
+        B += rng.normal(0, (1e-5, 1e-3, 0.05)[k % 3], B.shape)
+        if k % 5 == 0:
+            B = B * [1, 1, -1]  # a mirror image
+        R, t, rms, rms_improper = _umeyama(A, B)
+        f = kabsch(A, B)
+        np.testing.assert_allclose(f.R, R, atol=1e-9)
+        np.testing.assert_allclose(f.t, t, atol=1e-9)
+        assert abs(f.rms - rms) < 1e-7 and abs(f.rms_improper - rms_improper) < 1e-7
+
+
 def test_refinement_reaches_the_least_squares_optimum(backend):
     kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(1)
