@@ -47,7 +47,7 @@ import numpy as np
 
 from irhandeye.vision.jit import check_backend, njit
 
-__all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_levels", "frame_thresholds", "render_spots"]
+__all__ = ["BlobConfig", "Blobs", "detect_blobs", "frame_levels", "frame_thresholds"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,14 @@ class BlobConfig:
         that is this elongated (though round enough for the shape filter), may
         be two overlapping spots, e.g. a stray glint on an LED: a fit of one
         and of two pixel-integrated Gaussians decides.
+    centre_fraction : float
+        The centre is the intensity centroid of the blob's part above this
+        fraction of its height over the local background (the median of its
+        window's outer ring); 0: of the part above ``T_c`` (``k_centroid``
+        noise sigmas over the frame's background).
+    centre_weights : {"level", "background"}
+        Weights of that centroid: the intensity above that level, or above the
+        local background (with ``centre_fraction`` 0, both are ``I - T_c``).
     """
 
     k_detect: float = 8.0
@@ -100,6 +108,8 @@ class BlobConfig:
     deblend_elongation: float = 1.35
     deblend_offset_px: float = 1.0
     deblend_min_area: int = 16
+    centre_fraction: float = 0.0
+    centre_weights: str = "level"
 
 
 @dataclass(frozen=True, eq=False)
@@ -371,10 +381,18 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
         # (a saturated plateau, or the crest of one spot: at the spot's centre unless
         # a second spot overlaps)
         Z = np.empty((3, nf, patch.shape[1]), np.float64)
-        np.subtract(patch, tc, out=Z[0])
-        np.maximum(Z[0], 0, out=Z[0])
-        np.greater(patch, thr, out=Z[1])
         pmax = patch.max(1)
+        frac, offset = _centre_args(cfg)
+        if frac > 0:  # the level from the window's peak and the median of its outer ring
+            bl = np.median(patch[:, B[:, 6] > 0], axis=1)
+            lev = bl + frac * (pmax - bl)
+            off = bl + offset * (lev - bl)
+            np.subtract(patch, off[:, None], out=Z[0])
+            Z[0][patch <= lev[:, None]] = 0.0
+        else:
+            np.subtract(patch, tc, out=Z[0])
+            np.maximum(Z[0], 0, out=Z[0])
+        np.greater(patch, thr, out=Z[1])
         np.greater_equal(patch, (pmax - 0.15 * (pmax - tc))[:, None], out=Z[2])
         mom = (Z.reshape(3 * nf, -1) @ B).tolist()  # 1, dx, dy, dx^2, dy^2, dx dy, ring
         mw = [(r[0], r[1], r[2], r[6]) for r in mom[:nf]]  # m0, sum dx w, sum dy w, ring weight
@@ -497,7 +515,9 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
     x1, y1 = min(x1, W - 1), min(y1, H - 1)
     roi = img[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
     n, lab, stats, _ = cv2.connectedComponentsWithStats((roi > thr).astype(np.uint8), connectivity=8)
-    nlo, lablo = cv2.connectedComponents((roi > tc).astype(np.uint8), connectivity=8)
+    frac, offset = _centre_args(cfg)
+    if frac == 0:
+        _, lablo = cv2.connectedComponents((roi > tc).astype(np.uint8), connectivity=8)
     found, rejected = [], 0
     h, w = roi.shape
     for k in range(1, n):
@@ -519,18 +539,31 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
                        or a / (4 * np.pi * np.sqrt(max(np.linalg.det(cov), 1e-12))) < cfg.min_compactness):
             rejected += 1
             continue
-        lo = lablo[ys[0], xs[0]]
-        own_lo = lablo == lo
+        if frac > 0:  # the level of the region: its peak over the median of the ring 3 px outside its box
+            bx0, by0, bx1, by1 = max(sx - 3, 0), max(sy - 3, 0), min(sx + sw + 2, w - 1), min(sy + shh + 2, h - 1)
+            ring = np.concatenate([roi[by0, bx0:bx1 + 1], roi[by1, bx0:bx1 + 1], roi[by0 + 1:by1, bx0],
+                                   roi[by0 + 1:by1, bx1]])
+            bl = float(np.median(ring))
+            top = int(np.argmax(roi[ys, xs]))
+            lev = bl + frac * (float(roi[ys[top], xs[top]]) - bl)
+            off = bl + offset * (lev - bl)
+            _, lablo = cv2.connectedComponents((roi > lev).astype(np.uint8), connectivity=8)
+            own_lo = lablo == lablo[ys[top], xs[top]]
+        else:
+            lev = off = tc
+            own_lo = lablo == lablo[ys[0], xs[0]]
         # the low-level region must hold this region only and not reach the ROI edge
         others = np.unique(lab[own_lo])
         lo_ok = len(others) <= 2 and not (own_lo[0].any() or own_lo[-1].any() or own_lo[:, 0].any()
                                          or own_lo[:, -1].any())
         if lo_ok:
             yy, xx = np.nonzero(own_lo)
-            wts = roi[yy, xx] - tc
+            wts = roi[yy, xx] - off
         else:
             yy, xx = ys, xs
-            wts = roi[yy, xx] - thr
+            wts = roi[yy, xx] - max(thr, lev) if frac > 0 else roi[yy, xx] - thr
+            keep = wts > 0
+            yy, xx, wts = yy[keep], xx[keep], wts[keep]
         s = wts.sum()
         found.append((x0 + (wts @ xx) / s, y0 + (wts @ yy) / s, a, float(roi[ys, xs].max())))
     return found, rejected
@@ -590,12 +623,24 @@ _ACCEPTED, _DEBLEND, _SLOW, _REJECTED = 0.0, 1.0, 2.0, 3.0
 _KERNEL_ARGS: dict = {}
 
 
+def _centre_args(cfg: BlobConfig) -> tuple[float, float]:
+    """``(centre_fraction, centre_offset)`` of the kernels: the level's fraction of the blob's
+    height, and the weights' offset as a fraction of the way from the background to it."""
+    if cfg.centre_weights not in ("level", "background"):
+        raise HandeyeError(f"centre_weights: expected level or background, got {cfg.centre_weights!r}")
+    f = float(cfg.centre_fraction)
+    if not 0.0 <= f < 1.0:
+        raise HandeyeError(f"centre_fraction: expected a number in [0, 1), got {cfg.centre_fraction!r}")
+    return f, 1.0 if cfg.centre_weights == "level" else 0.0
+
+
 def _kernel_args(cfg: BlobConfig) -> tuple:
     """The scalar arguments of :func:`_frame_regions` after the image and the sample step (cached)."""
     args = (float(cfg.k_detect), float(cfg.detect_fraction), float(cfg.k_centroid), _BAND_SHIFT,
             int(cfg.grid).bit_length() - 1, int(cfg.max_bright_pixels), int(cfg.border), int(cfg.window_cap),
             float(cfg.min_area), float(cfg.max_area), float(cfg.max_elongation) ** 2, float(cfg.min_compactness),
-            float(cfg.deblend_min_area), float(cfg.deblend_offset_px) ** 2, float(cfg.deblend_elongation) ** 2)
+            float(cfg.deblend_min_area), float(cfg.deblend_offset_px) ** 2, float(cfg.deblend_elongation) ** 2,
+            *_centre_args(cfg))
     if len(_KERNEL_ARGS) > 64:
         _KERNEL_ARGS.clear()
     _KERNEL_ARGS[cfg] = args
@@ -665,7 +710,8 @@ def _order_statistics(sample, ks):
 
 @njit
 def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift, sh, max_bright, border, window_cap,
-                   min_area, max_area, max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2):
+                   min_area, max_area, max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2,
+                   centre_fraction, centre_offset):
     """Steps 1-4 of :func:`detect_blobs`, compiled: one sweep over the image (two row
     streams, the top and the bottom half in turn) for the band maxima that also collects
     the background sample (every ``step``-th pixel of every
@@ -738,13 +784,14 @@ def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift,
             nbright += 1
     code, rows, h, rejected = _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
                                             window_cap, min_area, max_area, max_e2, min_compactness,
-                                            deblend_min_area, deblend_off2, deblend_e2)
+                                            deblend_min_area, deblend_off2, deblend_e2, centre_fraction,
+                                            centre_offset)
     return code, rows, h, rejected, bg, noise, thr0, thr, tc
 
 
 @njit
 def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border, window_cap, min_area, max_area,
-                  max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2):
+                  max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2, centre_fraction, centre_offset):
     """Steps 2-4 of :func:`detect_blobs` for the bright bands ``bands`` (band index, ascending).
 
     The same rules as the reference path (``cv2.threshold``, ``cv2.findNonZero``,
@@ -874,6 +921,7 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
         cen[i, 0], cen[i, 1], cen[i, 2] = ix, iy, hr
         hmax = max(hmax, hr)
     h = min(hmax + 5, window_cap)
+    ringv = np.empty(8 * h + 4)
     rows = np.zeros((nk, 13))
     for i in range(nk):
         ix, iy, hr = cen[i, 0], cen[i, 1], cen[i, 2]
@@ -887,33 +935,55 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
         if not (inside and hits == 1):
             rows[i, 0] = _SLOW
             continue
-        # window moments: weights max(I - tc, 0) (centre, outer ring), pixels above thr (area, shape)
+        # the centre's level and weight offset (:func:`centre_level`): from the window's peak and
+        # the median of its outer ring (the local background)
+        pk = 0.0
+        for y in range(wy0, wy1 + 1):
+            r = img[y]
+            for x in range(wx0, wx1 + 1):
+                v = float(r[x])
+                if v > pk:
+                    pk = v
+        lev, off = tc, tc
+        if centre_fraction > 0:
+            nr = 0
+            for y in range(wy0, wy1 + 1):
+                r = img[y]
+                if y == wy0 or y == wy1:
+                    for x in range(wx0, wx1 + 1):
+                        ringv[nr] = r[x]
+                        nr += 1
+                else:
+                    ringv[nr] = r[wx0]
+                    ringv[nr + 1] = r[wx1]
+                    nr += 2
+            bl = np.median(ringv[:nr])
+            lev = bl + centre_fraction * (pk - bl)
+            off = bl + centre_offset * (lev - bl)
+        # window moments: weights I - off above lev (centre, outer ring), pixels above thr (area, shape)
         m0 = sx = sy = ring = 0.0
         a = dx = dy = dxx = dyy = dxy = 0.0
-        pk = 0.0
         for y in range(wy0, wy1 + 1):
             r = img[y]
             fy = float(y - iy)
             edge_row = y == wy0 or y == wy1
             for x in range(wx0, wx1 + 1):
                 v = float(r[x])
-                if v > pk:
-                    pk = v
-                if v > tc:
-                    w = v - tc
-                    fx = float(x - ix)
+                fx = float(x - ix)
+                if v > lev:
+                    w = v - off
                     m0 += w
                     sx += w * fx
                     sy += w * fy
                     if edge_row or x == wx0 or x == wx1:
                         ring += w
-                    if v > thr:
-                        a += 1.0
-                        dx += fx
-                        dy += fy
-                        dxx += fx * fx
-                        dyy += fy * fy
-                        dxy += fx * fy
+                if v > thr:
+                    a += 1.0
+                    dx += fx
+                    dy += fy
+                    dxx += fx * fx
+                    dyy += fy * fy
+                    dxy += fx * fy
         rows[i, 3], rows[i, 4] = a, pk
         ok = min_area <= a <= max_area and ring <= 1e-3 * m0 and m0 > 0
         two = False
@@ -942,52 +1012,3 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
         else:
             rows[i, 0] = _REJECTED
     return _REGIONS, rows, h, rejected
-
-
-def render_spots(shape, centers, sigma, amplitude, *, background=10.0, noise=0.0, dtype=np.uint8,
-                 rng=None, full_scale=None) -> np.ndarray:
-    """Analytic test image: pixel-integrated Gaussian spots on a flat background.
-
-    Pixel ``(i, j)`` covers ``[j - 0.5, j + 0.5] x [i - 0.5, i + 0.5]``, so a
-    spot's true centre is exactly ``centers[k]`` in the convention of
-    :func:`detect_blobs` (pixel centres at integer coordinates). Values are
-    clipped to ``full_scale`` (saturation) and rounded.
-
-    Parameters
-    ----------
-    shape : (h, w)
-    centers : (n, 2) float, pixels.
-    sigma : float or (n,) float, pixels.
-    amplitude : float or (n,) float
-        Peak of the continuous Gaussian above the background (image units).
-    background, noise : float
-        Flat level and Gaussian noise sigma (image units).
-    dtype : numpy dtype, uint8 or uint16.
-    rng : numpy Generator, for the noise.
-    full_scale : float, default the dtype maximum.
-    """
-    from scipy.special import erf
-
-    h, w = shape
-    c = np.asarray(centers, dtype=float).reshape(-1, 2)
-    n = len(c)
-    sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))
-    amp = np.broadcast_to(np.asarray(amplitude, dtype=float), (n,))
-    img = np.full((h, w), float(background))
-    for (cx, cy), s, a in zip(c, sig, amp):
-        r = int(np.ceil(6 * s + 2))
-        x0, x1 = max(int(cx) - r, 0), min(int(cx) + r + 1, w)
-        y0, y1 = max(int(cy) - r, 0), min(int(cy) + r + 1, h)
-        if x0 >= x1 or y0 >= y1:
-            continue
-        xs = np.arange(x0, x1, dtype=float)
-        ys = np.arange(y0, y1, dtype=float)
-        k = np.sqrt(2.0) * s
-        gx = 0.5 * (erf((xs + 0.5 - cx) / k) - erf((xs - 0.5 - cx) / k))
-        gy = 0.5 * (erf((ys + 0.5 - cy) / k) - erf((ys - 0.5 - cy) / k))
-        img[y0:y1, x0:x1] += a * 2 * np.pi * s * s * np.outer(gy, gx)
-    if noise > 0:
-        rng = rng if rng is not None else np.random.default_rng(0)
-        img += rng.normal(0.0, noise, img.shape)
-    top = float(np.iinfo(dtype).max) if full_scale is None else float(full_scale)
-    return np.clip(np.rint(img), 0, top).astype(dtype)
