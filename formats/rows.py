@@ -46,7 +46,7 @@ def default_warn(line: str) -> None:
 
 
 def read_csv_rows(path, what: str, columns, *, header_text: str | None = None,
-                  warn: Callable[[str], None] | None = None):
+                  warn: Callable[[str], None] | None = None, header_out: list | None = None):
     """Rows of a CSV file whose header starts with ``columns``: the reading both session CSV readers share.
 
     Parameters
@@ -60,6 +60,8 @@ def read_csv_rows(path, what: str, columns, *, header_text: str | None = None,
         The header as the error message shows it (default ``",".join(columns)``).
     warn : callable(str), optional
         Receives one line per skipped row (default: print it to stderr).
+    header_out : list, optional
+        Receives the header's column names.
 
     Returns
     -------
@@ -91,6 +93,8 @@ def read_csv_rows(path, what: str, columns, *, header_text: str | None = None,
         got = ",".join(header) if header else "an empty line"
         raise HandeyeError(f"{path}: expected header {expected}, got {got[:80]}")
     width = len(header)
+    if header_out is not None:
+        header_out[:] = header
     warnings: list[str] = []
 
     def skip(lineno: int, why: str) -> None:

@@ -25,13 +25,17 @@ from irhandeye.formats.files import atomic_write
 from irhandeye.formats.rows import (MAX_ABS_TIME, MAX_ROTATION_VECTOR, absurd_translation, default_warn,
                                     read_csv_rows, time_order, time_unit_hint)
 
-__all__ = ["POSE_COLUMNS", "TRACK_HEADER", "PoseLog", "read_poses_csv", "write_track_csv"]
+__all__ = ["POSE_COLUMNS", "TRACK_HEADER", "COVARIANCE_COLUMNS", "PoseLog", "read_poses_csv", "write_track_csv"]
 
 
 #: Required leading columns of the pose CSV, in this order.
 POSE_COLUMNS = ("t", "ok", "x", "y", "z", "rx", "ry", "rz")
 #: The header ``handeye track`` writes.
 TRACK_HEADER = POSE_COLUMNS + ("residual_m",)
+#: Optional columns of the track CSV after these: the upper triangle, row by row, of each pose's
+#: (6, 6) covariance of (rotation vector rad, translation m), both in the marker frame
+#: (``vision.pose.pose_covariance``); empty where a row has none.
+COVARIANCE_COLUMNS = tuple(f"cov_{i}{j}" for i in range(6) for j in range(i, 6))
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,9 @@ class PoseLog:
         (one line in ``warnings`` names them all).
     lines : (n,) int ndarray or None
         Line number (from 1) of each pose in the file.
+    covariance : (n, 6, 6) float ndarray or None
+        Each pose's covariance (:data:`COVARIANCE_COLUMNS`), nan where its row has none; None
+        when the file has no such columns.
     """
 
     t: np.ndarray
@@ -64,6 +71,7 @@ class PoseLog:
     rows_without_marker: int = 0
     rows_duplicate: int = 0
     lines: np.ndarray | None = field(default=None, repr=False)
+    covariance: np.ndarray | None = field(default=None, repr=False)
 
 
 def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLog:
@@ -84,8 +92,12 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
     ValueError
         Missing or unreadable file, or a header other than ``t,ok,x,y,z,rx,ry,rz[,...]``.
     """
+    header: list[str] = []
     rows, skip, warnings = read_csv_rows(path, "pose", POSE_COLUMNS,
-                                         header_text=",".join(POSE_COLUMNS) + "[,residual_m]", warn=warn)
+                                         header_text=",".join(POSE_COLUMNS) + "[,residual_m]", warn=warn,
+                                         header_out=header)
+    cov_at = [header.index(c) for c in COVARIANCE_COLUMNS] if set(COVARIANCE_COLUMNS) <= set(header) else None
+    covs: list[np.ndarray] = []
     t_list: list[float] = []
     poses: list[list[float]] = []
     line_list: list[int] = []
@@ -128,12 +140,15 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
         t_list.append(t)
         poses.append(values)
         line_list.append(lineno)
+        if cov_at is not None:
+            covs.append(_covariance(fields, cov_at))
 
     rows_skipped = len(warnings)
     keep = time_order(t_list, line_list, duplicates, path, "pose", warnings, warn or default_warn)
     t_list = [t_list[k] for k in keep]
     poses = [poses[k] for k in keep]
     line_list = [line_list[k] for k in keep]
+    cov = np.array([covs[k] for k in keep]).reshape(-1, 6, 6) if cov_at is not None else None
     if duplicates:
         shown = ", ".join(str(k) for k in duplicates[:10]) + (", ..." if len(duplicates) > 10 else "")
         msg = (f"{path}: skipped {len(duplicates)} pose row(s) whose t an earlier row already has (the first kept): "
@@ -143,27 +158,47 @@ def read_poses_csv(path, *, warn: Callable[[str], None] | None = None) -> PoseLo
     P = pose_vector_to_matrix(np.array(poses)) if poses else np.zeros((0, 4, 4))
     return PoseLog(t=np.array(t_list, dtype=float), cam2marker=P.reshape(-1, 4, 4), rows_skipped=rows_skipped,
                    warnings=tuple(warnings), rows_without_marker=no_marker, rows_duplicate=len(duplicates),
-                   lines=np.array(line_list, dtype=int))
+                   lines=np.array(line_list, dtype=int), covariance=cov)
+
+
+def _covariance(fields, at) -> np.ndarray:
+    """A row's (6, 6) covariance from its upper-triangle fields at ``at``; nan unless all 21 are
+    finite numbers."""
+    try:
+        v = [float(fields[i]) for i in at]
+    except ValueError:
+        return np.full((6, 6), np.nan)
+    C = np.zeros((6, 6))
+    C[np.triu_indices(6)] = v
+    C = C + np.triu(C, 1).T
+    return C if np.all(np.isfinite(C)) else np.full((6, 6), np.nan)
 
 
 def write_track_csv(path, rows, what: str = "--out") -> Path:
-    """Write the track CSV ``t,ok,x,y,z,rx,ry,rz,residual_m`` (pose columns empty where not ok).
+    """Write the track CSV ``t,ok,x,y,z,rx,ry,rz,residual_m`` (pose columns empty where not ok),
+    and :data:`COVARIANCE_COLUMNS` when a row has a ``covariance``.
 
     Parameters
     ----------
     path : str or Path
-    rows : iterable of objects with ``t``, ``ok``, ``cam2marker`` ((4, 4) or None) and ``residual_m``
-        One per frame pair (``vision.track.TrackRow``).
+    rows : iterable of objects with ``t``, ``ok``, ``cam2marker`` ((4, 4) or None) and ``residual_m``,
+        and optionally ``covariance`` ((6, 6) or None). One per frame pair (``vision.track.TrackRow``).
 
     Written atomically (``formats.files.atomic_write``).
     """
+    rows = list(rows)
+    with_cov = any(getattr(r, "covariance", None) is not None for r in rows)
+    upper = np.triu_indices(6)
     with atomic_write(path, what, newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(TRACK_HEADER)
+        w.writerow(TRACK_HEADER + (COVARIANCE_COLUMNS if with_cov else ()))
         for r in rows:
+            cov = getattr(r, "covariance", None) if with_cov else None
+            extra = [f"{x:.6g}" for x in np.asarray(cov)[upper]] if cov is not None and r.ok else \
+                [""] * (len(COVARIANCE_COLUMNS) if with_cov else 0)
             if r.ok and r.cam2marker is not None:
                 v = matrix_to_pose_vector(r.cam2marker)
-                w.writerow([repr(float(r.t)), 1, *(f"{x:.9g}" for x in v), f"{r.residual_m:.6g}"])
+                w.writerow([repr(float(r.t)), 1, *(f"{x:.9g}" for x in v), f"{r.residual_m:.6g}", *extra])
             else:
-                w.writerow([repr(float(r.t)), 0, "", "", "", "", "", "", ""])
+                w.writerow([repr(float(r.t)), 0, "", "", "", "", "", "", "", *extra])
     return Path(path)

@@ -33,7 +33,7 @@ from irhandeye.vision.blobs import BlobConfig, detect_blobs
 from irhandeye.vision.identify import IdentifyConfig, identify
 from irhandeye.vision.jit import BackendChoice, cache_state, start_cache_warmer
 from irhandeye.vision.marker import MarkerModel
-from irhandeye.vision.pose import LED_OFF, RESIDUAL, RMS, fit_leds
+from irhandeye.vision.pose import LED_OFF, RESIDUAL, RMS, fit_leds, pose_covariance
 from irhandeye.vision.rig import StereoRig
 from irhandeye.vision.stereo import StereoConfig, disparity_range, plausible_pairs
 from irhandeye.vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
@@ -81,6 +81,9 @@ class FrameResult:
     n_leds : int
         LEDs used in the pose.
     reprojection_rms_px : float
+    covariance_px2 : (6, 6) or None
+        Covariance of ``cam2marker`` per unit variance (px^2) of the blob centres
+        (``vision.pose.pose_covariance``: rotation then translation, marker frame).
     """
 
     ok: bool
@@ -91,6 +94,14 @@ class FrameResult:
     n_right: int
     n_leds: int = 0
     reprojection_rms_px: float = float("nan")
+    covariance_px2: np.ndarray | None = None
+
+    @property
+    def centre_variance_px2(self) -> float:
+        """The centres' noise variance (px^2) this frame's residuals measure: the squared
+        reprojection residuals over their ``4 n_leds - 6`` degrees of freedom (nan below 2 LEDs)."""
+        dof = 4 * self.n_leds - 6
+        return 4 * self.n_leds * self.reprojection_rms_px ** 2 / dof if self.ok and dof > 0 else float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -282,7 +293,8 @@ class MarkerTracker:
             return self._fail(f"reprojection rms {f.rms_px:.2f} px", nl, nr)
         if f.code == RESIDUAL:
             return self._fail(f"3-D residual {f.residual_m * 1e3:.1f} mm", nl, nr)
-        return FrameResult(True, f.cam2marker, float(f.residual_m), "", nl, nr, int(f.n_leds), float(f.rms_px))
+        cov = pose_covariance(f.cam2marker, self._model[f.model_index], self._R1, self._P1, self._P2)
+        return FrameResult(True, f.cam2marker, float(f.residual_m), "", nl, nr, int(f.n_leds), float(f.rms_px), cov)
 
 
 #: ``backend="auto"`` runs numpy on a replay of at most this many frame pairs even with the kernels

@@ -24,7 +24,7 @@ import numpy as np
 from irhandeye.vision.jit import check_backend, njit
 
 __all__ = ["kabsch", "kabsch_arrays", "KabschFit", "refine_pose", "RefinedPose", "project_rectified_frame",
-           "fit_leds", "LedFit"]
+           "fit_leds", "LedFit", "pose_covariance"]
 
 _I4 = np.eye(4)
 _I4.setflags(write=False)
@@ -382,6 +382,66 @@ def _gauss_newton_numpy(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, 
         return _gauss_newton_steps(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol)
 
 
+def _jacobian(R, t, X, fx, fy, t1, t2):
+    """The rows of :func:`refine_pose`'s least squares at ``marker2rect = [R, t]``: the (3k, 6)
+    Jacobian of ``[u left (k), u right (k), sqrt(2) * mean row (k)]`` (principal points removed)
+    for the update ``exp([w, d])`` on the left, and those predictions (3k,)."""
+    w2 = np.sqrt(2.0)
+    Y = X @ R.T + t
+    x, y, z = Y[:, 0], Y[:, 1], Y[:, 2]
+    iz = 1.0 / z
+    a0 = fx * iz
+    rows, pred = [], []
+    for tt in (t1, t2):
+        pu = (fx * x + tt) * iz
+        cu = -pu * iz
+        rows.append(np.stack([y * cu, fx - x * cu, -y * a0, a0, np.zeros_like(x), cu], 1))
+        pred.append(pu)
+    pv = fy * iz * y
+    a1 = w2 * fy * iz
+    wcv = -w2 * pv * iz
+    rows.append(np.stack([y * wcv - w2 * fy, -x * wcv, x * a1, np.zeros_like(x), a1, wcv], 1))
+    pred.append(w2 * pv)
+    return np.concatenate(rows), np.concatenate(pred)
+
+
+def pose_covariance(cam2marker, model, R1, P1, P2) -> np.ndarray:
+    """Covariance of a fitted ``cam2marker`` per unit variance of the rectified centres.
+
+    The inverse of ``J^T J``, ``J`` the Jacobian of :func:`refine_pose`'s
+    reprojections (both images) at the pose: times the centres' noise variance
+    (px^2, each coordinate), the covariance of the pose fit. The depth error
+    along the viewing ray, from the disparity, is far larger than across it.
+
+    Parameters
+    ----------
+    cam2marker : (4, 4) float, the left camera in the marker frame (``x_rect = R1 x_cam``).
+    model : (k, 3) float, the LEDs of the fit, marker frame, metres (k >= 3).
+    R1 : (3, 3), P1, P2 : (3, 4) the rectification.
+
+    Returns
+    -------
+    (6, 6) float, (rad^2, m^2) per px^2, of ``d = (rotation, translation)``, both in
+    the marker frame: ``R_true = Rotation.from_rotvec(d[:3]) * R`` and
+    ``t_true = t + d[3:]`` for ``cam2marker = [R, t]``. Infinite where the
+    fit does not determine the pose.
+    """
+    T = np.asarray(cam2marker, dtype=float)
+    P1, P2 = np.asarray(P1, dtype=float), np.asarray(P2, dtype=float)
+    # marker2rect = [R1 R^T, -R1 R^T t]
+    Rm = np.asarray(R1, dtype=float) @ T[:3, :3].T
+    tm = -Rm @ T[:3, 3]
+    J, _ = _jacobian(Rm, tm, np.asarray(model, dtype=float).reshape(-1, 3), P1[0, 0], P1[1, 1], P1[0, 3], P2[0, 3])
+    try:
+        C = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), np.inf)
+    # marker2rect <- exp([w, d]) marker2rect moves cam2marker by (-Rm^T w, -Rm^T d) (first order)
+    G = np.zeros((6, 6))
+    G[:3, :3] = G[3:, 3:] = -Rm.T
+    return G @ C @ G.T
+
+
 def _gauss_newton_steps(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, tol):
     from scipy.spatial.transform import Rotation
 
@@ -390,23 +450,8 @@ def _gauss_newton_steps(R0, t0, X, o, fx, fy, cx1, cy, cx2, t1, t2, iterations, 
     converged = False
     it = 0
     for it in range(1, iterations + 1):
-        Y = X @ R.T + t
-        x, y, z = Y[:, 0], Y[:, 1], Y[:, 2]
-        iz = 1.0 / z
-        a0 = fx * iz
-        rows, res = [], []
-        for side, (tt, cc, col) in enumerate(((t1, cx1, 0), (t2, cx2, 2))):
-            pu = (fx * x + tt) * iz
-            cu = -pu * iz
-            rows.append(np.stack([y * cu, fx - x * cu, -y * a0, a0, np.zeros_like(x), cu], 1))
-            res.append(pu - (o[:, col] - cc))
-        pv = fy * iz * y
-        a1 = w2 * fy * iz
-        wcv = -w2 * pv * iz
-        rows.append(np.stack([y * wcv - w2 * fy, -x * wcv, x * a1, np.zeros_like(x), a1, wcv], 1))
-        res.append(w2 * (pv - (0.5 * (o[:, 1] + o[:, 3]) - cy)))
-        J = np.concatenate(rows)
-        r = np.concatenate(res)
+        J, pred = _jacobian(R, t, X, fx, fy, t1, t2)
+        r = pred - np.concatenate([o[:, 0] - cx1, o[:, 2] - cx2, w2 * (0.5 * (o[:, 1] + o[:, 3]) - cy)])
         A = J.T @ J
         try:
             Lc = np.linalg.cholesky(A)
@@ -442,6 +487,7 @@ class LedFit:
     rms_px : float, RMS reprojection residual.
     n_leds : int, LEDs of the pose.
     worst_led : int, worst_px : float, the LED that failed (``LED_OFF``).
+    model_index : (n_leds,) int, the LEDs of the pose.
     """
 
     code: int
@@ -451,6 +497,7 @@ class LedFit:
     n_leds: int
     worst_led: int
     worst_px: float
+    model_index: np.ndarray
 
 
 #: :func:`fit_leds` outcomes.
@@ -515,22 +562,22 @@ def _fit_leds_numpy(marker2rect, model, mi, pi, O, Xr, R1, P1, P2, need, max_rep
         if not e[worst] > max_reproj2 and not nan.any():
             break
         if len(mi) - 1 < need:
-            return LED_OFF, eye, np.nan, np.nan, len(mi), int(mi[worst]), float(np.sqrt(e[worst]))
+            return LED_OFF, eye, np.nan, np.nan, len(mi), int(mi[worst]), float(np.sqrt(e[worst])), mi
         keep = np.arange(len(mi)) != worst
         mi, pi = mi[keep], pi[keep]
     k = len(mi)
     R, t = fit.marker2rect[:3, :3], fit.marker2rect[:3, 3]
     rms = fit.rms_px
     if not np.isfinite(rms) or rms > max_rms:
-        return RMS, eye, np.nan, rms, k, -1, np.nan
+        return RMS, eye, np.nan, rms, k, -1, np.nan, mi
     d = Xr[pi] - (model[mi] @ R.T + t)
     residual = float(np.sqrt((d * d).sum() / k))
     if residual > fit_rms:
-        return RESIDUAL, eye, residual, rms, k, -1, np.nan
+        return RESIDUAL, eye, residual, rms, k, -1, np.nan, mi
     cam2marker = eye.copy()
     cam2marker[:3, :3] = R.T @ R1
     cam2marker[:3, 3] = -(R.T @ t)
-    return FIT_OK, cam2marker, residual, rms, k, -1, np.nan
+    return FIT_OK, cam2marker, residual, rms, k, -1, np.nan, mi
 
 
 @njit
@@ -547,6 +594,7 @@ def _fit_leds(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t
     rms : float, px, RMS reprojection residual.
     n_leds : int, LEDs of the pose.
     worst_led : int, worst_px : float, the LED that failed (``LED_OFF``).
+    mi : (n_leds,) int, the LEDs of the pose.
     """
     cam2marker = np.eye(4)
     mi = mi.copy()
@@ -579,7 +627,7 @@ def _fit_leds(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t
         if e_worst <= max_reproj2:
             break
         if k - 1 < need:
-            return LED_OFF, cam2marker, np.nan, np.nan, k, mi[worst], np.sqrt(e_worst)
+            return LED_OFF, cam2marker, np.nan, np.nan, k, mi[worst], np.sqrt(e_worst), mi
         keep = np.arange(k) != worst
         mi = mi[keep]
         pi = pi[keep]
@@ -590,7 +638,7 @@ def _fit_leds(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t
             ss += res[i, c] * res[i, c]
     rms = np.sqrt(ss / (4 * k))
     if not np.isfinite(rms) or rms > max_rms:
-        return RMS, cam2marker, np.nan, rms, k, -1, np.nan
+        return RMS, cam2marker, np.nan, rms, k, -1, np.nan, mi
     # residual: triangulated LEDs vs the fitted model (rotation invariant: rectified frame)
     ss = 0.0
     for i in range(k):
@@ -600,10 +648,10 @@ def _fit_leds(marker2rect, model, mi, pi, O, Xr, R1, fx, fy, cx1, cy, cx2, t1, t
             ss += d * d
     residual = np.sqrt(ss / k)
     if residual > fit_rms:
-        return RESIDUAL, cam2marker, residual, rms, k, -1, np.nan
+        return RESIDUAL, cam2marker, residual, rms, k, -1, np.nan, mi
     # marker2cam = [R1^T R, R1^T t]; cam2marker is its inverse: [R^T R1, -R^T t]
     for a in range(3):
         for b in range(3):
             cam2marker[a, b] = R[0, a] * R1[0, b] + R[1, a] * R1[1, b] + R[2, a] * R1[2, b]
         cam2marker[a, 3] = -(R[0, a] * t[0] + R[1, a] * t[1] + R[2, a] * t[2])
-    return FIT_OK, cam2marker, residual, rms, k, -1, np.nan
+    return FIT_OK, cam2marker, residual, rms, k, -1, np.nan, mi

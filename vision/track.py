@@ -5,7 +5,9 @@ not a single-channel 8/16-bit PNG, the wrong size or an absurd one, a bit
 depth other than the session's) are skipped with one warning line each and
 counted, checked from the PNG header before decoding where it can be; rows of ``frames.csv`` that the session
 reader left out count as skipped too. The output is the spec's track CSV,
-``t,ok,x,y,z,rx,ry,rz,residual_m``.
+``t,ok,x,y,z,rx,ry,rz,residual_m`` and the covariance of each pose: the fit's
+(``vision.pose.pose_covariance``) times the centres' noise variance, pooled over
+the session's fit residuals.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 from irhandeye.calib.errors import HandeyeError
 
 import contextlib
+import dataclasses
 import os
 import stat
 import struct
@@ -29,13 +32,16 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 @dataclass(frozen=True, eq=False)
 class TrackRow:
-    """One frame pair: ``cam2marker`` (4, 4) or None, residual in metres, reason when not ok."""
+    """One frame pair: ``cam2marker`` (4, 4) or None, residual in metres, reason when not ok, and
+    the (6, 6) covariance of ``cam2marker`` or None (``vision.pose.pose_covariance``'s order and
+    frame, rad and m)."""
 
     t: float
     ok: bool
     cam2marker: np.ndarray | None
     residual_m: float
     reason: str = ""
+    covariance: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,6 +328,7 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
         warn(line)
     skipped = int(session.frame_rows_skipped)
     rows, read = [], []
+    unit = []  # (row, covariance per px^2, LEDs, reprojection rms) of the frames with a pose
     depth = None
     total = len(session.frames)
     quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
@@ -350,8 +357,17 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
                 row = TrackRow(f.t, r.ok, r.cam2marker, r.residual_m, r.reason)
                 rows.append(row)
                 read.append(f)
+                if r.ok:
+                    unit.append((len(rows) - 1, r.covariance_px2, r.n_leds, r.reprojection_rms_px))
             if progress is not None:
                 progress(i + 1, total, row)
+    # the centres' noise, pooled over the session's fits (4 k - 6 degrees of freedom each)
+    dof = sum(4 * k - 6 for _, _, k, _ in unit)
+    if dof > 0:
+        var = sum(4 * k * rms ** 2 for _, _, k, rms in unit) / dof
+        for i, cov, _, _ in unit:
+            if cov is not None:
+                rows[i] = dataclasses.replace(rows[i], covariance=var * cov)
     mismatch = ""
     lost = [f for f, r in zip(read, rows) if not r.ok]
     found = [(f, r.residual_m) for f, r in zip(read, rows) if r.ok]

@@ -97,6 +97,30 @@ def test_write_track_csv_format(tmp_path):
 
     log = read_poses_csv(p)
     assert len(log.t) == 1 and np.allclose(log.cam2marker[0], T, atol=1e-8)
+    assert log.covariance is None  # a file without the covariance columns
+
+
+def test_track_csv_covariance_columns_round_trip(tmp_path):
+    from irhandeye.formats.track_csv import COVARIANCE_COLUMNS, read_poses_csv
+    from irhandeye.vision.track import TrackRow
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    C = A @ A.T * 1e-2
+    T = pose_vector_to_matrix([0.1, -0.2, 0.9, 0.3, -0.1, 2.0])
+    rows = [TrackRow(0.5, True, T, 2e-4, covariance=C), TrackRow(1.0, False, None, float("nan"), "3 points"),
+            TrackRow(1.5, True, T, 2e-4)]
+    p = write_track_csv(tmp_path / "poses.csv", rows)
+    got = list(csv.reader(open(p)))
+    assert got[0][9:] == list(COVARIANCE_COLUMNS) and len(COVARIANCE_COLUMNS) == 21
+    assert got[0][9] == "cov_00" and got[0][14] == "cov_05" and got[0][15] == "cov_11" and got[0][-1] == "cov_55"
+    assert float(got[1][9 + 1]) == pytest.approx(C[0, 1], rel=1e-5)  # upper triangle, row by row
+    assert float(got[1][9 + 6]) == pytest.approx(C[1, 1], rel=1e-5)
+    assert got[2][9:] == [""] * 21 and got[3][9:] == [""] * 21
+    log = read_poses_csv(p)
+    assert log.covariance.shape == (2, 6, 6)
+    np.testing.assert_allclose(log.covariance[0], C, rtol=1e-5, atol=0)
+    assert np.isnan(log.covariance[1]).all()  # a pose without one
 
 
 def _png_with_header(width, height, depth=8):
