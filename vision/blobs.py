@@ -489,9 +489,24 @@ def _deblend(img, ix, iy, h, bg, tc, c0, moments, W, H):
     a1, a2 = two.x[2], two.x[6]
     sep = np.hypot(two.x[0] - two.x[4], two.x[1] - two.x[5])
     inside = all(x0 <= two.x[i] < x1 and y0 <= two.x[i + 1] < y1 for i in (0, 4))
-    if two.success and inside and a1 > 0 and a2 > 0 and sep > 1.0 and two.cost < 0.5 * one.cost:
+    if two.success and inside and a1 > 0 and a2 > 0 and sep > 1.0 and two.cost < 0.5 * one.cost and \
+            _two_peaks(two.x):
         return [(float(two.x[0]), float(two.x[1])), (float(two.x[4]), float(two.x[5]))]
     return None
+
+
+def _two_peaks(p) -> bool:
+    """Whether two fitted spots ``p`` (``cx, cy, energy, sigma`` each, as :func:`_deblend`'s) make
+    two peaks: a dip of at least 5 % between their centres. One spot that is no Gaussian (a
+    saturated or elongated disk) fits two overlapping Gaussians better than one, without a dip."""
+    s = np.linspace(0.0, 1.0, 41)
+    x = p[0] + s * (p[4] - p[0])
+    y = p[1] + s * (p[5] - p[1])
+    v = np.zeros_like(s)
+    for j in (0, 4):
+        sg = abs(p[j + 3]) + 0.3
+        v += p[j + 2] / (sg * sg) * np.exp(-0.5 * ((x - p[j]) ** 2 + (y - p[j + 1]) ** 2) / (sg * sg))
+    return bool(v.min() < 0.95 * min(v[0], v[-1]))
 
 
 def _assemble(res, bg, noise, thr, rejected) -> Blobs:
