@@ -1,7 +1,8 @@
 """Blob centre estimators on every spot model of the renderer: centre error, pose p95 and X error.
 
 Renders stop-and-go sessions (752x582, raw views with lens distortion, toe-in 6
-degrees, the 5-LED marker, 2 strays, hidden LEDs) with every spot model of
+degrees, the 5-LED marker, 2 strays, hidden LEDs; every other session with a
+noisy sensor, ``--read-noise 1.5``) with every spot model of
 ``handeye render --spot`` (``vision.render.SPOT_MODELS``) and several seeds,
 then runs on the same frames:
 
@@ -132,8 +133,9 @@ def main(argv=None) -> int:
             seed = 9300 + 10 * list(SPOT_MODELS).index(spot) + j
             path = root / f"{spot}-{seed}"
             if not (path / "truth_frames.csv").exists():
+                noise = ["--read-noise", "1.5"] if j % 2 else []  # every other session: a noisy sensor
                 render(path, "752x582", args.frames, seed, ["--toe-in", "6", "--marker", "5", "--hidden-prob", "0.1",
-                                                            "--spot", spot])
+                                                            "--spot", spot, *noise])
             res = run_session(path, cands)
             rows.append((spot, seed, res))
             ref = res["reference"]
