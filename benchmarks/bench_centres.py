@@ -7,9 +7,13 @@ noisy sensor, ``--read-noise 1.5``) with every spot model of
 then runs on the same frames:
 
 * the pipeline (``vision.pipeline.MarkerTracker``) with each candidate centre
-  rule of ``vision.blobs.BlobConfig`` (``centre_fraction``, ``centre_weights``;
-  ``noise floor`` is the rule of weights above ``T_c``, ``k_centroid`` noise
-  sigmas over the frame's background);
+  rule of ``vision.blobs.BlobConfig`` (``centre_background``, ``centre_fraction``,
+  ``centre_weights``): ``noise floor``, weights above ``T_c``, ``k_centroid``
+  noise sigmas over the frame's background; ``local floor``, the same contrast
+  over each blob's local background; ``level F``, the part above F of the blob's
+  height over its local background, weights above that level (``bg F``: above the
+  background); ``before``, the noise floor with the deblender as it was (any better
+  fit of two Gaussians splits a blob);
 * the plain reference: threshold, connected components, the intensity centroid
   (weights ``I - b``) of each blob's part above a quarter of its height over
   the local background ``b``, correspondences from ``truth_blobs.csv``, the pose
@@ -51,13 +55,13 @@ from irhandeye.vision.track import read_frame_image  # noqa: E402
 
 #: Candidate centre rules: name -> BlobConfig fields.
 CANDIDATES = {
-    "noise floor": {"centre_fraction": 0.0},
-    "level 10 %": {"centre_fraction": 0.10, "centre_weights": "level"},
-    "level 25 %": {"centre_fraction": 0.25, "centre_weights": "level"},
-    "level 50 %": {"centre_fraction": 0.50, "centre_weights": "level"},
+    "before": {"centre_background": "frame"},  # and without the deblender's two-peak check
+    "noise floor": {"centre_background": "frame"},
+    "local floor": {"centre_background": "local"},
+    "level 10 %": {"centre_fraction": 0.10},
+    "level 25 %": {"centre_fraction": 0.25},
     "bg 10 %": {"centre_fraction": 0.10, "centre_weights": "background"},
     "bg 25 %": {"centre_fraction": 0.25, "centre_weights": "background"},
-    "bg 50 %": {"centre_fraction": 0.50, "centre_weights": "background"},
 }
 
 
@@ -84,6 +88,8 @@ def run_session(path: Path, candidates):
     P_true = pose_vector_to_matrix(data[:, 1:7])
     Q = M_true @ P_true @ invert(X_true)  # gripper2base of each frame (eye-in-hand, exact)
     tb = _truth_blob_table(s)
+    from irhandeye.vision import blobs
+
     trackers = {k: MarkerTracker(s.rig, s.marker, PipelineConfig(blobs=BlobConfig(**v))) for k, v in candidates.items()}
     names = [*candidates, "reference"]
     poses = {k: [] for k in names}
@@ -92,12 +98,17 @@ def run_session(path: Path, candidates):
         left, right = read_frame_image(f.left), read_frame_image(f.right)
         tl, tr = tb.get((f.t, "left"), {}), tb.get((f.t, "right"), {})
         for k, tracker in trackers.items():
-            r = tracker.process(left, right)
+            two_peaks = blobs._two_peaks
+            if k == "before":  # the detector as it was: any better two-spot fit splits a blob
+                blobs._two_peaks = lambda p: True
+            try:
+                r = tracker.process(left, right)
+                found = detect_blobs(left, tracker.config.blobs).centers, detect_blobs(right, tracker.config.blobs).centers
+            finally:
+                blobs._two_peaks = two_peaks
             poses[k].append(r.cam2marker if r.ok else None)
-            cfg = tracker.config.blobs
-            for img, tt in ((left, tl), (right, tr)):
-                cerr[k] += [float(np.hypot(*(np.asarray(uv) - tt[i]))) for i, uv in
-                            label(detect_blobs(img, cfg).centers, tt).items()]
+            for c, tt in zip(found, (tl, tr)):
+                cerr[k] += [float(np.hypot(*(np.asarray(uv) - tt[i]))) for i, uv in label(c, tt).items()]
         pl, pr = label(plain_centroids(left), tl), label(plain_centroids(right), tr)
         cerr["reference"] += [float(np.hypot(*(np.asarray(uv) - tl[i]))) for i, uv in pl.items()]
         cerr["reference"] += [float(np.hypot(*(np.asarray(uv) - tr[i]))) for i, uv in pr.items()]

@@ -17,11 +17,14 @@ One frame, one read of the image, no full-image work in Python:
    few microseconds instead of a full-resolution labelling);
 4. each region is measured on a square window of the full-resolution image:
    area and second moments of the pixels above the threshold, and the centre
-   as the thresholded intensity centroid,
-   weights ``max(I - T_c, 0)`` with ``T_c = bg + k_centroid * noise``. For a
+   as the intensity centroid of the part above a level ``L``, weights
+   ``max(I - L, 0)``: ``L = b + (T_c - bg)``, the contrast ``T_c = bg +
+   k_centroid * noise`` over the local background ``b`` (the median of the
+   window's outer ring; ``centre_background``, ``centre_fraction``). For a
    blob symmetric about its true centre (saturated or not) these weights are
-   symmetric too, so the centroid is unbiased; the window must hold every
-   pixel above ``T_c`` (checked on its outer ring).
+   symmetric too, so the centroid is unbiased, and a pedestal under the blob
+   (the glow of a neighbouring LED) stays out of it; the window must hold
+   every pixel above ``L`` (checked on its outer ring).
    Regions that look like two blobs (elongated, hollow), that share their
    window with another region or do not fit in it go through an exact
    connected-component pass on their own ROI.
@@ -84,14 +87,20 @@ class BlobConfig:
         that is this elongated (though round enough for the shape filter), may
         be two overlapping spots, e.g. a stray glint on an LED: a fit of one
         and of two pixel-integrated Gaussians decides.
+    centre_background : {"local", "frame"}
+        The centre is the intensity centroid of the blob's part above a level
+        ``L``: ``"local"``, ``L = b + max(centre_fraction * (peak - b), T_c -
+        bg)``, over the local background ``b`` (the median of the blob's
+        window's outer ring), so that the glow of neighbouring LEDs under a
+        blob stays out of its centre; ``"frame"``, ``L = T_c`` (``k_centroid``
+        noise sigmas over the frame's background ``bg``). Chosen by
+        ``benchmarks/bench_centres.py`` over every spot model of the renderer
+        (the README's table).
     centre_fraction : float
-        The centre is the intensity centroid of the blob's part above this
-        fraction of its height over the local background (the median of its
-        window's outer ring); 0: of the part above ``T_c`` (``k_centroid``
-        noise sigmas over the frame's background).
+        A fraction of the blob's height the level does not go below (local background).
     centre_weights : {"level", "background"}
-        Weights of that centroid: the intensity above that level, or above the
-        local background (with ``centre_fraction`` 0, both are ``I - T_c``).
+        Weights of that centroid: the intensity above the level, or above the
+        local background.
     """
 
     k_detect: float = 8.0
@@ -108,6 +117,7 @@ class BlobConfig:
     deblend_elongation: float = 1.35
     deblend_offset_px: float = 1.0
     deblend_min_area: int = 16
+    centre_background: str = "local"
     centre_fraction: float = 0.0
     centre_weights: str = "level"
 
@@ -382,10 +392,10 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
         # a second spot overlaps)
         Z = np.empty((3, nf, patch.shape[1]), np.float64)
         pmax = patch.max(1)
-        frac, offset = _centre_args(cfg)
-        if frac > 0:  # the level from the window's peak and the median of its outer ring
+        local, frac, offset = _centre_args(cfg)
+        if local:  # the level from the window's peak and the median of its outer ring
             bl = np.median(patch[:, B[:, 6] > 0], axis=1)
-            lev = bl + frac * (pmax - bl)
+            lev = bl + np.maximum(frac * (pmax - bl), tc - bg_level)
             off = bl + offset * (lev - bl)
             np.subtract(patch, off[:, None], out=Z[0])
             Z[0][patch <= lev[:, None]] = 0.0
@@ -435,7 +445,7 @@ def _measure(img, boxes, all_boxes, thr, tc, cfg, W, H, bg_level=0.0):
     for k in slow:
         ix, iy, hr = cen[k]
         hk = int(min(max(hr + 5, 2 * hr + 2), cfg.window_cap))
-        found, rej = _exact_regions(img, thr, tc, ix - hk, iy - hk, ix + hk, iy + hk, cfg, W, H)
+        found, rej = _exact_regions(img, thr, tc, ix - hk, iy - hk, ix + hk, iy + hk, cfg, W, H, bg_level)
         extra.extend(found)
         rejected += rej
     return out, extra, rejected
@@ -521,7 +531,7 @@ def _assemble(res, bg, noise, thr, rejected) -> Blobs:
                  int(rejected + rej))
 
 
-def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
+def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H, bg):
     """Exact connected regions above ``thr`` in a ROI, each centred on its own
     region above ``tc`` (or above ``thr`` where neighbours merge at ``tc``)."""
     import cv2
@@ -530,8 +540,8 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
     x1, y1 = min(x1, W - 1), min(y1, H - 1)
     roi = img[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
     n, lab, stats, _ = cv2.connectedComponentsWithStats((roi > thr).astype(np.uint8), connectivity=8)
-    frac, offset = _centre_args(cfg)
-    if frac == 0:
+    local, frac, offset = _centre_args(cfg)
+    if not local:
         _, lablo = cv2.connectedComponents((roi > tc).astype(np.uint8), connectivity=8)
     found, rejected = [], 0
     h, w = roi.shape
@@ -554,13 +564,13 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
                        or a / (4 * np.pi * np.sqrt(max(np.linalg.det(cov), 1e-12))) < cfg.min_compactness):
             rejected += 1
             continue
-        if frac > 0:  # the level of the region: its peak over the median of the ring 3 px outside its box
+        if local:  # the level of the region: its peak over the median of the ring 3 px outside its box
             bx0, by0, bx1, by1 = max(sx - 3, 0), max(sy - 3, 0), min(sx + sw + 2, w - 1), min(sy + shh + 2, h - 1)
             ring = np.concatenate([roi[by0, bx0:bx1 + 1], roi[by1, bx0:bx1 + 1], roi[by0 + 1:by1, bx0],
                                    roi[by0 + 1:by1, bx1]])
             bl = float(np.median(ring))
             top = int(np.argmax(roi[ys, xs]))
-            lev = bl + frac * (float(roi[ys[top], xs[top]]) - bl)
+            lev = bl + max(frac * (float(roi[ys[top], xs[top]]) - bl), tc - bg)
             off = bl + offset * (lev - bl)
             _, lablo = cv2.connectedComponents((roi > lev).astype(np.uint8), connectivity=8)
             own_lo = lablo == lablo[ys[top], xs[top]]
@@ -576,7 +586,7 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H):
             wts = roi[yy, xx] - off
         else:
             yy, xx = ys, xs
-            wts = roi[yy, xx] - max(thr, lev) if frac > 0 else roi[yy, xx] - thr
+            wts = roi[yy, xx] - max(thr, lev) if local else roi[yy, xx] - thr
             keep = wts > 0
             yy, xx, wts = yy[keep], xx[keep], wts[keep]
         s = wts.sum()
@@ -626,7 +636,7 @@ def _detect_compiled(img, cfg: BlobConfig) -> Blobs:
     extra = []
     for ix, iy, hr in slow:
         hk = int(min(max(hr + 5, 2 * hr + 2), cfg.window_cap))
-        found, rej = _exact_regions(img, thr, tc, ix - hk, iy - hk, ix + hk, iy + hk, cfg, W, H)
+        found, rej = _exact_regions(img, thr, tc, ix - hk, iy - hk, ix + hk, iy + hk, cfg, W, H, bg)
         extra.extend(found)
         rejected += rej
     return _assemble((out, extra, 0), bg, noise, thr, rejected)
@@ -638,15 +648,18 @@ _ACCEPTED, _DEBLEND, _SLOW, _REJECTED = 0.0, 1.0, 2.0, 3.0
 _KERNEL_ARGS: dict = {}
 
 
-def _centre_args(cfg: BlobConfig) -> tuple[float, float]:
-    """``(centre_fraction, centre_offset)`` of the kernels: the level's fraction of the blob's
-    height, and the weights' offset as a fraction of the way from the background to it."""
+def _centre_args(cfg: BlobConfig) -> tuple[float, float, float]:
+    """``(centre_local, centre_fraction, centre_offset)`` of the kernels: 1 for the local
+    background's level, the level's least fraction of the blob's height, and the weights'
+    offset as a fraction of the way from the background to the level."""
     if cfg.centre_weights not in ("level", "background"):
         raise HandeyeError(f"centre_weights: expected level or background, got {cfg.centre_weights!r}")
+    if cfg.centre_background not in ("local", "frame"):
+        raise HandeyeError(f"centre_background: expected local or frame, got {cfg.centre_background!r}")
     f = float(cfg.centre_fraction)
     if not 0.0 <= f < 1.0:
         raise HandeyeError(f"centre_fraction: expected a number in [0, 1), got {cfg.centre_fraction!r}")
-    return f, 1.0 if cfg.centre_weights == "level" else 0.0
+    return float(cfg.centre_background == "local"), f, 1.0 if cfg.centre_weights == "level" else 0.0
 
 
 def _kernel_args(cfg: BlobConfig) -> tuple:
@@ -726,7 +739,7 @@ def _order_statistics(sample, ks):
 @njit
 def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift, sh, max_bright, border, window_cap,
                    min_area, max_area, max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2,
-                   centre_fraction, centre_offset):
+                   centre_local, centre_fraction, centre_offset):
     """Steps 1-4 of :func:`detect_blobs`, compiled: one sweep over the image (two row
     streams, the top and the bottom half in turn) for the band maxima that also collects
     the background sample (every ``step``-th pixel of every
@@ -797,16 +810,17 @@ def _frame_regions(img, step, k_detect, detect_fraction, k_centroid, band_shift,
         if bmax[j] > thr0:
             bands[nbright] = j
             nbright += 1
-    code, rows, h, rejected = _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
+    code, rows, h, rejected = _scan_regions(img, bands, bg, thr0, thr, tc, band_shift, sh, max_bright, border,
                                             window_cap, min_area, max_area, max_e2, min_compactness,
-                                            deblend_min_area, deblend_off2, deblend_e2, centre_fraction,
-                                            centre_offset)
+                                            deblend_min_area, deblend_off2, deblend_e2, centre_local,
+                                            centre_fraction, centre_offset)
     return code, rows, h, rejected, bg, noise, thr0, thr, tc
 
 
 @njit
-def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border, window_cap, min_area, max_area,
-                  max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2, centre_fraction, centre_offset):
+def _scan_regions(img, bands, bg, thr0, thr, tc, band_shift, sh, max_bright, border, window_cap, min_area, max_area,
+                  max_e2, min_compactness, deblend_min_area, deblend_off2, deblend_e2, centre_local, centre_fraction,
+                  centre_offset):
     """Steps 2-4 of :func:`detect_blobs` for the bright bands ``bands`` (band index, ascending).
 
     The same rules as the reference path (``cv2.threshold``, ``cv2.findNonZero``,
@@ -937,6 +951,7 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
         hmax = max(hmax, hr)
     h = min(hmax + 5, window_cap)
     ringv = np.empty(8 * h + 4)
+    centre_floor = tc - bg
     rows = np.zeros((nk, 13))
     for i in range(nk):
         ix, iy, hr = cen[i, 0], cen[i, 1], cen[i, 2]
@@ -960,7 +975,7 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
                 if v > pk:
                     pk = v
         lev, off = tc, tc
-        if centre_fraction > 0:
+        if centre_local > 0:
             nr = 0
             for y in range(wy0, wy1 + 1):
                 r = img[y]
@@ -973,7 +988,7 @@ def _scan_regions(img, bands, thr0, thr, tc, band_shift, sh, max_bright, border,
                     ringv[nr + 1] = r[wx1]
                     nr += 2
             bl = np.median(ringv[:nr])
-            lev = bl + centre_fraction * (pk - bl)
+            lev = bl + max(centre_fraction * (pk - bl), centre_floor)
             off = bl + centre_offset * (lev - bl)
         # window moments: weights I - off above lev (centre, outer ring), pixels above thr (area, shape)
         m0 = sx = sy = ring = 0.0

@@ -119,12 +119,10 @@ def start_cache_warmer(kernel, entry: str):
     if where is None:
         return None
     module, func = entry.split(":")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = dict(os.environ)  # the same interpreter and environment: the same install of the package
     for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env[v] = "1"
-    code = (f"import sys; from vision.jit import _warm_locked; "
+    code = (f"import sys; from {__name__} import _warm_locked; "
             f"sys.exit(_warm_locked({where!r}, {module!r}, {func!r}))")
     try:
         return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,

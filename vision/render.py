@@ -181,6 +181,7 @@ SPOT_MODELS = {
     "oblique": SpotModel(disk=True, oblique=True),
     "crowded": SpotModel(disk=True, oblique=True, halo_fraction=0.35, halo_px=14.0),
     "defocus": SpotModel(disk=True, oblique=True, defocus_px=2.5, halo_px=6.0),
+    "glare": SpotModel(disk=True, oblique=True, flux_gain=20.0, halo_fraction=0.4, halo_px=12.0),
 }
 
 

@@ -50,3 +50,43 @@ def render_spots(shape, centers, sigma, amplitude, *, background=10.0, noise=0.0
         img += rng.normal(0.0, noise, img.shape)
     top = float(np.iinfo(dtype).max) if full_scale is None else float(full_scale)
     return np.clip(np.rint(img), 0, top).astype(dtype)
+
+
+def iso_level_centres(img, fraction=0.25):
+    """The plain reference of the centre estimators: threshold (6 noise sigmas over the
+    median, the noise as half the 16-84 % spread of the image), connected components
+    (``cv2.connectedComponentsWithStats``), and per component the intensity centroid,
+    weights ``I - b``, of its pixels more than ``fraction`` of its height above the local
+    background ``b`` (the median of the ring 3 px outside its box). Returns (n, 2) x, y."""
+    import cv2
+
+    f = img.astype(np.float64)
+    q16, q50, q84 = np.percentile(f, [16, 50, 84])
+    thr = q50 + max(6.0 * 0.5 * (q84 - q16), 3.0)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((f > thr).astype(np.uint8), connectivity=8)
+    H, W = img.shape
+    out = []
+    for k in range(1, n):
+        x, y, w, h, a = stats[k]
+        if a < 3:
+            continue
+        x0, y0, x1, y1 = max(x - 3, 0), max(y - 3, 0), min(x + w + 3, W), min(y + h + 3, H)
+        win = f[y0:y1, x0:x1]
+        b = float(np.median(np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])))
+        lab_w = lab[y0:y1, x0:x1]
+        peak = float(win[lab_w == k].max())
+        sel = (win - b > fraction * (peak - b)) & ((lab_w == k) | (lab_w == 0))
+        wts = np.where(sel, win - b, 0.0)
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        out.append(((wts * xx).sum() / wts.sum(), (wts * yy).sum() / wts.sum()))
+    return np.array(out).reshape(-1, 2)
+
+
+def centre_errors(centres, truth_uv, tol=1.5):
+    """Distances (px) from each true centre (k, 2) to the nearest of ``centres`` (n, 2), for
+    the true centres that have one within ``tol``."""
+    centres = np.asarray(centres, dtype=float).reshape(-1, 2)
+    if len(centres) == 0:
+        return np.zeros(0)
+    d = np.hypot(*(centres[None, :, :] - np.asarray(truth_uv, dtype=float)[:, None, :]).transpose(2, 0, 1)).min(1)
+    return d[d < tol]

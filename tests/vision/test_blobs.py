@@ -147,12 +147,16 @@ def _scenes():
     yield img, BlobConfig()  # the same square, allowed: too large for a window
 
 
+@pytest.mark.parametrize("rule", [{}, {"centre_background": "frame"}, {"centre_fraction": 0.25,
+                                                                      "centre_weights": "background"}])
 @pytest.mark.parametrize("case", range(7))
-def test_compiled_detector_matches_the_opencv_reference(case):
+def test_compiled_detector_matches_the_opencv_reference(case, rule):
     """The compiled pass gives the blobs of the reference path (cv2.threshold, findNonZero,
-    connectedComponents and the float64 window moments)."""
+    connectedComponents and the float64 window moments), with every centre rule."""
+    import dataclasses
+
     img, cfg = list(_scenes())[case]
-    cfg = cfg or BlobConfig()
+    cfg = dataclasses.replace(cfg or BlobConfig(), **rule)
     fast, ref = _detect(img, cfg, True), _detect(img, cfg, False)
     assert (len(fast), fast.rejected, fast.flooded) == (len(ref), ref.rejected, ref.flooded)
     assert fast.threshold == ref.threshold and fast.background == ref.background
@@ -163,12 +167,36 @@ def test_compiled_detector_matches_the_opencv_reference(case):
     np.testing.assert_array_equal(pf, pr)
 
 
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+@pytest.mark.parametrize("weights", ["level", "background"])
+def test_centroid_is_the_iso_level_centroid_over_the_local_background(backend, weights):
+    """Against a plain numpy formula on each blob's neighbourhood (a flat background: the
+    window's ring median is the background): the pixels above ``b + f (peak - b)``, weights
+    ``I`` minus that level (or minus ``b``)."""
+    rng = np.random.default_rng(4)
+    c = _spread_centres(rng, 6)
+    img = render_spots(SHAPE, c, rng.uniform(1.0, 2.5, 6), rng.uniform(80.0, 400.0, 6), background=6.0)
+    cfg = BlobConfig(centre_fraction=0.2, centre_weights=weights)
+    b = detect_blobs(img, cfg, backend=backend)
+    assert len(b) == 6
+    ys, xs = np.mgrid[:SHAPE[0], :SHAPE[1]]
+    f = img.astype(float)
+    for x, y in b.centers:
+        near = (np.abs(xs - x) <= 12) & (np.abs(ys - y) <= 12)
+        peak = f[near].max()
+        level = 6.0 + 0.2 * (peak - 6.0)
+        w = np.where(near & (f > level), f - (level if weights == "level" else 6.0), 0.0)
+        np.testing.assert_allclose([(w * xs).sum() / w.sum(), (w * ys).sum() / w.sum()], [x, y], atol=1e-9)
+    assert _match(c, b.centers).max() < 0.1
+
+
 def test_compiled_centroid_is_the_thresholded_intensity_centroid():
-    """Against a plain numpy formula on each blob's neighbourhood: weights max(I - T_c, 0)."""
+    """Against a plain numpy formula on each blob's neighbourhood: weights max(I - T_c, 0)
+    (the frame's noise-floor rule, ``centre_background="frame"``)."""
     rng = np.random.default_rng(3)
     c = _spread_centres(rng, 6)
     img = render_spots(SHAPE, c, 1.5, 3000.0, background=300.0, noise=20.0, dtype=np.uint16, rng=rng)
-    cfg = BlobConfig()
+    cfg = BlobConfig(centre_background="frame")
     b = detect_blobs(img, cfg)
     assert len(b) == 6
     contrast = b.threshold - b.background
@@ -241,3 +269,32 @@ def test_quantum_of_a_scaled_image():
     bg, noise, q = frame_levels(img.astype(np.uint16) * np.uint16(257))
     assert q == 257 and (bg, noise) == (257 * frame_levels(img)[0], 257 * frame_levels(img)[1])
     assert frame_levels(np.zeros((64, 64), np.uint8))[2] == 1
+
+
+@pytest.mark.parametrize("spot", ["gaussian", "disk-halo", "oblique", "crowded", "defocus", "glare"])
+def test_centres_beat_the_plain_iso_level_centroid_on_every_spot_model(spot):
+    """On rendered frames of each spot model (a quiet and a noisy sensor), the detector's centres
+    are no farther from the truth than the plain reference's (the iso-level centroid above a
+    quarter of each blob's height over its local background), in the median."""
+    from scipy.spatial.transform import Rotation
+
+    from irhandeye.vision.render import RenderConfig, default_marker, default_rig, render_views
+
+    from .conftest import centre_errors, iso_level_centres
+
+    rig, pts = default_rig(distortion=True), np.asarray(default_marker(5).points)
+    ours, ref = [], []
+    for k, (distance, noise) in enumerate([(0.6, 0.2), (0.9, 1.5), (1.3, 0.2), (1.0, 1.5)]):
+        R = Rotation.from_euler("xyz", [180.0 + 25.0 * (k % 2 * 2 - 1), 20.0, 40.0 * k], degrees=True).as_matrix()
+        cam2marker = np.eye(4)
+        cam2marker[:3, :3] = R
+        cam2marker[:3, 3] = pts.mean(0) - distance * R[:, 2] - 0.07 * R[:, 0]
+        cfg = RenderConfig(spot=spot, read_noise=noise)
+        left, right, blobs = render_views(rig, pts, cam2marker, np.random.default_rng([31, k]), config=cfg)
+        for cam, img in ((0, left), (1, right)):
+            uv = np.array([(u, v) for c, _, stray, u, v, vis in blobs if c == cam and vis and not stray])
+            ours.append(centre_errors(detect_blobs(img).centers, uv))
+            ref.append(centre_errors(iso_level_centres(img), uv))
+    ours, ref = np.concatenate(ours), np.concatenate(ref)
+    assert len(ours) >= 0.9 * len(ref) and len(ref) >= 30
+    assert np.median(ours) <= 1.05 * np.median(ref), (np.median(ours), np.median(ref))

@@ -7,6 +7,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
+from irhandeye.calib.errors import HandeyeError
 from irhandeye.vision import render, scene
 from irhandeye.vision.session import load_session
 
@@ -45,7 +46,7 @@ def test_spot_integrates_to_energy_and_centroid_is_centre():
         sx, sy = rng.uniform(0.6, 2.5, 2)
         img = render.render_spots((200, 200), [(u, v, 5000.0, sx, sy)], halo_fraction=0.1, halo_scale=3.5)
         assert img.sum() == pytest.approx(5000.0, rel=1e-4)
-        np.testing.assert_allclose(centroid(img, u, v, r=40), [u, v], atol=0.01)
+        np.testing.assert_allclose(centroid(img, u, v, r=40), [u, v], atol=0.03)  # 8-bit rounding of the halos
         # The peak sits in the pixel whose area holds the centre.
         iy, ix = np.unravel_index(np.argmax(img), img.shape)
         assert (ix, iy) == (int(np.floor(u + 0.5)), int(np.floor(v + 0.5)))
@@ -293,3 +294,53 @@ def test_written_images_agree_with_truth_blobs(tmp_path):
             errors.append(np.linalg.norm(centroid(img - 2.0, u, v, r=12) - [u, v]))
     assert len(errors) >= 12
     assert np.median(errors) < 0.05
+
+
+def test_disk_spot_is_an_ellipse_centred_on_its_centre():
+    """A disk spot (render --spot): its energy, its centroid at the given centre, and the second
+    moments of a uniform ellipse ``c + S q, |q| <= 1`` (``S S^T / 4``) plus the edge blur."""
+    from scipy.spatial.transform import Rotation
+
+    c = np.array([40.3, 37.8])
+    rot = Rotation.from_euler("z", 30.0, degrees=True).as_matrix()[:2, :2]
+    S = rot @ np.diag([6.0, 3.0])
+    img = np.zeros((80, 80))
+    render._render_disks(img, [(c[0], c[1], 5000.0, S)], 0.3, supersample=9)
+    assert img.sum() == pytest.approx(5000.0, rel=1e-12)
+    ys, xs = np.mgrid[:80, :80]
+    m = np.array([(img * xs).sum(), (img * ys).sum()]) / img.sum()
+    np.testing.assert_allclose(m, c, atol=2e-3)  # point-symmetric: the centroid is the centre (to the supersampling)
+    d = np.stack([xs - m[0], ys - m[1]])
+    cov = np.einsum("iyx,jyx,yx->ij", d, d, img) / img.sum()
+    # a uniform ellipse S S^T / 4, the blurred edge and the pixel (1/12) widen it a little
+    np.testing.assert_allclose(cov, S @ S.T / 4 + np.eye(2) * (0.3 ** 2 + 1 / 12), rtol=0.03, atol=0.05)
+
+
+def test_oblique_disk_is_shortened_along_the_led_axis():
+    model = render.SPOT_MODELS["oblique"]
+    S = render._disk_shape(model, (900.0, 900.0), 1.0, 0.5, (0.0, 3.0))  # axis seen along image y
+    np.testing.assert_allclose(np.abs(S), np.diag([900 * model.radius_m, 450 * model.radius_m]), atol=1e-12)
+    round_ = render._disk_shape(render.SPOT_MODELS["disk-halo"], (900.0, 960.0), 2.0, 0.5, (0.0, 3.0))
+    np.testing.assert_allclose(round_, np.diag([450 * 0.0025, 480 * 0.0025]))
+
+
+def test_spot_models_saturate_and_keep_the_truth(tmp_path):
+    """Every spot model renders the LEDs where truth_blobs.csv says (the centroid of each
+    noise-free spot is its true centre), and the disk models' near spots saturate."""
+    rig = render.default_rig()
+    cam2marker = np.eye(4)
+    cam2marker[:3, :3] = Rotation.from_euler("xyz", [200.0, 15.0, 0.0], degrees=True).as_matrix()
+    cam2marker[:3, 3] = -0.7 * cam2marker[:3, 2]
+    for name in render.SPOT_MODELS:
+        cfg = render.RenderConfig(spot=name, read_noise=0.0, shot_gain=0.0, dark_level=0.0)
+        # one LED at a time (the neighbours' halos overlap: that is the point of some models)
+        left, _, blobs = render.render_views(rig, np.zeros((1, 3)), cam2marker, np.random.default_rng(0), config=cfg)
+        if name in ("disk-halo", "oblique", "crowded", "glare"):
+            assert left.max() == 255, name
+        (u, v), = [(u, v) for cam, _, _, u, v, vis in blobs if cam == 0 and vis]
+        x0, y0 = int(round(u)) - 70, int(round(v)) - 70
+        win = left[y0:y0 + 141, x0:x0 + 141].astype(float)
+        yy, xx = np.mgrid[y0:y0 + 141, x0:x0 + 141]
+        np.testing.assert_allclose([(win * xx).sum() / win.sum(), (win * yy).sum() / win.sum()], [u, v], atol=0.03)  # 8-bit rounding of the halos
+    with pytest.raises(HandeyeError, match="spot"):
+        render.RenderConfig(spot="star")
