@@ -968,12 +968,13 @@ def _scan_regions(img, bands, bg, thr0, thr, tc, band_shift, sh, max_bright, bor
         # the centre's level and weight offset (:func:`centre_level`): from the window's peak and
         # the median of its outer ring (the local background)
         pk = 0.0
-        for y in range(wy0, wy1 + 1):
-            r = img[y]
-            for x in range(wx0, wx1 + 1):
-                v = float(r[x])
-                if v > pk:
-                    pk = v
+        if centre_local > 0 and centre_fraction > 0:  # the level needs the peak first
+            for y in range(wy0, wy1 + 1):
+                r = img[y]
+                for x in range(wx0, wx1 + 1):
+                    v = float(r[x])
+                    if v > pk:
+                        pk = v
         lev, off = tc, tc
         if centre_local > 0:
             nr = 0
@@ -987,7 +988,9 @@ def _scan_regions(img, bands, bg, thr0, thr, tc, band_shift, sh, max_bright, bor
                     ringv[nr] = r[wx0]
                     ringv[nr + 1] = r[wx1]
                     nr += 2
-            bl = np.median(ringv[:nr])
+            ring_v = ringv[:nr]
+            ring_v.sort()  # in place (np.median would copy): the median as numpy's
+            bl = 0.5 * (ring_v[(nr - 1) // 2] + ring_v[nr // 2])
             lev = bl + max(centre_fraction * (pk - bl), centre_floor)
             off = bl + centre_offset * (lev - bl)
         # window moments: weights I - off above lev (centre, outer ring), pixels above thr (area, shape)
@@ -999,6 +1002,8 @@ def _scan_regions(img, bands, bg, thr0, thr, tc, band_shift, sh, max_bright, bor
             edge_row = y == wy0 or y == wy1
             for x in range(wx0, wx1 + 1):
                 v = float(r[x])
+                if v > pk:
+                    pk = v
                 fx = float(x - ix)
                 if v > lev:
                     w = v - off
