@@ -85,9 +85,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--toe-in", type=float, default=4.0, metavar="DEG", help="convergence of the cameras (default 4)")
     p.add_argument("--baseline", type=float, default=0.14, metavar="M", help="baseline in metres (default 0.14)")
     p.add_argument("--bit-depth", type=int, choices=(8, 16), default=8, help="PNG bit depth (default 8)")
-    p.add_argument("--spot", choices=("gaussian", "disk-halo", "oblique", "crowded", "defocus", "glare"), default="gaussian",
+    p.add_argument("--spot", choices=("gaussian", "disk-halo", "oblique", "crowded", "defocus", "glare"),
+                   default="gaussian",
                    help="LED spot model: Gaussian (default), a saturated disk with a halo, elliptic at oblique "
-                        "views, with wide overlapping halos, defocused, or overexposed with glare (vision.render.SPOT_MODELS)")
+                        "views, with wide overlapping halos, defocused, or overexposed with glare "
+                        "(vision.render.SPOT_MODELS)")
     p.add_argument("--read-noise", type=float, default=None, metavar="DN", help="read noise, 8-bit DN (default 0.2)")
     p.add_argument("--robot-noise-mm", type=float, default=0.0, help="noise added to robot.csv positions, mm")
     p.add_argument("--robot-noise-deg", type=float, default=0.0, help="noise added to robot.csv rotations, degrees")
