@@ -29,6 +29,7 @@ COMMANDS = (
     ("record", "irhandeye.cmd_record"),
     ("calibrate", "irhandeye.cmd_calibrate"),
     ("marker", "irhandeye.cmd_marker"),
+    ("plan", "irhandeye.cmd_plan"),
     ("simulate", "irhandeye.cmd_simulate"),
     ("render", "irhandeye.cmd_render"),
     ("rig", "irhandeye.cmd_rig"),
