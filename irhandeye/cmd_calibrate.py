@@ -37,6 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-calibrations", type=int, default=0, metavar="N",
                         help="do not stop before N per-pair calibrations (default 0: the fused "
                              "estimate alone decides)")
+    parser.add_argument("--guide", action="store_true",
+                        help="after each station, print the next motion that most reduces X's std (in view, "
+                             "within --reach-m and --max-tilt-deg of where the robot is)")
+    parser.add_argument("--reach-m", type=float, default=0.3, metavar="M",
+                        help="the guide's largest TCP move, metres (default 0.3)")
+    parser.add_argument("--max-tilt-deg", type=float, default=35.0, metavar="DEG",
+                        help="the guide's largest rotation of the gripper, degrees (default 35)")
     add_solve_arguments(parser)
     add_reading_arguments(parser, camera=False)
     add_capture_arguments(parser)
@@ -79,8 +86,13 @@ def run(args) -> int:
 
     fused_config = FusedConfig(target_std_rotation_deg=args.target_rotation_deg,
                                target_std_translation_mm=args.target_translation_mm)
+    from irhandeye.guidance import Reach, View, guide_entry, guide_line
+
+    reach = Reach(args.reach_m, args.max_tilt_deg)
     solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup,
                           fused_config=fused_config, tool_point_mm=args.tool_point_mm)
+    solver.reach = reach
+    last_guide = -float("inf")
     # what the robot's poses are (--robot-poses, --robot-units, --setup) is checked against the
     # stations as they come, on a doubling schedule (O(1) amortised), and once more at the end
     raw_P, raw_Q, next_check, checked = [], [], 16, False
@@ -93,6 +105,7 @@ def run(args) -> int:
         # the vision kernels compile on the first run of an install (~20 s): now, not at the first frame
         nonlocal tracker
         tracker = prepare_pipeline(rig, marker, say=_say)
+        solver.view = View(rig, marker.points)  # the guide's candidates keep every LED in both views
 
     rig, marker, feed, cameras = open_inputs(args, prepare)
     stop = StopFlag()
@@ -159,6 +172,7 @@ def run(args) -> int:
                 solver = StreamSolver(args.policy, args.rms, use_fused=not args.no_fuse, setup=reading.setup,
                                       fused_config=fused_config, tool_point_mm=args.tool_point_mm)
                 solver.unused.update(unused)
+                solver.view, solver.reach = View(rig, marker.points), reach
                 ready = pairing.stations()
             cal, changed = None, False
             for t_k, P_k, Q_k in ready:
@@ -180,6 +194,10 @@ def run(args) -> int:
                       f"std {std_r:.4f} deg {std_t:.3f} mm{offset_text}"
                       f"{' converged' if fused.converged else ''}", flush=True)
                 now = time.monotonic()
+                if args.guide and solver.setup == "eye-in-hand" and now - last_guide >= 1.0:  # at most once a second
+                    print(guide_line(guide_entry(solver.calibrator.fused_stations(), fused, solver.view, reach)),
+                          flush=True)
+                    last_guide = now
                 if checked and now - last_write >= 1.0:  # once the reading holds; at most once a second
                     write_result(args.out, result(final=False))
                     written, last_write = True, now

@@ -97,6 +97,7 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     """Track and solve one session, write its result to ``out``; return the result dict."""
     from irhandeye.formats.files import check_not_an_input
     from irhandeye.formats.track_csv import write_track_csv
+    from irhandeye.guidance import View
     from irhandeye.result_json import write_result
     from irhandeye.options import reading_from_args
     from irhandeye.solving import FRAMES_ROW_KEY, IMAGE_KEY, StreamSolver, solve_stations
@@ -121,6 +122,7 @@ def replay_session(args, session_path, out, poses=None) -> dict:
         "marker2gripper" if reading.setup == "eye-to-hand" else "cam2gripper")
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth_X, use_fused=not args.no_fuse,
                           setup=reading.setup, tool_point_mm=getattr(args, "tool_point_mm", None))
+    solver.view = View(session.rig, session.marker.points)  # the guide's candidates keep the marker in view
     robot = read_robot_csv(session.robot_csv, warn=lambda line: _stderr(f"warning: {line}"))
 
     n = len(session.frames)

@@ -183,9 +183,10 @@ def guide_entry(stations, fused, view: View | None, reach: Reach | None = None, 
 
     Parameters
     ----------
-    stations : (Q (m, 4, 4), P (m, 4, 4)) or None
+    stations : (t (m,), Q (m, 4, 4), P (m, 4, 4), weights (m,)) or None
+        ``OnlineCalibrator.fused_stations()``.
         The measured stations in the fused estimate (estimator order); the
-        last is where the robot is, the first the start the reach counts from.
+        last is where the robot is: the reach and the tilt count from it.
     fused : calib.fused.FusedEstimate or None
     view : View or None
         None: the candidates are not checked against the images (``view_checked`` false).
@@ -203,10 +204,10 @@ def guide_entry(stations, fused, view: View | None, reach: Reach | None = None, 
     reach = reach or Reach()
     out = {"next": None, "reach_m": reach.reach_m, "max_tilt_deg": reach.max_tilt_deg,
            "view_checked": view is not None}
-    if fused is None or stations is None or len(stations[0]) < 3:
+    if fused is None or stations is None or len(stations[1]) < 3:
         out["why"] = "no fused estimate yet: move the gripper by tilts of 10-30 deg about different axes"
         return out
-    Q, P = (np.asarray(a, dtype=float) for a in stations)
+    Q, P = (np.asarray(a, dtype=float) for a in stations[1:3])
     X, M = np.asarray(fused.cam2gripper, dtype=float), np.asarray(fused.marker2base, dtype=float)
     try:
         noise = NoiseModel.from_residuals(fused.residual_rotation_deg, fused.residual_translation_mm)
@@ -214,7 +215,7 @@ def guide_entry(stations, fused, view: View | None, reach: Reach | None = None, 
         out["why"] = str(exc)
         return out
     measured = station_information(Q, P, X, M, noise).sum(0)
-    cq, cp = feasible_candidates(Q[0], X, M, view, reach, rng=np.random.default_rng(rng), n=600)
+    cq, cp = feasible_candidates(Q[-1], X, M, view, reach, rng=np.random.default_rng(rng), n=600)
     if len(cq) == 0:
         out["why"] = "no station within the reach keeps the marker in view"
         return out
@@ -238,5 +239,5 @@ def guide_line(guide: dict) -> str:
     """One line for the operator: ``next: tilt 25 deg about ...; std 0.031 -> 0.019 deg, 0.80 -> 0.52 mm``."""
     if not guide or guide.get("next") is None:
         return f"next: {guide.get('why', 'no suggestion') if guide else 'no suggestion'}"
-    return (f"next: {guide['next']}; std {guide['std_rotation_deg']:.3f} -> {guide['predicted_std_rotation_deg']:.3f} "
-            f"deg, {guide['std_translation_mm']:.2f} -> {guide['predicted_std_translation_mm']:.2f} mm")
+    return (f"next: {guide['next']}; std {guide['std_rotation_deg']:.3g} -> {guide['predicted_std_rotation_deg']:.3g} "
+            f"deg, {guide['std_translation_mm']:.3g} -> {guide['predicted_std_translation_mm']:.3g} mm")

@@ -79,6 +79,8 @@ class SolvedEstimate:
         ``"eye-in-hand"`` or ``"eye-to-hand"`` (the keys are renamed for the latter).
     validation : tuple or None
         ``calib.validation.result_keys``: the ``validation`` block (or None) and the point's std keys of ``fused``.
+    guide : dict or None
+        The next suggested motion and the predicted std after it (``irhandeye.guidance.guide_entry``).
     """
 
     cam2gripper: np.ndarray
@@ -98,6 +100,7 @@ class SolvedEstimate:
     cam2gripper_true: np.ndarray | None = None
     setup: str = "eye-in-hand"
     validation: tuple | None = None
+    guide: dict | None = None
 
 
 def result_dict(estimate: SolvedEstimate) -> dict:
@@ -156,6 +159,7 @@ def result_dict(estimate: SolvedEstimate) -> dict:
         "fused_history": estimate.fused_history,
         "history": estimate.history,
         "validation": None if estimate.validation is None else estimate.validation[0],
+        "guide": estimate.guide,
         **offset_keys,
     }
     if source == "last calibration":

@@ -469,6 +469,9 @@ class StreamSolver:
         self.fused_history: list[dict] = []
         self._last_fused = None
         self._time_offset = None  # (spec, used, estimate) of set_time_offset
+        # the guide's candidates are checked against both images with the rig and marker (irhandeye.guidance.View)
+        self.view = None
+        self.reach = None  # irhandeye.guidance.Reach; None: its defaults
 
     def set_time_offset(self, spec, used: float, estimate=None, *, reason: str | None = None) -> None:
         """Record the time offset the stations were paired with (:func:`time_offset_for`).
@@ -514,6 +517,8 @@ class StreamSolver:
         HandeyeError
             "no calibration: <why>" when there is neither a fused estimate nor a calibration.
         """
+        from irhandeye.guidance import guide_entry
+
         cal = self.calibrator
         fused = cal.finish() if final else cal.fused
         if final and fused is not None:
@@ -545,7 +550,9 @@ class StreamSolver:
             stations_dropped=cal.stations_dropped() if fused is not None else [],
             fused_history=self.fused_history, history=cal.history, time_offset=self._time_offset,
             cam2gripper_true=self.cam2gripper_true, setup=self.setup,
-            validation=_validation(cal, fused, self.setup, self.tool_point_mm, self._time_offset))
+            validation=_validation(cal, fused, self.setup, self.tool_point_mm, self._time_offset),
+            guide=(guide_entry(cal.fused_stations(), fused, self.view, self.reach) if self.setup == "eye-in-hand"
+                   else {"next": None, "why": "guidance is for the eye-in-hand setup"}))
 
     def result(self, extra: dict | None = None, *, final: bool = True) -> dict:
         """The result dict (session format, "Calibration result"), the same keys from every command.
