@@ -209,3 +209,44 @@ def test_every_replay_result_has_a_guide_in_view(first):
     assert g["next"] and g["view_checked"] is False
     assert g["predicted_std_rotation_deg"] < g["std_rotation_deg"]
     json.dumps(g)
+
+
+@pytest.mark.xdist_group("realtime-b")
+def test_calibrate_guide_prints_the_next_motion_and_the_result_holds_it(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    from irhandeye.dry_run import write_hold_trajectory
+    from irhandeye.vision.rig import load_rig
+
+    fixture = Path(__file__).resolve().parents[2] / "fixtures" / "approach-35"
+    traj = tmp_path / "hold.csv"
+    write_hold_trajectory(fixture / "robot.csv", traj, first_hold=0.6, hold=0.4)
+    argv = [sys.executable, "-m", "irhandeye", "calibrate", "--out", str(tmp_path / "cal.json"),
+            "--robot", f"sim://{traj}", "--left", str(fixture / "frames" / "%06d_left.png"),
+            "--right", str(fixture / "frames" / "%06d_right.png"), "--rig", str(fixture / "rig.yaml"),
+            "--marker", str(fixture / "marker.yaml"), "--still-time", "0.05", "--max-frames", "8", "--guide"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr
+    nexts = [ln for ln in p.stdout.splitlines() if ln.startswith("next: ")]
+    assert nexts and all(re.search(r"; std [\d.e-]+ -> [\d.e-]+ deg, [\d.e-]+ -> [\d.e-]+ mm$", ln) for ln in nexts)
+    res = json.loads((tmp_path / "cal.json").read_text())
+    g = res["guide"]
+    assert g["view_checked"] is True and g["next"]
+    assert g["predicted_std_rotation_deg"] <= g["std_rotation_deg"]
+    # the suggested station keeps every LED in both images at the fixture's TRUE geometry
+    truth = yaml.safe_load((fixture / "truth.yaml").read_text())
+    X, M = np.array(truth["cam2gripper"]), np.array(truth["marker2base"])
+    rig = load_rig(fixture / "rig.yaml")
+    pts = np.array(yaml.safe_load((fixture / "marker.yaml").read_text())["points"], dtype=float)
+    marker2cam = invert(invert(M) @ np.array(g["gripper2base"]) @ X)
+    Xc = pts @ marker2cam[:3, :3].T + marker2cam[:3, 3]
+    rvec_r, _ = cv2.Rodrigues(np.asarray(rig.R))
+    w, h = rig.image_size
+    for rvec, tvec, K, D in ((np.zeros(3), np.zeros(3), rig.K1, rig.D1),
+                             (rvec_r, np.asarray(rig.T).reshape(3), rig.K2, rig.D2)):
+        uv = cv2.projectPoints(Xc, rvec, tvec, K, D if D.size else None)[0].reshape(-1, 2)
+        assert np.all((uv >= 5) & (uv <= np.array([w - 1, h - 1]) - 5)), uv
