@@ -177,7 +177,7 @@ def run_cell(geom, noise, seed, plan_n):
     for q in pattern[:8]:
         first.add(q)
     e1 = first.fused()
-    nm = NoiseModel.from_residuals(e1.residual_rotation_deg, e1.residual_translation_mm)
+    nm = NoiseModel.from_residuals(e1.residual_rotation_deg, e1.residual_translation_mm, e1.stations_used)
     plan = plan_stations(Q0, e1.cam2gripper, e1.marker2base, nm, plan_n, view, REACH, rng=seed)
     figs = {"plan": [], "random": []}
     draw = np.random.default_rng(seed + 30)
@@ -260,9 +260,10 @@ def main(argv=None) -> int:
             std_ratio = pr["plan"][:2] / pr["random"][:2]
             ok_half &= all(c["guided"][0] <= 0.5 * c["fixed"][0] for c in cells)
             ok_plan &= bool(np.all(std_ratio <= 0.7) and np.all(pr["plan"][2:] <= pr["random"][2:]))
+            ratio_text = f"{ratio:.2f}" if np.isfinite(med["fixed"]) else f"< {med['guided'] / MAX_STATIONS:.2f}"
             lines.append(
                 f"| {gname} | {nname} | {_count(med['guided'])} / {_count(med['fixed'])} / {_count(med['random'])} | "
-                f"{ratio:.2f} | "
+                f"{ratio_text} | "
                 f"{err['guided'][0]:.3f}, {err['guided'][1]:.2f} / {err['fixed'][0]:.3f}, {err['fixed'][1]:.2f} / "
                 f"{err['random'][0]:.3f}, {err['random'][1]:.2f} | {std_ratio[0]:.2f}, {std_ratio[1]:.2f} | "
                 f"{pr['plan'][2]:.3f}, {pr['plan'][3]:.2f} / {pr['random'][2]:.3f}, {pr['random'][3]:.2f} |")

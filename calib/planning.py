@@ -51,6 +51,7 @@ from irhandeye.calib.transforms import invert
 __all__ = [
     "NoiseModel",
     "DesignTargets",
+    "Design",
     "station_information",
     "predicted_std",
     "candidate_views",
@@ -87,8 +88,15 @@ class NoiseModel:
                 raise HandeyeError(f"noise model: {name} expected a positive number, got {v!r}")
 
     @classmethod
-    def from_residuals(cls, residual_rotation_deg: float, residual_translation_mm: float) -> NoiseModel:
-        """From a fused estimate's RMS residual norms per station (degrees, mm): per axis, /sqrt(3)."""
+    def from_residuals(cls, residual_rotation_deg: float, residual_translation_mm: float,
+                       stations: int | None = None) -> NoiseModel:
+        """From a fused estimate's RMS residual norms per station (degrees, mm): per axis, /sqrt(3).
+
+        ``stations`` (the fit's station count n): the residuals of a fit of 12
+        parameters to 6 n numbers are smaller than the noise by the degrees of
+        freedom, ``sqrt((3n - 6) / (3n))`` per block (as ``calib.fused`` scales them);
+        the noise is scaled back up by the inverse.
+        """
         try:
             r, t = float(residual_rotation_deg), float(residual_translation_mm)
         except (TypeError, ValueError):
@@ -96,7 +104,12 @@ class NoiseModel:
                                f"{residual_rotation_deg!r} and {residual_translation_mm!r}") from None
         if not (math.isfinite(r) and r > 0 and math.isfinite(t) and t > 0):
             raise HandeyeError(f"noise model: expected positive fused residuals, got {r!r} deg and {t!r} mm")
-        return cls(math.radians(r) / math.sqrt(3.0), 1e-3 * t / math.sqrt(3.0))
+        dof = 1.0
+        if stations is not None:
+            if not (isinstance(stations, int) and stations >= 3):
+                raise HandeyeError(f"noise model: expected a station count >= 3, got {stations!r}")
+            dof = math.sqrt(stations / (stations - 2.0))
+        return cls(dof * math.radians(r) / math.sqrt(3.0), dof * 1e-3 * t / math.sqrt(3.0))
 
 
 @dataclass(frozen=True)
@@ -143,7 +156,7 @@ def station_information(gripper2base, cam2marker, cam2gripper, marker2base, nois
     J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
     J[:, 3:6, 9:12] = -np.eye(3)
     w = np.r_[np.full(3, noise.rotation_rad ** -2), np.full(3, noise.translation_m ** -2)]
-    return np.einsum("nji,nj,njk->nik", J, w[None, :].repeat(n, 0), J)
+    return np.einsum("nji,njk->nik", J, J * w[None, :, None])
 
 
 def _x_block_traces(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,8 +238,7 @@ def candidate_views(start_cam2marker, target, cam2gripper, *, rng, n_look_at: in
     if d0 < 1e-6:
         raise HandeyeError("candidate views: the start camera sits on the marker centre")
     u0 = u0 / d0
-    L0 = _look_at_frame(u0, P0[:3, 0])
-    # the start's roll about its optical axis, kept as the middle of the sampled rolls
+    L0 = _look_at_frame(u0, P0[:3, 0])  # the start's roll: the middle of the sampled rolls
     out = []
     amax = math.radians(max_tilt_deg)
     k = int(n_look_at)

@@ -75,7 +75,9 @@ def _first_session(path: str):
     M = as_transform(res["marker2base"], f"{path}: marker2base")
     fused = res.get("fused") or {}
     try:
-        noise = NoiseModel.from_residuals(fused.get("residual_rotation_deg"), fused.get("residual_translation_mm"))
+        n = fused.get("stations_used")
+        noise = NoiseModel.from_residuals(fused.get("residual_rotation_deg"), fused.get("residual_translation_mm"),
+                                          n if isinstance(n, int) and n >= 3 else None)
     except HandeyeError as exc:
         raise HandeyeError(f"{path}: fused.residual_rotation_deg / residual_translation_mm: {exc}") from None
     return X, M, noise

@@ -210,7 +210,8 @@ def guide_entry(stations, fused, view: View | None, reach: Reach | None = None, 
     Q, P = (np.asarray(a, dtype=float) for a in stations[1:3])
     X, M = np.asarray(fused.cam2gripper, dtype=float), np.asarray(fused.marker2base, dtype=float)
     try:
-        noise = NoiseModel.from_residuals(fused.residual_rotation_deg, fused.residual_translation_mm)
+        noise = NoiseModel.from_residuals(fused.residual_rotation_deg, fused.residual_translation_mm,
+                                          int(fused.stations_used) if fused.stations_used >= 3 else None)
     except HandeyeError as exc:
         out["why"] = str(exc)
         return out

@@ -54,6 +54,24 @@ def test_predicted_std_is_the_true_error_spread_over_repeated_sessions():
     assert 0.8 < rms[0] / pred[0] < 1.25 and 0.8 < rms[1] / pred[1] < 1.25, (rms, pred)
 
 
+def test_noise_model_from_a_fits_residuals_is_the_noise_put_in():
+    # 10 sessions of 10 stations with known per-axis noise: the residuals, corrected for the fit's
+    # degrees of freedom, give the noise back
+    s = simulate_stream(8, 10, motion="jumpy")
+    noise = NoiseModel(np.radians(0.04), 0.4e-3)
+    rng = np.random.default_rng(1)
+    got = []
+    for _ in range(10):
+        est = FusedEstimator(FusedConfig(translation_weighting="uniform", robust_uncertainty=False))
+        for p, q in zip(_noisy(rng, s.cam2marker_true, s.marker2base, noise), s.gripper2base_true):
+            est.add(p, q)
+        e = est.batch_estimate()
+        nm = NoiseModel.from_residuals(e.residual_rotation_deg, e.residual_translation_mm, e.stations_used)
+        got.append((nm.rotation_rad, nm.translation_m))
+    rms = np.sqrt(np.mean(np.square(got), axis=0))
+    np.testing.assert_allclose(rms, [noise.rotation_rad, noise.translation_m], rtol=0.1)
+
+
 def test_predicted_std_of_too_few_rotations_is_infinite():
     Q = np.stack([make_transform(np.eye(3), [0.1 * k, 0, 0.5]) for k in range(5)])  # pure translations
     X = make_transform(np.eye(3), [0, 0, 0.1])

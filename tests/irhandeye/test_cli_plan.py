@@ -138,7 +138,7 @@ def test_predicted_std_is_what_the_estimator_reports_at_the_planned_stations(fir
     stds = np.array([[e.std_rotation_deg, e.std_translation_mm] for e in
                      (_fused(*_noisy_session(rng, Q, first["X"], first["M"])) for _ in range(8))])
     rms = np.sqrt(np.mean(stds**2, axis=0))
-    assert 0.7 < rms[0] / pred_r < 1.4 and 0.7 < rms[1] / pred_t < 1.4, (rms, pred_r, pred_t)
+    assert 0.8 < rms[0] / pred_r < 1.25 and 0.8 < rms[1] / pred_t < 1.25, (rms, pred_r, pred_t)
 
 
 def test_a_plan_beats_random_stations_in_the_same_reach(first, planned):
