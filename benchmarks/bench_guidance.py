@@ -195,8 +195,9 @@ def run_cell(geom, noise, seed, plan_n):
 
 def rendered(seed: int, n: int, work: str, randoms: int = 3) -> dict:
     """The plan on rendered sessions: a first session of 12 stop-and-go stations rendered and replayed,
-    ``handeye plan`` from its result, then sessions rendered at the plan's stations and at ``randoms``
-    sets of as many random stations in the same reach, each replayed (images, tracking, fused estimate)."""
+    ``handeye plan`` from its result, then ``randoms`` sessions rendered at the plan's stations and
+    ``randoms`` at sets of as many random stations in the same reach, each replayed (images, tracking,
+    fused estimate); RMS over each group."""
     import json
     from pathlib import Path
 
@@ -209,10 +210,11 @@ def rendered(seed: int, n: int, work: str, randoms: int = 3) -> dict:
     X, M = random_cam2gripper(rng), random_marker2base(rng)
     root = Path(work)
 
-    def session(name, Q):
+    def session(name, Q, k=0):
         d = root / name
         render_session(d, rig=rig, marker=marker, cam2gripper=X, marker2base=M, gripper2base_path=Q,
-                       t=np.arange(1.0, len(Q) + 1.0), seed=seed, robot_noise_mm=0.1, robot_noise_deg=0.01)
+                       t=np.arange(1.0, len(Q) + 1.0), seed=seed + 1000 * k, robot_noise_mm=0.1,
+                       robot_noise_deg=0.01)
         assert handeye(["replay", str(d), "--out", str(d / "result.json"), "--quiet"]) == 0
         res = json.loads((d / "result.json").read_text())
         return (res["fused"]["std_rotation_deg"], res["fused"]["std_translation_mm"],
@@ -227,8 +229,11 @@ def rendered(seed: int, n: int, work: str, randoms: int = 3) -> dict:
     Qp = pose_vector_to_matrix(np.loadtxt(root / "plan.csv", delimiter=",", skiprows=1, ndmin=2)[:, 1:])
     cq, _ = feasible_candidates(first[0], X, M, View(rig, marker.points), REACH, rng=np.random.default_rng(seed + 1))
     draw = np.random.default_rng(seed + 2)
-    rand = [session(f"random{k}", cq[draw.choice(len(cq), n, replace=False)]) for k in range(randoms)]
-    return {"plan": np.array(session("plan", Qp)), "random": np.sqrt(np.mean(np.square(rand), axis=0))}
+    # as many renders (image and robot noise drawn anew) of the plan as random sets: a session's std
+    # varies with its residuals by about 13 % (30 degrees of freedom at 12 stations)
+    rand = [session(f"random{k}", cq[draw.choice(len(cq), n, replace=False)], k + 1) for k in range(randoms)]
+    plan = [session(f"plan{k}", Qp, k + 1) for k in range(randoms)]
+    return {"plan": np.sqrt(np.mean(np.square(plan), axis=0)), "random": np.sqrt(np.mean(np.square(rand), axis=0))}
 
 
 def _count(n: float) -> str:
@@ -240,16 +245,18 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--plan-stations", type=int, default=12)
     ap.add_argument("--out", default=None, help="also write the table (markdown) here")
+    ap.add_argument("--pose-level", type=int, default=1, choices=(0, 1),
+                    help="the pose-level table (default 1; 0: the rendered cases alone)")
     ap.add_argument("--rendered", type=int, default=2, metavar="K",
                     help="also K rendered cases of the plan against random stations (default 2; 0: none)")
     args = ap.parse_args(argv)
     lines = ["| geometry | noise | stations to 0.05 deg / 0.5 mm: guided / fixed / random | guided / fixed | "
              "X error there (deg, mm): guided / fixed / random | plan std / random std at "
              f"{args.plan_stations} stations (deg, mm) | X error plan / random (deg, mm) |",
-             "|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|"] if args.pose_level else []
     ok_half, ok_plan = True, True
     t0 = time.time()
-    for gname, geom in geometries().items():
+    for gname, geom in (geometries() if args.pose_level else {}).items():
         for nname, noise in NOISE.items():
             cells = [run_cell(geom, noise, 100 * s + 7, args.plan_stations) for s in range(args.seeds)]
             med = {k: float(np.median([c[k][0] for c in cells])) for k in ("guided", "fixed", "random")}
@@ -268,16 +275,17 @@ def main(argv=None) -> int:
                 f"{err['random'][0]:.3f}, {err['random'][1]:.2f} | {std_ratio[0]:.2f}, {std_ratio[1]:.2f} | "
                 f"{pr['plan'][2]:.3f}, {pr['plan'][3]:.2f} / {pr['random'][2]:.3f}, {pr['random'][3]:.2f} |")
             print(lines[-1], flush=True)
-    lines.append("")
-    lines.append(f"guided in at most half the fixed pattern's stations in every run: {'yes' if ok_half else 'NO'}; "
-                 f"plan std at most 0.7x random's and X error no worse in every cell: {'yes' if ok_plan else 'NO'} "
-                 f"({args.seeds} seeds per cell, median stations, RMS errors; {time.time() - t0:.0f} s)")
-    print(lines[-1])
+    if args.pose_level:
+        lines.append("")
+        lines.append(f"guided in at most half the fixed pattern's stations in every run: {'yes' if ok_half else 'NO'}; "
+                     f"plan std at most 0.7x random's and X error no worse in every cell: {'yes' if ok_plan else 'NO'} "
+                     f"({args.seeds} seeds per cell, median stations, RMS errors; {time.time() - t0:.0f} s)")
+        print(lines[-1])
     if args.rendered:
         import tempfile
 
         lines += ["", f"Rendered sessions (752x582, distortion, 5 LEDs, robot noise 0.1 mm / 0.01 deg; {args.plan_stations} "
-                  "stations): fused std and X's true error, plan / random (RMS of 3 random sets)", "",
+                  "stations): fused std and X's true error, plan / random (RMS of 3 renders of the plan and of 3 random sets)", "",
                   "| case | std deg | std mm | error deg | error mm | std ratio (deg, mm) |", "|---|---|---|---|---|---|"]
         for k in range(args.rendered):
             with tempfile.TemporaryDirectory() as work:
