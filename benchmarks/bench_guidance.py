@@ -247,8 +247,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="also write the table (markdown) here")
     ap.add_argument("--pose-level", type=int, default=1, choices=(0, 1),
                     help="the pose-level table (default 1; 0: the rendered cases alone)")
-    ap.add_argument("--rendered", type=int, default=2, metavar="K",
-                    help="also K rendered cases of the plan against random stations (default 2; 0: none)")
+    ap.add_argument("--rendered", type=int, default=3, metavar="K",
+                    help="also K rendered cases of the plan against random stations (default 3; 0: none)")
     args = ap.parse_args(argv)
     lines = ["| geometry | noise | stations to 0.05 deg / 0.5 mm: guided / fixed / random | guided / fixed | "
              "X error there (deg, mm): guided / fixed / random | plan std / random std at "
