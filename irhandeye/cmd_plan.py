@@ -86,9 +86,9 @@ def _first_session(path: str):
 def run(args) -> int:
     import math
 
-    from irhandeye.calib.files import check_not_an_input, check_output_path
+    from irhandeye.formats.files import check_not_an_input, check_output_path
     from irhandeye.guidance import Reach, View, plan_stations
-    from irhandeye.robot.replay import write_robot_csv
+    from irhandeye.formats.robot_csv import write_robot_csv
     from irhandeye.robot.urscript import urscript_program, write_urscript
     from irhandeye.vision.marker import load_marker
     from irhandeye.vision.rig import load_rig

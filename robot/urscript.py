@@ -67,7 +67,7 @@ def urscript_program(gripper2base, *, speed: float, accel: float, still_time: fl
 def write_urscript(path, gripper2base, *, speed: float, accel: float, still_time: float,
                    comment: str = "", what: str = "--urscript") -> Path:
     """Write :func:`urscript_program` to ``path`` atomically; return the path."""
-    from irhandeye.calib.files import write_text_atomic
+    from irhandeye.formats.files import write_text_atomic
 
     text = urscript_program(gripper2base, speed=speed, accel=accel, still_time=still_time, comment=comment)
     return write_text_atomic(path, text, what)
