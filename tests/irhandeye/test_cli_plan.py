@@ -219,7 +219,7 @@ def test_calibrate_guide_prints_the_next_motion_and_the_result_holds_it(tmp_path
 
     import yaml
 
-    from irhandeye.dry_run import write_hold_trajectory
+    from rtde_harness import write_hold_trajectory
     from irhandeye.vision.rig import load_rig
 
     fixture = Path(__file__).resolve().parents[2] / "fixtures" / "approach-35"
