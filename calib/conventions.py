@@ -79,6 +79,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from irhandeye.calib.model import closed_form_rotations, robust_sigma, rotation_spread, rotation_sums
+from irhandeye.calib.transforms import as_transform, invert, project_to_rotation
+
 __all__ = [
     "CAMERA_POSES",
     "ROBOT_POSES",
@@ -118,9 +121,6 @@ MAX_OFFSET_M = {"eye-in-hand": 2.0, "eye-to-hand": 10.0}
 TINY_OFFSET_M = (0.002, 0.02)
 
 _SCALE = {"m": 1.0, "mm": 1e-3}
-# Median of the chi distribution with 3 degrees of freedom (the median norm of an isotropic
-# 3-D Gaussian of unit standard deviation per axis): robust RMS of a 3-D residual = sqrt(3) * median / this.
-_CHI3_MEDIAN = 1.5381722544550522
 # Standard deviation of a Gaussian from its median absolute value.
 _MAD_TO_STD = 1.482602218505602
 
@@ -167,21 +167,11 @@ class Reading:
 
 
 def _stack(a, name: str) -> np.ndarray:
+    """A new (n, 4, 4) float array of the poses as read (shape and finite values: the readers checked them)."""
     arr = np.asarray(a, dtype=float)
-    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+    if arr.ndim != 3:
         raise HandeyeError(f"{name}: expected (n, 4, 4) transforms, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise HandeyeError(f"{name}: non-finite values")
-    return arr
-
-
-def _invert(T: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
+    return as_transform(arr, name, strict_check=False)
 
 
 def estimator_inputs(camera_poses, robot_poses, reading: Reading) -> tuple[np.ndarray, np.ndarray]:
@@ -207,16 +197,16 @@ def estimator_inputs(camera_poses, robot_poses, reading: Reading) -> tuple[np.nd
     """
     if not isinstance(reading, Reading):
         raise HandeyeError(f"reading: expected a Reading, got {type(reading).__name__}")
-    P = _stack(camera_poses, "camera poses").copy()
-    Q = _stack(robot_poses, "robot poses").copy()
+    P = _stack(camera_poses, "camera poses")
+    Q = _stack(robot_poses, "robot poses")
     if len(P) != len(Q):
         raise HandeyeError(f"camera and robot poses: expected the same number of stations, got {len(P)} and {len(Q)}")
     P[:, :3, 3] *= _SCALE[reading.camera_units]
     Q[:, :3, 3] *= _SCALE[reading.robot_units]
     if reading.camera_inverted:
-        P = _invert(P)
+        P = invert(P)
     if reading.robot_inverted:
-        Q = _invert(Q)
+        Q = invert(Q)
     return P, Q
 
 
@@ -426,44 +416,29 @@ class ConventionCheck:
 # --------------------------------------------------------------------------- fits
 
 
-def _project(A: np.ndarray) -> np.ndarray:
-    """Nearest rotation (Frobenius) to a (3, 3) matrix."""
-    U, _, Vt = np.linalg.svd(A)
-    D = np.ones(3)
-    D[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    return (U * D) @ Vt
-
-
 def _robust_rms3(norms: np.ndarray) -> float:
     """RMS of a 3-D isotropic residual from the median of its norms (robust to outlier stations)."""
-    return float(np.sqrt(3.0) * np.median(norms) / _CHI3_MEDIAN)
+    return float(np.sqrt(3.0) * robust_sigma(norms))
 
 
 def _rotation_fit(RQ: np.ndarray, RP: np.ndarray, iterations: int = 30):
     """R_X, R_M minimising sum_i ||R_Qi R_X - R_M R_Pi||_F^2, and the per-station angles (rad).
 
-    Start: the top singular pair of the 9x9 matrix K of the objective's bilinear form
-    vec(R_M)^T K vec(R_X), projected onto SO(3); then alternating
+    Start: the closed form of ``calib.model`` (the top singular pair of the 9x9 matrix of the
+    objective's bilinear form, projected onto SO(3)); then alternating
     Procrustes steps (each one lowers the cost). Stations whose angle exceeds 5 robust
     scales are left out of a second round (one bad station must not make a reading look wrong).
     """
     n = len(RQ)
     use = np.ones(n, dtype=bool)
     for _ in range(2):
-        # objective's linear part: sum_abcd R_M[a, b] R_X[c, d] K[a, b, c, d], K = sum_n R_Q[n, a, c] R_P[n, b, d]
-        K = np.einsum("nac,nbd->abcd", RQ[use], RP[use]).reshape(9, 9)
-        u, _, vt = np.linalg.svd(K)
-        RM = u[:, 0].reshape(3, 3)
-        RX = vt[0].reshape(3, 3)
-        if np.linalg.det(RM) < 0:
-            RM, RX = -RM, -RX
-        RM, RX = _project(RM), _project(RX)
+        RX, RM = closed_form_rotations(rotation_sums(RQ[use], RP[use]))
         for _ in range(iterations):
-            RM = _project(np.einsum("nij,jk,nlk->il", RQ[use], RX, RP[use]))   # sum R_Q R_X R_P^T
-            RX = _project(np.einsum("nji,jk,nkl->il", RQ[use], RM, RP[use]))   # sum R_Q^T R_M R_P
+            RM = project_to_rotation(np.einsum("nij,jk,nlk->il", RQ[use], RX, RP[use]))   # sum R_Q R_X R_P^T
+            RX = project_to_rotation(np.einsum("nji,jk,nkl->il", RQ[use], RM, RP[use]))   # sum R_Q^T R_M R_P
         E = RX.T @ np.swapaxes(RQ, 1, 2) @ RM @ RP  # R_X^T R_Q^T R_M R_P
         theta = np.linalg.norm(Rotation.from_matrix(E).as_rotvec(), axis=1)
-        scale = max(np.median(theta[use]) / _CHI3_MEDIAN, 1e-15)
+        scale = max(robust_sigma(theta[use]), 1e-15)
         new = theta <= 5.0 * np.sqrt(3.0) * scale
         if new.sum() < 3 or np.array_equal(new, use):
             break
@@ -481,7 +456,7 @@ def _translation_fit(RQ, tQ, RP, tP, RX, RM):
         rows = np.repeat(use, 3)
         sol, *_ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
         res = np.linalg.norm((A @ sol - b).reshape(n, 3), axis=1)
-        scale = max(np.median(res[use]) / _CHI3_MEDIAN, 1e-300)
+        scale = max(robust_sigma(res[use]), 1e-300)
         new = res <= 5.0 * np.sqrt(3.0) * scale
         if new.sum() < 3 or np.array_equal(new, use):
             break
@@ -517,8 +492,8 @@ def _rotation_noise(P: np.ndarray, Q: np.ndarray, cfg: ConventionConfig) -> floa
     difference (4 poses in one angle against 2 in a 3-D residual). NaN if too few pairs rotate.
     """
     i, j = _pairs(len(P), cfg.max_pairs)
-    aA = np.linalg.norm(Rotation.from_matrix((_invert(Q[i]) @ Q[j])[:, :3, :3]).as_rotvec(), axis=1)
-    aB = np.linalg.norm(Rotation.from_matrix((_invert(P[i]) @ P[j])[:, :3, :3]).as_rotvec(), axis=1)
+    aA = np.linalg.norm(Rotation.from_matrix((invert(Q[i]) @ Q[j])[:, :3, :3]).as_rotvec(), axis=1)
+    aB = np.linalg.norm(Rotation.from_matrix((invert(P[i]) @ P[j])[:, :3, :3]).as_rotvec(), axis=1)
     # Angles near 0 are biased by noise (an angle is >= 0), and near 180 deg they fold back:
     # use the pairs that rotate clearly, when there are enough of them.
     good = (np.minimum(aA, aB) > np.radians(5.0)) & (np.maximum(aA, aB) < np.radians(175.0))
@@ -545,18 +520,12 @@ def _free_ratio_fit(RQ, tQ, RP, tP, RX, RM) -> tuple[float, float]:
         rows = np.repeat(use, 3)
         sol, *_ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
         res = np.linalg.norm((A @ sol - b).reshape(n, 3), axis=1)
-        scale = max(np.median(res[use]) / _CHI3_MEDIAN, 1e-300)
+        scale = max(robust_sigma(res[use]), 1e-300)
         new = res <= 5.0 * np.sqrt(3.0) * scale
         if new.sum() < 3 or np.array_equal(new, use):
             break
         use = new
     return float(sol[6]), _robust_rms3(res)
-
-
-def _rotation_spread(RQ: np.ndarray) -> np.ndarray:
-    """Eigenvalues (ascending, rad^2 for small spreads) of I - S^T S, S the mean robot rotation."""
-    S = RQ.mean(axis=0)
-    return np.sort(np.clip(np.linalg.eigvalsh(np.eye(3) - S.T @ S), 0.0, None))
 
 
 # --------------------------------------------------------------------------- the check
@@ -746,7 +715,7 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
     P, Q = P[order], Q[order]
 
     noise_rot = _rotation_noise(P, Q, cfg)
-    lam = _rotation_spread(Q[:, :3, :3])
+    lam = rotation_spread(Q[:, :3, :3].mean(axis=0))
     floor = np.radians(cfg.min_rotation_spread_deg) ** 2
     if np.isfinite(noise_rot):
         floor = max(floor, (cfg.min_spread_over_noise * noise_rot / np.sqrt(3.0)) ** 2)

@@ -73,16 +73,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares, nnls
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.transforms import project_to_rotation, rigid_violation_unchecked
+from irhandeye.calib.model import (CHI3_MEDIAN, UNIFORM_NOISE, closed_form_rotations, fit_noise_model, information,
+                                   noise_levels, robust_covariance, rotation_spread, rotation_sums, station_errors,
+                                   station_jacobian, station_residuals, translation_weights, variance_ratio)
+from irhandeye.calib.transforms import as_transform, rigid_violation_unchecked
 
 __all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
-
-# Median of the chi distribution with 3 degrees of freedom: the median norm of
-# an isotropic 3-D Gaussian vector of unit standard deviation per axis.
-_CHI3_MEDIAN = 1.5381722544550522
 
 # vec([d]x) = _L @ d, column-major vec of the skew-symmetric matrix of d.
 _L = np.zeros((9, 3))
@@ -93,9 +92,7 @@ _GEN = np.array([_L[:, k].reshape(3, 3, order="F") for k in range(3)])
 
 # Index sets into phi_t = [t_X (0:3); 1 (3); vec R_M (4:13); t_M (13:16)].
 _TZ = np.r_[0:3, 13:16]
-_I3 = np.eye(3)
 _CHUNK = 32  # stations gated and summed together (vectorised)
-_I3_BLOCKS = np.eye(3)[:, None, :]  # (3, 1, 3): -t_P[None, :, None] * this = -kron(t_P^T, I3) as (3, 3, 3)
 _TF = np.r_[3:13]
 
 
@@ -225,15 +222,6 @@ def _exp(rotvec: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(rotvec).as_matrix()
 
 
-def _check_stack(a, name: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=float)
-    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
-        raise HandeyeError(f"{name}: expected (n, 4, 4) transforms, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise HandeyeError(f"{name}: non-finite values")
-    return arr
-
-
 def _check_pose(a, name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != (4, 4):
@@ -252,10 +240,7 @@ def _sums(Q: np.ndarray, P: np.ndarray, b: np.ndarray):
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     RP, tP = P[:, :3, :3], P[:, :3, 3]
     n = len(Q)
-    # kron(R_P^T, R_Q^T)[3a+b, 3c+d] = sum_n R_P[n, c, a] R_Q[n, d, b], as one matrix product
-    U = np.swapaxes(RP, 1, 2).reshape(n, 9)  # column 3a+c holds R_P[c, a]
-    V = np.swapaxes(RQ, 1, 2).reshape(n, 9)  # column 3b+d holds R_Q[d, b]
-    C = (U.T @ V).reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
+    C = rotation_sums(RQ, RP)
     A = _station_rows(RQ, tQ, tP) * np.sqrt(b)[:, None, None]
     A2 = A.reshape(3 * n, 16)
     Gt = A2.T @ A2
@@ -275,19 +260,6 @@ def _station_rows(RQ, tQ, tP) -> np.ndarray:
     return A
 
 
-def _station_residuals(Q, P, X, M):
-    """Per-station rotation angle (rad) and translation residual norm (m), (n,) each."""
-    RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
-    RP, tP = P[:, :3, :3], P[:, :3, 3]
-    RX, tX = X[:3, :3], X[:3, 3]
-    RM, tM = M[:3, :3], M[:3, 3]
-    D = RQ @ RX - RM @ RP
-    chord = np.sqrt(np.einsum("nij,nij->n", D, D))
-    theta = 2.0 * np.arcsin(np.clip(chord / (2.0 * np.sqrt(2.0)), 0.0, 1.0))
-    rt = RQ @ tX + tQ - tP @ RM.T - tM
-    return theta, np.linalg.norm(rt, axis=1)
-
-
 def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float, float, float]:
     """How much the data's own scatter exceeds the noise model, per block of X.
 
@@ -298,50 +270,17 @@ def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float, float, float]:
     cluster-robust sandwich ``H^-1 (sum_i g_i g_i^T) H^-1`` (one cluster per
     station, ``g_i`` its 6-dof score, small-sample factor
     ``G/(G-1) (N-1)/(N-K)`` with G stations, N = 6G residuals, K = 12) stays
-    right when the model is wrong. Returns the ratios of its rotation and
-    translation traces of X, then of M, to those of ``H^-1`` (about 1 when the
-    model holds). O(n), vectorised.
+    right when the model is wrong (``calib.model.robust_covariance``). Returns the
+    ratios (never below 1) of its rotation and translation traces of X, then of M,
+    to those of ``H^-1`` (about 1 when the model holds). O(n), vectorised.
     """
-    n = len(Q)
-    if n < 16:  # too few clusters for a stable sandwich: the model alone
-        return _NO_RATIOS
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     RP, tP = P[:, :3, :3], P[:, :3, 3]
-    RX, tX, RM, tM = X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3]
-    RQX = RQ @ RX
-    er = Rotation.from_matrix(np.swapaxes(RQX, 1, 2) @ RM @ RP).as_rotvec()  # (n, 3)
-    y = tP @ RM.T
-    rt = RQ @ tX + tQ - y - tM
-    dof = max(3 * n - 6, 1)
-    w_r = 1.0 / max(np.sum(er**2) / dof, 1e-300)
-    w_t = b / max(np.sum(rt**2 * b[:, None]) / dof, 1e-300)
-    # J_i (n, 6, 12) over (dX_rot, dX_t, dM_rot, dM_t): R_X <- R_X exp(dx), R_M <- exp(dm) R_M
-    J = np.zeros((n, 6, 12))
-    J[:, 0:3, 0:3] = -_I3
-    J[:, 0:3, 6:9] = np.swapaxes(RQX, 1, 2)
-    J[:, 3:6, 3:6] = RQ
-    J[:, 3, 7], J[:, 3, 8] = -y[:, 2], y[:, 1]  # d(-exp(dm) y)/d dm = [y]x
-    J[:, 4, 6], J[:, 4, 8] = y[:, 2], -y[:, 0]
-    J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
-    J[:, 3:6, 9:12] = -_I3
-    wv = np.empty((n, 6))
-    wv[:, 0:3] = w_r
-    wv[:, 3:6] = w_t[:, None]
-    WJ = J * wv[:, :, None]
-    H = np.einsum("nji,njk->ik", J, WJ)
-    g = np.einsum("nji,nj->ni", WJ, np.concatenate([er, rt], axis=1))
-    try:
-        Hi = np.linalg.inv(H)
-    except np.linalg.LinAlgError:
-        return _NO_RATIOS
-    N, K = 6 * n, 12
-    C = Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - K))
-    ratios = []
-    for k in range(4):
-        blk = slice(3 * k, 3 * k + 3)
-        model = np.trace(Hi[blk, blk])
-        ratios.append(float(np.trace(C[blk, blk]) / model) if model > 0 else 1.0)
-    return tuple(ratios)
+    er, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
+    s_r2, s_t2 = noise_levels(er, rt, b, 12)
+    H, g = information(station_jacobian(RQ, X[:3, :3], M[:3, :3], tP), er, rt, 1.0 / s_r2, b / s_t2)
+    Hi, C = robust_covariance(H, g)
+    return tuple(variance_ratio(Hi, C, slice(3 * k, 3 * k + 3)) for k in range(4))
 
 
 _NO_RATIOS = (1.0, 1.0, 1.0, 1.0)
@@ -419,20 +358,13 @@ class _Sums:
 
     def spread(self) -> np.ndarray:
         """Eigenvalues (ascending) of I - S^T S, S the mean gripper rotation: rad^2 per axis."""
-        S = self.SQ / max(self.n, 1)
-        return np.clip(np.linalg.eigvalsh(np.eye(3) - S.T @ S), 0.0, None)
+        return rotation_spread(self.SQ / max(self.n, 1))
 
     def linear(self) -> tuple[np.ndarray, np.ndarray]:
         """Closed-form start: rotations from the top singular pair of C, then translations."""
-        U, _, Vt = np.linalg.svd(self.C)
-        RXa = U[:, 0].reshape(3, 3, order="F")
-        RMa = Vt[0].reshape(3, 3, order="F")
-        if np.linalg.det(RXa) < 0:
-            RXa, RMa = -RXa, -RMa
         X = np.eye(4)
         M = np.eye(4)
-        X[:3, :3] = project_to_rotation(RXa)
-        M[:3, :3] = project_to_rotation(RMa)
+        X[:3, :3], M[:3, :3] = closed_form_rotations(self.C)
         self._solve_translation(X, M)
         return X, M
 
@@ -557,7 +489,7 @@ class FusedEstimator:
         self._n = 0
         self._inlier: list[bool] = []
         self._b: list[float] = []  # translation weight of each station
-        self._noise_model = (1.0, 0.0)  # translation variance a + c * (|t_Q|^2 + |t_P|^2), relative
+        self._noise_model = UNIFORM_NOISE  # translation variance a + c * (|t_Q|^2 + |t_P|^2), relative
         self._flushed = 0  # stations gated and added to the sums so far
         self._sums = _Sums()
         self._next_rescreen = int(config.rescreen_first)
@@ -619,7 +551,7 @@ class FusedEstimator:
         b = self._weights(Q, P)
         if self._gate is not None:
             s_rot, s_trans = self._gate_scales
-            theta, rt = _station_residuals(Q, P, self._gate.X, self._gate.M)
+            theta, rt = station_errors(Q, P, self._gate.X, self._gate.M)
             ok = (theta / s_rot) ** 2 + rt**2 * b / s_trans**2 <= self.config.outlier_chi2
         else:
             ok = np.ones(len(Q), dtype=bool)
@@ -630,23 +562,7 @@ class FusedEstimator:
 
     def _weights(self, Q: np.ndarray, P: np.ndarray) -> np.ndarray:
         """Translation weights (n,) of stations under the current noise model (1 = uniform)."""
-        a, c = self._noise_model
-        if c == 0.0:
-            return np.ones(len(Q))
-        u = np.einsum("ni,ni->n", Q[:, :3, 3], Q[:, :3, 3]) + np.einsum("ni,ni->n", P[:, :3, 3], P[:, :3, 3])
-        return (a + c) / (a + c * u)
-
-    def _fit_noise_model(self, Q: np.ndarray, P: np.ndarray, rt: np.ndarray) -> None:
-        """Fit |r_t|^2 ~ a + c (|t_Q|^2 + |t_P|^2) over inliers (non-negative least squares)."""
-        u = np.einsum("ni,ni->n", Q[:, :3, 3], Q[:, :3, 3]) + np.einsum("ni,ni->n", P[:, :3, 3], P[:, :3, 3])
-        coef, _ = nnls(np.column_stack([np.ones_like(u), u]), rt**2)
-        a, c = float(coef[0]), float(coef[1])
-        if not (a + c * u.mean() > 0) or c <= 0.0:
-            self._noise_model = (1.0, 0.0)
-            return
-        # a floor on a keeps every weight finite (at most 1000 times the mean weight)
-        a = max(a, 1e-3 * c * float(u.mean()))
-        self._noise_model = (a, c)
+        return translation_weights(Q[:, :3, 3], P[:, :3, 3], self._noise_model)
 
     def _rescreen(self) -> None:
         """Robust re-screen of every station (O(n), on the geometric schedule)."""
@@ -666,14 +582,14 @@ class FusedEstimator:
             # first round from the closed-form start (robust to a stale estimate), then warm
             # one weight round: the gate and the noise model need no more; estimate() does two
             sol = sums.solve(None if sol is None else (sol.X, sol.M), self.config.max_iterations, rounds=1)
-            theta, rt = _station_residuals(Q, P, sol.X, sol.M)
-            s_rot = max(np.median(theta[inl]) / _CHI3_MEDIAN, 1e-12)
-            s_trans = max(np.median(rt[inl] * np.sqrt(b[inl])) / _CHI3_MEDIAN, 1e-12)
+            theta, rt = station_errors(Q, P, sol.X, sol.M)
+            s_rot = max(np.median(theta[inl]) / CHI3_MEDIAN, 1e-12)
+            s_trans = max(np.median(rt[inl] * np.sqrt(b[inl])) / CHI3_MEDIAN, 1e-12)
             scales = (s_rot, s_trans)
             new = (theta / s_rot) ** 2 + rt**2 * b / s_trans**2 <= self.config.outlier_chi2
             refit = rnd == 0 and self.config.translation_weighting == "fitted" and new.sum() >= 8
             if refit:
-                self._fit_noise_model(Q[new], P[new], rt[new])
+                self._noise_model = fit_noise_model(Q[new, :3, 3], P[new, :3, 3], rt[new] ** 2)
                 b = self._weights(Q, P)
             if new.sum() < 3 or (np.array_equal(new, inl) and not refit):
                 break
@@ -757,7 +673,7 @@ class FusedEstimator:
         """
         if self._n == 0:
             return self.estimate()
-        self._noise_model = (1.0, 0.0)
+        self._noise_model = UNIFORM_NOISE
         self._warm = None
         self._ratios = _NO_RATIOS
         self._rescreen()  # from the closed-form start; the last fit stays the reference of `converged`
@@ -777,7 +693,7 @@ class FusedEstimator:
         if not out or fit is None:
             return [(k, math.nan, math.nan) for k in out]
         idx = np.asarray(out)
-        theta, rt = _station_residuals(self._Qbuf[idx], self._Pbuf[idx], fit[0], fit[1])
+        theta, rt = station_errors(self._Qbuf[idx], self._Pbuf[idx], fit[0], fit[1])
         return [(int(k), float(np.degrees(a)), float(1e3 * r)) for k, a, r in zip(idx, theta, rt)]
 
     def inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -850,11 +766,11 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         Bad shapes, fewer than 3 stations, or data that do not determine X.
     """
     cfg = config or FusedConfig()
-    P = _check_stack(cam2marker, "cam2marker")
-    Q = _check_stack(gripper2base, "gripper2base")
-    if len(P) != len(Q):
-        raise HandeyeError(f"cam2marker and gripper2base: expected the same number of stations, "
-                         f"got {len(P)} and {len(Q)}")
+    P = as_transform(cam2marker, "cam2marker")
+    Q = as_transform(gripper2base, "gripper2base")
+    if P.ndim != 3 or P.shape != Q.shape:
+        raise HandeyeError(f"cam2marker and gripper2base: expected the same number of stations, (n, 4, 4) each, "
+                           f"got shapes {P.shape} and {Q.shape}")
     if len(P) < 3:
         raise HandeyeError(f"batch_optimum: expected at least 3 stations, got {len(P)}")
     est = FusedEstimator(FusedConfig(**{**cfg.__dict__, "rescreen_first": max(len(P), 3)}))
@@ -881,10 +797,8 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
 
     def raw(p):
         X, M = unpack(p)
-        E = np.swapaxes(RQ @ X[:3, :3], 1, 2) @ M[:3, :3] @ RP
-        rr = Rotation.from_matrix(E).as_rotvec()
-        rt = (RQ @ X[:3, 3] + tQ - tP @ M[:3, :3].T - M[:3, 3]) * sqrt_b
-        return rr, rt
+        rr, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
+        return rr, rt * sqrt_b
 
     p = np.zeros(12)
     rr, rt = raw(p)

@@ -12,7 +12,7 @@ Three steps, after ETH's hand_eye_calibration (angular-velocity correlation,
 then a batch refinement), here with the fused estimator's noise model and
 uncertainty:
 
-1. :func:`coarse_time_offset`: the rotation angle between two frames is the
+1. The coarse offset: the rotation angle between two frames is the
    same for the camera and the gripper, whatever X (``R_Qi^T R_Qj = R_X
    R_Pi^T R_Pj R_X^T``). The camera's angles between neighbouring frames are
    correlated with the gripper's at the shifted times over a grid of offsets
@@ -20,11 +20,12 @@ uncertainty:
    poses, then Pearson on the pairs that fit), then on a 1 ms grid around the
    peak, refined by a parabola through its three best points.
 2. :func:`estimate_time_offset`: the offset becomes the 13th unknown with X
-   and M in a Gauss-Newton refinement over the stations, started from the
-   coarse offset and the fused X at it (``calib.fused.FusedEstimator``), with
+   and M in a nonlinear least-squares refinement over the stations
+   (``scipy.optimize.least_squares``, Levenberg-Marquardt with the Jacobian of
+   ``calib.model``), started from the coarse offset and the fused X at it (``calib.fused.FusedEstimator``), with
    the residuals of :func:`calib.fused.batch_optimum` (geodesic rotation,
    translation in the base frame with the fitted weights
-   ``b_i = 1 / (a + c (|t_Qi|^2 + |t_Pi|^2))``, the same chi-square gate). The
+   ``b_i ~ 1 / (a + c (|t_Qi|^2 + |t_Pi|^2))``, the same chi-square gate). The
    offset's derivative uses the robot track's velocity at each frame:
    ``d Q(t - tau) / d tau = -Q [omega]x`` (rotation) and ``-v`` (translation).
    Its standard deviation comes from the information matrix, never below the
@@ -41,10 +42,11 @@ appended as they come (O(1) each) and the estimate is redone on a doubling
 schedule (n = 16, 32, 64, ... frames; O(n) each, hence O(1) amortised per
 frame), the last one kept between.
 
-The algorithm imports numpy and scipy only (and ``calib.fused``); the robot
-track is taken as arrays of sample times and ``gripper2base`` poses and
-interpolated here (linear translation, ``scipy.spatial.transform.Slerp``), the
-rule of ``robot.csv``.
+The algorithm imports numpy and scipy only (and ``calib.fused``,
+``calib.model``); the robot track is taken as arrays of sample times and
+``gripper2base`` poses, or a ``calib.trajectory.Trajectory``, whose pose and
+velocity the estimate uses (linear translation, ``Slerp`` rotation, the rule of
+``robot.csv``).
 """
 
 from __future__ import annotations
@@ -53,26 +55,24 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import nnls
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.model import (fit_noise_model, information, noise_levels, robust_covariance, robust_sigma,
+                                   station_jacobian, station_residuals, translation_weights, variance_ratio)
+from irhandeye.calib.trajectory import Trajectory
+from irhandeye.calib.transforms import as_transform
 
 __all__ = [
     "TimeOffsetConfig",
     "CoarseOffset",
     "TimeOffsetEstimate",
-    "RobotTrack",
-    "coarse_time_offset",
     "estimate_time_offset",
     "OnlineTimeOffset",
     "x_std_with_offset",
     "offset_to_use",
 ]
-
-# Median of the chi distribution with 3 degrees of freedom (as in calib.fused).
-_CHI3_MEDIAN = 1.5381722544550522
-_I3 = np.eye(3)
 
 
 @dataclass(frozen=True)
@@ -119,7 +119,8 @@ class TimeOffsetConfig:
         Chi-square gate (6 dof) on a station's normalised residual, as
         ``calib.fused.FusedConfig.outlier_chi2`` (40).
     iterations : int
-        Gauss-Newton iterations per weight round (20).
+        Residual evaluations of the least-squares solver per weight round (20; its
+        ``max_nfev``).
     robust_uncertainty : bool
         True (default): the stds are never below the cluster-robust sandwich's.
     """
@@ -284,87 +285,7 @@ def _check_stack(a, name: str, n: int) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != (n, 4, 4):
         raise HandeyeError(f"{name}: expected ({n}, 4, 4) transforms, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise HandeyeError(f"{name}: non-finite values")
-    R = arr[:, :3, :3]
-    err = np.abs(np.einsum("nji,njk->nik", R, R) - _I3).max(axis=(1, 2)) if n else np.zeros(0)
-    bad = (err > 1e-5) | (np.linalg.det(R) <= 0) if n else np.zeros(0, dtype=bool)
-    if np.any(bad):
-        raise HandeyeError(f"{name}[{int(np.flatnonzero(bad)[0])}]: rotation block is not a proper rotation matrix")
-    return arr
-
-
-# --------------------------------------------------------------------------- the robot track
-
-
-class RobotTrack:
-    """``gripper2base`` samples with the pose and velocity at any time between them.
-
-    Interpolation: linear in translation, ``Slerp`` in rotation (the rule of
-    ``robot.csv``); of a run of equal times the last row stands (as
-    ``robot.track.PoseTrack``). The velocity at a time is that of its
-    interpolation segment: ``omega`` the body angular velocity (rad/s, in the
-    gripper frame: ``dR/dt = R [omega]x``), ``v`` the linear one (m/s, base frame).
-
-    Parameters
-    ----------
-    t : (m,) float, seconds, non-decreasing
-    gripper2base : (m, 4, 4) float, metres
-    max_sample_gap_s : float
-        A time inside a segment longer than this has no pose here (``ok`` False).
-    """
-
-    def __init__(self, t, gripper2base, max_sample_gap_s: float = 0.12):
-        t = _check_times(t, "robot_t")
-        Q = _check_stack(gripper2base, "gripper2base", len(t))
-        if len(t) and np.any(np.diff(t) < 0):
-            raise HandeyeError("robot_t: expected non-decreasing robot sample times")
-        keep = np.r_[t[1:] != t[:-1], True] if len(t) else np.zeros(0, dtype=bool)
-        self.t = t[keep]
-        self._R = Q[keep, :3, :3]
-        self._p = Q[keep, :3, 3]
-        self.max_sample_gap_s = float(max_sample_gap_s)
-        if len(self.t) >= 2:
-            rot = Rotation.from_matrix(self._R)
-            self._slerp = Slerp(self.t, rot)
-            dt = np.diff(self.t)
-            self._omega = (rot[:-1].inv() * rot[1:]).as_rotvec() / dt[:, None]
-            self._v = np.diff(self._p, axis=0) / dt[:, None]
-            self._dt = dt
-        else:
-            self._slerp = None
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def segment(self, ts) -> tuple[np.ndarray, np.ndarray]:
-        """Segment index (m,) int of each time and ``ok`` (m,) bool: inside the span, in a short segment."""
-        ts = np.asarray(ts, dtype=float)
-        if self._slerp is None:
-            return np.zeros(ts.shape, dtype=int), np.zeros(ts.shape, dtype=bool)
-        k = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, len(self.t) - 2)
-        ok = (ts >= self.t[0]) & (ts <= self.t[-1]) & (self._dt[k] <= self.max_sample_gap_s)
-        return k, ok
-
-    def rotations_at(self, ts) -> Rotation:
-        """Interpolated rotations (``Slerp``) at times inside the span (clipped to it)."""
-        return self._slerp(np.clip(np.asarray(ts, dtype=float), self.t[0], self.t[-1]))
-
-    def at(self, ts):
-        """Poses and velocities at times ``ts`` (m,).
-
-        Returns
-        -------
-        R (m, 3, 3), p (m, 3) metres, omega (m, 3) rad/s (body), v (m, 3) m/s, ok (m,) bool.
-        Rows that are not ``ok`` hold clipped (meaningless) values.
-        """
-        ts = np.asarray(ts, dtype=float)
-        k, ok = self.segment(ts)
-        tc = np.clip(ts, self.t[0], self.t[-1])
-        R = self._slerp(tc).as_matrix()
-        s = ((tc - self.t[k]) / self._dt[k])[:, None]
-        p = (1.0 - s) * self._p[k] + s * self._p[k + 1]
-        return R, p, self._omega[k], self._v[k], ok
+    return as_transform(arr, name)
 
 
 # --------------------------------------------------------------------------- step 1: coarse
@@ -389,13 +310,14 @@ def _pearson_rows(G: np.ndarray, a: np.ndarray) -> np.ndarray:
         return np.where(den > 0, G0 @ a0 / den, np.nan)
 
 
-def _stopgo(ft: np.ndarray, track: RobotTrack) -> bool:
+def _stopgo(ft: np.ndarray, track: Trajectory) -> bool:
     """A stop-and-go log: about one robot row per frame, most frames at a robot row's own time."""
-    if len(ft) == 0 or len(track) > 1.5 * len(ft):
+    kt = track.knot_t
+    if len(ft) == 0 or len(kt) > 1.5 * len(ft):
         return False
-    k = np.clip(np.searchsorted(track.t, ft), 0, len(track) - 1)
-    k0 = np.clip(k - 1, 0, len(track) - 1)
-    hit = (np.abs(track.t[k] - ft) <= 1e-9) | (np.abs(track.t[k0] - ft) <= 1e-9)
+    k = np.clip(np.searchsorted(kt, ft), 0, len(kt) - 1)
+    k0 = np.clip(k - 1, 0, len(kt) - 1)
+    hit = (np.abs(kt[k] - ft) <= 1e-9) | (np.abs(kt[k0] - ft) <= 1e-9)
     return bool(hit.sum() >= 0.5 * len(ft))
 
 
@@ -403,7 +325,7 @@ def _ranks(a: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.argsort(np.argsort(a, axis=axis, kind="stable"), axis=axis, kind="stable").astype(float)
 
 
-def _gripper_angles(track: RobotTrack, ts_i, ts_j, grid) -> np.ndarray:
+def _gripper_angles(track: Trajectory, ts_i, ts_j, grid) -> np.ndarray:
     """angle(R_Q(t_i - tau)^T R_Q(t_j - tau)) (k, m) at every offset of the grid, in chunks."""
     G = np.empty((len(grid), len(ts_i)))
     chunk = max(1, (1 << 20) // max(1, 2 * len(ts_i)))
@@ -419,9 +341,9 @@ def _gripper_angles(track: RobotTrack, ts_i, ts_j, grid) -> np.ndarray:
     return G
 
 
-def _coarse(ft, P, track: RobotTrack, cfg: TimeOffsetConfig) -> CoarseOffset:
+def _coarse(ft, P, track: Trajectory, cfg: TimeOffsetConfig) -> CoarseOffset:
     empty = np.zeros(0)
-    if len(track) < 2:
+    if len(track.knot_t) < 2:
         return CoarseOffset(None, math.nan, empty, empty, "the robot log has fewer than 2 samples", 0)
     if _stopgo(ft, track):
         return CoarseOffset(None, math.nan, empty, empty, "one robot row per frame at the frame's own time "
@@ -488,42 +410,14 @@ def _coarse(ft, P, track: RobotTrack, cfg: TimeOffsetConfig) -> CoarseOffset:
                         int(len(i)))
 
 
-def coarse_time_offset(frame_t, cam2marker, robot_t, gripper2base,
-                       config: TimeOffsetConfig | None = None) -> CoarseOffset:
-    """Coarse offset from the rotation-rate magnitudes of camera and gripper (invariant to X).
-
-    Parameters
-    ----------
-    frame_t : (n,) float, seconds
-        Frame times on the camera's clock.
-    cam2marker : (n, 4, 4) float
-        P_i at each frame.
-    robot_t : (m,) float, seconds, non-decreasing
-        Robot sample times on the robot's clock.
-    gripper2base : (m, 4, 4) float
-        Q at each robot sample, metres.
-    config : TimeOffsetConfig, optional
-
-    Returns
-    -------
-    CoarseOffset
-        robot_t = frame_t - ``time_offset_s`` at the peak of the correlation
-        of ``angle(R_Pi^T R_Pj)`` with ``angle(R_Q(t_i - tau)^T R_Q(t_j - tau))``
-        over neighbouring frames i, j; or None and the reason.
-    """
-    cfg = config or TimeOffsetConfig()
-    ft, P, track = _inputs(frame_t, cam2marker, robot_t, gripper2base, cfg)
-    return _coarse(ft, P, track, cfg)
-
-
 def _inputs(frame_t, cam2marker, robot_t, gripper2base, cfg):
     if not isinstance(cfg, TimeOffsetConfig):
         raise HandeyeError(f"config: expected a TimeOffsetConfig, got {type(cfg).__name__}")
     ft = _check_times(frame_t, "frame_t")
     P = _check_stack(cam2marker, "cam2marker", len(ft))
     order = np.argsort(ft, kind="stable")
-    track = robot_t if isinstance(robot_t, RobotTrack) and gripper2base is None else \
-        RobotTrack(robot_t, gripper2base, cfg.max_sample_gap_s)
+    track = robot_t if isinstance(robot_t, Trajectory) and gripper2base is None else \
+        Trajectory(robot_t, gripper2base, cfg.max_sample_gap_s)
     return ft[order], P[order], track
 
 
@@ -539,31 +433,17 @@ class _State:
     tau: float
 
 
-def _residuals(st: _State, ft, RP, tP, track: RobotTrack, jac: bool = False):
-    """Rotation (n, 3) and translation (n, 3) residuals at ``st``, and the Jacobian (n, 6, 13) if asked.
+def _residuals(st: _State, ft, RP, tP, track: Trajectory, jac: bool = False):
+    """Rotation (n, 3) and translation (n, 3) residuals at ``st``, ok (n,) and the Jacobian (n, 6, 13) if asked.
 
-    Unknowns of the Jacobian: (dX_rot, dX_t, dM_rot, dM_t, dtau) with R_X <- R_X exp(dx),
-    R_M <- exp(dm) R_M, tau <- tau + dtau (the small-residual Jacobian of calib.fused).
+    ``calib.model.station_residuals`` with the robot poses at ``ft - tau`` (``ok``: the trajectory's
+    velocity rule), and ``calib.model.station_jacobian`` with the offset's column.
     """
     RQ, tQ, omega, v, ok = track.at(ft - st.tau)
-    RQX = RQ @ st.RX
-    er = Rotation.from_matrix(np.swapaxes(RQX, 1, 2) @ st.RM @ RP).as_rotvec()
-    y = tP @ st.RM.T
-    rt = RQ @ st.tX + tQ - y - st.tM
+    er, rt = station_residuals(RQ, tQ, RP, tP, st.RX, st.tX, st.RM, st.tM)
     if not jac:
         return er, rt, ok, None
-    n = len(ft)
-    J = np.zeros((n, 6, 13))
-    J[:, 0:3, 0:3] = -_I3
-    J[:, 0:3, 6:9] = np.swapaxes(RQX, 1, 2)
-    J[:, 0:3, 12] = omega @ st.RX  # R_X^T omega
-    J[:, 3:6, 3:6] = RQ
-    J[:, 3, 7], J[:, 3, 8] = -y[:, 2], y[:, 1]
-    J[:, 4, 6], J[:, 4, 8] = y[:, 2], -y[:, 0]
-    J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
-    J[:, 3:6, 9:12] = -_I3
-    J[:, 3:6, 12] = -np.einsum("nij,nj->ni", RQ, np.cross(omega, st.tX)) - v
-    return er, rt, ok, J
+    return er, rt, ok, station_jacobian(RQ, st.RX, st.RM, tP, tX=st.tX, omega=omega, v=v)
 
 
 def _step(st: _State, d: np.ndarray) -> _State:
@@ -571,90 +451,52 @@ def _step(st: _State, d: np.ndarray) -> _State:
     return _State(st.RX @ dRX, st.tX + d[3:6], dRM @ st.RM, st.tM + d[9:12], st.tau + float(d[12]))
 
 
-def _gauss_newton(st: _State, ft, RP, tP, track, wr: float, wt: np.ndarray, iterations: int,
-                  free_tau: bool = True) -> _State:
-    """Minimise wr sum |e_i|^2 + sum wt_i |r_i|^2 over X, M (and tau)."""
+def _refine(st: _State, ft, RP, tP, track, wr: float, wt: np.ndarray, max_nfev: int,
+            free_tau: bool = True) -> _State:
+    """Minimise ``wr sum |e_i|^2 + sum wt_i |r_i|^2`` over X, M (and tau) by ``scipy.optimize.least_squares``.
+
+    Levenberg-Marquardt over the corrections ``(dX_rot, dX_t, dM_rot, dM_t[, dtau])`` to ``st``, with the
+    small-residual Jacobian of ``calib.model.station_jacobian``.
+    """
     k = 13 if free_tau else 12
+    sw_r = math.sqrt(wr)
+    sw_t = np.sqrt(wt)[:, None]
 
-    def cost(s):
-        er, rt, _, _ = _residuals(s, ft, RP, tP, track)
-        return wr * np.sum(er**2) + np.sum(wt * np.sum(rt**2, axis=1))
+    def state(p):
+        return _step(st, p if free_tau else np.r_[p, 0.0])
 
-    total = cost(st)
-    for _ in range(iterations):
-        er, rt, _, J = _residuals(st, ft, RP, tP, track, jac=True)
-        J = J[:, :, :k]
-        wv = np.empty((len(ft), 6))
-        wv[:, :3] = wr
-        wv[:, 3:] = wt[:, None]
-        WJ = J * wv[:, :, None]
-        H = np.einsum("nji,njk->ik", J, WJ)
-        g = np.einsum("nji,nj->i", WJ, np.concatenate([er, rt], axis=1))
-        try:
-            d = -np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            d = -np.linalg.lstsq(H, g, rcond=None)[0]
-        if not free_tau:
-            d = np.r_[d, 0.0]
-        for _half in range(8):
-            cand = _step(st, d)
-            c2 = cost(cand)
-            if c2 <= total * (1 + 1e-12):
-                break
-            d = d / 2.0
-        else:
-            break
-        dec = total - c2
-        st, total = cand, c2
-        if dec < 1e-9 * max(total, 1e-300) or np.max(np.abs(d)) < 1e-13:
-            break
-    return st
+    def fun(p):
+        er, rt, _, _ = _residuals(state(p), ft, RP, tP, track)
+        return np.concatenate([(er * sw_r).ravel(), (rt * sw_t).ravel()])
 
+    def jac(p):
+        J = _residuals(state(p), ft, RP, tP, track, jac=True)[3][:, :, :k]
+        return np.concatenate([(J[:, 0:3] * sw_r).reshape(-1, k), (J[:, 3:6] * sw_t[:, :, None]).reshape(-1, k)])
 
-def _noise_weights(Q_t, tP, rt2) -> np.ndarray:
-    """Translation weights b (n,) from |r_t|^2 ~ a + c (|t_Q|^2 + |t_P|^2) (non-negative least squares), mean 1."""
-    u = np.einsum("ni,ni->n", Q_t, Q_t) + np.einsum("ni,ni->n", tP, tP)
-    coef, _ = nnls(np.column_stack([np.ones_like(u), u]), rt2)
-    a, c = float(coef[0]), float(coef[1])
-    if not (a + c * u.mean() > 0) or c <= 0.0:
-        return np.ones(len(u))
-    a = max(a, 1e-3 * c * float(u.mean()))
-    b = 1.0 / (a + c * u)
-    return b / b.mean()
+    sol = least_squares(fun, np.zeros(k), jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                        max_nfev=int(max_nfev))
+    return state(sol.x)
 
 
 def _information(st, ft, RP, tP, track, b):
-    """Scales, H (13, 13), the per-station scores g (n, 13) and the residuals at ``st``."""
+    """Noise variances, H (13, 13), the per-station scores g (n, 13) and the residuals at ``st``."""
     er, rt, ok, J = _residuals(st, ft, RP, tP, track, jac=True)
-    n = len(ft)
-    dof = max(3 * n - 6.5, 1.0)
-    s_r2 = max(np.sum(er**2) / dof, 1e-300)
-    s_t2 = max(np.sum(rt**2 * b[:, None]) / dof, 1e-300)
-    wv = np.empty((n, 6))
-    wv[:, :3] = 1.0 / s_r2
-    wv[:, 3:] = (b / s_t2)[:, None]
-    WJ = J * wv[:, :, None]
-    H = np.einsum("nji,njk->ik", J, WJ)
-    g = np.einsum("nji,nj->ni", WJ, np.concatenate([er, rt], axis=1))
+    s_r2, s_t2 = noise_levels(er, rt, b, 13)
+    H, g = information(J, er, rt, 1.0 / s_r2, b / s_t2)
     return s_r2, s_t2, H, g, er, rt
 
 
 def _uncertainty(H, g, robust: bool):
     """(var_tau, X marginal (rot, trans) traces, X conditional traces), the fused rule for the sandwich."""
-    n = len(g)
-    Hi = np.linalg.pinv(H)
-    Hc = np.linalg.pinv(H[:12, :12])  # the offset fixed
-    if robust and n >= 16:
-        N, K = 6 * n, 13
-        C = Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - K))
-    else:
+    Hi, C = robust_covariance(H, g)
+    if not robust:
         C = Hi
+    Hc = np.linalg.pinv(H[:12, :12])  # the offset fixed
     var_tau = max(Hi[12, 12], C[12, 12])
     marg, cond = [], []
     for blk in (slice(0, 3), slice(3, 6)):
-        model = np.trace(Hi[blk, blk])
-        ratio = max(np.trace(C[blk, blk]) / model, 1.0) if model > 0 else 1.0
-        marg.append(max(model, 0.0) * ratio)
+        ratio = variance_ratio(Hi, C, blk)
+        marg.append(max(np.trace(Hi[blk, blk]), 0.0) * ratio)
         cond.append(max(np.trace(Hc[blk, blk]), 0.0) * ratio)
     return float(var_tau), marg, cond
 
@@ -666,8 +508,8 @@ def _profile(st, ft, RP, tP, track, wr, wt, offsets) -> np.ndarray:
     warm = {}
     for idx in order:
         s0 = warm.get("last", st)
-        s = _gauss_newton(_State(s0.RX, s0.tX, s0.RM, s0.tM, float(offsets[idx])), ft, RP, tP, track, wr, wt,
-                          4, free_tau=False)
+        s = _refine(_State(s0.RX, s0.tX, s0.RM, s0.tM, float(offsets[idx])), ft, RP, tP, track, wr, wt,
+                    20, free_tau=False)
         er, rt, _, _ = _residuals(s, ft, RP, tP, track)
         out[idx] = (wr * np.sum(er**2) + np.sum(wt * np.sum(rt**2, axis=1))) / len(ft)
     return out
@@ -687,7 +529,7 @@ def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config
         Frame times on the camera's clock.
     cam2marker : (n, 4, 4) float
         P_i at each frame, metres.
-    robot_t : (m,) float, seconds, or a :class:`RobotTrack`
+    robot_t : (m,) float, seconds, or a :class:`calib.trajectory.Trajectory`
         Robot sample times on the robot's clock (non-decreasing); or a
         ready track (then ``gripper2base`` is None).
     gripper2base : (m, 4, 4) float, optional
@@ -742,21 +584,19 @@ def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config
     # robust gate and noise model at the start, as calib.fused does at a re-screen
     er, rt, _, _ = _residuals(st, ft, RP, tP, track)
     theta, rn = np.linalg.norm(er, axis=1), np.linalg.norm(rt, axis=1)
-    s_r = max(np.median(theta) / _CHI3_MEDIAN, 1e-12)
-    s_t = max(np.median(rn) / _CHI3_MEDIAN, 1e-12)
+    s_r = max(robust_sigma(theta), 1e-12)
+    s_t = max(robust_sigma(rn), 1e-12)
     inl = (theta / s_r) ** 2 + (rn / s_t) ** 2 <= cfg.outlier_chi2
     if inl.sum() < cfg.min_frames:
         return _not_observable(coarse, f"{int(inl.sum())} stations pass the outlier gate, at least "
                                        f"{cfg.min_frames} needed", **motion)
     b = np.ones(len(ft))
     if inl.sum() >= 8:
-        b_in = _noise_weights(tQ[inl], tP[inl], rn[inl] ** 2)
-        b = np.ones(len(ft))
-        b[inl] = b_in
+        b[inl] = translation_weights(tQ[inl], tP[inl], fit_noise_model(tQ[inl], tP[inl], rn[inl] ** 2))
     ft_i, RP_i, tP_i, b_i = ft[inl], RP[inl], tP[inl], b[inl]
     for _round in range(3):
         s_r2, s_t2, _, _, _, _ = _information(st, ft_i, RP_i, tP_i, track, b_i)
-        st = _gauss_newton(st, ft_i, RP_i, tP_i, track, 1.0 / s_r2, b_i / s_t2, int(cfg.iterations))
+        st = _refine(st, ft_i, RP_i, tP_i, track, 1.0 / s_r2, b_i / s_t2, int(cfg.iterations))
     s_r2, s_t2, H, g, er, rt = _information(st, ft_i, RP_i, tP_i, track, b_i)
     var_tau, marg, cond = _uncertainty(H, g, cfg.robust_uncertainty)
     std_tau = math.sqrt(max(var_tau, 0.0))
@@ -875,7 +715,7 @@ class OnlineTimeOffset:
 
     def refresh(self) -> TimeOffsetEstimate:
         """Estimate now from everything so far (O(n)); the schedule calls it."""
-        track = RobotTrack(self._rt[:self._m], self._Q[:self._m], self.config.max_sample_gap_s)
+        track = Trajectory(self._rt[:self._m], self._Q[:self._m], self.config.max_sample_gap_s)
         self._estimate = estimate_time_offset(self._ft[:self._n], self._P[:self._n], track, None, self.config,
                                               curve=False)
         self._estimated_at = self._n
@@ -889,24 +729,17 @@ class OnlineTimeOffset:
     def pose_at(self, t: float, offset: float | None = None):
         """The robot pose at ``t - offset`` (default :attr:`offset_s`): (4, 4) or None outside the samples.
 
-        O(log m): the two samples around it, interpolated (linear translation, ``Slerp``).
+        O(log m): the trajectory of the two samples around it (``calib.trajectory``; no gap rule
+        here: a live stream's gaps are judged when its log is replayed).
         """
         s = float(t) - (self.offset_s if offset is None else float(offset))
         m = self._m
-        if m < 2 or not (self._rt[0] <= s <= self._rt[m - 1]):
+        rt = self._rt[:m]
+        if m < 2 or not (rt[0] <= s <= rt[m - 1]):
             return None
-        k = int(np.clip(np.searchsorted(self._rt[:m], s, side="right") - 1, 0, m - 2))
-        while k + 1 < m - 1 and self._rt[k + 1] == self._rt[k]:
-            k += 1
-        ta, tb = self._rt[k], self._rt[k + 1]
-        Q = np.eye(4)
-        if tb <= ta:
-            Q[:] = self._Q[k + 1]
-            return Q
-        f = (s - ta) / (tb - ta)
-        Q[:3, :3] = Slerp([ta, tb], Rotation.from_matrix(self._Q[k:k + 2, :3, :3]))([s]).as_matrix()[0]
-        Q[:3, 3] = (1.0 - f) * self._Q[k, :3, 3] + f * self._Q[k + 1, :3, 3]
-        return Q
+        lo = int(np.searchsorted(rt, s, side="right")) - 1   # the last row at or before s
+        hi = lo if lo == m - 1 else int(np.searchsorted(rt, rt[lo + 1], side="right")) - 1
+        return Trajectory(rt[lo:hi + 1], self._Q[lo:hi + 1], math.inf).poses_at([s])[0][0]
 
     def stations(self):
         """Every frame so far paired with the robot pose at ``t - offset_s``.
@@ -920,7 +753,5 @@ class OnlineTimeOffset:
         Q = np.tile(np.eye(4), (self._n, 1, 1))
         if self._m < 2:
             return ft, P, Q, np.zeros(self._n, dtype=bool)
-        track = RobotTrack(self._rt[:self._m], self._Q[:self._m], math.inf)
-        R, p, _, _, ok = track.at(ft - self.offset_s)
-        Q[:, :3, :3], Q[:, :3, 3] = R, p
+        Q, ok = Trajectory(self._rt[:self._m], self._Q[:self._m], math.inf).poses_at(ft - self.offset_s)
         return ft, P, Q, ok

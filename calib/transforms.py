@@ -23,18 +23,17 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 __all__ = [
+    "RIGID_TOL",
     "as_transform",
     "make_transform",
     "invert",
     "pose_vector_to_matrix",
     "matrix_to_pose_vector",
     "matrix_to_quaternion_xyzw",
-    "quaternion_xyzw_to_matrix",
     "QUATERNION_ORDERS",
     "motion",
     "rotation_angle",
     "rotation_axis",
-    "angle_between_axes",
     "angle_axis_unchecked",
     "axes_sin_cos_unchecked",
     "rotation_error_deg",
@@ -44,42 +43,58 @@ __all__ = [
     "relative_angle_unchecked",
 ]
 
-_ORTHO_TOL = 1e-6
 #: Orders four quaternion numbers may be written in: scalar-last (ours, TUM, ROS, SciPy) or
 #: scalar-first (Eigen, MATLAB, EuRoC). A file whose header names its columns says which.
 QUATERNION_ORDERS = ("xyzw", "wxyz")
+#: The one tolerance of a rigid transform: ``max |R^T R - I| <= RIGID_TOL`` (elementwise) and
+#: ``|last row - [0, 0, 0, 1]| <= 1e-9``. 1e-6: a rotation made in float64 and chained a
+#: few thousand times stays far inside, a pose read with 6 decimals too; what is outside
+#: is not a rotation the pipeline made.
+RIGID_TOL = 1e-6
+_ROW_TOL = 1e-9
 
 
-def as_transform(T, name: str = "transform") -> np.ndarray:
-    """Validate and copy a rigid transform.
+def as_transform(T, name: str = "transform", strict_check: bool = True) -> np.ndarray:
+    """Validate and copy a rigid transform or a stack of them: the one validator of the package.
 
     Parameters
     ----------
-    T : array_like, (4, 4)
-        Homogeneous rigid transform.
+    T : array_like, (4, 4) or (n, 4, 4)
+        Homogeneous rigid transform(s), metres.
     name : str
-        Used in the error message.
+        Used in the error message (with ``[i]`` for the first bad one of a stack).
+    strict_check : bool
+        True (default): finite values, a last row ``[0, 0, 0, 1]`` and a proper rotation
+        block (orthonormal within :data:`RIGID_TOL`, determinant > 0). False, the fast
+        path for poses checked where they were made or read: the shape and finite values
+        only.
 
     Returns
     -------
-    (4, 4) float64 ndarray, a new array.
+    (4, 4) or (n, 4, 4) float64 ndarray, a new array.
 
     Raises
     ------
-    ValueError
-        Wrong shape, non-finite values, a last row other than ``[0, 0, 0, 1]``
-        or a rotation block that is not orthonormal with determinant +1.
+    HandeyeError
+        What is wrong and where.
     """
     a = np.array(T, dtype=float)
-    if a.shape != (4, 4):
-        raise HandeyeError(f"{name}: expected a 4x4 transform, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise HandeyeError(f"{name}: transform has non-finite values")
-    if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise HandeyeError(f"{name}: last row must be [0, 0, 0, 1], got {a[3].tolist()}")
-    R = a[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=_ORTHO_TOL) or np.linalg.det(R) < 0:
-        raise HandeyeError(f"{name}: rotation block is not a proper rotation matrix")
+    if a.shape[-2:] != (4, 4) or a.ndim not in (2, 3):
+        raise HandeyeError(f"{name}: expected a 4x4 transform or (n, 4, 4) transforms, got shape {a.shape}")
+    flat = a.reshape(-1, 4, 4)
+    bad = ~np.all(np.isfinite(flat), axis=(1, 2))
+    why = "non-finite values"
+    if strict_check and not np.any(bad):
+        bad = np.any(np.abs(flat[:, 3] - [0.0, 0.0, 0.0, 1.0]) > _ROW_TOL, axis=1)
+        why = "last row is not [0, 0, 0, 1]"
+        if not np.any(bad):
+            R = flat[:, :3, :3]
+            bad = (np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) > RIGID_TOL) | (
+                np.linalg.det(R) <= 0)
+            why = "rotation block is not a proper rotation"
+    if np.any(bad):
+        where = f"[{int(np.flatnonzero(bad)[0])}]" if a.ndim == 3 else ""
+        raise HandeyeError(f"{name}{where}: {why}")
     return a
 
 
@@ -148,14 +163,6 @@ def matrix_to_quaternion_xyzw(T) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
-def quaternion_xyzw_to_matrix(q) -> np.ndarray:
-    """Unit quaternion ``(x, y, z, w)`` to a (3, 3) rotation matrix."""
-    q = np.asarray(q, dtype=float)
-    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-12:
-        raise HandeyeError(f"quaternion: expected 4 finite values (x, y, z, w), got {q.tolist()}")
-    return Rotation.from_quat(q).as_matrix()
-
-
 def motion(pose_i, pose_j) -> np.ndarray:
     """Relative motion ``inv(pose_i) @ pose_j`` between two stations.
 
@@ -194,17 +201,6 @@ def rotation_axis(T) -> np.ndarray:
     return k.reshape(R.shape[:-2] + (3,))
 
 
-def angle_between_axes(k1, k2) -> float:
-    """Angle in [0, pi] radians between two 3-vectors (rotation axes); 0 if either is zero."""
-    a = np.asarray(k1, dtype=float)
-    b = np.asarray(k2, dtype=float)
-    na, nb = np.linalg.norm(a), np.linalg.norm(b)
-    if na < 1e-15 or nb < 1e-15:
-        return 0.0
-    # atan2 of |cross| and dot: accurate at every angle, unlike arccos.
-    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
-
-
 def angle_axis_unchecked(R) -> tuple[float, tuple]:
     """Fast :func:`rotation_angle` and :func:`rotation_axis` of one rotation, for hot loops (no checks).
 
@@ -237,7 +233,7 @@ def angle_axis_unchecked(R) -> tuple[float, tuple]:
 def axes_sin_cos_unchecked(k1, k2) -> tuple[float, float]:
     """``(||k1 x k2||, k1 . k2)`` of two unit 3-vectors, pure Python (no checks; zeros give (0, 0)).
 
-    The directed angle of :func:`angle_between_axes` is ``atan2(sin, cos)``;
+    The directed angle between the axes is ``atan2(sin, cos)``;
     the angle between the *lines* of two rotation axes is ``atan2(sin, |cos|)``.
     """
     a0, a1, a2 = k1
@@ -275,20 +271,21 @@ def project_to_rotation(A) -> np.ndarray:
     return U @ Vt
 
 
-def rigid_violation_unchecked(rows, tol: float = _ORTHO_TOL) -> str | None:
+def rigid_violation_unchecked(rows) -> str | None:
     """Why a (4, 4) transform given as nested lists is not rigid, or None (pure Python: a few microseconds).
 
-    The fast path of :func:`as_transform`'s check for per-station hot loops:
-    finite values, last row ``[0, 0, 0, 1]``, orthonormal columns within
-    ``tol`` and a positive determinant.
+    :func:`as_transform`'s strict check of one transform for per-station hot loops, the
+    same rule: finite values, last row ``[0, 0, 0, 1]``, orthonormal columns within
+    :data:`RIGID_TOL` and a positive determinant.
     """
     r0, r1, r2, r3 = rows
     # one sum: NaN or inf anywhere makes it non-finite (so does an overflow, of values no pose holds)
     if not math.isfinite(sum(r0) + sum(r1) + sum(r2) + sum(r3)):
         return "non-finite values"
-    if abs(r3[0]) + abs(r3[1]) + abs(r3[2]) + abs(r3[3] - 1.0) > 1e-9:
+    if max(abs(r3[0]), abs(r3[1]), abs(r3[2]), abs(r3[3] - 1.0)) > _ROW_TOL:
         return "last row is not [0, 0, 0, 1]"
     (a, b, c, _), (d, e, f, _), (g, h, i, _) = r0, r1, r2
+    tol = RIGID_TOL
     if (abs(a * a + d * d + g * g - 1.0) > tol or abs(b * b + e * e + h * h - 1.0) > tol
             or abs(c * c + f * f + i * i - 1.0) > tol or abs(a * b + d * e + g * h) > tol
             or abs(a * c + d * f + g * i) > tol or abs(b * c + e * f + h * i) > tol):

@@ -30,6 +30,7 @@ from __future__ import annotations
 from irhandeye.calib.errors import HandeyeError
 
 import csv
+import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -599,23 +600,15 @@ def _write_csv(path: Path, header, rows) -> None:
 
 
 def _interpolate(t, poses, ts) -> np.ndarray:
-    """Poses at ``ts`` from samples (t, poses): linear translation, Slerp rotation (the readers' rule)."""
-    from scipy.spatial.transform import Rotation, Slerp
+    """Poses at ``ts`` from samples (t, poses): ``calib.trajectory.Trajectory``, the readers' rule.
 
-    t = np.asarray(t, dtype=float)
-    ts = np.asarray(ts, dtype=float)
-    # Equal times (stop-and-go): keep the last row of each run, as the readers do.
-    keep = np.r_[np.diff(t) > 0, True]
-    t, poses = t[keep], poses[keep]
-    if len(t) == 1:
-        return np.repeat(poses, len(ts), axis=0)
-    if np.any(ts < t[0]) or np.any(ts > t[-1]):
+    No gap rule (``math.inf``): the renderer makes the truth, it does not read a log.
+    """
+    from irhandeye.calib.trajectory import Trajectory
+
+    out, ok = Trajectory(t, poses, math.inf).poses_at(ts)
+    if not ok.all():
         raise HandeyeError("frame times must lie within the robot samples' span")
-    slerp = Slerp(t, Rotation.from_matrix(poses[:, :3, :3]))
-    out = np.tile(np.eye(4), (len(ts), 1, 1))
-    out[:, :3, :3] = slerp(ts).as_matrix()
-    for j in range(3):
-        out[:, j, 3] = np.interp(ts, t, poses[:, j, 3])
     return out
 
 

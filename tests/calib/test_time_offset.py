@@ -12,8 +12,9 @@ from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.fused import batch_optimum
-from irhandeye.calib.time_offset import (OnlineTimeOffset, RobotTrack, TimeOffsetConfig, coarse_time_offset, offset_to_use,
-                               estimate_time_offset, x_std_with_offset)
+from irhandeye.calib.time_offset import (OnlineTimeOffset, TimeOffsetConfig, offset_to_use, estimate_time_offset,
+                                         x_std_with_offset)
+from irhandeye.calib.trajectory import Trajectory
 from irhandeye.calib.transforms import make_transform, rotation_error_deg, translation_error
 
 
@@ -67,17 +68,15 @@ def session(seed, tau, *, frames=90, fps=15.0, robot_rate=125.0, rot_deg=0.05, t
 @pytest.mark.parametrize("seed, tau", [(1, 0.0), (2, 0.025), (3, -0.08), (4, 0.08), (5, -0.013)])
 def test_offset_is_found_within_half_a_millisecond_and_x_as_with_the_true_offset(seed, tau):
     ft, P, rt, Q, X, M, s = session(seed, tau)
-    coarse = coarse_time_offset(ft, P, rt, Q)
-    assert coarse.reason == "" and abs(coarse.time_offset_s - tau) < 0.002
     est = estimate_time_offset(ft, P, rt, Q)
+    coarse = est.coarse
+    assert coarse.reason == "" and abs(coarse.time_offset_s - tau) < 0.002
     assert est.reason == ""
     assert abs(est.time_offset_s - tau) < 5e-4
     assert 0 < est.time_offset_std_s < 5e-4
     # X as good as with the true pairing (the reference: batch optimum on poses at the true robot times)
-    track = RobotTrack(rt, Q)
-    R, p, _, _, ok = track.at(s)
-    Qs = np.tile(np.eye(4), (len(s), 1, 1))
-    Qs[:, :3, :3], Qs[:, :3, 3] = R, p
+    Qs, ok = Trajectory(rt, Q).poses_at(s)
+    assert ok.all()
     ref = batch_optimum(P, Qs)
     err_ref = rotation_error_deg(ref.cam2gripper, X), translation_error(ref.cam2gripper, X)
     err = rotation_error_deg(est.cam2gripper, X), translation_error(est.cam2gripper, X)
@@ -165,21 +164,6 @@ def test_offset_with_too_large_a_std_is_not_invented():
     ft, P, rt, Q, *_ = session(11, 0.01)
     est = estimate_time_offset(ft, P, rt, Q, TimeOffsetConfig(max_std_s=1e-7))
     assert est.time_offset_s is None and "std" in est.reason and est.cam2gripper is not None
-
-
-def test_robot_track_velocity_is_the_derivative_of_its_interpolation():
-    ft, P, rt, Q, *_ = session(12, 0.0)
-    track = RobotTrack(rt, Q)
-    ts = np.array([1.0013, 2.5071, 4.2])
-    h = 1e-6
-    R0, p0, omega, v, ok = track.at(ts)
-    R1, p1, *_ = track.at(ts + h)
-    assert ok.all()
-    np.testing.assert_allclose((p1 - p0) / h, v, atol=1e-6)
-    body = Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R1).as_rotvec() / h  # R(t+h) = R(t) exp(omega h)
-    np.testing.assert_allclose(body, omega, atol=1e-5)
-    world = Rotation.from_matrix(R1 @ np.swapaxes(R0, 1, 2)).as_rotvec() / h
-    assert np.abs(world - omega).max() > 1e-3  # the body rate, not the base-frame one
 
 
 def test_online_estimate_on_a_doubling_schedule_settles():

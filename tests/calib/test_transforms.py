@@ -43,7 +43,7 @@ def test_quaternion_is_scalar_last():
     R = Rotation.from_rotvec([0.0, 0.0, np.pi / 2]).as_matrix()
     q = tf.matrix_to_quaternion_xyzw(R)
     np.testing.assert_allclose(q, [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)], atol=1e-12)
-    np.testing.assert_allclose(tf.quaternion_xyzw_to_matrix(q), R, atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), R, atol=1e-12)  # SciPy reads it back
 
 
 def test_motion_satisfies_ax_equals_xb():
@@ -63,8 +63,8 @@ def test_angles():
     R = Rotation.from_rotvec([0.3, 0.0, 0.0]).as_matrix()
     assert tf.rotation_angle(R) == pytest.approx(0.3)
     np.testing.assert_allclose(tf.rotation_axis(R), [1, 0, 0], atol=1e-12)
-    assert tf.angle_between_axes([1, 0, 0], [0, 1, 0]) == pytest.approx(np.pi / 2)
-    assert tf.angle_between_axes([1, 0, 0], [1, 1e-9, 0]) == pytest.approx(1e-9)
+    assert np.arctan2(*tf.axes_sin_cos_unchecked([1, 0, 0], [0, 1, 0])) == pytest.approx(np.pi / 2)
+    assert np.arctan2(*tf.axes_sin_cos_unchecked([1, 0, 0], [1, 1e-9, 0])) == pytest.approx(1e-9)
     np.testing.assert_allclose(tf.rotation_axis(np.eye(3)), 0.0)
 
 
@@ -78,6 +78,38 @@ def test_as_transform_rejects_bad_input():
     refl = np.diag([1.0, 1.0, -1.0, 1.0])
     with pytest.raises(ValueError, match="proper rotation"):
         tf.as_transform(refl)
+
+
+def test_as_transform_checks_a_stack_and_names_the_first_bad_one():
+    rng = np.random.default_rng(5)
+    stack = np.stack([random_transform(rng) for _ in range(4)])
+    out = tf.as_transform(stack, "poses")
+    assert out.shape == (4, 4, 4) and out is not stack and np.array_equal(out, stack)
+    bad = stack.copy()
+    bad[2, :3, :3] *= 1.0 + 3 * tf.RIGID_TOL
+    with pytest.raises(ValueError, match=r"poses\[2\]: rotation block"):
+        tf.as_transform(bad, "poses")
+    assert np.array_equal(tf.as_transform(bad, "poses", strict_check=False), bad)   # the fast path: shape, finite
+    bad[1, 0, 3] = np.inf
+    with pytest.raises(ValueError, match=r"poses\[1\]: non-finite"):
+        tf.as_transform(bad, "poses", strict_check=False)
+
+
+def test_the_scalar_fast_path_and_the_validator_agree_on_the_one_tolerance():
+    rng = np.random.default_rng(6)
+    T = random_transform(rng)
+    for scale in (0.3, 0.9, 1.1, 3.0):
+        for where in ((0, 0), (0, 1), (2, 1)):
+            bad = T.copy()
+            bad[where] += scale * tf.RIGID_TOL / max(abs(T[where]), 0.5) / 2
+            err = np.abs(bad[:3, :3].T @ bad[:3, :3] - np.eye(3)).max()   # the rule, written out
+            fast = tf.rigid_violation_unchecked(bad.tolist()) is None
+            try:
+                tf.as_transform(bad)
+                full = True
+            except ValueError:
+                full = False
+            assert fast == full == (err <= tf.RIGID_TOL), (scale, where, err)
 
 
 def test_project_to_rotation_is_the_nearest_rotation_for_one_and_a_stack():

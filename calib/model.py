@@ -1,0 +1,287 @@
+"""The station model of hand-eye calibration with a static marker: Q_i X = M P_i.
+
+Every station i gives ``Q_i X = M P_i`` with Q_i = ``gripper2base``, P_i =
+``cam2marker``, X = ``cam2gripper`` and M = ``marker2base``. This module is the
+one home of what the estimators built on it share
+(``calib.fused``: the fused estimate and the batch optimum;
+``calib.time_offset``: the same with the camera-robot time offset as a 13th
+unknown; ``calib.conventions``: the fits of the reading check):
+
+* :func:`station_residuals`: the 6-dof residual of each station, the rotation
+  ``log(R_X^T R_Qi^T R_M R_Pi)`` (radians, a rotation vector in the camera
+  frame) and the translation ``R_Qi t_X + t_Qi - R_M t_Pi - t_M`` (metres, base
+  frame); :func:`station_errors` their magnitudes, fast (chordal).
+* :func:`station_jacobian`: its small-residual Jacobian (n, 6, 12) over
+  ``(dX_rot, dX_t, dM_rot, dM_t)`` with ``R_X <- R_X exp(dx)`` and
+  ``R_M <- exp(dm) R_M``, and a 13th column for a time offset tau of the robot
+  poses ``Q(t_i - tau)``: ``d Q / d tau = -Q [omega]x`` (rotation) and ``-v``
+  (translation), from the robot's velocity at each station.
+* The noise model: per-axis rotation and translation scales from the
+  residuals (:func:`noise_levels`, robust: :func:`robust_sigma`), and the
+  translation variance ``a + c (|t_Q|^2 + |t_P|^2)`` fitted by non-negative
+  least squares (:func:`fit_noise_model`, :func:`translation_weights`).
+* The uncertainty: the Gauss-Newton information (:func:`information`) and the
+  cluster-robust sandwich, one cluster per station
+  (:func:`robust_covariance`, :func:`variance_ratio`).
+* The closed-form rotation start: the top singular pair of the 9x9 matrix
+  ``C = sum_i kron(R_Pi^T, R_Qi^T)`` of the rotation cost's bilinear form
+  (:func:`rotation_sums`, :func:`closed_form_rotations`), and the rotation
+  spread that decides whether the stations determine X
+  (:func:`rotation_spread`).
+
+numpy and scipy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import nnls
+from scipy.spatial.transform import Rotation
+
+from irhandeye.calib.transforms import project_to_rotation
+
+__all__ = [
+    "CHI3_MEDIAN",
+    "MIN_CLUSTERS",
+    "UNIFORM_NOISE",
+    "station_residuals",
+    "station_errors",
+    "station_jacobian",
+    "robust_sigma",
+    "noise_levels",
+    "fit_noise_model",
+    "translation_weights",
+    "information",
+    "robust_covariance",
+    "variance_ratio",
+    "rotation_sums",
+    "closed_form_rotations",
+    "rotation_spread",
+]
+
+#: Median of the chi distribution with 3 degrees of freedom: the median norm of an isotropic
+#: 3-D Gaussian vector of unit standard deviation per axis.
+CHI3_MEDIAN = 1.5381722544550522
+#: Fewest stations (clusters) for the sandwich covariance; below, the noise model's alone.
+MIN_CLUSTERS = 16
+#: The translation noise model ``(a, c)`` of equal weights (variance ``a + c u`` with c = 0).
+UNIFORM_NOISE = (1.0, 0.0)
+
+_I3 = np.eye(3)
+
+
+def station_residuals(RQ, tQ, RP, tP, RX, tX, RM, tM) -> tuple[np.ndarray, np.ndarray]:
+    """The 6-dof residual of every station of ``Q_i X = M P_i``.
+
+    Parameters
+    ----------
+    RQ, tQ : (n, 3, 3), (n, 3) float
+        Rotations and translations (metres) of Q_i = ``gripper2base``.
+    RP, tP : (n, 3, 3), (n, 3) float
+        Of P_i = ``cam2marker``.
+    RX, tX, RM, tM : (3, 3), (3,), (3, 3), (3,) float
+        Of X = ``cam2gripper`` and M = ``marker2base``.
+
+    Returns
+    -------
+    er : (n, 3) float, radians
+        ``log(R_X^T R_Qi^T R_M R_Pi)`` as rotation vectors (geodesic).
+    rt : (n, 3) float, metres
+        ``R_Qi t_X + t_Qi - R_M t_Pi - t_M`` (base frame).
+    """
+    RQX = RQ @ RX
+    er = Rotation.from_matrix(np.swapaxes(RQX, 1, 2) @ RM @ RP).as_rotvec()
+    rt = RQ @ tX + tQ - tP @ RM.T - tM
+    return er, rt
+
+
+def station_errors(Q, P, X, M) -> tuple[np.ndarray, np.ndarray]:
+    """Per-station rotation angle (rad) and translation residual norm (m), (n,) each.
+
+    The magnitudes of :func:`station_residuals` for (n, 4, 4) stacks Q, P and (4, 4) X, M;
+    the angle from the chordal distance ``||R_Q R_X - R_M R_P||_F = 2 sqrt(2) sin(theta / 2)``
+    (no rotation-vector conversion: the cheap form for gating stations).
+    """
+    RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
+    RP, tP = P[:, :3, :3], P[:, :3, 3]
+    RX, tX = X[:3, :3], X[:3, 3]
+    RM, tM = M[:3, :3], M[:3, 3]
+    D = RQ @ RX - RM @ RP
+    chord = np.sqrt(np.einsum("nij,nij->n", D, D))
+    theta = 2.0 * np.arcsin(np.clip(chord / (2.0 * np.sqrt(2.0)), 0.0, 1.0))
+    rt = RQ @ tX + tQ - tP @ RM.T - tM
+    return theta, np.linalg.norm(rt, axis=1)
+
+
+def station_jacobian(RQ, RX, RM, tP, *, tX=None, omega=None, v=None) -> np.ndarray:
+    """Small-residual Jacobian of :func:`station_residuals`: (n, 6, 12), or (n, 6, 13) with a time offset.
+
+    Unknowns ``(dX_rot, dX_t, dM_rot, dM_t[, dtau])`` with ``R_X <- R_X exp(dx)``,
+    ``t_X <- t_X + dt``, ``R_M <- exp(dm) R_M``, ``t_M <- t_M + dt_M`` and, given the robot's
+    velocity at each station, ``tau <- tau + dtau`` for the robot poses ``Q(t_i - tau)``.
+
+    Parameters
+    ----------
+    RQ : (n, 3, 3) float
+    RX, RM : (3, 3) float
+    tP : (n, 3) float, metres
+    tX : (3,) float, metres; needed with ``omega``
+    omega : (n, 3) float, rad/s, optional
+        Body angular velocity of the gripper (``dR_Q/dt = R_Q [omega]x``).
+    v : (n, 3) float, m/s, optional
+        Linear velocity of the gripper (base frame).
+    """
+    n = len(RQ)
+    RQX = RQ @ RX
+    y = tP @ RM.T
+    J = np.zeros((n, 6, 12 if omega is None else 13))
+    J[:, 0:3, 0:3] = -_I3
+    J[:, 0:3, 6:9] = np.swapaxes(RQX, 1, 2)
+    J[:, 3:6, 3:6] = RQ
+    J[:, 3, 7], J[:, 3, 8] = -y[:, 2], y[:, 1]  # d(-exp(dm) y)/d dm = [y]x
+    J[:, 4, 6], J[:, 4, 8] = y[:, 2], -y[:, 0]
+    J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
+    J[:, 3:6, 9:12] = -_I3
+    if omega is not None:
+        J[:, 0:3, 12] = omega @ RX  # R_X^T omega
+        J[:, 3:6, 12] = -np.einsum("nij,nj->ni", RQ, np.cross(omega, tX)) - v
+    return J
+
+
+def robust_sigma(norms) -> float:
+    """Per-axis standard deviation of an isotropic 3-D residual from the median of its norms."""
+    return float(np.median(norms) / CHI3_MEDIAN)
+
+
+def noise_levels(er, rt, b, unknowns: int) -> tuple[float, float]:
+    """Per-axis variances (rad^2, m^2) of the rotation and the weighted translation residuals.
+
+    ``sum |er_i|^2 / dof`` and ``sum b_i |rt_i|^2 / dof`` with ``dof = 3 n - unknowns / 2``
+    (the 6 n residuals less the unknowns, shared by the two parts), floored at 1e-300.
+    """
+    dof = max(3 * len(er) - unknowns / 2.0, 1.0)
+    s_r2 = max(np.sum(er**2) / dof, 1e-300)
+    s_t2 = max(np.sum(rt**2 * b[:, None]) / dof, 1e-300)
+    return float(s_r2), float(s_t2)
+
+
+def _distances2(tQ, tP) -> np.ndarray:
+    return np.einsum("ni,ni->n", tQ, tQ) + np.einsum("ni,ni->n", tP, tP)
+
+
+def fit_noise_model(tQ, tP, rt2) -> tuple[float, float]:
+    """Fit ``|r_t|^2 ~ a + c (|t_Q|^2 + |t_P|^2)`` over stations (non-negative least squares).
+
+    Constant plus growing with the distances from the base and from the marker, as
+    robot-arm and stereo-depth errors do. Returns ``(a, c)`` (m^2, dimensionless), or
+    :data:`UNIFORM_NOISE` where the distances do not explain the residuals. A floor on
+    ``a`` keeps every weight finite (at most 1000 times the mean one).
+
+    Parameters
+    ----------
+    tQ, tP : (n, 3) float, metres
+    rt2 : (n,) float, m^2
+        Squared translation residual norms.
+    """
+    u = _distances2(tQ, tP)
+    coef, _ = nnls(np.column_stack([np.ones_like(u), u]), rt2)
+    a, c = float(coef[0]), float(coef[1])
+    if not (a + c * u.mean() > 0) or c <= 0.0:
+        return UNIFORM_NOISE
+    return max(a, 1e-3 * c * float(u.mean())), c
+
+
+def translation_weights(tQ, tP, noise: tuple[float, float]) -> np.ndarray:
+    """Translation weights (n,) of stations under a noise model ``(a, c)``: ``(a + c) / (a + c u)``.
+
+    ``u = |t_Q|^2 + |t_P|^2``; 1 for a station 1 m^2 away and for :data:`UNIFORM_NOISE`. A
+    weight depends on its station alone, so sums over stations stay O(1) per station.
+    """
+    a, c = noise
+    if c == 0.0:
+        return np.ones(len(tQ))
+    return (a + c) / (a + c * _distances2(tQ, tP))
+
+
+def information(J, er, rt, w_rot: float, w_trans) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton information H (k, k) and the per-station scores g (n, k).
+
+    ``H = sum_i J_i^T W_i J_i`` and ``g_i = J_i^T W_i r_i`` with ``W_i = diag(w_rot I3,
+    w_trans_i I3)``: J (n, 6, k) from :func:`station_jacobian`, residuals er, rt (n, 3),
+    w_rot a number (1/rad^2), w_trans (n,) (1/m^2).
+    """
+    wv = np.empty((len(J), 6))
+    wv[:, 0:3] = w_rot
+    wv[:, 3:6] = np.asarray(w_trans)[:, None]
+    WJ = J * wv[:, :, None]
+    H = np.einsum("nji,njk->ik", J, WJ)
+    g = np.einsum("nji,nj->ni", WJ, np.concatenate([er, rt], axis=1))
+    return H, g
+
+
+def robust_covariance(H, g) -> tuple[np.ndarray, np.ndarray]:
+    """The noise model's covariance ``H^-1`` and the cluster-robust sandwich (one cluster per station).
+
+    The sandwich ``H^-1 (sum_i g_i g_i^T) H^-1`` with the small-sample factor
+    ``G/(G-1) (N-1)/(N-K)`` (G stations, N = 6G residuals, K unknowns) stays right when the
+    noise model is wrong (rendered and real stereo poses have anisotropic, view-dependent
+    errors). With fewer than :data:`MIN_CLUSTERS` stations it is not stable: ``H^-1`` is
+    returned for both.
+
+    Parameters
+    ----------
+    H : (k, k) float
+    g : (n, k) float
+        From :func:`information`.
+
+    Returns
+    -------
+    Hi, C : (k, k) float ndarrays
+    """
+    n, k = g.shape
+    Hi = np.linalg.pinv(H)
+    if n < MIN_CLUSTERS:
+        return Hi, Hi
+    N = 6 * n
+    return Hi, Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - k))
+
+
+def variance_ratio(Hi, C, block: slice) -> float:
+    """How much the sandwich C exceeds the model ``H^-1`` in the trace of a block (never below 1)."""
+    model = np.trace(Hi[block, block])
+    return max(float(np.trace(C[block, block]) / model), 1.0) if model > 0 else 1.0
+
+
+def rotation_sums(RQ, RP) -> np.ndarray:
+    """``C = sum_i kron(R_Pi^T, R_Qi^T)`` (9, 9): the rotation cost is ``6 n - 2 vec(R_X)^T C vec(R_M)``.
+
+    ``sum_i ||R_Qi R_X - R_M R_Pi||_F^2`` with column-major ``vec``; one matrix product.
+    """
+    n = len(RQ)
+    # kron(R_P^T, R_Q^T)[3a+b, 3c+d] = sum_n R_P[n, c, a] R_Q[n, d, b]
+    U = np.swapaxes(RP, 1, 2).reshape(n, 9)  # column 3a+c holds R_P[c, a]
+    V = np.swapaxes(RQ, 1, 2).reshape(n, 9)  # column 3b+d holds R_Q[d, b]
+    return (U.T @ V).reshape(3, 3, 3, 3).transpose(0, 2, 1, 3).reshape(9, 9)
+
+
+def closed_form_rotations(C) -> tuple[np.ndarray, np.ndarray]:
+    """``(R_X, R_M)`` (3, 3) from the top singular pair of :func:`rotation_sums`, projected onto SO(3).
+
+    The singular vectors hold ``vec R_X`` and ``vec R_M`` up to a common sign and scale;
+    the sign is the one that makes R_X's determinant positive.
+    """
+    U, _, Vt = np.linalg.svd(C)
+    RXa = U[:, 0].reshape(3, 3, order="F")
+    RMa = Vt[0].reshape(3, 3, order="F")
+    if np.linalg.det(RXa) < 0:
+        RXa, RMa = -RXa, -RMa
+    return project_to_rotation(RXa), project_to_rotation(RMa)
+
+
+def rotation_spread(S) -> np.ndarray:
+    """Eigenvalues (ascending, rad^2 for small spreads) of ``I - S^T S``, S (3, 3) the mean gripper rotation.
+
+    For small spreads the variance of the rotation angles about each axis: three at the
+    noise level for a robot that does not turn, one for rotations about a single axis.
+    """
+    return np.clip(np.linalg.eigvalsh(np.eye(3) - S.T @ S), 0.0, None)
