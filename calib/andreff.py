@@ -30,7 +30,7 @@ import numpy as np
 
 from irhandeye.calib.transforms import project_to_rotation
 
-__all__ = ["AndreffSolution", "DegenerateMotionError", "andreff_solution", "solve_andreff"]
+__all__ = ["AndreffSolution", "andreff_solution"]
 
 #: Relative size of the second-smallest eigenvalue of the rotation normal matrix
 #: (to its largest possible value 4 n) below which the rotation is undetermined.
@@ -38,10 +38,6 @@ ROTATION_RANK_TOL = 1e-10
 #: Relative size of the smallest singular value of the stacked ``(R_a - I)``
 #: (to the largest) below which the translation is undetermined.
 TRANSLATION_RANK_TOL = 1e-8
-
-
-class DegenerateMotionError(HandeyeError):
-    """The motion pairs do not determine X (pure translations, one rotation axis, no motion)."""
 
 
 @dataclass(frozen=True)
@@ -145,32 +141,3 @@ def andreff_solution(gripper_motions, cam_motions) -> AndreffSolution:
     X[:3, 3] = tx
     return AndreffSolution(cam2gripper=X, eigenvalues=np.clip(w, 0.0, None),
                            translation_singular_values=sv, n_pairs=n)
-
-
-def solve_andreff(gripper_motions, cam_motions) -> np.ndarray:
-    """X = ``cam2gripper`` from motion pairs A_k X = X B_k (Andreff's linear method).
-
-    Parameters
-    ----------
-    gripper_motions : (n, 4, 4) array_like
-        A_k = inv(Q_i) Q_j with Q = ``gripper2base``; metres; n >= 2.
-    cam_motions : (n, 4, 4) array_like
-        B_k = inv(P_i) P_j with P = ``cam2marker``; metres.
-
-    Returns
-    -------
-    (4, 4) float ndarray
-        ``cam2gripper``, metres.
-
-    Raises
-    ------
-    ValueError
-        Bad shapes, non-finite values, fewer than 2 pairs.
-    DegenerateMotionError
-        The motions do not determine X (no rotation, or a single rotation axis).
-    """
-    sol = andreff_solution(gripper_motions, cam_motions)
-    why = sol.degenerate_reason()
-    if why is not None:
-        raise DegenerateMotionError(f"hand-eye motions do not determine X: {why}")
-    return sol.cam2gripper

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RMS_SIGNALS", "rms_truth", "rms_ax_xb", "heldout_motions", "heldout_rms"]
+__all__ = ["RMS_SIGNALS", "rms_truth", "rms_ax_xb", "heldout_rms"]
 
 RMS_SIGNALS = ("truth", "paper", "residual")
 
@@ -68,42 +68,13 @@ def _heldout_pairs(labels, used) -> list[tuple[int, int]]:
             if (min(labels[a], labels[b]), max(labels[a], labels[b])) not in used_set]
 
 
-def heldout_motions(labels, gripper2base, cam2marker, used) -> tuple[np.ndarray, np.ndarray]:
-    """Motions between all pairs of the given recent stations except the ``used`` ones.
-
-    Parameters
-    ----------
-    labels : (w,) int
-        Station labels, in stream order.
-    gripper2base, cam2marker : (w, 4, 4)
-    used : iterable of (int, int)
-        (start, end) labels of the motions the calibration used (either order).
-
-    Returns
-    -------
-    A, B : (m, 4, 4) ndarrays of the held-out motions inv(Q_a) Q_b, inv(P_a) P_b.
-    """
-    labels = [int(v) for v in labels]
-    Q = np.asarray(gripper2base, dtype=float)
-    P = np.asarray(cam2marker, dtype=float)
-    pairs = _heldout_pairs(labels, used)
-    if not pairs:
-        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
-    ia, ib = np.array(pairs).T
-    RQ = np.swapaxes(Q[ia, :3, :3], 1, 2)
-    RP = np.swapaxes(P[ia, :3, :3], 1, 2)
-    A = np.zeros((ia.size, 4, 4))
-    B = np.zeros((ia.size, 4, 4))
-    A[:, :3, :3] = RQ @ Q[ib, :3, :3]
-    A[:, :3, 3] = np.einsum("mij,mj->mi", RQ, Q[ib, :3, 3] - Q[ia, :3, 3])
-    B[:, :3, :3] = RP @ P[ib, :3, :3]
-    B[:, :3, 3] = np.einsum("mij,mj->mi", RP, P[ib, :3, 3] - P[ia, :3, 3])
-    A[:, 3, 3] = B[:, 3, 3] = 1.0
-    return A, B
-
-
 def heldout_rms(cam2gripper, labels, gripper2base, cam2marker, used) -> tuple[float, float]:
-    """``rms_ax_xb`` over ``heldout_motions(...)``, computed from the stations without forming the motions.
+    """``rms_ax_xb`` over the held-out motions, computed from the stations without forming the motions.
+
+    The held-out motions are those between all pairs ``a < b`` of the given recent
+    stations (``labels`` (w,) int, in stream order; ``gripper2base``, ``cam2marker``
+    (w, 4, 4)) except the ``used`` ones ((start, end) labels of the motions the
+    calibration used, either order).
 
     With S_i = R_Qi R_X R_Pi^T and m_i = R_Qi t_X + t_Qi (the marker rotation and
     the camera origin in the base frame as station i sees them), the residual of

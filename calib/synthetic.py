@@ -206,16 +206,6 @@ _PAPER_PULL_TRANS = 0.03
 _PAPER_HEIGHT = 0.400
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector (Rodrigues; the identity below 1e-12 rad)."""
-    a = float(np.sqrt(w @ w))
-    if a < 1e-12:
-        return np.eye(3)
-    k = w / a
-    K = np.array(((0.0, -k[2], k[1]), (k[2], 0.0, -k[0]), (-k[1], k[0], 0.0)))
-    return np.eye(3) + np.sin(a) * K + (1.0 - np.cos(a)) * (K @ K)
-
-
 def _paper_gripper_path(rng: np.random.Generator, n: int, X: np.ndarray, M: np.ndarray) -> np.ndarray:
     """True gripper2base poses (n, 4, 4) of the ``paper`` model (see the module docstring)."""
     cam_c = np.eye(4)                                    # camera 0.4 m above the marker, optical axis down
@@ -232,7 +222,7 @@ def _paper_gripper_path(rng: np.random.Generator, n: int, X: np.ndarray, M: np.n
         Q[i, :3, 3] = p
         theta, k = angle_axis_unchecked(R.T @ Rc)        # Log(R^T R_c) = theta k
         w = _PAPER_ROT_STEP * steps[i, :3] + _PAPER_PULL_ROT * theta * np.asarray(k)
-        R = R @ _exp_so3(w)
+        R = R @ Rotation.from_rotvec(w).as_matrix()
         p = p + _PAPER_TRANS_STEP * steps[i, 3:] + _PAPER_PULL_TRANS * (pc - p)
     return Q
 

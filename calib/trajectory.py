@@ -64,12 +64,13 @@ class Trajectory:
     def __init__(self, t, gripper2base, max_gap_s: float = MAX_GAP_S):
         t = np.array(t, dtype=float)
         if t.ndim != 1 or t.size < 1:
-            raise HandeyeError(f"robot t: expected shape (n,) with n >= 1, got shape {t.shape}")
+            raise HandeyeError(f"robot_t: expected shape (n,) with n >= 1, got shape {t.shape}")
         if not np.all(np.isfinite(t)):
-            raise HandeyeError("robot t: non-finite values")
+            raise HandeyeError("robot_t: non-finite values")
         if np.any(np.diff(t) < 0):
             k = int(np.flatnonzero(np.diff(t) < 0)[0])
-            raise HandeyeError(f"robot t: expected non-decreasing times, t[{k + 1}]={t[k + 1]!r} < t[{k}]={t[k]!r}")
+            raise HandeyeError(f"robot_t: expected non-decreasing times, t[{k + 1}]={float(t[k + 1])!r} < "
+                               f"t[{k}]={float(t[k])!r}")
         poses = np.asarray(gripper2base, dtype=float)
         if poses.shape != (t.size, 4, 4):
             raise HandeyeError(f"gripper2base: expected shape ({t.size}, 4, 4), got {poses.shape}")

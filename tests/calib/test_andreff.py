@@ -3,9 +3,16 @@ import numpy as np
 import pytest
 
 from irhandeye.calib import transforms as tf
-from irhandeye.calib.andreff import DegenerateMotionError, andreff_solution, solve_andreff
+from irhandeye.calib.andreff import andreff_solution
 
 from .conftest import all_pair_motions, make_stream
+
+
+def solve_andreff(A, B):
+    """X of Andreff's solution, where the motions determine it."""
+    sol = andreff_solution(A, B)
+    assert sol.degenerate_reason() is None, sol.degenerate_reason()
+    return sol.cam2gripper
 
 
 def opencv_andreff(Q, P):
@@ -61,19 +68,18 @@ def test_noisy_data_close_to_truth_and_to_opencv():
 @pytest.mark.parametrize("motion,why", [("translation", "no rotation"),
                                          ("one-axis", "single axis"),
                                          ("still", "no rotation")])
-def test_degenerate_motions_raise(motion, why):
+def test_degenerate_motions_are_named(motion, why):
     s = make_stream(np.random.default_rng(5), 6, motion=motion)
     A, B = all_pair_motions(s["Q"], s["P"])
-    with pytest.raises(DegenerateMotionError, match=why):
-        solve_andreff(A, B)
+    assert why in andreff_solution(A, B).degenerate_reason()
 
 
 def test_bad_input():
     with pytest.raises(ValueError, match="at least 2"):
-        solve_andreff(np.eye(4)[None], np.eye(4)[None])
+        andreff_solution(np.eye(4)[None], np.eye(4)[None])
     with pytest.raises(ValueError, match="shape"):
-        solve_andreff(np.zeros((2, 3, 3)), np.zeros((2, 3, 3)))
+        andreff_solution(np.zeros((2, 3, 3)), np.zeros((2, 3, 3)))
     bad = np.tile(np.eye(4), (2, 1, 1))
     bad[0, 0, 3] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
-        solve_andreff(bad, np.tile(np.eye(4), (2, 1, 1)))
+        andreff_solution(bad, np.tile(np.eye(4), (2, 1, 1)))

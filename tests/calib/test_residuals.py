@@ -5,9 +5,20 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib import transforms as tf
-from irhandeye.calib.residuals import heldout_motions, heldout_rms, rms_ax_xb, rms_truth
+from irhandeye.calib.andreff import andreff_solution
+from irhandeye.calib.residuals import heldout_rms, rms_ax_xb, rms_truth
 
 from .conftest import make_stream
+
+
+def heldout_motions(labels, Q, P, used):
+    """The oracle: every motion inv(Q_a) Q_b, inv(P_a) P_b of stations a < b whose labels are not a used motion."""
+    used = {frozenset(u) for u in used}
+    pairs = [(a, b) for a in range(len(labels)) for b in range(a + 1, len(labels))
+             if frozenset((labels[a], labels[b])) not in used]
+    if not pairs:
+        return np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
+    return (np.stack([tf.motion(Q[a], Q[b]) for a, b in pairs]), np.stack([tf.motion(P[a], P[b]) for a, b in pairs]))
 
 
 def test_rms_truth_on_hand_worked_numbers():
@@ -38,25 +49,13 @@ def test_ax_xb_residual_zero_for_true_x_and_hand_worked_for_a_translation_offset
     assert rt == pytest.approx(expected, rel=1e-9)
 
 
-def test_heldout_motions_exclude_the_used_ones():
-    s = make_stream(np.random.default_rng(3), 5)
-    labels = [10, 11, 12, 13, 14]
-    A, B = heldout_motions(labels, s["Q"], s["P"], [(10, 11), (13, 11)])
-    assert A.shape == (8, 4, 4)        # 10 pairs minus the two used
-    expected = [tf.motion(s["Q"][a], s["Q"][b]) for a in range(5) for b in range(a + 1, 5)
-                if (labels[a], labels[b]) not in ((10, 11), (11, 13))]
-    np.testing.assert_allclose(A, np.stack(expected), atol=1e-12)
-    np.testing.assert_allclose(B[0], tf.motion(s["P"][0], s["P"][2]), atol=1e-12)
-
-
 def test_heldout_residual_exposes_an_overfit_calibration():
     # Two noisy motions: Andreff fits them closely whatever the noise; held-out motions do not agree.
-    from irhandeye.calib.andreff import solve_andreff
     s = make_stream(np.random.default_rng(4), 10, rot_step=0.3, rot_noise=2e-3, trans_noise=2e-2)
     Q, P = s["Q"], s["P"]
     A = np.stack([tf.motion(Q[0], Q[1]), tf.motion(Q[1], Q[2])])
     B = np.stack([tf.motion(P[0], P[1]), tf.motion(P[1], P[2])])
-    X = solve_andreff(A, B)
+    X = andreff_solution(A, B).cam2gripper
     own = rms_ax_xb(X, A, B)
     Ah, Bh = heldout_motions(list(range(10)), Q, P, [(0, 1), (1, 2)])
     held = rms_ax_xb(X, Ah, Bh)
@@ -73,5 +72,6 @@ def test_heldout_rms_from_stations_equals_the_motion_residual():
     labels = list(range(3, 11))
     used = [(3, 4), (6, 4), (9, 10)]
     A, B = heldout_motions(labels, s["Q"], s["P"], used)
+    assert len(A) == 28 - 3
     np.testing.assert_allclose(heldout_rms(X, labels, s["Q"], s["P"], used), rms_ax_xb(X, A, B), rtol=1e-12)
     assert all(math.isnan(v) for v in heldout_rms(X, [1, 2], s["Q"][:2], s["P"][:2], [(1, 2)]))

@@ -3,6 +3,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from irhandeye.calib import transforms as tf
 from irhandeye.calib.synthetic import simulate_stream
@@ -29,7 +30,7 @@ def write_pair(tmp_path, s, t_poses=None, t_robot=None, robot_poses=None):
 
 @pytest.fixture(scope="module")
 def stream():
-    X = tf.make_transform(tf.quaternion_xyzw_to_matrix([0.1, -0.3, 0.2, 0.9]), [0.03, -0.06, 0.12])
+    X = tf.make_transform(Rotation.from_quat([0.1, -0.3, 0.2, 0.9]).as_matrix(), [0.03, -0.06, 0.12])
     return simulate_stream(np.random.default_rng(21), 300, motion="bench-sweep", cam2gripper=X)
 
 

@@ -31,7 +31,7 @@ def test_result_is_the_batch_fused_estimate_with_marker2base_and_its_std():
     assert tf.rotation_error_deg(X, b.cam2gripper) < 0.05 * r["fused"]["std_rotation_deg"]
     assert 1e3 * tf.translation_error(M, b.marker2base) < 0.05 * r["fused"]["std_marker_translation_mm"]
     np.testing.assert_allclose(r["translation_m"], X[:3, 3])
-    np.testing.assert_allclose(tf.quaternion_xyzw_to_matrix(r["quaternion_xyzw"]), X[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_quat(r["quaternion_xyzw"]).as_matrix(), X[:3, :3], atol=1e-12)
     assert tf.rotation_error_deg(X, s.cam2gripper) < 0.1
     assert 1e3 * tf.translation_error(M, s.marker2base) < 4 * r["fused"]["std_marker_translation_mm"] + 1.0
     assert r["fused"]["std_marker_translation_mm"] > 0
