@@ -281,7 +281,9 @@ def closed_form_rotations(C) -> tuple[np.ndarray, np.ndarray]:
 def rotation_spread(S) -> np.ndarray:
     """Eigenvalues (ascending, rad^2 for small spreads) of ``I - S^T S``, S (3, 3) the mean gripper rotation.
 
-    For small spreads the variance of the rotation angles about each axis: three at the
-    noise level for a robot that does not turn, one for rotations about a single axis.
+    For small spreads ``I - S^T S = tr(D) I - D`` with D the covariance of the rotation
+    angles: each eigenvalue is the variance about the two axes other than its own. Three
+    at the noise level for a robot that does not turn, one for rotations about a single
+    axis (the variance about the other two), the smallest one.
     """
     return np.clip(np.linalg.eigvalsh(np.eye(3) - S.T @ S), 0.0, None)

@@ -630,6 +630,20 @@ def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config
 # --------------------------------------------------------------------------- online
 
 
+def _appended(times: np.ndarray, poses: np.ndarray, n: int, t: float, pose, name: str):
+    """The buffers with row ``n`` set to ``(t, pose)``, doubled first when full (O(1) amortised)."""
+    T = np.asarray(pose, dtype=float)
+    if T.shape != (4, 4):
+        raise HandeyeError(f"{name}: expected a (4, 4) transform, got shape {T.shape}")
+    T = as_transform(T, name)
+    if n == len(times):
+        times = np.concatenate([times, np.empty_like(times)])
+        poses = np.concatenate([poses, np.empty_like(poses)])
+    times[n] = t
+    poses[n] = T
+    return times, poses
+
+
 class OnlineTimeOffset:
     """The time offset estimated as frames arrive (amortised O(1) per frame).
 
@@ -683,14 +697,7 @@ class OnlineTimeOffset:
         t = float(t)
         if not math.isfinite(t) or (self._m and t < self._rt[self._m - 1]):
             raise HandeyeError(f"robot t: expected a finite time not before the last sample, got {t!r}")
-        Q = np.asarray(gripper2base, dtype=float)
-        if Q.shape != (4, 4) or not np.all(np.isfinite(Q)):
-            raise HandeyeError(f"gripper2base: expected a finite (4, 4) transform, got shape {Q.shape}")
-        if self._m == len(self._rt):
-            self._rt = np.concatenate([self._rt, np.empty_like(self._rt)])
-            self._Q = np.concatenate([self._Q, np.empty_like(self._Q)])
-        self._rt[self._m] = t
-        self._Q[self._m] = Q
+        self._rt, self._Q = _appended(self._rt, self._Q, self._m, t, gripper2base, "gripper2base")
         self._m += 1
 
     def add_frame(self, t: float, cam2marker) -> bool:
@@ -698,14 +705,7 @@ class OnlineTimeOffset:
         t = float(t)
         if not math.isfinite(t):
             raise HandeyeError(f"frame t: expected a finite time, got {t!r}")
-        P = np.asarray(cam2marker, dtype=float)
-        if P.shape != (4, 4) or not np.all(np.isfinite(P)):
-            raise HandeyeError(f"cam2marker: expected a finite (4, 4) transform, got shape {P.shape}")
-        if self._n == len(self._ft):
-            self._ft = np.concatenate([self._ft, np.empty_like(self._ft)])
-            self._P = np.concatenate([self._P, np.empty_like(self._P)])
-        self._ft[self._n] = t
-        self._P[self._n] = P
+        self._ft, self._P = _appended(self._ft, self._P, self._n, t, cam2marker, "cam2marker")
         self._n += 1
         if self._n >= self._next:
             self._next *= 2

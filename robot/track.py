@@ -24,25 +24,13 @@ class OutOfSpanError(HandeyeError):
 
 
 class PoseTrack(Trajectory):
-    """Timestamped ``gripper2base`` samples with interpolation between them.
+    """The robot log's ``gripper2base`` samples: a ``calib.trajectory.Trajectory`` whose gap rule is ``max_gap``.
 
-    Parameters
-    ----------
-    t : array_like, (n,) float, seconds
-        Sample times, finite and non-decreasing, ``n >= 1``.
-    gripper2base : array_like, (n, 4, 4) float
-        Gripper (TCP) pose in the robot base frame at each ``t``; translation in metres.
-    max_gap : float, seconds, optional
-        Longest interval between two consecutive distinct sample times across
-        which a pose is interpolated (default ``calib.trajectory.MAX_GAP_S``,
-        0.5 s, i.e. about 60 missed samples of a 125 Hz controller).
-        ``math.inf`` disables the check.
-
-    Raises
-    ------
-    HandeyeError
-        Wrong shapes, non-finite values, decreasing ``t``, a matrix that is not
-        a rigid transform, or ``max_gap <= 0``.
+    Takes ``t`` (n,) seconds and ``gripper2base`` (n, 4, 4) as ``Trajectory`` does;
+    ``max_gap`` (seconds, default 0.5) is its ``max_gap_s``, the longest interval
+    between two distinct sample times interpolated across (about 60 missed samples
+    of a 125 Hz controller; ``math.inf`` disables the check). Adds
+    :meth:`pose_at`, which refuses a time without a pose.
     """
 
     def __init__(self, t, gripper2base, max_gap: float = MAX_GAP_S):
