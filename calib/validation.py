@@ -74,6 +74,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.model import noise_levels, station_jacobian, station_residuals
 
 __all__ = ["ValidationConfig", "HeldOutValidation", "validate_held_out", "fit_covariance", "std_at_point",
            "SETUPS"]
@@ -305,33 +306,20 @@ def _check_stations(gripper2base, cam2marker, cam2gripper, marker2base, weights)
 
 
 def _residuals_and_jacobians(Q, P, X, M):
-    """Per-station residuals r (n, 6) (rad, m) and Jacobians J (n, 6, 12) over (dX_rot, dX_t, dM_rot, dM_t)."""
+    """Per-station residuals r (n, 6) (rad, m) and Jacobians J (n, 6, 12) over (dX_rot, dX_t, dM_rot, dM_t).
+
+    The station model of ``calib.model`` (``station_residuals``, ``station_jacobian``).
+    """
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     RP, tP = P[:, :3, :3], P[:, :3, 3]
-    RX, tX, RM, tM = X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3]
-    RQX = RQ @ RX
-    er = Rotation.from_matrix(np.swapaxes(RQX, 1, 2) @ RM @ RP).as_rotvec()
-    y = tP @ RM.T
-    rt = RQ @ tX + tQ - y - tM
-    n = len(Q)
-    J = np.zeros((n, 6, 12))
-    J[:, 0:3, 0:3] = -_I3
-    J[:, 0:3, 6:9] = np.swapaxes(RQX, 1, 2)
-    J[:, 3:6, 3:6] = RQ
-    J[:, 3, 7], J[:, 3, 8] = -y[:, 2], y[:, 1]  # d(-exp(dm) y)/d dm = [y]x
-    J[:, 4, 6], J[:, 4, 8] = y[:, 2], -y[:, 0]
-    J[:, 5, 6], J[:, 5, 7] = -y[:, 1], y[:, 0]
-    J[:, 3:6, 9:12] = -_I3
-    return np.concatenate([er, rt], axis=1), J
+    er, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
+    return np.concatenate([er, rt], axis=1), station_jacobian(RQ, X[:3, :3], M[:3, :3], tP)
 
 
 def _noise_weights(r, b) -> np.ndarray:
     """Per-station weights (n, 6): 1/s_R^2 on the rotation, b_i/s_t^2 on the translation (per-axis scales)."""
-    n = len(r)
-    dof = max(3 * n - 6, 1)
-    s_r2 = max(float(np.sum(r[:, :3] ** 2)) / dof, 1e-300)
-    s_t2 = max(float(np.sum(r[:, 3:] ** 2 * b[:, None])) / dof, 1e-300)
-    w = np.empty((n, 6))
+    s_r2, s_t2 = noise_levels(r[:, :3], r[:, 3:], b, 12)
+    w = np.empty((len(r), 6))
     w[:, :3] = 1.0 / s_r2
     w[:, 3:] = b[:, None] / s_t2
     return w
