@@ -135,7 +135,8 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     tracker = prepare_pipeline(session.rig, session.marker, backend=args.backend, frames=len(session.frames),
                                say=None if args.quiet else lambda line: _stderr(f"track: {line}"))
     log = track_session(session, progress=progress, warn=lambda line: _stderr(f"warning: {line}"), tracker=tracker,
-                        jobs=args.jobs, quiet_native=True, marker_file=getattr(args, "marker", None) or "marker.yaml")
+                        jobs=args.jobs, quiet_native=True, marker_file=getattr(args, "marker", None) or "marker.yaml",
+                        initial=getattr(args, "marker", None), rig_file=getattr(args, "rig", None))
     if poses:
         write_track_csv(poses, log.rows, "--poses")
 

@@ -84,7 +84,8 @@ def run(args) -> int:
         raise HandeyeError(f"--jobs: expected a positive number of decoding threads, got {args.jobs}")
     tracker = prepare_pipeline(session.rig, session.marker, say=say, backend=args.backend,
                                frames=len(session.frames))
-    log = track_session(session, progress=progress, tracker=tracker, jobs=args.jobs, quiet_native=True)
+    log = track_session(session, progress=progress, tracker=tracker, jobs=args.jobs, quiet_native=True,
+                        marker_file=args.marker or "marker.yaml", initial=args.marker, rig_file=args.rig)
     write_track_csv(args.out, log.rows)
     dt = time.monotonic() - t0
     print(

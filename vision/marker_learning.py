@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -511,7 +512,8 @@ DIAGNOSE_FRAMES = 50
 
 
 def diagnose_layout(pairs, rig, marker: MarkerModel, *, session_path, marker_file: str = "marker.yaml",
-                    which: str = "without the marker") -> str:
+                    which: str = "without the marker", initial: str | None = None,
+                    rig_file: str | None = None) -> str:
     """One line for frames that lost the marker because its layout does not fit the images, or "".
 
     Parameters
@@ -529,11 +531,17 @@ def diagnose_layout(pairs, rig, marker: MarkerModel, *, session_path, marker_fil
         The layout's file, as the message names it.
     which : str
         What the frames are, as the message says it.
+    initial, rig_file : str, optional
+        The layout and rig given in place of the session's own (``--marker``,
+        ``--rig``): the commands the message suggests start from them and use them.
     """
     obs = observe_frames(pairs, rig, marker)
     what, found, examined = layout_mismatch(obs, marker)
     if not what:
         return ""
+    out = "learned.yaml" if initial is not None and Path(initial).name == "marker.yaml" else "marker.yaml"
+    start = "" if initial is None else f" --initial {initial}"
+    rig_opt = "" if rig_file is None else f" --rig {rig_file}"
     return (f"{marker_file} does not fit the images: in {found} of {examined} frames {which} {what}; "
-            f"learn the layout with: handeye marker {session_path} --out marker.yaml, "
-            f"then replay --marker marker.yaml")
+            f"learn the layout with: handeye marker {session_path}{start}{rig_opt} --out {out}, "
+            f"then replay{rig_opt} --marker {out}")

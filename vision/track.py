@@ -292,7 +292,8 @@ def _default_warn(line: str) -> None:
 
 
 def track_session(session, *, progress=None, warn=None, config=None, tracker=None, jobs: int | None = None,
-                  quiet_native: bool = False, marker_file: str = "marker.yaml") -> TrackLog:
+                  quiet_native: bool = False, marker_file: str = "marker.yaml", initial: str | None = None,
+                  rig_file: str | None = None) -> TrackLog:
     """Estimate ``cam2marker`` for every frame pair of a session.
 
     Parameters
@@ -313,6 +314,10 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
         the command line does).
     marker_file : str
         The layout's file, as :attr:`TrackLog.layout_mismatch` names it.
+    initial, rig_file : str, optional
+        The layout and rig given in place of the session's own, which the
+        commands :attr:`TrackLog.layout_mismatch` suggests use
+        (``vision.marker_learning.diagnose_layout``).
 
     Returns
     -------
@@ -371,7 +376,7 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     mismatch = ""
     lost = [f for f, r in zip(read, rows) if not r.ok]
     found = [(f, r.residual_m) for f, r in zip(read, rows) if r.ok]
-    args = (tracker, session.path, marker_file, jobs, quiet_native)
+    args = (tracker, session.path, marker_file, jobs, quiet_native, initial, rig_file)
     if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
         mismatch = _layout_mismatch(lost, "without the marker", *args)
     if not mismatch and len(found) >= MISMATCH_MIN_FRAMES and \
@@ -380,7 +385,8 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
     return TrackLog(tuple(rows), skipped, tuple(warnings), mismatch)
 
 
-def _layout_mismatch(frames, which, tracker, session_path, marker_file, jobs, quiet_native) -> str:
+def _layout_mismatch(frames, which, tracker, session_path, marker_file, jobs, quiet_native, initial,
+                     rig_file) -> str:
     """``vision.marker_learning.diagnose_layout`` on at most ``DIAGNOSE_FRAMES`` of ``frames``, evenly spread."""
     from irhandeye.vision.marker_learning import DIAGNOSE_FRAMES, diagnose_layout
 
@@ -390,7 +396,7 @@ def _layout_mismatch(frames, which, tracker, session_path, marker_file, jobs, qu
     with quiet:
         pairs = read_frame_pairs(frames, jobs=jobs, expected_size=tuple(tracker.rig.image_size))
         return diagnose_layout(pairs, tracker.rig, tracker.marker, session_path=session_path,
-                               marker_file=marker_file, which=which)
+                               marker_file=marker_file, which=which, initial=initial, rig_file=rig_file)
 
 
 #: :func:`track_session` asks whether the layout fits the images where at least this many frames,

@@ -102,7 +102,11 @@ def test_board_pairs_rig_marker_replay_give_the_true_x(tmp_path, capsys):
         assert rot_rough > 5 * rot and trans_rough > 5 * trans
     else:
         assert status == 2
-        assert "does not fit the images" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert f"{rough} does not fit the images" in err
+        # and the fix it names is this chain's: from the rough layout, with the calibrated rig
+        assert (f"handeye marker {session} --initial {rough} --rig {rig} --out marker.yaml, "
+                f"then replay --rig {rig} --marker marker.yaml") in err
     with capsys.disabled():  # the figures, with pytest -s
         print(f"\nchain {rot:.4f} deg, {trans:.3f} mm; true layout, same rig {rot_ref:.4f} deg, {trans_ref:.3f} mm; "
               f"rig undistorted {rot_wrong:.4f} deg, {trans_wrong:.3f} mm; rough layout: exit {status}; "

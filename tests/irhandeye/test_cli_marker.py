@@ -97,10 +97,19 @@ def test_replay_names_a_layout_that_does_not_fit(session, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "no usable stations" not in err
     assert f"{start} does not fit the images: in 24 of 24 frames without the marker 5 blobs triangulate" in err
-    assert f"handeye marker {s} --out marker.yaml, then replay --marker marker.yaml" in err
+    # the suggested learning starts from the layout given (not the session's own)
+    assert f"handeye marker {s} --initial {start} --out marker.yaml, then replay --marker marker.yaml" in err
     assert not (tmp_path / "r.json").exists()
     assert main(["track", str(s), "--marker", str(start), "--out", str(tmp_path / "p.csv"), "--quiet"]) == 0
-    assert "does not fit the images" in capsys.readouterr().err
+    assert f"{start} does not fit the images" in capsys.readouterr().err
+    # with --rig too, and a start named marker.yaml: the suggestion keeps the rig, and writes another name
+    (tmp_path / "measured").mkdir()
+    named = shutil.copy(start, tmp_path / "measured" / "marker.yaml")
+    rig = shutil.copy(s / "rig.yaml", tmp_path / "rig.yaml")
+    assert main(["track", str(s), "--marker", str(named), "--rig", str(rig), "--out", str(tmp_path / "p.csv"),
+                 "--quiet"]) == 0
+    assert (f"handeye marker {s} --initial {named} --rig {rig} --out learned.yaml, "
+            f"then replay --rig {rig} --marker learned.yaml") in capsys.readouterr().err
 
 
 def test_refusals_write_nothing(session, tmp_path, capsys):
