@@ -503,8 +503,18 @@ def layout_mismatch(frames, marker: MarkerModel, *, config: LearnConfig = LearnC
         return "", len(diffs), len(frames)
     lo, hi = np.abs(med[off]).min() * 1e3, np.abs(med[off]).max() * 1e3
     k = f"{min(counts)}-{max(counts)}" if min(counts) != max(counts) else f"{counts[0]}"
-    return (f"{k} blobs triangulate, but their distances differ from the layout's by {lo:.1f}-{hi:.1f} mm "
-            f"(the same way in every frame)"), len(diffs), len(frames)
+    what = (f"{k} blobs triangulate, but their distances differ from the layout's by {lo:.1f}-{hi:.1f} mm "
+            f"(the same way in every frame)")
+    # One scale for every distance is not a caliper's error (each LED off its own way) but the rig's
+    # (a baseline or focal length off scales every triangulated length) or the layout's unit.
+    dm = Dm[iu][seen]
+    scale = float(np.dot(med[seen], dm) / np.dot(dm, dm))
+    left = med[seen] - scale * dm
+    if np.sqrt(np.mean(left ** 2)) <= 0.25 * np.sqrt(np.mean(med[seen] ** 2)):
+        what += (f"; all of them {abs(scale) * 100:.2g} % {'longer' if scale > 0 else 'shorter'} than the "
+                 f"layout's: one scale points to the rig's calibration (baseline, focal length) or the "
+                 f"layout's unit rather than the LED positions, so check rig.yaml before learning the layout")
+    return what, len(diffs), len(frames)
 
 
 #: :func:`diagnose_layout` looks at most at this many frames without the marker.

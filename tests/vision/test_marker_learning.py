@@ -130,4 +130,12 @@ def test_mismatch_names_the_distance_errors():
     lo, hi = (float(v) for v in what.split("by ")[1].split(" mm")[0].split("-"))
     assert hi == pytest.approx(dd.max(), abs=0.06)
     assert lo >= 0.3 and "the same way in every frame" in what
+    assert "one scale" not in what           # LEDs off each their own way: a caliper's error
     assert layout_mismatch(frames, make_marker(TRUTH))[0] == ""
+
+
+def test_mismatch_by_one_scale_names_the_rig():
+    # every length 1 % longer than the layout's (a rig baseline 1 % long triangulates so)
+    frames = _frames(np.random.default_rng(7), 12, noise_px=0.02)
+    what, _, _ = layout_mismatch(frames, make_marker(TRUTH / 1.01))
+    assert "all of them 1 % longer than the layout's" in what and "check rig.yaml" in what
