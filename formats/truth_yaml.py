@@ -29,8 +29,16 @@ MAX_TRUTH_TRANSLATION_M = 1e3
 TRUTH_KEYS = {"eye-in-hand": ("cam2gripper", "marker2base"), "eye-to-hand": ("cam2base", "marker2gripper")}
 
 
-def read_truth_yaml(path, setup: str = "eye-in-hand") -> dict | None:
+def read_truth_yaml(path, setup: str = "eye-in-hand", *, keys: tuple[str, ...] | None = None,
+                    must_exist: bool = False) -> dict | None:
     """Read ``truth.yaml``: the setup's two transforms, ``time_offset_s`` and the extra keys; None if no file.
+
+    Parameters
+    ----------
+    path : path of the file.
+    setup : ``"eye-in-hand"`` or ``"eye-to-hand"``: which two transforms it must hold.
+    keys : the transforms it must hold instead (``("cam2gripper",)`` for a truth of X alone).
+    must_exist : a missing file is an error (a file the user named) rather than None.
 
     Returns
     -------
@@ -46,12 +54,12 @@ def read_truth_yaml(path, setup: str = "eye-in-hand") -> dict | None:
         translation beyond :data:`MAX_TRUTH_TRANSLATION_M`, a ``time_offset_s`` that is not seconds.
     """
     path = Path(path)
-    if not path.exists() and not path.is_symlink():  # a dangling link is a damaged file, not no file
+    if not must_exist and not path.exists() and not path.is_symlink():  # a dangling link is damaged, not no file
         return None
-    keys = TRUTH_KEYS[setup]
+    keys = TRUTH_KEYS[setup] if keys is None else tuple(keys)
     data = load_yaml(path, "YAML file")
     if not isinstance(data, dict):
-        raise HandeyeError(f"{path}: expected a mapping with {keys[0]} and {keys[1]}")
+        raise HandeyeError(f"{path}: expected a mapping with {' and '.join(keys)}")
     out = {}
     for k in keys:
         if k not in data:

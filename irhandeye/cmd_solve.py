@@ -51,24 +51,10 @@ def _warn(line: str) -> None:
 
 
 def _load_truth(path):
-    import math
+    """The true cam2gripper (4, 4) of ``--truth TRUTH.yaml`` (a truth.yaml holding at least cam2gripper)."""
+    from irhandeye.formats.truth_yaml import read_truth_yaml
 
-    import numpy as np
-
-    from irhandeye.formats.files import load_yaml
-    from irhandeye.calib.transforms import as_transform
-
-    doc = load_yaml(path, "truth file")
-    if not isinstance(doc, dict) or "cam2gripper" not in doc:
-        raise HandeyeError(f"{path}: expected a mapping with cam2gripper (4x4)")
-    try:
-        X = as_transform(np.array(doc["cam2gripper"], dtype=float), f"{path}: cam2gripper")
-    except (TypeError, ValueError) as exc:
-        raise HandeyeError(f"{path}: cam2gripper: expected a 4x4 rigid transform ({exc})") from None
-    norm = math.hypot(*(float(v) for v in X[:3, 3]))  # hypot: no overflow warning for 1e308
-    if norm > 1e3:
-        raise HandeyeError(f"{path}: cam2gripper: translation of {norm:.3g}, expected metres within 1000 m")
-    return X
+    return read_truth_yaml(path, keys=("cam2gripper",), must_exist=True)["cam2gripper"]
 
 
 def _read_robot(path, max_gap: float, quaternion_order: str):
