@@ -72,6 +72,7 @@ always judged, and the offset bound applies to that estimate's translation.
 from __future__ import annotations
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.setups import SETUPS
 
 import itertools
 from dataclasses import dataclass, replace
@@ -86,7 +87,6 @@ __all__ = [
     "CAMERA_POSES",
     "ROBOT_POSES",
     "UNITS",
-    "SETUPS",
     "MAX_OFFSET_M",
     "TINY_OFFSET_M",
     "Reading",
@@ -108,8 +108,6 @@ CAMERA_POSES = ("cam2marker", "marker2cam")
 ROBOT_POSES = ("gripper2base", "base2gripper")
 #: Translation units of a file (``--units``, ``--camera-units``, ``--robot-units``).
 UNITS = ("m", "mm")
-#: ``--setup`` values.
-SETUPS = ("eye-in-hand", "eye-to-hand")
 #: Default ``--max-offset-m`` per setup: the camera's distance from the gripper (eye-in-hand,
 #: a camera on a flange is within an arm's reach of it) or from the base (eye-to-hand, a
 #: tracker across a robot cell).

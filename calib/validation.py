@@ -74,13 +74,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.setups import SETUPS
 from irhandeye.calib.model import noise_levels, station_jacobian, station_residuals
 
-__all__ = ["ValidationConfig", "HeldOutValidation", "validate_held_out", "fit_covariance", "std_at_point",
-           "SETUPS"]
-
-#: The station relations validated: eye-in-hand (P_i = cam2marker) or eye-to-hand (P_i = marker2cam).
-SETUPS = ("eye-in-hand", "eye-to-hand")
+__all__ = ["ValidationConfig", "HeldOutValidation", "validate_held_out", "fit_covariance", "std_at_point"]
 
 _I3 = np.eye(3)
 _ROUNDING = 1e-6  # mm or deg: held-out errors below this are rounding, not a finding

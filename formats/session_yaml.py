@@ -12,16 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.setups import SETUPS
 from irhandeye.formats.files import load_yaml, write_text_atomic
 
-__all__ = ["FORMAT", "SETUPS", "SessionYaml", "read_session_yaml", "session_yaml_text", "write_session_yaml"]
+__all__ = ["FORMAT", "SessionYaml", "read_session_yaml", "session_yaml_text", "write_session_yaml"]
 
 
 #: The ``format`` line of session.yaml.
 FORMAT = "handeye-session/1"
-#: The setups ``session.yaml`` may name.
-SETUPS = ("eye-in-hand", "eye-to-hand")
-
 
 @dataclass(frozen=True)
 class SessionYaml:

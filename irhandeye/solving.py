@@ -446,7 +446,7 @@ class StreamSolver:
     def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None,
                  use_fused: bool = True, setup: str = "eye-in-hand", fused_config=None,
                  tool_point_mm=None) -> None:
-        from irhandeye.calib.conventions import SETUPS
+        from irhandeye.calib.setups import SETUPS
         from irhandeye.calib.online import OnlineCalibrator
 
         if setup not in SETUPS:

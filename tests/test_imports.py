@@ -21,8 +21,9 @@ PACKAGES = {"calib": "irhandeye.calib", "vision": "irhandeye.vision", "robot": "
 #: The packages whose modules are imported one by one in a fresh interpreter.
 FRESH = ("irhandeye.robot", "irhandeye.formats", "irhandeye")
 #: The modules of calib that the file formats use: the error, and the pose-vector conversions and the
-#: rigid-transform check (both import nothing of the project but each other).
-FORMATS_USE = {"irhandeye", "irhandeye.calib", "irhandeye.calib.errors", "irhandeye.calib.transforms"}
+#: rigid-transform check, the names of the setups (they import nothing of the project but each other).
+FORMATS_USE = {"irhandeye", "irhandeye.calib", "irhandeye.calib.errors", "irhandeye.calib.transforms",
+               "irhandeye.calib.setups"}
 #: Modules that run something when imported (``python -m irhandeye``).
 NOT_IMPORTED = {"irhandeye.__main__"}
 
