@@ -106,9 +106,9 @@ def _vs_truth(rows, truth_csv) -> str:
     import numpy as np
 
     from irhandeye.calib.transforms import rotation_error_deg, translation_error
-    from irhandeye.vision.render import read_truth_frames
+    from irhandeye.formats.truth_csv import read_truth_frames_csv
 
-    t_true, P_true = read_truth_frames(truth_csv)
+    t_true, P_true = read_truth_frames_csv(truth_csv)
     index = {float(t): k for k, t in enumerate(t_true)}
     rot, trans = [], []
     for r in rows:

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 from irhandeye.calib.errors import HandeyeError
 
-import csv
 import math
 import os
 from dataclasses import asdict, dataclass
@@ -38,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from scipy.special import ndtr
 
-from irhandeye.calib.transforms import as_transform, invert, matrix_to_pose_vector, pose_vector_to_matrix
+from irhandeye.calib.transforms import as_transform, invert
 
 __all__ = [
     "RenderConfig",
@@ -586,19 +585,6 @@ def render_views(rig, marker_points, cam2marker, rng, *, config: RenderConfig = 
 # ---------------------------------------------------------------------------
 # sessions
 # ---------------------------------------------------------------------------
-def _fmt(v: float) -> str:
-    return repr(float(v))
-
-
-def _write_csv(path: Path, header, rows) -> None:
-    from irhandeye.formats.files import atomic_write
-
-    with atomic_write(path, "session file", newline="") as fh:
-        wr = csv.writer(fh, lineterminator="\n")
-        wr.writerow(header)
-        wr.writerows(rows)
-
-
 def _interpolate(t, poses, ts) -> np.ndarray:
     """Poses at ``ts`` from samples (t, poses): ``calib.trajectory.Trajectory``, the readers' rule.
 
@@ -712,6 +698,7 @@ def render_session(
     from irhandeye.formats.robot_csv import write_robot_csv
     from irhandeye.formats.frames_csv import write_frames_csv
     from irhandeye.formats.session_yaml import write_session_yaml
+    from irhandeye.formats.truth_csv import write_truth_blobs_csv, write_truth_frames_csv
     from irhandeye.formats.truth_yaml import write_truth_yaml
 
     config = config or RenderConfig()
@@ -763,7 +750,7 @@ def render_session(
     params = [cv2.IMWRITE_PNG_COMPRESSION, int(config.png_compression),
               cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
 
-    frame_rows, truth_rows, blob_rows = [], [], []
+    frame_rows, blob_rows = [], []
     # the camera's stamps: robot_t = frame_t - offset (the same floats as ft when offset is 0)
     stamps = ft + offset if offset != 0.0 else ft
     for k, (tk, P) in enumerate(zip(stamps, cam2marker)):
@@ -777,9 +764,8 @@ def render_session(
             with atomic_write(out / name, "session file", mode="wb", fsync=False) as fh:
                 fh.write(buf.tobytes())
         frame_rows.append((tk, *names))
-        truth_rows.append([_fmt(tk), *(_fmt(v) for v in matrix_to_pose_vector(P))])
         for cam, led, stray, u, v, vis in blobs:
-            blob_rows.append([_fmt(tk), ("left", "right")[cam], led, stray, f"{u:.6f}", f"{v:.6f}", vis])
+            blob_rows.append((tk, ("left", "right")[cam], led, stray, u, v, vis))
         if progress is not None and (k + 1) % 25 == 0:
             progress(f"rendered {k + 1}/{len(ft)} frames")
 
@@ -794,8 +780,8 @@ def render_session(
     write_frames_csv(out / "frames.csv", frame_rows)
     truth = {"cam2gripper": X, "marker2base": M} if setup == "eye-in-hand" else {"marker2gripper": X, "cam2base": M}
     write_truth_yaml(out / "truth.yaml", **truth, time_offset_s=offset if offset != 0.0 else None)
-    _write_csv(out / "truth_frames.csv", ["t", "x", "y", "z", "rx", "ry", "rz"], truth_rows)
-    _write_csv(out / "truth_blobs.csv", ["t", "cam", "led", "stray", "u", "v", "visible"], blob_rows)
+    write_truth_frames_csv(out / "truth_frames.csv", stamps, cam2marker)
+    write_truth_blobs_csv(out / "truth_blobs.csv", blob_rows)
     settings = {
         "generator": "irhandeye.vision.render.render_session",
         "mode": mode,
@@ -816,9 +802,3 @@ def render_session(
     write_session_yaml(out, rectified=rectified, setup=setup, description=description or
                        f"synthetic {mode} session rendered by handeye render (seed {int(seed)})")
     return out
-
-
-def read_truth_frames(path) -> tuple[np.ndarray, np.ndarray]:
-    """Read ``truth_frames.csv``: ``(t (m,), cam2marker (m, 4, 4))``."""
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    return data[:, 0], pose_vector_to_matrix(data[:, 1:7])

@@ -6,7 +6,7 @@ import yaml
 from scipy.spatial.transform import Rotation, Slerp
 
 from irhandeye.cli import main
-from irhandeye.vision.render import read_truth_frames
+from irhandeye.formats.truth_csv import read_truth_frames_csv
 from irhandeye.vision.session import load_session
 
 
@@ -24,7 +24,7 @@ def chain_error_mm(out, ts):
     """Largest |Q(ts) X - M P| translation (mm) over the frames, P from truth_frames.csv."""
     truth = yaml.safe_load((out / "truth.yaml").read_text())
     X, M = np.array(truth["cam2gripper"]), np.array(truth["marker2base"])
-    _, P = read_truth_frames(out / "truth_frames.csv")
+    _, P = read_truth_frames_csv(out / "truth_frames.csv")
     D = robot_pose_at(out, ts) @ X - M @ P
     return 1e3 * np.abs(D[:, :3, 3]).max()
 
@@ -43,7 +43,7 @@ def test_render_time_offset_stamps_frames_ahead_of_the_robot_clock(tmp_path, off
     # same images and robot log: only the camera's stamps differ
     for f in ("robot.csv", "frames/000003_left.png", "frames/000005_right.png"):
         assert (a / f).read_bytes() == (b / f).read_bytes()
-    t_truth, _ = read_truth_frames(a / "truth_frames.csv")
+    t_truth, _ = read_truth_frames_csv(a / "truth_frames.csv")
     np.testing.assert_allclose(t_truth, ta, atol=0)
     # the convention: the robot pose at frame_t - offset closes the chain Q X = M P; at frame_t + offset it does not
     assert chain_error_mm(a, ta - offset) < 0.05

@@ -7,7 +7,7 @@ import yaml
 from irhandeye.calib import transforms as tf
 from irhandeye.cli import main
 from irhandeye.robot.replay import read_robot_csv
-from irhandeye.vision.render import read_truth_frames
+from irhandeye.formats.truth_csv import read_truth_frames_csv
 from irhandeye.vision.session import load_session
 
 
@@ -22,7 +22,7 @@ def test_rendered_eye_to_hand_session_obeys_its_relation(session):
     s = load_session(session)
     assert s.setup == "eye-to-hand" and set(s.truth) >= {"cam2base", "marker2gripper"}
     Y, Z = s.truth["cam2base"], s.truth["marker2gripper"]
-    t, P = read_truth_frames(session / "truth_frames.csv")
+    t, P = read_truth_frames_csv(session / "truth_frames.csv")
     robot = read_robot_csv(s.robot_csv)
     Q = np.array([robot.track.pose_at(ti) for ti in t])
     # Q_i Z = Y inv(P_i): the marker on the flange seen by the static camera

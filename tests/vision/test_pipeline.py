@@ -139,14 +139,14 @@ def _visible_counts(session_dir):
 )
 def test_round_trip_render_then_track(tmp_path, args):
     from irhandeye.cli import main
-    from irhandeye.vision.render import read_truth_frames
+    from irhandeye.formats.truth_csv import read_truth_frames_csv
     from irhandeye.vision.session import load_session
     from irhandeye.vision.track import read_frame_image
 
     out = tmp_path / "s"
     assert main(["render", str(out), "--force", *args]) == 0
     s = load_session(out)
-    t_true, truth = read_truth_frames(out / "truth_frames.csv")
+    t_true, truth = read_truth_frames_csv(out / "truth_frames.csv")
     visible = _visible_counts(out)
     tracker = MarkerTracker(s.rig, s.marker)
     rot, pos, missed = [], [], 0

@@ -8,6 +8,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.formats.truth_csv import read_truth_frames_csv
 from irhandeye.vision import render, scene
 from irhandeye.vision.session import load_session
 
@@ -263,7 +264,7 @@ def test_committed_fixtures_load_and_match_their_checksums(name):
     assert sum(1 for rel in sums if rel.startswith(name + "/")) == len(files)
     s = load_session(root)
     assert s.rectified == (name == "continuous-rectified")
-    t, P = render.read_truth_frames(root / "truth_frames.csv")
+    t, P = read_truth_frames_csv(root / "truth_frames.csv")
     assert len(t) == len(s.frames)
     d = np.linalg.norm(P[:, :3, 3] - s.marker.points.mean(0), axis=1)
     assert d.min() > 0.49 and d.max() < 1.21

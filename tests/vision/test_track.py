@@ -34,7 +34,7 @@ def _damage(s):
 
 
 def test_tracks_clean_session_against_truth(session_dir):
-    from irhandeye.vision.render import read_truth_frames
+    from irhandeye.formats.truth_csv import read_truth_frames_csv
 
     s = load_session(session_dir)
     lines = []
@@ -42,7 +42,7 @@ def test_tracks_clean_session_against_truth(session_dir):
     log = track_session(s, warn=lines.append, progress=lambda d, n, r: progress.append((d, n)))
     assert log.frames_skipped == 0 and not lines
     assert progress[-1] == (8, 8)
-    t_true, truth = read_truth_frames(session_dir / "truth_frames.csv")
+    t_true, truth = read_truth_frames_csv(session_dir / "truth_frames.csv")
     assert [r.t for r in log.rows] == list(t_true)
     ok = [r for r in log.rows if r.ok]
     assert len(ok) >= 7
