@@ -109,6 +109,30 @@ def reading_from_args(args, setup_default: str = "eye-in-hand"):
 # --------------------------------------------------------------------------- the reading check, in words
 
 
+def _differences(reading, ref) -> list[tuple[str, str]]:
+    """How ``reading`` differs from ``ref`` (both ``calib.conventions.Reading``): ``(field, value)`` pairs.
+
+    The fields are those of ``Reading``, but units the two files share, where both differ, are one
+    field ``units``. The one rule that :func:`reading_options` and :func:`_describe` word.
+    """
+    out = []
+    if reading.camera_poses != ref.camera_poses:
+        out.append(("camera_poses", reading.camera_poses))
+    if reading.robot_poses != ref.robot_poses:
+        out.append(("robot_poses", reading.robot_poses))
+    cam, rob = reading.camera_units != ref.camera_units, reading.robot_units != ref.robot_units
+    if cam and rob and reading.camera_units == reading.robot_units:
+        out.append(("units", reading.camera_units))
+    else:
+        if cam:
+            out.append(("camera_units", reading.camera_units))
+        if rob:
+            out.append(("robot_units", reading.robot_units))
+    if reading.setup != ref.setup:
+        out.append(("setup", reading.setup))
+    return out
+
+
 def reading_options(reading, relative_to=None) -> tuple[str, ...]:
     """The options that give ``reading`` (``calib.conventions.Reading``): those that differ from ``relative_to``.
 
@@ -117,39 +141,18 @@ def reading_options(reading, relative_to=None) -> tuple[str, ...]:
     from irhandeye.calib.conventions import Reading
 
     ref = Reading() if relative_to is None else relative_to
-    out = []
-    if reading.camera_poses != ref.camera_poses:
-        out.append(f"--camera-poses {reading.camera_poses}")
-    if reading.robot_poses != ref.robot_poses:
-        out.append(f"--robot-poses {reading.robot_poses}")
-    cam, rob = reading.camera_units != ref.camera_units, reading.robot_units != ref.robot_units
-    if cam and rob and reading.camera_units == reading.robot_units:
-        out.append(f"--units {reading.camera_units}")
-    else:
-        if cam:
-            out.append(f"--camera-units {reading.camera_units}")
-        if rob:
-            out.append(f"--robot-units {reading.robot_units}")
-    if reading.setup != ref.setup:
-        out.append(f"--setup {reading.setup}")
-    return tuple(out)
+    return tuple(f"--{field.replace('_', '-')} {value}" for field, value in _differences(reading, ref))
+
+
+#: How :func:`_describe` words each difference of a reading (``setup`` is not a reading of the files).
+_DESCRIBED = {"camera_poses": "the camera poses as {}", "robot_poses": "the robot poses as {}",
+              "units": "both files' translations in {}", "camera_units": "the camera translations in {}",
+              "robot_units": "the robot translations in {}"}
 
 
 def _describe(stated, other) -> str:
     """What reading ``other`` says of the files, in the words of a message."""
-    parts = []
-    if other.camera_poses != stated.camera_poses:
-        parts.append(f"the camera poses as {other.camera_poses}")
-    if other.robot_poses != stated.robot_poses:
-        parts.append(f"the robot poses as {other.robot_poses}")
-    cam, rob = other.camera_units != stated.camera_units, other.robot_units != stated.robot_units
-    if cam and rob and other.camera_units == other.robot_units:
-        parts.append(f"both files' translations in {other.camera_units}")
-    else:
-        if cam:
-            parts.append(f"the camera translations in {other.camera_units}")
-        if rob:
-            parts.append(f"the robot translations in {other.robot_units}")
+    parts = [_DESCRIBED[field].format(value) for field, value in _differences(other, stated) if field in _DESCRIBED]
     return " and ".join(parts) if parts else "as stated"
 
 
