@@ -110,6 +110,11 @@ def write_as(P, Q, truth: dict):
 
 
 def _rolled(T):
+    """The poses as a file of the other quaternion order reads them: q's numbers rolled by one.
+
+    An independent copy of ``calib.conventions._reordered`` on purpose: the benchmark measures
+    ``check_quaternion_order``, so what a wrongly ordered file reads as is not the product's word.
+    """
     out = T.copy()
     q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
     out[:, :3, :3] = Rotation.from_quat(np.roll(q, 1, axis=1)).as_matrix()

@@ -252,7 +252,10 @@ def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
 
 
 def _quaternions_rolled(T, k):
-    """The poses as a header-less file of another quaternion order reads them: q's numbers rolled by k."""
+    """The poses as a header-less file of another quaternion order reads them: q's numbers rolled by k.
+
+    An independent oracle, not ``calib.conventions._reordered``: the tests check the code that uses that one.
+    """
     out = T.copy()
     out[:, :3, :3] = Rotation.from_quat(np.roll(Rotation.from_matrix(T[:, :3, :3]).as_quat(), k, axis=1)).as_matrix()
     return out
