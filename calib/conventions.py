@@ -444,11 +444,12 @@ def _rotation_fit(RQ: np.ndarray, RP: np.ndarray, iterations: int = 30):
     return RX, RM, theta
 
 
-def _translation_fit(RQ, tQ, RP, tP, RX, RM):
-    """t_X, t_M by linear least squares of R_Qi t_X - t_M = R_M t_Pi - t_Qi, and the per-station residual norms."""
-    n = len(RQ)
-    A = np.concatenate([RQ, np.broadcast_to(-np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 6)
-    b = (tP @ RM.T - tQ).reshape(3 * n)
+def _trimmed_lstsq(A: np.ndarray, b: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Least squares of ``A x = b`` (3 rows a station, ``n`` stations), and the per-station residual norms.
+
+    Stations whose residual exceeds 5 robust scales are left out of a second round, as in
+    :func:`_rotation_fit`.
+    """
     use = np.ones(n, dtype=bool)
     for _ in range(2):
         rows = np.repeat(use, 3)
@@ -459,6 +460,15 @@ def _translation_fit(RQ, tQ, RP, tP, RX, RM):
         if new.sum() < 3 or np.array_equal(new, use):
             break
         use = new
+    return sol, res
+
+
+def _translation_fit(RQ, tQ, RP, tP, RX, RM):
+    """t_X, t_M by linear least squares of R_Qi t_X - t_M = R_M t_Pi - t_Qi, and the per-station residual norms."""
+    n = len(RQ)
+    A = np.concatenate([RQ, np.broadcast_to(-np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 6)
+    b = (tP @ RM.T - tQ).reshape(3 * n)
+    sol, res = _trimmed_lstsq(A, b, n)
     X = np.eye(4)
     X[:3, :3], X[:3, 3] = RX, sol[:3]
     M = np.eye(4)
@@ -513,16 +523,7 @@ def _free_ratio_fit(RQ, tQ, RP, tP, RX, RM) -> tuple[float, float]:
     n = len(RQ)
     A = np.concatenate([RQ, np.broadcast_to(-np.eye(3), (n, 3, 3)), tQ[:, :, None]], axis=2).reshape(3 * n, 7)
     b = (tP @ RM.T).reshape(3 * n)
-    use = np.ones(n, dtype=bool)
-    for _ in range(2):
-        rows = np.repeat(use, 3)
-        sol, *_ = np.linalg.lstsq(A[rows], b[rows], rcond=None)
-        res = np.linalg.norm((A @ sol - b).reshape(n, 3), axis=1)
-        scale = max(robust_sigma(res[use]), 1e-300)
-        new = res <= 5.0 * np.sqrt(3.0) * scale
-        if new.sum() < 3 or np.array_equal(new, use):
-            break
-        use = new
+    sol, res = _trimmed_lstsq(A, b, n)
     return float(sol[6]), _robust_rms3(res)
 
 
