@@ -322,16 +322,7 @@ class PaperSelector:
             return None
         if not self.adaptive or i - self._start <= self.config.interval:   # step 6
             return None
-        # step 7
-        self.thresholds = th.relaxed(self.config, sin_alpha=False, beta=not ok_beta, d=not ok_d)
-        self.search["relaxed"] += 1
-        why = []
-        if not ok_beta:
-            why.append(f"theta' {f.theta:.4g} < beta0")
-        if not ok_d:
-            why.append(f"||t'|| {f.d:.4g} > d0")
-        self.events.append(_th_event("thresholds", f"no A' in {self.config.interval + 1} motions ("
-                                     + ", ".join(why) + "): relaxed (step 7)", self.thresholds, label))
+        self._relax(label, 7, "'", f, ok_beta=ok_beta, ok_d=ok_d)
         self._start = i + 1
         return None
 
@@ -365,20 +356,24 @@ class PaperSelector:
         if not self.adaptive or j - self._start <= self.config.interval:
             return
         ok_a, ok_beta, ok_d = oks
-        th = self.thresholds
         if not (ok_a and ok_beta and ok_d):
-            self.thresholds = th.relaxed(self.config, sin_alpha=not ok_a, beta=not ok_beta, d=not ok_d)
-            self.search["relaxed"] += 1
-            why = []
-            if not ok_a:
-                why.append(f"sin(alpha) {s:.4g} < sin_alpha0")
-            if not ok_beta:
-                why.append(f"theta'' {f2.theta:.4g} < beta0")
-            if not ok_d:
-                why.append(f"||t''|| {f2.d:.4g} > d0")
-            self.events.append(_th_event("thresholds", f"no A'' in {self.config.interval + 1} motions ("
-                                         + ", ".join(why) + "): relaxed (step 13)", self.thresholds, label))
+            self._relax(label, 13, "''", f2, s, ok_a=ok_a, ok_beta=ok_beta, ok_d=ok_d)
         self._start = j + 1
+
+    def _relax(self, label, step: int, prime: str, f, s: float = float("nan"), *, ok_a: bool = True,
+               ok_beta: bool = True, ok_d: bool = True) -> None:
+        """Step 7 (A', ``prime`` "'") or 13 (A'', "''"): relax the failed tests, count it, and say why."""
+        self.thresholds = self.thresholds.relaxed(self.config, sin_alpha=not ok_a, beta=not ok_beta, d=not ok_d)
+        self.search["relaxed"] += 1
+        why = []
+        if not ok_a:
+            why.append(f"sin(alpha) {s:.4g} < sin_alpha0")
+        if not ok_beta:
+            why.append(f"theta{prime} {f.theta:.4g} < beta0")
+        if not ok_d:
+            why.append(f"||t{prime}|| {f.d:.4g} > d0")
+        self.events.append(_th_event("thresholds", f"no A{prime} in {self.config.interval + 1} motions ("
+                                     + ", ".join(why) + f"): relaxed (step {step})", self.thresholds, label))
 
     def feedback(self, accepted: bool, rms_rotation: float = float("nan"),
                  rms_translation: float = float("nan"), reason: str | None = None) -> None:
