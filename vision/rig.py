@@ -169,12 +169,18 @@ class StereoRig:
 # ---------------------------------------------------------------------------
 # construction and validation
 # ---------------------------------------------------------------------------
-def _check_camera_matrix(K, where: str) -> np.ndarray:
-    K = np.asarray(K, dtype=float)
-    if K.shape != (3, 3):
-        raise HandeyeError(f"{where} must be a 3x3 matrix, got shape {K.shape}")
-    if not np.all(np.isfinite(K)):
+def _finite_matrix(M, shape: tuple[int, int], where: str, what: str = "matrix") -> np.ndarray:
+    """``M`` as a float array of ``shape`` with finite values, else one line naming ``where``."""
+    M = np.asarray(M, dtype=float)
+    if M.shape != shape:
+        raise HandeyeError(f"{where} must be a {shape[0]}x{shape[1]} {what}, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
         raise HandeyeError(f"{where} has non-finite values")
+    return M
+
+
+def _check_camera_matrix(K, where: str) -> np.ndarray:
+    K = _finite_matrix(K, (3, 3), where)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise HandeyeError(f"{where} must have positive focal lengths, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
     if np.abs(K).max() > _MAX_PIXELS_VALUE:
@@ -206,10 +212,7 @@ def _check_rotation(Rm, where: str) -> np.ndarray:
         import cv2
 
         Rm, _ = cv2.Rodrigues(Rm.reshape(3, 1))
-    if Rm.shape != (3, 3):
-        raise HandeyeError(f"{where} must be a 3x3 rotation matrix, got shape {Rm.shape}")
-    if not np.all(np.isfinite(Rm)):
-        raise HandeyeError(f"{where} has non-finite values")
+    Rm = _finite_matrix(Rm, (3, 3), where, "rotation matrix")
     if not np.allclose(Rm.T @ Rm, np.eye(3), atol=1e-6) or np.linalg.det(Rm) < 0:
         raise HandeyeError(f"{where} must be a proper rotation matrix (orthonormal, det +1)")
     return Rm
@@ -229,11 +232,7 @@ def _check_translation(T, where: str) -> np.ndarray:
 
 
 def _check_projection(P, where: str) -> np.ndarray:
-    P = np.asarray(P, dtype=float)
-    if P.shape != (3, 4):
-        raise HandeyeError(f"{where} must be a 3x4 matrix, got shape {P.shape}")
-    if not np.all(np.isfinite(P)):
-        raise HandeyeError(f"{where} has non-finite values")
+    P = _finite_matrix(P, (3, 4), where)
     if P[0, 0] <= 0 or P[1, 1] <= 0 or not np.allclose(P[2], [0.0, 0.0, 1.0, 0.0]):
         raise HandeyeError(f"{where} must be a rectified projection [f 0 cx tx; 0 f cy ty; 0 0 1 0], got {P.tolist()}")
     return P
