@@ -210,13 +210,9 @@ def _read_grey(path):
     """One board image as 8-bit grey (any format OpenCV decodes: PNG, JPEG, ...)."""
     import cv2
 
-    from irhandeye.vision.track import read_image_bytes
+    from irhandeye.vision.track import decode_image, read_image_bytes
 
-    raw = read_image_bytes(path)  # a FIFO, a device, a directory: one line, no hang
-    try:
-        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_GRAYSCALE)
-    except cv2.error:
-        img = None
+    img = decode_image(read_image_bytes(path), cv2.IMREAD_GRAYSCALE)  # a FIFO, a device, a directory: one line
     if img is None:
         raise HandeyeError(f"{path}: not an image OpenCV can read")
     return img

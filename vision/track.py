@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["TrackRow", "TrackLog", "read_frame_image", "read_frame_pairs", "default_jobs", "native_stderr_silenced",
-           "track_session", "MAX_PIXELS", "read_image_bytes"]
+           "track_session", "MAX_PIXELS", "read_image_bytes", "decode_image"]
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
@@ -81,6 +81,17 @@ def _file_kind(mode: int) -> str:
         if test(mode):
             return name
     return "special file"
+
+
+def decode_image(raw: bytes, flags: int):
+    """``cv2.imdecode`` of an image file's bytes with ``flags`` (``cv2.IMREAD_*``): the image, or None
+    where OpenCV cannot read it (it returns None or raises, by version and format)."""
+    import cv2
+
+    try:
+        return cv2.imdecode(np.frombuffer(raw, np.uint8), flags)
+    except cv2.error:
+        return None
 
 
 def read_image_bytes(path) -> bytes:
@@ -164,10 +175,7 @@ def read_frame_image(path, expected_size=None) -> np.ndarray:
         raise HandeyeError(f"{path}: expected {w}x{h} pixels, got {width}x{height}")
     if width * height > MAX_PIXELS or width == 0 or height == 0:
         raise HandeyeError(f"{path}: a {width}x{height} image, expected at most {MAX_PIXELS} pixels")
-    try:
-        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error:
-        img = None
+    img = decode_image(raw, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise HandeyeError(f"{path}: unreadable image")
     if img.ndim != 2:
