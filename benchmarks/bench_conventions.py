@@ -36,6 +36,7 @@ from irhandeye.options import check_message, check_notes, quaternion_order_words
 from irhandeye.calib.fused import FusedEstimator  # noqa: E402
 from irhandeye.calib.synthetic import simulate_stream  # noqa: E402
 from irhandeye.calib.transforms import invert, rotation_error_deg, translation_error  # noqa: E402
+from tests.convention_oracle import as_files, noisy  # noqa: E402
 
 #: True content of the files -> (what the user states, the reading that fixes it).
 CASES = {
@@ -57,15 +58,6 @@ CAM2BASE_EYE_TO_HAND[:3, :3] = Rotation.from_rotvec([2.2, 0.3, -0.4]).as_matrix(
 CAM2BASE_EYE_TO_HAND[:3, 3] = [1.8, 0.4, 1.2]
 
 
-def _noise(rng, poses, rot_deg, trans_m, frame: str):
-    """Gaussian pose noise per axis (degrees, metres), applied in the pose's own frame ("src") or the base ("dst")."""
-    n = len(poses)
-    D = np.tile(np.eye(4), (n, 1, 1))
-    D[:, :3, :3] = Rotation.from_rotvec(np.radians(rng.normal(size=(n, 3)) * rot_deg)).as_matrix()
-    D[:, :3, 3] = rng.normal(size=(n, 3)) * trans_m
-    return poses @ D if frame == "src" else D @ poses
-
-
 def make_stations(seed: int, n: int, motion: str, noise: str, setup: str):
     """(camera poses, robot poses, true X as the estimator names it) of one synthetic set, as the files hold them by default."""
     rng = np.random.default_rng(seed)
@@ -76,49 +68,18 @@ def make_stations(seed: int, n: int, motion: str, noise: str, setup: str):
     else:
         s = simulate_stream(rng, n, motion=motion, rot_noise=0.0, trans_noise=0.0, marker2base=M)
         if noise == "1mm-0.1deg":
-            P = _noise(rng, s.cam2marker_true, 0.1, 1e-3, "src")
-            Q = _noise(rng, s.gripper2base_true, 0.1, 1e-3, "src")
+            P = noisy(rng, s.cam2marker_true, 0.1, 1e-3)
+            Q = noisy(rng, s.gripper2base_true, 0.1, 1e-3)
         else:  # stereo
             n_ = len(s.t)
             D = np.tile(np.eye(4), (n_, 1, 1))
             D[:, :3, :3] = Rotation.from_rotvec(np.radians(rng.normal(size=(n_, 3)) * [0.2, 0.2, 0.03])).as_matrix()
             D[:, :3, 3] = rng.normal(size=(n_, 3)) * [0.3e-3, 0.3e-3, 3e-3]
             P = s.cam2marker_true @ D
-            Q = _noise(rng, s.gripper2base_true, 0.01, 0.1e-3, "src")
+            Q = noisy(rng, s.gripper2base_true, 0.01, 0.1e-3)
     if setup == "eye-to-hand":
         P = invert(P)  # the static camera's cam2marker: Q Z = Y inv(P) with Z = X, Y = M of the stream
     return P, Q, s.cam2gripper
-
-
-def write_as(P, Q, truth: dict):
-    """The poses as files holding ``truth`` (a Reading's fields) would have them."""
-    P, Q = P.copy(), Q.copy()
-    if truth.get("camera_poses") == "marker2cam":
-        P = invert(P)
-    if truth.get("robot_poses") == "base2gripper":
-        Q = invert(Q)
-    if truth.get("camera_units") == "mm":
-        P[:, :3, 3] *= 1e3
-    if truth.get("robot_units") == "mm":
-        Q[:, :3, 3] *= 1e3
-    # scalar-first numbers read scalar-last: q's numbers rolled by one
-    if truth.get("camera_quaternions") == "wxyz":
-        P = _rolled(P)
-    if truth.get("robot_quaternions") == "wxyz":
-        Q = _rolled(Q)
-    return P, Q
-
-
-def _rolled(T):
-    """The poses as a file of the other quaternion order reads them: q's numbers rolled by one.
-
-    An independent copy of ``calib.conventions._reordered`` on purpose: the benchmark measures
-    ``check_quaternion_order``, so what a wrongly ordered file reads as is not the product's word.
-    """
-    out = T.copy()
-    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
-    out[:, :3, :3] = Rotation.from_quat(np.roll(q, 1, axis=1)).as_matrix()
-    return out
 
 
 def fused_error(P, Q, reading, X_true):
@@ -139,7 +100,7 @@ def run_one(seed, n, motion, noise, setup, case):
     data either) or "wrong"; whether X comes back with the proposed reading; the message."""
     P0, Q0, X = make_stations(seed, n, motion, noise, setup)
     truth = CASES[case]
-    P, Q = write_as(P0, Q0, truth)
+    P, Q = as_files(P0, Q0, truth)
     stated = Reading(setup=setup)
     # the files as TUM-layout files read scalar-last: the quaternion order is judged first (as solve does)
     q_msg, _ = quaternion_order_words(check_quaternion_order(P, Q, stated, camera="xyzw", robot="xyzw"))

@@ -11,6 +11,8 @@ from irhandeye.formats.pose_file import read_pose_file
 from irhandeye.calib.synthetic import simulate_stream
 from irhandeye.calib.transforms import invert, matrix_to_pose_vector, rotation_error_deg, translation_error
 
+from convention_oracle import as_files, noisy, quaternions_rolled
+
 #: cam2base of a static tracker 2.3 m from the robot base (eye-to-hand sets).
 CAM2BASE = np.eye(4)
 CAM2BASE[:3, :3] = Rotation.from_rotvec([2.2, 0.3, -0.4]).as_matrix()
@@ -34,15 +36,6 @@ def order_words(verdict, what=""):
     return refusal, also, verdict.as_read
 
 
-def _noisy(rng, poses, rot_deg=0.1, trans_m=1e-3):
-    """Gaussian noise per axis in the pose's own frame: 0.1 deg and 1 mm by default."""
-    n = len(poses)
-    D = np.tile(np.eye(4), (n, 1, 1))
-    D[:, :3, :3] = Rotation.from_rotvec(np.radians(rng.normal(size=(n, 3)) * rot_deg)).as_matrix()
-    D[:, :3, 3] = rng.normal(size=(n, 3)) * trans_m
-    return poses @ D
-
-
 def stations(seed, n=30, motion="bench-sweep", setup="eye-in-hand", noise=True):
     """(camera poses, robot poses, true estimator X, true estimator M) as default-reading files hold them."""
     rng = np.random.default_rng(seed)
@@ -50,24 +43,10 @@ def stations(seed, n=30, motion="bench-sweep", setup="eye-in-hand", noise=True):
                         marker2base=CAM2BASE if setup == "eye-to-hand" else None)
     P, Q = s.cam2marker_true, s.gripper2base_true
     if noise:
-        P, Q = _noisy(rng, P), _noisy(rng, Q)
+        P, Q = noisy(rng, P), noisy(rng, Q)
     if setup == "eye-to-hand":
         P = invert(P)   # the static camera's cam2marker: Q Z = Y inv(P), Z = X and Y = M of the stream
     return P, Q, s.cam2gripper, s.marker2base
-
-
-def as_files(P, Q, truth):
-    """The poses as files holding ``truth`` (Reading fields) have them."""
-    P, Q = P.copy(), Q.copy()
-    if truth.get("camera_poses") == "marker2cam":
-        P = invert(P)
-    if truth.get("robot_poses") == "base2gripper":
-        Q = invert(Q)
-    if truth.get("camera_units") == "mm":
-        P[:, :3, 3] *= 1e3
-    if truth.get("robot_units") == "mm":
-        Q[:, :3, 3] *= 1e3
-    return P, Q
 
 
 def fused_x(P, Q, reading):
@@ -203,7 +182,7 @@ def test_no_false_alarm_with_anisotropic_stereo_noise_and_an_outlier_station():
         D[:, :3, :3] = Rotation.from_rotvec(np.radians(rng.normal(size=(n, 3)) * [0.2, 0.2, 0.03])).as_matrix()
         D[:, :3, 3] = rng.normal(size=(n, 3)) * [0.3e-3, 0.3e-3, 3e-3]
         P = s.cam2marker_true @ D
-        Q = _noisy(rng, s.gripper2base_true, 0.01, 1e-4)
+        Q = noisy(rng, s.gripper2base_true, 0.01, 1e-4)
         P[5] = P[5] @ np.block([[Rotation.from_rotvec([0.3, 0, 0]).as_matrix(), np.array([[0.05], [0], [0]])],
                                 [np.zeros((1, 3)), np.ones((1, 1))]])   # one station 17 deg, 5 cm off
         c = check_reading(P, Q)
@@ -251,24 +230,14 @@ def test_metre_files_read_as_millimetres_get_a_note_naming_units_m():
     assert not c.refused and any("cam2base" in n and n.endswith("give --units m") for n in check_notes(c))
 
 
-def _quaternions_rolled(T, k):
-    """The poses as a header-less file of another quaternion order reads them: q's numbers rolled by k.
-
-    An independent oracle, not ``calib.conventions._reordered``: the tests check the code that uses that one.
-    """
-    out = T.copy()
-    out[:, :3, :3] = Rotation.from_quat(np.roll(Rotation.from_matrix(T[:, :3, :3]).as_quat(), k, axis=1)).as_matrix()
-    return out
-
-
 @pytest.mark.parametrize("wrong", ["robot", "camera", "both"])
 def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong):
     # A scalar-first file (w, x, y, z) read scalar-last: the motion angles agree all the same (a
     # permutation keeps the quaternions' dot products), the hand-eye relation does not.
     from irhandeye.calib.conventions import check_quaternion_order
     P, Q, X, _ = stations(31, n=30)
-    Pf = _quaternions_rolled(P, 1) if wrong in ("camera", "both") else P     # w-first numbers, read xyzw
-    Qf = _quaternions_rolled(Q, 1) if wrong in ("robot", "both") else Q
+    Pf = quaternions_rolled(P, 1) if wrong in ("camera", "both") else P     # w-first numbers, read xyzw
+    Qf = quaternions_rolled(Q, 1) if wrong in ("robot", "both") else Q
     msg, also, _ = order_words(check_quaternion_order(Pf, Qf, camera="xyzw", robot="xyzw"), "a + b")
     want = {"robot": ["--robot-quaternion-order wxyz"], "camera": ["--camera-quaternion-order wxyz"],
             "both": ["--camera-quaternion-order wxyz", "--robot-quaternion-order wxyz"]}[wrong]
@@ -276,7 +245,7 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
     assert order_words(check_quaternion_order(P, Q, camera="xyzw", robot="xyzw"))[:2] == ("", "")   # the right order
     assert order_words(check_quaternion_order(Pf, Qf)) == ("", "", None)               # no file in question
     # a file read scalar-first that was scalar-last: the other way round
-    assert order_words(check_quaternion_order(P, _quaternions_rolled(Q, -1), robot="wxyz"))[0].endswith(
+    assert order_words(check_quaternion_order(P, quaternions_rolled(Q, -1), robot="wxyz"))[0].endswith(
         "add --robot-quaternion-order xyzw")
     with pytest.raises(ValueError, match="--robot-quaternion-order"):
         check_quaternion_order(P, Q, robot="wxzy")
@@ -285,7 +254,7 @@ def test_quaternions_read_in_the_wrong_order_are_refused_naming_the_option(wrong
 def test_a_wrong_quaternion_order_and_a_wrong_direction_are_both_named():
     from irhandeye.calib.conventions import check_quaternion_order
     P, Q, _, _ = stations(32, n=30)
-    msg, _, _ = order_words(check_quaternion_order(invert(P), _quaternions_rolled(Q, 1), robot="xyzw"))
+    msg, _, _ = order_words(check_quaternion_order(invert(P), quaternions_rolled(Q, 1), robot="xyzw"))
     assert "add --robot-quaternion-order wxyz; then --camera-poses marker2cam" in msg, msg
 
 
@@ -295,7 +264,7 @@ def test_when_the_translations_cannot_tell_the_other_order_is_named_beside():
     from irhandeye.calib.conventions import check_quaternion_order
     rng = np.random.default_rng(8000)
     s = simulate_stream(rng, 8, motion="bench-sweep", marker2base=CAM2BASE)
-    P, Q = _quaternions_rolled(invert(s.cam2marker), 1), s.gripper2base
+    P, Q = quaternions_rolled(invert(s.cam2marker), 1), s.gripper2base
     refused, also, _ = order_words(check_quaternion_order(P, Q, Reading(setup="eye-to-hand"), camera="xyzw",
                                                         robot="xyzw"))
     assert refused == "" and also == "--camera-quaternion-order wxyz"

@@ -10,22 +10,16 @@ from irhandeye.calib import transforms as tf
 from irhandeye.calib.synthetic import simulate_stream
 from irhandeye.cli import main
 
+from convention_oracle import noisy
+
 CAM2BASE = tf.make_transform(Rotation.from_rotvec([2.2, 0.3, -0.4]).as_matrix(), [1.8, 0.4, 1.2])
-
-
-def _noisy(rng, poses, rot_deg=0.1, trans_m=1e-3):
-    n = len(poses)
-    D = np.tile(np.eye(4), (n, 1, 1))
-    D[:, :3, :3] = Rotation.from_rotvec(np.radians(rng.normal(size=(n, 3)) * rot_deg)).as_matrix()
-    D[:, :3, 3] = rng.normal(size=(n, 3)) * trans_m
-    return poses @ D
 
 
 def _stations(seed, n=30, setup="eye-in-hand"):
     rng = np.random.default_rng(seed)
     s = simulate_stream(rng, n, motion="jumpy", rot_noise=0.0, trans_noise=0.0,
                         marker2base=CAM2BASE if setup == "eye-to-hand" else None)
-    P, Q = _noisy(rng, s.cam2marker_true), _noisy(rng, s.gripper2base_true)
+    P, Q = noisy(rng, s.cam2marker_true), noisy(rng, s.gripper2base_true)
     if setup == "eye-to-hand":
         P = tf.invert(P)   # a static camera's cam2marker: Q Z = Y inv(P), Z = s.cam2gripper, Y = CAM2BASE
     return s.t, P, Q, s.cam2gripper
