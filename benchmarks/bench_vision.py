@@ -66,6 +66,10 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
+import sys  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
 import csv  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -86,6 +90,7 @@ from irhandeye.vision.rig import make_rig  # noqa: E402
 from irhandeye.vision.session import load_session  # noqa: E402
 from irhandeye.vision.stereo import disparity_range, plausible_pairs  # noqa: E402
 from irhandeye.vision.track import read_frame_image  # noqa: E402
+from tests.centre_oracle import component_centroids  # noqa: E402
 
 
 def render(out: Path, size: str, frames: int, seed: int, extra=()) -> Path:
@@ -390,27 +395,7 @@ def plain_centroids(img, fraction=0.25):
     intensity centroid (weights ``I - b``) of the pixels more than ``fraction`` of the peak
     above the local background ``b`` (median of the ring 3 px outside its box). Returns (n, 2)."""
     bg, noise, q = frame_levels(img)
-    thr = bg + max(6.0 * noise, 6.0 * q)
-    f = img.astype(np.float64)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats((f > thr).astype(np.uint8), connectivity=8)
-    H, W = img.shape
-    out = []
-    for k in range(1, n):
-        x, y, w, h, a = stats[k]
-        if a < 3:
-            continue
-        x0, y0, x1, y1 = max(x - 3, 0), max(y - 3, 0), min(x + w + 3, W), min(y + h + 3, H)
-        win = f[y0:y1, x0:x1]
-        ring = np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])
-        bl = float(np.median(ring))
-        own = lab[y0:y1, x0:x1] == k
-        pk = float(win[own].max())
-        sel = (win - bl > fraction * (pk - bl)) & ((lab[y0:y1, x0:x1] == k) | (lab[y0:y1, x0:x1] == 0))
-        wts = np.where(sel, win - bl, 0.0)
-        yy, xx = np.mgrid[y0:y1, x0:x1]
-        s = wts.sum()
-        out.append(((wts * xx).sum() / s, (wts * yy).sum() / s))
-    return np.array(out).reshape(-1, 2)
+    return component_centroids(img, bg + max(6.0 * noise, 6.0 * q), fraction)
 
 
 def _truth_blob_table(session):

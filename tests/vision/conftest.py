@@ -2,6 +2,8 @@
 
 import numpy as np
 
+from centre_oracle import component_centroids
+
 
 def render_spots(shape, centers, sigma, amplitude, *, background=10.0, noise=0.0, dtype=np.uint8,
                  rng=None, full_scale=None) -> np.ndarray:
@@ -58,28 +60,9 @@ def iso_level_centres(img, fraction=0.25):
     (``cv2.connectedComponentsWithStats``), and per component the intensity centroid,
     weights ``I - b``, of its pixels more than ``fraction`` of its height above the local
     background ``b`` (the median of the ring 3 px outside its box). Returns (n, 2) x, y."""
-    import cv2
-
     f = img.astype(np.float64)
     q16, q50, q84 = np.percentile(f, [16, 50, 84])
-    thr = q50 + max(6.0 * 0.5 * (q84 - q16), 3.0)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats((f > thr).astype(np.uint8), connectivity=8)
-    H, W = img.shape
-    out = []
-    for k in range(1, n):
-        x, y, w, h, a = stats[k]
-        if a < 3:
-            continue
-        x0, y0, x1, y1 = max(x - 3, 0), max(y - 3, 0), min(x + w + 3, W), min(y + h + 3, H)
-        win = f[y0:y1, x0:x1]
-        b = float(np.median(np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])))
-        lab_w = lab[y0:y1, x0:x1]
-        peak = float(win[lab_w == k].max())
-        sel = (win - b > fraction * (peak - b)) & ((lab_w == k) | (lab_w == 0))
-        wts = np.where(sel, win - b, 0.0)
-        yy, xx = np.mgrid[y0:y1, x0:x1]
-        out.append(((wts * xx).sum() / wts.sum(), (wts * yy).sum() / wts.sum()))
-    return np.array(out).reshape(-1, 2)
+    return component_centroids(img, q50 + max(6.0 * 0.5 * (q84 - q16), 3.0), fraction)
 
 
 def centre_errors(centres, truth_uv, tol=1.5):
