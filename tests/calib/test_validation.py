@@ -4,7 +4,7 @@ against a Monte Carlo of the noise, the point std against sampling, and the plan
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.fused import FusedEstimator, batch_optimum
@@ -12,6 +12,8 @@ from irhandeye.calib.synthetic import add_pose_noise, simulate_stream
 from irhandeye.calib.transforms import invert
 from irhandeye.calib.validation import (ValidationConfig, fit_covariance, result_keys, std_at_point,
                                         validate_held_out)
+
+from smooth_path import smooth_path
 
 
 def fused_fit(Q, P, t=None):
@@ -141,28 +143,6 @@ def test_the_expected_position_error_allows_for_correlated_rotation_and_translat
             assert 0.7 < v.ratio_deg < 1.5
     assert 0.8 < np.sqrt(np.mean(np.square(ratios))) < 1.25, ratios
     assert max(expected) < 0.2
-
-
-def smooth_path(seed, n=60, knots=12, rot_noise=0.0002, trans_noise=0.0005, late=0.0):
-    """A continuous session: the robot glides through ``knots`` stations of calib.synthetic's paper walk
-    (spherical in rotation, linear in translation), sampled at ``n`` frames; its poses are read ``late``
-    of a knot interval late (a time offset left uncorrected). Returns (t, gripper2base read, cam2marker)."""
-    s = simulate_stream(np.random.default_rng(seed), knots, motion="paper", rot_noise=0.0, trans_noise=0.0)
-    k = np.arange(knots, dtype=float)
-    t = np.linspace(0.0, knots - 1.0, n)
-
-    def at(times):
-        Q = np.tile(np.eye(4), (len(times), 1, 1))
-        Q[:, :3, :3] = Slerp(k, Rotation.from_matrix(s.gripper2base_true[:, :3, :3]))(times).as_matrix()
-        for i in range(3):
-            Q[:, i, 3] = np.interp(times, k, s.gripper2base_true[:, i, 3])
-        return Q
-
-    Q_true = at(t)
-    rng = np.random.default_rng(seed + 1)
-    P = add_pose_noise(rng, invert(s.marker2base) @ Q_true @ s.cam2gripper, rot_noise, trans_noise)
-    Q = add_pose_noise(rng, at(np.clip(t + late, 0.0, knots - 1.0)), rot_noise, trans_noise)
-    return t, Q, P
 
 
 def test_an_uncorrected_time_offset_gives_a_ratio_above_1_5_and_a_warning_naming_time():

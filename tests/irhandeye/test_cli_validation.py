@@ -4,11 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation, Slerp
 
 from irhandeye.calib import transforms as tf
-from irhandeye.calib.synthetic import add_pose_noise, simulate_stream
+from irhandeye.calib.synthetic import simulate_stream
 from irhandeye.cli import main
+
+from smooth_path import smooth_path
 
 KEYS = {"method", "stations", "rms_mm", "p95_mm", "rms_deg", "p95_deg", "expected_rms_mm", "expected_rms_deg",
         "ratio_mm", "ratio_deg", "worst"}
@@ -30,20 +31,7 @@ def write_pair(tmp_path, t, P, Q):
 
 def gliding(seed, late=0.0, n=60, knots=12):
     """A robot gliding through the knots of calib.synthetic's paper walk; its log read ``late`` (knot intervals)."""
-    s = simulate_stream(np.random.default_rng(seed), knots, motion="paper", rot_noise=0.0, trans_noise=0.0)
-    k = np.arange(knots, dtype=float)
-    t = np.linspace(0.0, knots - 1.0, n)
-
-    def at(times):
-        Q = np.tile(np.eye(4), (len(times), 1, 1))
-        Q[:, :3, :3] = Slerp(k, Rotation.from_matrix(s.gripper2base_true[:, :3, :3]))(times).as_matrix()
-        for i in range(3):
-            Q[:, i, 3] = np.interp(times, k, s.gripper2base_true[:, i, 3])
-        return Q
-
-    rng = np.random.default_rng(seed + 1)
-    P = add_pose_noise(rng, tf.invert(s.marker2base) @ at(t) @ s.cam2gripper, 0.0002, 0.0005)
-    Q = add_pose_noise(rng, at(np.clip(t + late, 0.0, knots - 1.0)), 0.0002, 0.0005)
+    t, Q, P = smooth_path(seed, n=n, knots=knots, late=late)
     return t, P, Q
 
 
