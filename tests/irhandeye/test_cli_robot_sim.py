@@ -54,19 +54,26 @@ def start_sim(args):
     return proc, line
 
 
-def test_robot_sim_is_read_back_by_a_plain_rtde_client(tmp_path):
-    csv = tmp_path / "robot.csv"
-    rows = write_csv(csv)
-    host = free_loopback_host()
-    proc, line = start_sim(["--trajectory", str(csv), "--host", host, "--rate", "125", "--duration", "30", "--quiet"])
+def served(args, host, seconds):
+    """(robot-sim's first line, the (n, 7) samples t, pose a plain ur_rtde client reads for ``seconds``)."""
+    proc, line = start_sim(args)
     try:
-        assert f"serving 400 poses from {csv}" in line and f"on {host}:30004" in line
-        client = subprocess.run([sys.executable, "-c", CLIENT, host, "1.5"], capture_output=True, text=True,
+        client = subprocess.run([sys.executable, "-c", CLIENT, host, str(seconds)], capture_output=True, text=True,
                                 timeout=30)
         got = np.array(json.loads(client.stderr.strip().splitlines()[-1]))
     finally:
         proc.terminate()
         proc.wait(5)
+    return line, got
+
+
+def test_robot_sim_is_read_back_by_a_plain_rtde_client(tmp_path):
+    csv = tmp_path / "robot.csv"
+    rows = write_csv(csv)
+    host = free_loopback_host()
+    line, got = served(["--trajectory", str(csv), "--host", host, "--rate", "125", "--duration", "30", "--quiet"],
+                       host, 1.5)
+    assert f"serving 400 poses from {csv}" in line and f"on {host}:30004" in line
     assert len(got) > 50
     assert np.all(np.diff(got[:, 0]) > 0)
     # Every sample is a CSV row: same timestamp, same pose vector.
@@ -82,14 +89,7 @@ def test_robot_sim_loop_keeps_timestamps_increasing(tmp_path):
     csv = tmp_path / "robot.csv"
     rows = write_csv(csv, n=40)  # 0.32 s: the client sees several loops
     host = free_loopback_host()
-    proc, line = start_sim(["--trajectory", str(csv), "--host", host, "--loop", "--duration", "30", "--quiet"])
-    try:
-        client = subprocess.run([sys.executable, "-c", CLIENT, host, "1.0"], capture_output=True, text=True,
-                                timeout=30)
-        got = np.array(json.loads(client.stderr.strip().splitlines()[-1]))
-    finally:
-        proc.terminate()
-        proc.wait(5)
+    _, got = served(["--trajectory", str(csv), "--host", host, "--loop", "--duration", "30", "--quiet"], host, 1.0)
     assert np.all(np.diff(got[:, 0]) > 0)
     period = rows[-1, 0] - rows[0, 0] + 1 / 125.0
     cycle = np.floor((got[:, 0] - rows[0, 0]) / period + 1e-9)
@@ -185,16 +185,9 @@ def test_robot_sim_hold_serves_each_station_still_for_the_hold():
     robot_csv = Path(__file__).resolve().parents[2] / "fixtures" / "stopgo-raw" / "robot.csv"
     rows = np.loadtxt(robot_csv, delimiter=",", skiprows=1)[:, 1:7]
     host = free_loopback_host()
-    proc, line = start_sim(["--trajectory", str(robot_csv), "--hold", "0.2", "--rate", "125", "--host", host,
-                            "--duration", "30", "--quiet"])
-    try:
-        assert "holding each station" in line, line
-        client = subprocess.run([sys.executable, "-c", CLIENT, host, "1.8"], capture_output=True, text=True,
-                                timeout=30)
-        got = np.array(json.loads(client.stderr.strip().splitlines()[-1]))
-    finally:
-        proc.terminate()
-        proc.wait(5)
+    line, got = served(["--trajectory", str(robot_csv), "--hold", "0.2", "--rate", "125", "--host", host,
+                        "--duration", "30", "--quiet"], host, 1.8)
+    assert "holding each station" in line, line
     # ticks from t0 = 100 s at 125 Hz: 125 at station 0, 8 moving (0.06 s: 7.5 ticks, rounded to even),
     # 25 at station 1, 8 moving, 25 at station 2
     tick = np.rint((got[:, 0] - 100.0) * 125.0).astype(int)
