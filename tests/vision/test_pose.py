@@ -22,6 +22,14 @@ def backend(request):
     return request.param
 
 
+def _marker_in_view(rng):
+    """A random pose of M5 facing the cameras 0.5-1.2 m away: (R (3, 3), t (3,) metres, the LEDs (5, 3))."""
+    R = Rotation.from_euler("xyz", [180 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 360)],
+                            degrees=True).as_matrix()
+    t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.2)])
+    return R, t, M5 @ R.T + t
+
+
 def _fns(backend):
     return (functools.partial(pose.kabsch, backend=backend), functools.partial(pose.refine_pose, backend=backend))
 
@@ -78,10 +86,7 @@ def test_refinement_reaches_the_least_squares_optimum(backend):
     kabsch, refine_pose = _fns(backend)
     rng = np.random.default_rng(1)
     for seed in range(5):
-        R = Rotation.from_euler("xyz", [180 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 360)],
-                                degrees=True).as_matrix()
-        t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.2)])
-        Y = M5 @ R.T + t
+        R, t, Y = _marker_in_view(rng)
         obs = project_rectified_frame(Y, P1, P2) + rng.normal(0, 0.05, (5, 4))
         start = np.eye(4)
         start[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix() @ R
@@ -182,10 +187,7 @@ def test_the_backends_give_the_same_fits():
     """Kabsch, the refinement and the pipeline's LED fit: numba kernels and numpy twins agree."""
     rng = np.random.default_rng(6)
     for _ in range(10):
-        R = Rotation.from_euler("xyz", [180 + rng.uniform(-40, 40), rng.uniform(-40, 40), rng.uniform(0, 360)],
-                                degrees=True).as_matrix()
-        t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.2)])
-        Y = M5 @ R.T + t
+        R, t, Y = _marker_in_view(rng)
         B = Y + rng.normal(0, 2e-4, Y.shape)
         a, b = pose.kabsch(M5, B, backend="compiled"), pose.kabsch(M5, B, backend="numpy")
         np.testing.assert_allclose(a.R, b.R, atol=1e-12)
