@@ -28,23 +28,15 @@ One small engine for every batch of independent jobs (the trials of
 
 from __future__ import annotations
 
-import os
 import sys
 from typing import Callable, Sequence
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.vision.track import default_jobs  # the CPUs this process may use (one home)
 
 __all__ = ["EXECUTORS", "map_tasks", "default_jobs"]
 
 EXECUTORS = ("local", "ray")
-
-
-def default_jobs() -> int:
-    """Workers when ``jobs`` is 0: the CPUs this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 def _call(args):

@@ -62,6 +62,7 @@ import numpy as np
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.transforms import matrix_to_pose_vector
 from irhandeye.robot.replay import read_robot_csv
+from irhandeye.robot.ur import RTDE_PORT
 
 __all__ = [
     "OUTPUT_TYPES",
@@ -78,7 +79,6 @@ __all__ = [
     "smooth_path",
 ]
 
-RTDE_PORT = 30004
 PROTOCOL_VERSION = 2
 
 V_REQUEST_PROTOCOL_VERSION = 86

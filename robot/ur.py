@@ -36,6 +36,7 @@ from irhandeye.robot.base import MotionDetector, RobotSample, RobotSource
 
 __all__ = ["RTDE_PORT", "UR_VARIABLES", "URSource", "SAFETY_MODES"]
 
+#: The controller's RTDE port (Universal Robots: 30004), where robot-sim serves too.
 RTDE_PORT = 30004
 
 #: The RTDE output variables asked for, in this order.
