@@ -25,7 +25,7 @@ HELP = "calibrate live: record, track and calibrate each frame until the uncerta
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from irhandeye.cmd_record import add_capture_arguments
-    from irhandeye.options import add_reading_arguments, add_solve_arguments
+    from irhandeye.options import add_reach_arguments, add_reading_arguments, add_solve_arguments
 
     parser.add_argument("--out", required=True, metavar="RESULT.json", help="result file to write")
     parser.add_argument("--session", metavar="DIR", help="also record the session into DIR (new or empty)")
@@ -40,10 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--guide", action="store_true",
                         help="after each station, print the next motion that most reduces X's std (in view, "
                              "within --reach-m and --max-tilt-deg of where the robot is)")
-    parser.add_argument("--reach-m", type=float, default=0.3, metavar="M",
-                        help="the guide's largest TCP move, metres (default 0.3)")
-    parser.add_argument("--max-tilt-deg", type=float, default=35.0, metavar="DEG",
-                        help="the guide's largest rotation of the gripper, degrees (default 35)")
+    add_reach_arguments(parser, whose="where the robot is (the guide's moves)")
     add_solve_arguments(parser)
     add_reading_arguments(parser, camera=False)
     add_capture_arguments(parser)

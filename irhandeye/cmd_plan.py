@@ -22,6 +22,8 @@ HELP = "plan N robot stations that minimise X's predicted std from a first sessi
 
 
 def add_arguments(parser) -> None:
+    from irhandeye.options import add_reach_arguments
+
     parser.add_argument("result", metavar="RESULT.json", help="result of a first session (handeye-result/1)")
     parser.add_argument("--rig", required=True, metavar="RIG.yaml", help="stereo calibration of the rig")
     parser.add_argument("--marker", required=True, metavar="MARKER.yaml", help="LED layout of the marker")
@@ -30,10 +32,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--stations", required=True, type=int, metavar="N", help="stations to plan (at least 3)")
     parser.add_argument("--out", required=True, metavar="plan.csv", help="the stations, robot.csv layout")
     parser.add_argument("--urscript", metavar="plan.script", help="also write a URScript program visiting them")
-    parser.add_argument("--reach-m", type=float, default=0.3, metavar="M",
-                        help="largest distance of the TCP from the start, metres (default 0.3)")
-    parser.add_argument("--max-tilt-deg", type=float, default=35.0, metavar="DEG",
-                        help="largest rotation of the gripper from the start's orientation (default 35)")
+    add_reach_arguments(parser, whose="the start")
     parser.add_argument("--margin-px", type=float, default=25.0, metavar="PX",
                         help="every LED at least this far inside both images (default 25)")
     parser.add_argument("--speed", type=float, default=0.1, metavar="M/S", help="movel speed (default 0.1 m/s)")

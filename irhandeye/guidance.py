@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.options import MAX_TILT_DEG, REACH_M
 
 __all__ = ["View", "Reach", "Plan", "feasible_candidates", "plan_stations", "guide_entry", "guide_line"]
 
@@ -79,8 +80,8 @@ class View:
 class Reach:
     """Where the gripper may go: within ``reach_m`` of the start's TCP and ``max_tilt_deg`` of its orientation."""
 
-    reach_m: float = 0.3
-    max_tilt_deg: float = 35.0
+    reach_m: float = REACH_M
+    max_tilt_deg: float = MAX_TILT_DEG
 
     def __post_init__(self):
         for name in ("reach_m", "max_tilt_deg"):

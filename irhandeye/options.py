@@ -36,6 +36,19 @@ def point_mm_value(text: str):
     return value
 
 
+#: Defaults of ``--reach-m`` and ``--max-tilt-deg`` (``irhandeye.guidance.Reach``): a bench arm's
+#: comfortable moves about a station that sees the marker.
+REACH_M, MAX_TILT_DEG = 0.3, 35.0
+
+
+def add_reach_arguments(parser, *, whose: str) -> None:
+    """``--reach-m`` and ``--max-tilt-deg``: where the gripper may go, counted from ``whose``."""
+    parser.add_argument("--reach-m", type=float, default=REACH_M, metavar="M",
+                        help=f"largest distance of the TCP from {whose}, metres (default {REACH_M:g})")
+    parser.add_argument("--max-tilt-deg", type=float, default=MAX_TILT_DEG, metavar="DEG",
+                        help=f"largest rotation of the gripper from {whose}, degrees (default {MAX_TILT_DEG:g})")
+
+
 def add_solve_arguments(parser) -> None:
     """The options of the calibration stage, the same on ``solve``, ``replay`` and ``calibrate``."""
     parser.add_argument("--policy", default="adaptive", metavar="NAME",
