@@ -76,9 +76,11 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.model import (CHI3_MEDIAN, UNIFORM_NOISE, closed_form_rotations, fit_noise_model, information,
-                                   noise_levels, robust_covariance, rotation_spread, rotation_sums, station_errors,
-                                   station_jacobian, station_residuals, translation_weights, variance_ratio)
+from irhandeye.calib.model import (CHI3_MEDIAN, UNIFORM_NOISE, camera_frame_covariance, camera_weights,
+                                   closed_form_rotations, fit_noise_model, information, noise_levels,
+                                   robust_covariance, rotation_spread, rotation_sums, station_errors,
+                                   station_jacobian, station_residuals, translation_weights, variance_ratio,
+                                   weighted_norms2)
 from irhandeye.calib.transforms import as_transform, rigid_violation_unchecked
 
 __all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
@@ -141,6 +143,12 @@ class FusedConfig:
         marker, as robot-arm and stereo-depth errors do; a, c >= 0 by
         non-negative least squares) and stations are weighted by its inverse
         (feasible generalised least squares). ``"uniform"``: equal weights.
+        ``"camera"``: a 3x3 weight per station (generalised least squares): at
+        each re-screen the covariance of the translation residual seen in the
+        camera frame is estimated from the residuals
+        (``calib.model.camera_frame_covariance``; a stereo camera's depth error
+        along the viewing ray is several times its error across it) and each
+        station weighted by its inverse carried to the base frame.
     robust_uncertainty : bool
         True (default): the reported standard deviations are never below the
         cluster-robust sandwich's (see the module docstring); False: the
@@ -167,8 +175,8 @@ class FusedConfig:
                 raise HandeyeError(f"FusedConfig.{name}: expected a positive number, got {value!r}")
         if int(self.rescreen_first) < 3:
             raise HandeyeError(f"FusedConfig.rescreen_first: expected an integer >= 3, got {self.rescreen_first!r}")
-        if self.translation_weighting not in ("fitted", "uniform"):
-            raise HandeyeError(f"FusedConfig.translation_weighting: expected 'fitted' or 'uniform', "
+        if self.translation_weighting not in ("fitted", "uniform", "camera"):
+            raise HandeyeError(f"FusedConfig.translation_weighting: expected 'fitted', 'uniform' or 'camera', "
                              f"got {self.translation_weighting!r}")
         if int(self.max_iterations) < 1:
             raise HandeyeError(f"FusedConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
@@ -233,18 +241,27 @@ def _check_pose(a, name: str) -> np.ndarray:
 
 
 def _sums(Q: np.ndarray, P: np.ndarray, b: np.ndarray):
-    """Normal-equation sums of a stack of stations with translation weights b (n,).
+    """Normal-equation sums of a stack of stations with translation weights b (n,) or (n, 3, 3).
 
-    Returns (n, C (9, 9), Gt (16, 16), S_Q (3, 3), sum b).
+    Returns (n, C (9, 9), Gt (16, 16), S_Q (3, 3), sum b (n for weight matrices)).
     """
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     RP, tP = P[:, :3, :3], P[:, :3, 3]
     n = len(Q)
     C = rotation_sums(RQ, RP)
+    if b.ndim == 3:
+        A = _station_rows(RQ, tQ, tP)
+        Gt = np.einsum("nji,njk->ik", A, b @ A)
+        return n, C, Gt, RQ.sum(axis=0), float(n)
     A = _station_rows(RQ, tQ, tP) * np.sqrt(b)[:, None, None]
     A2 = A.reshape(3 * n, 16)
     Gt = A2.T @ A2
     return len(Q), C, Gt, RQ.sum(axis=0), float(b.sum())
+
+
+def _translation_residuals(Q, P, X, M) -> np.ndarray:
+    """``R_Qi t_X + t_Qi - R_M t_Pi - t_M`` (n, 3), metres, base frame."""
+    return Q[:, :3, :3] @ X[:3, 3] + Q[:, :3, 3] - P[:, :3, 3] @ M[:3, :3].T - M[:3, 3]
 
 
 def _station_rows(RQ, tQ, tP) -> np.ndarray:
@@ -323,6 +340,7 @@ class _Sums:
         self.Gt = np.zeros((16, 16))
         self.SQ = np.zeros((3, 3))
         self.wsum = 0.0  # sum of the translation weights
+        self.tQ = None  # (sum t_Q, sum |t_Q|^2) with weight matrices, else None
 
     def add_stack(self, Q: np.ndarray, P: np.ndarray, b: np.ndarray):
         if len(Q):
@@ -332,17 +350,27 @@ class _Sums:
             self.Gt += Gt
             self.SQ += SQ
             self.wsum += wsum
+            if b.ndim == 3:
+                t = Q[:, :3, 3]
+                s, s2 = self.tQ if self.tQ is not None else (np.zeros(3), 0.0)
+                self.tQ = (s + t.sum(axis=0), s2 + float(np.sum(t * t)))
 
     def set_stack(self, Q: np.ndarray, P: np.ndarray, b: np.ndarray):
+        self.__init__()
         if len(Q) == 0:
-            self.__init__()
+            return
+        if b.ndim == 3:
+            self.add_stack(Q, P, b)
             return
         self.n, self.C, self.Gt, self.SQ, self.wsum = _sums(Q, P, b)
 
     def translation_spread(self) -> float:
-        """Weighted RMS distance (m) of the gripper positions from their mean."""
+        """Weighted RMS distance (m) of the gripper positions from their mean (unweighted with weight matrices)."""
         if self.n == 0 or self.wsum <= 0:
             return 0.0
+        if self.tQ is not None:
+            mean = self.tQ[0] / self.n
+            return float(np.sqrt(max(self.tQ[1] / self.n - mean @ mean, 0.0)))
         mean = -self.Gt[13:16, 3] / self.wsum  # Gt[13:16, 3] = -sum b t_Q, Gt[3, 3] = sum b |t_Q|^2
         return float(np.sqrt(max(self.Gt[3, 3] / self.wsum - mean @ mean, 0.0)))
 
@@ -490,6 +518,7 @@ class FusedEstimator:
         self._inlier: list[bool] = []
         self._b: list[float] = []  # translation weight of each station
         self._noise_model = UNIFORM_NOISE  # translation variance a + c * (|t_Q|^2 + |t_P|^2), relative
+        self._camera_model: tuple[np.ndarray, np.ndarray] | None = None  # (R_X, camera-frame covariance)
         self._flushed = 0  # stations gated and added to the sums so far
         self._sums = _Sums()
         self._next_rescreen = int(config.rescreen_first)
@@ -551,8 +580,8 @@ class FusedEstimator:
         b = self._weights(Q, P)
         if self._gate is not None:
             s_rot, s_trans = self._gate_scales
-            theta, rt = station_errors(Q, P, self._gate.X, self._gate.M)
-            ok = (theta / s_rot) ** 2 + rt**2 * b / s_trans**2 <= self.config.outlier_chi2
+            theta, rt2 = self._errors(Q, P, self._gate.X, self._gate.M, b)
+            ok = (theta / s_rot) ** 2 + rt2 / s_trans**2 <= self.config.outlier_chi2
         else:
             ok = np.ones(len(Q), dtype=bool)
         self._sums.add_stack(Q[ok], P[ok], b[ok])
@@ -561,8 +590,20 @@ class FusedEstimator:
         self._flushed = self._n
 
     def _weights(self, Q: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """Translation weights (n,) of stations under the current noise model (1 = uniform)."""
+        """Translation weights of stations under the current noise model: (n,) (1 = uniform) or (n, 3, 3)."""
+        if self.config.translation_weighting == "camera":
+            if self._camera_model is None:
+                return np.broadcast_to(np.eye(3), (len(Q), 3, 3)).copy()
+            return camera_weights(Q[:, :3, :3], *self._camera_model)
         return translation_weights(Q[:, :3, 3], P[:, :3, 3], self._noise_model)
+
+    @staticmethod
+    def _errors(Q, P, X, M, b) -> tuple[np.ndarray, np.ndarray]:
+        """Rotation residual angles (n,) rad and weighted squared translation residuals ``r^T W r`` (n,) m^2."""
+        theta, rt = station_errors(Q, P, X, M)
+        if b.ndim == 1:
+            return theta, rt**2 * b
+        return theta, weighted_norms2(_translation_residuals(Q, P, X, M), b)
 
     def _rescreen(self) -> None:
         """Robust re-screen of every station (O(n), on the geometric schedule)."""
@@ -582,13 +623,23 @@ class FusedEstimator:
             # first round from the closed-form start (robust to a stale estimate), then warm
             # one weight round: the gate and the noise model need no more; estimate() does two
             sol = sums.solve(None if sol is None else (sol.X, sol.M), self.config.max_iterations, rounds=1)
-            theta, rt = station_errors(Q, P, sol.X, sol.M)
+            if b.ndim == 1:
+                theta, rt = station_errors(Q, P, sol.X, sol.M)
+                s_trans = max(np.median(rt[inl] * np.sqrt(b[inl])) / CHI3_MEDIAN, 1e-12)
+                rt2 = rt**2 * b
+            else:
+                theta, rt2 = self._errors(Q, P, sol.X, sol.M, b)
+                s_trans = max(np.median(np.sqrt(rt2[inl])) / CHI3_MEDIAN, 1e-12)
             s_rot = max(np.median(theta[inl]) / CHI3_MEDIAN, 1e-12)
-            s_trans = max(np.median(rt[inl] * np.sqrt(b[inl])) / CHI3_MEDIAN, 1e-12)
             scales = (s_rot, s_trans)
-            new = (theta / s_rot) ** 2 + rt**2 * b / s_trans**2 <= self.config.outlier_chi2
-            refit = rnd == 0 and self.config.translation_weighting == "fitted" and new.sum() >= 8
-            if refit:
+            new = (theta / s_rot) ** 2 + rt2 / s_trans**2 <= self.config.outlier_chi2
+            refit = rnd == 0 and self.config.translation_weighting != "uniform" and new.sum() >= 8
+            if refit and self.config.translation_weighting == "camera":
+                RX = sol.X[:3, :3]
+                rv = _translation_residuals(Q[new], P[new], sol.X, sol.M)
+                self._camera_model = (RX, camera_frame_covariance(Q[new, :3, :3], RX, rv))
+                b = self._weights(Q, P)
+            elif refit:
                 self._noise_model = fit_noise_model(Q[new, :3, 3], P[new, :3, 3], rt[new] ** 2)
                 b = self._weights(Q, P)
             if new.sum() < 3 or (np.array_equal(new, inl) and not refit):
@@ -674,6 +725,7 @@ class FusedEstimator:
         if self._n == 0:
             return self.estimate()
         self._noise_model = UNIFORM_NOISE
+        self._camera_model = None
         self._warm = None
         self._ratios = _NO_RATIOS
         self._rescreen()  # from the closed-form start; the last fit stays the reference of `converged`
@@ -697,7 +749,8 @@ class FusedEstimator:
         return [(int(k), float(np.degrees(a)), float(1e3 * r)) for k, a, r in zip(idx, theta, rt)]
 
     def inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Q, P, b) of the inlier stations: (m, 4, 4), (m, 4, 4), (m,) translation weights."""
+        """(Q, P, b) of the inlier stations: (m, 4, 4), (m, 4, 4), (m,) translation weights ((m, 3, 3) matrices with
+        ``translation_weighting="camera"``)."""
         self._flush()
         inl = np.asarray(self._inlier, dtype=bool)
         return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], np.asarray(self._b)[inl]
@@ -780,7 +833,12 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     if start is None:
         raise HandeyeError(f"batch_optimum: the data do not determine X: {est.why_not()}")
     Qi, Pi, b = est.inlier_stations()
-    sqrt_b = np.sqrt(b)[:, None]
+    if b.ndim == 1:
+        sqrt_b = np.sqrt(b)[:, None]
+        wsum = float(np.sum(sqrt_b**2))
+    else:  # r^T W r = |L^T r|^2, W = L L^T
+        L = np.linalg.cholesky(b)
+        wsum = float(len(b))
     X0, M0 = start.cam2gripper, start.marker2base
     n = len(Qi)
     RQ, tQ = Qi[:, :3, :3], Qi[:, :3, 3]
@@ -798,7 +856,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     def raw(p):
         X, M = unpack(p)
         rr, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
-        return rr, rt * sqrt_b
+        return rr, (rt * sqrt_b if b.ndim == 1 else np.einsum("nji,nj->ni", L, rt))
 
     p = np.zeros(12)
     rr, rt = raw(p)
@@ -828,7 +886,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         stations_rejected=int(len(P) - n),
         converged=bool(sol.success),
         residual_rotation_deg=float(np.degrees(np.sqrt(np.sum(rr**2) / n))),
-        residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2) / np.sum(sqrt_b**2))),
+        residual_translation_mm=float(1e3 * np.sqrt(np.sum(rt**2) / wsum)),
         std_marker_rotation_deg=std_mrot,
         std_marker_translation_mm=std_mt,
     )

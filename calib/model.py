@@ -20,6 +20,11 @@ unknown; ``calib.conventions``: the fits of the reading check):
   residuals (:func:`noise_levels`, robust: :func:`robust_sigma`), and the
   translation variance ``a + c (|t_Q|^2 + |t_P|^2)`` fitted by non-negative
   least squares (:func:`fit_noise_model`, :func:`translation_weights`).
+  Or, generalised least squares, a 3x3 weight per station: the translation
+  residual's covariance in the camera frame, estimated from the residuals
+  (:func:`camera_frame_covariance`; stereo depth errors lie along the viewing
+  ray) and turned into each station's base-frame weight
+  (:func:`camera_weights`); :func:`weighted_norms2` the weighted squared norms.
 * The uncertainty: the Gauss-Newton information (:func:`information`) and the
   cluster-robust sandwich, one cluster per station
   (:func:`robust_covariance`, :func:`variance_ratio`).
@@ -51,6 +56,9 @@ __all__ = [
     "noise_levels",
     "fit_noise_model",
     "translation_weights",
+    "camera_frame_covariance",
+    "camera_weights",
+    "weighted_norms2",
     "information",
     "robust_covariance",
     "variance_ratio",
@@ -156,12 +164,15 @@ def robust_sigma(norms) -> float:
 def noise_levels(er, rt, b, unknowns: int) -> tuple[float, float]:
     """Per-axis variances (rad^2, m^2) of the rotation and the weighted translation residuals.
 
-    ``sum |er_i|^2 / dof`` and ``sum b_i |rt_i|^2 / dof`` with ``dof = 3 n - unknowns / 2``
+    ``sum |er_i|^2 / dof`` and ``sum rt_i^T W_i rt_i / dof`` (b (n,) scalar weights
+    ``W_i = b_i I3`` or (n, 3, 3) matrices W_i) with ``dof = 3 n - unknowns / 2``
     (the 6 n residuals less the unknowns, shared by the two parts), floored at 1e-300.
     """
     dof = max(3 * len(er) - unknowns / 2.0, 1.0)
     s_r2 = max(np.sum(er**2) / dof, 1e-300)
-    s_t2 = max(np.sum(rt**2 * b[:, None]) / dof, 1e-300)
+    b = np.asarray(b)
+    wr2 = rt**2 * b[:, None] if b.ndim == 1 else weighted_norms2(rt, b)
+    s_t2 = max(np.sum(wr2) / dof, 1e-300)
     return float(s_r2), float(s_t2)
 
 
@@ -203,13 +214,64 @@ def translation_weights(tQ, tP, noise: tuple[float, float]) -> np.ndarray:
     return (a + c) / (a + c * _distances2(tQ, tP))
 
 
+def camera_frame_covariance(RQ, RX, rt) -> np.ndarray:
+    """The translation residual's covariance shape (3, 3) in the camera frame, trace 3.
+
+    ``rt_i`` (base frame) seen in the camera frame is ``(R_Qi R_X)^T rt_i``; where the
+    camera's pose errors dominate (stereo depth along the viewing ray) their covariance is
+    the same at every station there. The mean of the outer products, scaled to trace 3 (the
+    scale is the estimator's), with a floor of 1e-4 of the largest eigenvalue on each (every
+    weight finite).
+
+    Parameters
+    ----------
+    RQ : (n, 3, 3) float
+    RX : (3, 3) float
+    rt : (n, 3) float, metres, the residuals of a first fit (inliers)
+    """
+    rc = np.einsum("nji,nj->ni", RQ @ RX, rt)
+    S = rc.T @ rc / max(len(rc), 1)
+    lam, V = np.linalg.eigh(S)
+    if not lam[-1] > 0:
+        return np.eye(3)
+    lam = np.maximum(lam, 1e-4 * lam[-1])
+    return (V * (3.0 * lam / lam.sum())) @ V.T
+
+
+def camera_weights(RQ, RX, cov_cam) -> np.ndarray:
+    """Each station's translation weight (n, 3, 3): ``W_i = (R_Qi R_X) cov_cam^-1 (R_Qi R_X)^T``.
+
+    The inverse of a camera-frame covariance shape cov_cam (3, 3) (from
+    :func:`camera_frame_covariance`) carried to the base frame of the residual; one
+    station's weight depends on that station alone (sums stay O(1) per station).
+    """
+    RQX = RQ @ RX
+    return RQX @ np.linalg.inv(cov_cam) @ np.swapaxes(RQX, 1, 2)
+
+
+def weighted_norms2(rt, b) -> np.ndarray:
+    """``rt_i^T W_i rt_i`` (n,): b (n,) scalar weights or (n, 3, 3) weight matrices; rt (n, 3)."""
+    b = np.asarray(b)
+    if b.ndim == 1:
+        return np.einsum("ni,ni->n", rt, rt) * b
+    return np.einsum("ni,nij,nj->n", rt, b, rt)
+
+
 def information(J, er, rt, w_rot: float, w_trans) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton information H (k, k) and the per-station scores g (n, k).
 
     ``H = sum_i J_i^T W_i J_i`` and ``g_i = J_i^T W_i r_i`` with ``W_i = diag(w_rot I3,
     w_trans_i I3)``: J (n, 6, k) from :func:`station_jacobian`, residuals er, rt (n, 3),
-    w_rot a number (1/rad^2), w_trans (n,) (1/m^2).
+    w_rot a number (1/rad^2), w_trans (n,) (1/m^2), or (n, 3, 3) translation weight
+    matrices (generalised least squares).
     """
+    w_trans = np.asarray(w_trans)
+    if w_trans.ndim == 3:
+        Jr, Jt = J[:, 0:3], J[:, 3:6]
+        WJt = w_trans @ Jt
+        H = w_rot * np.einsum("nji,njk->ik", Jr, Jr) + np.einsum("nji,njk->ik", Jt, WJt)
+        g = w_rot * np.einsum("nji,nj->ni", Jr, er) + np.einsum("nji,nj->ni", WJt, rt)
+        return H, g
     wv = np.empty((len(J), 6))
     wv[:, 0:3] = w_rot
     wv[:, 3:6] = np.asarray(w_trans)[:, None]
