@@ -36,9 +36,15 @@ CAM_TRANS_M = np.array([0.3e-3, 0.3e-3, 3e-3])
 ROBOT_ROT_DEG, ROBOT_TRANS_M = 0.01, 0.1e-3
 
 
-def stereo_session(seed: int, n: int, motion: str):
-    """(cam2marker, gripper2base, true cam2gripper, true marker2base) with the ``stereo`` noise."""
+def stereo_session(seed: int, n: int, motion: str, noise: str = "stereo"):
+    """(cam2marker, gripper2base, true cam2gripper, true marker2base) with the ``stereo`` noise.
+
+    ``noise="paper"``: the simulation's own (Sec. 4.1, 0.1 % rotations, 1 % translations).
+    """
     rng = np.random.default_rng(seed)
+    if noise == "paper":
+        s = simulate_stream(rng, n, motion=motion)
+        return s.cam2marker, s.gripper2base, s.cam2gripper, s.marker2base
     s = simulate_stream(rng, n, motion=motion, rot_noise=0.0, trans_noise=0.0)
     D = np.tile(np.eye(4), (n, 1, 1))
     D[:, :3, :3] = Rotation.from_rotvec(np.radians(rng.normal(size=(n, 3)) * CAM_ROT_DEG)).as_matrix()
@@ -118,37 +124,51 @@ def main(argv=None) -> int:
     ap.add_argument("--stations", type=int, nargs="+", default=[30, 100])
     ap.add_argument("--motions", nargs="+", default=["bench-sweep", "random-walk"])
     ap.add_argument("--bootstrap", type=int, default=100, help="station bootstraps per session (0: none)")
+    ap.add_argument("--noise", choices=["stereo", "paper"], default="stereo",
+                    help="stereo (default): the anisotropic camera noise; paper: the simulation's Sec. 4.1 noise "
+                         "(the true-noise optimum is then left out)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     print(f"{'session':>22} | {'fitted deg':>10} {'mm':>6} | {'camera deg':>10} {'mm':>6} | {'true deg':>8} {'mm':>6}"
-          f" | {'std/boot rot':>12} {'trans':>6}")
-    worse, better, total, ratios = 0, 0, 0, []
+          f" | std/bootstrap fitted rot trans, camera rot trans")
+    worse, better, total, ratios, errs, true_worse = 0, 0, 0, [], [], 0
     for n in args.stations:
         for motion in args.motions:
             for seed in range(args.sessions // len(args.motions)):
-                P, Q, X, M = stereo_session(1000 * n + seed, n, motion)
+                P, Q, X, M = stereo_session(1000 * n + seed, n, motion, args.noise)
                 ef, ec = fused(P, Q, "fitted"), fused(P, Q, "camera")
                 if ef is None or ec is None:
                     continue
-                xt = true_noise_optimum(P, Q, ec.cam2gripper, ec.marker2base)
+                xt = true_noise_optimum(P, Q, ec.cam2gripper, ec.marker2base) if args.noise == "stereo" else X
                 err = [(rotation_error_deg(x, X), 1e3 * translation_error(x, X))
                        for x in (ef.cam2gripper, ec.cam2gripper, xt)]
                 total += 1
+                errs.append(err)
+                true_worse += err[2][0] > 1.1 * err[0][0] or err[2][1] > 1.1 * err[0][1]
                 worse += err[1][0] > 1.1 * err[0][0] or err[1][1] > 1.1 * err[0][1]
                 better += err[1][0] < err[0][0] and err[1][1] < err[0][1]
                 line = (f"{motion:>12} n={n:<4} #{seed:<2} | {err[0][0]:10.4f} {err[0][1]:6.3f} | "
                         f"{err[1][0]:10.4f} {err[1][1]:6.3f} | {err[2][0]:8.4f} {err[2][1]:6.3f}")
                 if args.bootstrap:
+                    fr, ft = bootstrap_std(P, Q, "fitted", args.bootstrap, rng)
                     br, bt = bootstrap_std(P, Q, "camera", args.bootstrap, rng)
-                    ratios.append((ec.std_rotation_deg / br, ec.std_translation_mm / bt))
-                    line += f" | {ratios[-1][0]:12.2f} {ratios[-1][1]:6.2f}"
+                    ratios.append((ef.std_rotation_deg / fr, ef.std_translation_mm / ft,
+                                   ec.std_rotation_deg / br, ec.std_translation_mm / bt))
+                    line += " | " + " ".join(f"{r:4.2f}" for r in ratios[-1])
                 print(line, flush=True)
-    print(f"camera weighting: worse than fitted by > 1.1x on {worse} of {total} sessions, better (both) on {better}")
+    e = np.array(errs)  # (sessions, method, rot/trans)
+    rms = np.sqrt(np.mean(e**2, axis=0))
+    print(f"RMS over {total} sessions: fitted {rms[0, 0]:.4f} deg {rms[0, 1]:.3f} mm, camera {rms[1, 0]:.4f} deg "
+          f"{rms[1, 1]:.3f} mm" + (f", true-noise optimum {rms[2, 0]:.4f} deg {rms[2, 1]:.3f} mm"
+                                   if args.noise == "stereo" else ""))
+    print(f"camera weighting: worse than fitted by > 1.1x (rotation or translation) on {worse} of {total} sessions, "
+          f"better in both on {better}" + (f"; the true-noise optimum is worse than fitted by > 1.1x on {true_worse}"
+                                           if args.noise == "stereo" else ""))
     if ratios:
         r = np.array(ratios)
-        print(f"reported std / bootstrap: rotation {r[:, 0].min():.2f}-{r[:, 0].max():.2f} "
-              f"(median {np.median(r[:, 0]):.2f}), translation {r[:, 1].min():.2f}-{r[:, 1].max():.2f} "
-              f"(median {np.median(r[:, 1]):.2f})")
+        for k, what in enumerate(("fitted rotation", "fitted translation", "camera rotation", "camera translation")):
+            print(f"reported std / bootstrap, {what}: {r[:, k].min():.2f}-{r[:, k].max():.2f} "
+                  f"(median {np.median(r[:, k]):.2f}; outside 0.75-1.33 on {int(np.sum((r[:, k] < 0.75) | (r[:, k] > 1.33)))})")
     return 0
 
 

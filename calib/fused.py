@@ -658,7 +658,7 @@ class FusedEstimator:
         self._gate_scales = scales if determined else None
         self._warm = (sol.X, sol.M) if determined else None
         if determined and self.config.robust_uncertainty:
-            self._ratios = _sandwich_ratios(*self.inlier_stations(), sol.X, sol.M)
+            self._ratios = _sandwich_ratios(*self._inliers(), sol.X, sol.M)
 
     def _determined(self, sums: _Sums, sol: _Solution | None) -> str | None:
         """None if the data determine X, else the reason."""
@@ -749,11 +749,24 @@ class FusedEstimator:
         return [(int(k), float(np.degrees(a)), float(1e3 * r)) for k, a, r in zip(idx, theta, rt)]
 
     def inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Q, P, b) of the inlier stations: (m, 4, 4), (m, 4, 4), (m,) translation weights ((m, 3, 3) matrices with
-        ``translation_weighting="camera"``)."""
+        """(Q, P, b) of the inlier stations: (m, 4, 4), (m, 4, 4), (m,) translation weights.
+
+        With ``translation_weighting="camera"`` each b_i is the scalar of the same mean variance as
+        the station's 3x3 weight W_i: ``3 / trace(W_i^-1)``.
+        """
+        Q, P, b = self._inliers()
+        if b.ndim == 3:
+            b = 3.0 / np.trace(np.linalg.inv(b), axis1=1, axis2=2)
+        return Q, P, b
+
+    def _inliers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Q, P, b) of the inlier stations with the weights as the fit has them, (m,) or (m, 3, 3)."""
         self._flush()
         inl = np.asarray(self._inlier, dtype=bool)
-        return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], np.asarray(self._b)[inl]
+        b = np.asarray(self._b)
+        if b.ndim == 1 and self.config.translation_weighting == "camera":
+            b = b.reshape(-1, 3, 3)
+        return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], b[inl]
 
     def inlier_indices(self) -> np.ndarray:
         """Indices (m,) int, from 0 in the order of :meth:`add`, of the stations of :meth:`inlier_stations`."""
@@ -832,7 +845,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     start = est.estimate(refine=False)
     if start is None:
         raise HandeyeError(f"batch_optimum: the data do not determine X: {est.why_not()}")
-    Qi, Pi, b = est.inlier_stations()
+    Qi, Pi, b = est._inliers()
     if b.ndim == 1:
         sqrt_b = np.sqrt(b)[:, None]
         wsum = float(np.sum(sqrt_b**2))

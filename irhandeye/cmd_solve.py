@@ -44,6 +44,10 @@ def add_arguments(parser) -> None:
                         help="the same for the camera file alone (overrides --quaternion-order)")
     parser.add_argument("--robot-quaternion-order", default=None, metavar="ORDER",
                         help="the same for the robot file alone (overrides --quaternion-order)")
+    parser.add_argument("--weighting", choices=("fitted", "camera"), default="fitted",
+                        help="translation weights of the fused estimate: fitted (default: variance a + c (|t_Q|^2 + "
+                             "|t_P|^2)) or camera (a 3x3 covariance per station from the residuals seen in the camera "
+                             "frame: for stereo poses, whose depth error is several times their lateral one)")
 
 
 def _warn(line: str) -> None:
@@ -109,8 +113,11 @@ def run(args) -> int:
     truth = _load_truth(args.truth) if args.truth else None
     if args.rms == "truth" and truth is None:
         raise HandeyeError("--rms truth needs --truth TRUTH.yaml")
+    from irhandeye.calib.fused import FusedConfig
+
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth, use_fused=not args.no_fuse,
-                          setup=reading.setup, tool_point_mm=args.tool_point_mm)
+                          setup=reading.setup, tool_point_mm=args.tool_point_mm,
+                          fused_config=FusedConfig(translation_weighting=args.weighting))
 
     poses = read_pose_file(args.poses, what="pose", warn=_warn, quaternion_order=camera_order)
     track, robot_rows_skipped, robot_layout = _read_robot(args.robot, args.max_gap, robot_order)
