@@ -251,7 +251,7 @@ def _sums(Q: np.ndarray, P: np.ndarray, b: np.ndarray):
     C = rotation_sums(RQ, RP)
     if b.ndim == 3:
         A = _station_rows(RQ, tQ, tP)
-        Gt = np.einsum("nji,njk->ik", A, b @ A)
+        Gt = A.reshape(3 * n, 16).T @ (b @ A).reshape(3 * n, 16)
         return n, C, Gt, RQ.sum(axis=0), float(n)
     A = _station_rows(RQ, tQ, tP) * np.sqrt(b)[:, None, None]
     A2 = A.reshape(3 * n, 16)
