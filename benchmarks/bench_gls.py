@@ -1,6 +1,6 @@
 """Generalised least squares in the fused estimate: X's error with a 3x3 weight per station.
 
-Synthetic sessions (``calib.synthetic.simulate_stream``, noise-free, then the ``stereo`` noise of
+Synthetic sessions (``--sessions`` per station count, ``calib.synthetic.simulate_stream``, noise-free, then the ``stereo`` noise of
 ``bench_conventions.py``: camera poses perturbed in the camera frame by 0.3/0.3/3 mm and
 0.2/0.2/0.03 deg per axis, robot poses by 0.1 mm and 0.01 deg). For each session, X's
 error (rotation deg, translation mm) of :class:`FusedEstimator` with
@@ -10,7 +10,7 @@ least squares over all stations with each residual whitened by its true covarian
 the reported std of ``camera`` against a station bootstrap (resample stations with
 replacement, refit).
 
-    python benchmarks/bench_gls.py [--sessions 24] [--stations 30 100] [--bootstrap 100]
+    python benchmarks/bench_gls.py [--sessions 24] [--stations 30 100] [--bootstrap 60] [--noise stereo|paper]
 """
 
 from __future__ import annotations
@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sessions", type=int, default=24)
     ap.add_argument("--stations", type=int, nargs="+", default=[30, 100])
     ap.add_argument("--motions", nargs="+", default=["bench-sweep", "random-walk"])
-    ap.add_argument("--bootstrap", type=int, default=100, help="station bootstraps per session (0: none)")
+    ap.add_argument("--bootstrap", type=int, default=60, help="station bootstraps per session (0: none)")
     ap.add_argument("--noise", choices=["stereo", "paper"], default="stereo",
                     help="stereo (default): the anisotropic camera noise; paper: the simulation's Sec. 4.1 noise "
                          "(the true-noise optimum is then left out)")
