@@ -31,7 +31,10 @@ stations, whatever their number (no re-linearisation over the stations).
   with (a, c) fitted to the residuals at each re-screen (feasible generalised
   least squares; ``FusedConfig.translation_weighting``). The 16x16 sum then
   holds ``sum_i b_i A_i^T A_i``; b_i depends on the station only, so the sums
-  stay O(1) per station.
+  stay O(1) per station. ``translation_weighting="camera"`` replaces b_i by a
+  3x3 weight W_i (generalised least squares): the inverse of the residual's
+  covariance in the camera frame, estimated from the residuals of a first fit
+  and carried to the base frame; the sum is then ``sum_i A_i^T W_i A_i``.
 * Uncertainty: covariance = H^-1 with H the Gauss-Newton information at the
   optimum (the weights already hold 1/s^2, so this is s^2 (J^T J)^-1). The
   reported standard deviations are sqrt(trace) of the X blocks: the expected
