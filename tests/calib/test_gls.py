@@ -103,3 +103,28 @@ def test_inlier_weights_stay_scalars_for_the_validation():
 def test_unknown_weighting_is_refused():
     with pytest.raises(HandeyeError, match="translation_weighting"):
         FusedConfig(translation_weighting="gls")
+
+
+def test_solve_weighting_camera_is_closer_to_the_truth(tmp_path):
+    import json
+
+    from irhandeye.calib import transforms as tf
+    from irhandeye.cli import main
+
+    P, Q, X = _stereo(4, 80, motion="random-walk")
+    t = np.arange(len(P), dtype=float)
+    with open(tmp_path / "poses.csv", "w") as f:
+        f.write("t,ok,x,y,z,rx,ry,rz,residual_m\n")
+        for ti, v in zip(t, tf.matrix_to_pose_vector(P)):
+            f.write(",".join(repr(float(x)) for x in (ti, 1, *v, 0.0002)) + "\n")
+    with open(tmp_path / "robot.csv", "w") as f:
+        f.write("t,x,y,z,rx,ry,rz\n")
+        for ti, v in zip(t, tf.matrix_to_pose_vector(Q)):
+            f.write(",".join(repr(float(x)) for x in (ti, *v)) + "\n")
+    err = {}
+    for w in ("fitted", "camera"):
+        out = str(tmp_path / f"{w}.json")
+        assert main(["solve", str(tmp_path / "poses.csv"), str(tmp_path / "robot.csv"), "--weighting", w,
+                     "--out", out]) == 0
+        err[w] = 1e3 * tf.translation_error(np.array(json.loads(open(out).read())["cam2gripper"]), X)
+    assert err["camera"] < 0.8 * err["fitted"], err
