@@ -80,7 +80,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.model import closed_form_rotations, robust_sigma, rotation_spread, rotation_sums
+from irhandeye.calib.model import MAD_TO_STD, closed_form_rotations, robust_sigma, rotation_spread, rotation_sums
 from irhandeye.calib.transforms import as_transform, invert, project_to_rotation
 
 __all__ = [
@@ -119,8 +119,6 @@ MAX_OFFSET_M = {"eye-in-hand": 2.0, "eye-to-hand": 10.0}
 TINY_OFFSET_M = (0.002, 0.02)
 
 _SCALE = {"m": 1.0, "mm": 1e-3}
-# Standard deviation of a Gaussian from its median absolute value.
-_MAD_TO_STD = 1.482602218505602
 
 
 @dataclass(frozen=True)
@@ -509,7 +507,7 @@ def _rotation_noise(P: np.ndarray, Q: np.ndarray, cfg: ConventionConfig) -> floa
         good = (np.minimum(aA, aB) > 0) & (np.maximum(aA, aB) < np.pi - 1e-6)
     if good.sum() < 3:
         return float("nan")
-    return float(np.sqrt(1.5) * _MAD_TO_STD * np.median(np.abs(aA[good] - aB[good])))
+    return float(np.sqrt(1.5) * MAD_TO_STD * np.median(np.abs(aA[good] - aB[good])))
 
 
 def _free_ratio_fit(RQ, tQ, RP, tP, RX, RM) -> tuple[float, float]:

@@ -47,6 +47,7 @@ from irhandeye.calib.transforms import project_to_rotation
 
 __all__ = [
     "CHI3_MEDIAN",
+    "MAD_TO_STD",
     "MIN_CLUSTERS",
     "UNIFORM_NOISE",
     "station_residuals",
@@ -70,6 +71,8 @@ __all__ = [
 #: Median of the chi distribution with 3 degrees of freedom: the median norm of an isotropic
 #: 3-D Gaussian vector of unit standard deviation per axis.
 CHI3_MEDIAN = 1.5381722544550522
+#: Standard deviation of a Gaussian over its median absolute deviation (1 / Phi^-1(3/4)).
+MAD_TO_STD = 1.482602218505602
 #: Fewest stations (clusters) for the sandwich covariance; below, the noise model's alone.
 MIN_CLUSTERS = 16
 #: The translation noise model ``(a, c)`` of equal weights (variance ``a + c u`` with c = 0).

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.model import MAD_TO_STD
 from irhandeye.vision.identify import IdentifyConfig, identify
 from irhandeye.vision.marker import MarkerModel, make_marker
 from irhandeye.vision.pose import kabsch_arrays, project_rectified_frame
@@ -496,7 +497,7 @@ def layout_mismatch(frames, marker: MarkerModel, *, config: LearnConfig = LearnC
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns: pairs never seen together
         med = np.nanmedian(d, axis=0)
-        spread = np.nanmedian(np.abs(d - med), axis=0) * 1.4826
+        spread = np.nanmedian(np.abs(d - med), axis=0) * MAD_TO_STD
     seen = np.sum(np.isfinite(d), axis=0) >= 3
     off = seen & (np.abs(med) > min_offset_m) & (np.abs(med) > 2.0 * spread)
     if not off.any():

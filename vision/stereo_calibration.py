@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
+from irhandeye.calib.model import MAD_TO_STD
 from irhandeye.vision.board import BoardSpec
 
 __all__ = ["ViewDetection", "PairResult", "Coverage", "StereoCalibration", "MODELS", "detect_view", "orient_chessboard",
@@ -36,7 +37,7 @@ __all__ = ["ViewDetection", "PairResult", "Coverage", "StereoCalibration", "MODE
 #: CPU on a 1280x1024 view downscaled to 1000 px, 0.075 s at 640 px, and ``cornerSubPix`` at full size
 #: then lands closer to the true corners than SB's own (0.03 px vs 0.15 px RMS on rendered views).
 DETECT_MAX_SIDE = 640
-#: A pair is dropped when its RMS error exceeds median + OUTLIER_K * 1.4826 * MAD of all pairs, and
+#: A pair is dropped when its RMS error exceeds median + OUTLIER_K * MAD_TO_STD * MAD of all pairs, and
 #: also twice the median and the median + 0.1 px: pairs whose errors differ by hundredths of a pixel
 #: (views at different distances and angles) are all kept. One round: the median and the MAD are not
 #: moved by the outliers they find.
@@ -413,7 +414,7 @@ def coverage(views, image_size, cell: int = 8) -> Coverage:
 def _robust_outliers(errors: np.ndarray, k: float) -> tuple[np.ndarray, float, str]:
     """Which errors are far above the others, the limit (px) and the rule that set it."""
     med = float(np.median(errors))
-    mad = 1.4826 * float(np.median(np.abs(errors - med)))
+    mad = MAD_TO_STD * float(np.median(np.abs(errors - med)))
     thr, rule = max((med + k * mad, f"median + {k:g} MAD"), (2.0 * med, "twice the median"),
                     (med + _OUTLIER_FLOOR_PX, f"median + {_OUTLIER_FLOOR_PX:g} px"))
     return errors > thr, thr, rule
