@@ -14,7 +14,11 @@ uncertainty:
 
 1. The coarse offset: the rotation angle between two frames is the
    same for the camera and the gripper, whatever X (``R_Qi^T R_Qj = R_X
-   R_Pi^T R_Pj R_X^T``). The camera's angles between neighbouring frames are
+   R_Pi^T R_Pj R_X^T``). The camera's angles between frames 1, 2, 4, 8, ...
+   frames apart (orientations compared over up to ``max_pair_s``, not rates:
+   the per-frame noise of a tracked pose, a few tenths of a degree, swamps
+   the angle between neighbouring frames of a slow motion, but not the tens of
+   degrees between frames seconds apart) are
    correlated with the gripper's at the shifted times over a grid of offsets
    (default +-0.2 s in 4 ms steps; rank correlation first, robust to outlier
    poses, then Pearson on the pairs that fit), then on a 1 ms grid around the
@@ -64,6 +68,9 @@ from irhandeye.calib.model import (fit_noise_model, information, noise_levels, r
 from irhandeye.calib.trajectory import Trajectory
 from irhandeye.calib.transforms import as_transform
 
+#: Level 2 of the coarse search compares this many times ``TimeOffsetConfig.max_coarse_pairs`` pairs.
+_FINE_PAIRS = 4
+
 __all__ = [
     "TimeOffsetConfig",
     "CoarseOffset",
@@ -90,8 +97,8 @@ class TimeOffsetConfig:
         Grid step of the coarse search, seconds (1 ms; the parabola and the
         refinement go below it).
     max_pair_s : float
-        Two frames farther apart than this give no rotation-rate sample to the
-        coarse search (0.5 s: a gap of missed frames).
+        Two frames farther apart than this are not compared by the coarse
+        search (60 s; within it the pairs are 1, 2, 4, 8, ... frames apart).
     max_sample_gap_s : float
         A frame whose robot time falls between two robot samples farther apart
         than this has no robot velocity and takes no part (0.12 s: a 125 Hz
@@ -101,7 +108,7 @@ class TimeOffsetConfig:
         Frames with a robot velocity needed for an estimate (10).
     min_correlation : float
         The coarse peak's Pearson correlation must reach this (0.5), else
-        camera and gripper rates do not match.
+        camera and gripper rotation angles do not match.
     still_deg_s, still_mm_s : float
         The robot "stands still at the frames' times" when the RMS of its
         angular speed (deg/s) and of its linear speed (mm/s) over the frames
@@ -127,7 +134,7 @@ class TimeOffsetConfig:
 
     search_s: float = 0.2
     step_s: float = 0.001
-    max_pair_s: float = 0.5
+    max_pair_s: float = 60.0
     max_sample_gap_s: float = 0.12
     max_coarse_pairs: int = 600
     min_frames: int = 10
@@ -157,7 +164,7 @@ class TimeOffsetConfig:
 
 @dataclass(frozen=True)
 class CoarseOffset:
-    """The coarse offset from the rotation rates (step 1).
+    """The coarse offset from the rotation angles between frames (step 1).
 
     Attributes
     ----------
@@ -170,7 +177,7 @@ class CoarseOffset:
     reason : str
         Why there is no offset ("" when there is one).
     pairs : int
-        Frame pairs that gave a rotation-rate sample.
+        Frame pairs compared (at most ``max_coarse_pairs``).
     """
 
     time_offset_s: float | None
@@ -292,13 +299,28 @@ def _check_stack(a, name: str, n: int) -> np.ndarray:
 
 
 def _frame_pairs(ft: np.ndarray, max_pair_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i, i+1) and (i, i+2) of time-sorted frames at most ``max_pair_s`` apart."""
-    i1 = np.arange(len(ft) - 1)
-    i2 = np.arange(len(ft) - 2) if len(ft) > 2 else np.zeros(0, dtype=int)
-    i = np.r_[i1, i2]
-    j = np.r_[i1 + 1, i2 + 2]
-    keep = (ft[j] - ft[i]) <= max_pair_s
-    return i[keep], j[keep]
+    """Index pairs (i, i + L) of time-sorted frames at most ``max_pair_s`` apart, for L = 1, 2, 4, 8, ..."""
+    ii, jj = [], []
+    lag = 1
+    while lag < len(ft):
+        i = np.arange(len(ft) - lag)
+        keep = (ft[i + lag] - ft[i]) <= max_pair_s
+        if not keep.any():
+            break
+        ii.append(i[keep])
+        jj.append(i[keep] + lag)
+        lag *= 2
+    if not ii:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    return np.concatenate(ii), np.concatenate(jj)
+
+
+def _spread(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``n`` of the pairs, evenly spread over the list (over every lag and the whole run)."""
+    if len(i) <= n:
+        return i, j
+    pick = np.unique(np.linspace(0, len(i) - 1, n).round().astype(int))
+    return i[pick], j[pick]
 
 
 def _pearson_rows(G: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -365,10 +387,10 @@ def _coarse(ft, P, track: Trajectory, cfg: TimeOffsetConfig) -> CoarseOffset:
         return CoarseOffset(None, math.nan, empty, empty,
                             f"{len(i)} pairs of frames within {cfg.max_pair_s:g} s of each other, at least "
                             f"{cfg.min_frames} needed: the offset is not observable", int(len(i)))
-    if len(i) > cfg.max_coarse_pairs:  # evenly spread over the run: the cost stays flat in n
-        pick = np.unique(np.linspace(0, len(i) - 1, int(cfg.max_coarse_pairs)).round().astype(int))
-        i, j = i[pick], j[pick]
     RP = Rotation.from_matrix(P[:, :3, :3])
+    # level 2 (13 offsets) takes _FINE_PAIRS times as many pairs as level 1 (101 offsets)
+    i_f, j_f = _spread(i, j, _FINE_PAIRS * int(cfg.max_coarse_pairs))
+    i, j = _spread(i, j, int(cfg.max_coarse_pairs))
     a = (RP[i].inv() * RP[j]).magnitude()
     # level 1: the whole range on a grid 4 steps wide
     wide = np.arange(-(k // 4), k // 4 + 1) * 4 * cfg.step_s
@@ -376,12 +398,13 @@ def _coarse(ft, P, track: Trajectory, cfg: TimeOffsetConfig) -> CoarseOffset:
     # pass 1, robust to outlier poses: rank (Spearman) correlation
     rank = _pearson_rows(_ranks(G, axis=1), _ranks(a))
     if not np.any(np.isfinite(rank)):
-        return CoarseOffset(None, math.nan, wide, rank, "the rotation rates do not vary: the offset is not "
+        return CoarseOffset(None, math.nan, wide, rank, "the rotation angles do not vary: the offset is not "
                             "observable", int(len(i)))
     b = int(np.nanargmax(rank))
     # pass 2, on the pairs that fit a line at that offset (4 robust sigmas): Pearson
     A = np.column_stack([np.ones_like(a), G[b]])
-    res = a - A @ np.linalg.lstsq(A, a, rcond=None)[0]
+    A_coef = np.linalg.lstsq(A, a, rcond=None)[0]
+    res = a - A @ A_coef
     mad = 1.4826 * np.median(np.abs(res - np.median(res)))
     keep = np.abs(res) <= 4.0 * max(mad, 1e-12)
     if keep.sum() < cfg.min_frames:
@@ -393,15 +416,21 @@ def _coarse(ft, P, track: Trajectory, cfg: TimeOffsetConfig) -> CoarseOffset:
     best = float(score[b])
     if best < cfg.min_correlation:
         return CoarseOffset(None, best, wide, score,
-                            f"camera and gripper rotation rates do not match (best correlation {best:.2f} < "
+                            f"camera and gripper rotation angles do not match (best correlation {best:.2f} < "
                             f"{cfg.min_correlation:g}): the offset is not observable", int(len(i)))
     if b == 0 or b == len(wide) - 1:
         return CoarseOffset(None, best, wide, score,
                             f"the best offset lies at the edge of the search range (+-{cfg.search_s:g} s)",
                             int(len(i)))
-    # level 2: one step wide around the peak, then a parabola through the best three
-    fine = wide[b] + np.arange(-6, 7) * cfg.step_s
-    f = _pearson_rows(_gripper_angles(track, ft[i][keep], ft[j][keep], fine), a[keep])
+    # level 2: one step wide around the peak, on more pairs (those that fit the line of level 1), then a
+    # parabola through the best three
+    fine = wide[b] + np.arange(-12, 13) * cfg.step_s
+    a_f = (RP[i_f].inv() * RP[j_f]).magnitude()
+    G_f = _gripper_angles(track, ft[i_f], ft[j_f], fine)
+    keep_f = np.abs(a_f - A_coef[0] - A_coef[1] * G_f[12]) <= 4.0 * max(mad, 1e-12)
+    if keep_f.sum() < cfg.min_frames:
+        keep_f = np.ones(len(a_f), dtype=bool)
+    f = _pearson_rows(G_f[:, keep_f], a_f[keep_f])
     c = int(np.clip(np.nanargmax(f), 1, len(fine) - 2))
     y0, y1, y2 = f[c - 1], f[c], f[c + 1]
     den = y0 - 2.0 * y1 + y2
@@ -493,6 +522,11 @@ def _uncertainty(H, g, robust: bool):
         C = Hi
     Hc = np.linalg.pinv(H[:12, :12])  # the offset fixed
     var_tau = max(Hi[12, 12], C[12, 12])
+    # the offset's information once X and M are free (Schur complement): none where the robot stands still
+    # at every frame's time (its column of the Jacobian is then zero), and pinv would say 0 variance
+    schur = H[12, 12] - H[12, :12] @ Hc @ H[:12, 12]
+    if not schur > 1e-12 * max(H[12, 12], np.finfo(float).tiny):
+        var_tau = math.inf
     marg, cond = [], []
     for blk in (slice(0, 3), slice(3, 6)):
         ratio = variance_ratio(Hi, C, blk)
@@ -513,6 +547,25 @@ def _profile(st, ft, RP, tP, track, wr, wt, offsets) -> np.ndarray:
         er, rt, _, _ = _residuals(s, ft, RP, tP, track)
         out[idx] = (wr * np.sum(er**2) + np.sum(wt * np.sum(rt**2, axis=1))) / len(ft)
     return out
+
+
+def _rms_speeds(omega, v) -> tuple[float, float]:
+    """RMS angular (deg/s) and linear (mm/s) speed of the gripper, (n, 3) each, rad/s and m/s."""
+    if not len(omega):
+        return 0.0, 0.0
+    return (float(np.degrees(np.sqrt(np.mean(np.sum(omega**2, axis=1))))),
+            float(1e3 * np.sqrt(np.mean(np.sum(v**2, axis=1)))))
+
+
+def _still(omega, v, cfg: TimeOffsetConfig) -> tuple[float, float] | None:
+    """The RMS speeds where both are below ``cfg.still_deg_s`` and ``cfg.still_mm_s``, else None."""
+    speed_deg, speed_mm = _rms_speeds(omega, v)
+    return (speed_deg, speed_mm) if speed_deg < cfg.still_deg_s and speed_mm < cfg.still_mm_s else None
+
+
+def _still_reason(speed_deg: float, speed_mm: float) -> str:
+    return (f"the robot stands still at the frames' times (RMS speed {speed_deg:.3g} deg/s, {speed_mm:.3g} "
+            f"mm/s): the offset is not observable")
 
 
 def _not_observable(coarse: CoarseOffset, reason: str, **kw) -> TimeOffsetEstimate:
@@ -560,15 +613,13 @@ def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config
         ok &= track.segment(ft - tau0 - d)[1]
     ft, P = ft[ok], P[ok]
     RQ, tQ, omega, v, _ = track.at(ft - tau0)
-    speed_deg = float(np.degrees(np.sqrt(np.mean(np.sum(omega**2, axis=1))))) if len(ft) else 0.0
-    speed_mm = float(1e3 * np.sqrt(np.mean(np.sum(v**2, axis=1)))) if len(ft) else 0.0
+    speed_deg, speed_mm = _rms_speeds(omega, v)
     motion = {"rms_speed_deg_s": speed_deg, "rms_speed_mm_s": speed_mm}
     if len(ft) < cfg.min_frames:
         return _not_observable(coarse, f"{len(ft)} frames with robot samples around them, at least "
                                        f"{cfg.min_frames} needed: the offset is not observable", **motion)
-    if speed_deg < cfg.still_deg_s and speed_mm < cfg.still_mm_s:
-        return _not_observable(coarse, f"the robot stands still at the frames' times (RMS speed {speed_deg:.3g} "
-                                       f"deg/s, {speed_mm:.3g} mm/s): the offset is not observable", **motion)
+    if _still(omega, v, cfg):
+        return _not_observable(coarse, _still_reason(speed_deg, speed_mm), **motion)
     # start: the fused X and M at the coarse offset
     Q0 = np.tile(np.eye(4), (len(ft), 1, 1))
     Q0[:, :3, :3], Q0[:, :3, 3] = RQ, tQ
@@ -599,6 +650,11 @@ def estimate_time_offset(frame_t, cam2marker, robot_t, gripper2base=None, config
         st = _refine(st, ft_i, RP_i, tP_i, track, 1.0 / s_r2, b_i / s_t2, int(cfg.iterations))
     s_r2, s_t2, H, g, er, rt = _information(st, ft_i, RP_i, tP_i, track, b_i)
     var_tau, marg, cond = _uncertainty(H, g, cfg.robust_uncertainty)
+    _, _, omega, v, _ = track.at(ft_i - st.tau)
+    still = _still(omega, v, cfg)
+    if still:  # at the refined offset (the coarse one may lie at the edge of a plateau of still frames)
+        motion = {"rms_speed_deg_s": still[0], "rms_speed_mm_s": still[1]}
+        return _not_observable(coarse, _still_reason(*still), **motion)
     std_tau = math.sqrt(max(var_tau, 0.0))
     n = len(ft_i)
     X = np.eye(4)

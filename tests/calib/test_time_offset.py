@@ -12,14 +12,18 @@ from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.fused import batch_optimum
+from irhandeye.calib.residuals import rms_ax_xb
 from irhandeye.calib.time_offset import (OnlineTimeOffset, TimeOffsetConfig, offset_to_use, estimate_time_offset,
                                          x_std_with_offset)
 from irhandeye.calib.trajectory import Trajectory
 from irhandeye.calib.transforms import make_transform, rotation_error_deg, translation_error
 
 
-def robot_path(rng, duration=9.0):
-    """A smooth gripper2base path Q(s): sums of sines in position (m) and rotation vector (rad)."""
+def robot_path(rng, duration=9.0, speed=1.0):
+    """A smooth gripper2base path Q(s): sums of sines in position (m) and rotation vector (rad).
+
+    ``speed`` scales every frequency (0.3: a slow sweep, about 10 deg/s).
+    """
     w = rng.uniform(0.6, 1.6, (2, 3, 2))
     ph = rng.uniform(0, 2 * np.pi, (2, 3, 2))
     amp_p = rng.uniform(0.05, 0.12, (3, 2))
@@ -28,7 +32,7 @@ def robot_path(rng, duration=9.0):
     p0 = np.array([0.5, 0.0, 0.6])
 
     def Q(s):
-        s = np.asarray(s, dtype=float)[:, None, None]
+        s = speed * np.asarray(s, dtype=float)[:, None, None]
         pos = p0 + (amp_p * np.sin(w[0] * s + ph[0])).sum(-1)
         rv = (amp_r * np.sin(w[1] * s + ph[1])).sum(-1)
         out = np.tile(np.eye(4), (len(s), 1, 1))
@@ -53,10 +57,10 @@ def noisy_pose(rng, T, rot_deg, trans_mm):
     return out
 
 
-def session(seed, tau, *, frames=90, fps=15.0, robot_rate=125.0, rot_deg=0.05, trans_mm=0.3):
+def session(seed, tau, *, frames=90, fps=15.0, robot_rate=125.0, rot_deg=0.05, trans_mm=0.3, speed=1.0):
     """(frame_t, cam2marker, robot_t, gripper2base, X, M, robot times of the frames)."""
     rng = np.random.default_rng(seed)
-    Q, duration = robot_path(rng, max(9.0, 0.8 + frames / fps))
+    Q, duration = robot_path(rng, max(9.0, 0.8 + frames / fps), speed)
     X, M = setup(rng)
     robot_t = np.arange(0.0, duration, 1.0 / robot_rate)
     s = 0.3 + 0.0037 + np.arange(frames) / fps  # off the robot's grid
@@ -117,20 +121,21 @@ def test_outlier_frames_do_not_move_the_offset():
     assert abs(est.time_offset_s - 0.04) < 5e-4 and est.stations_rejected >= 5
 
 
-@pytest.mark.parametrize("spacing", [1.5, 0.1])
-def test_stop_and_go_log_gives_no_offset_and_says_why(spacing):
+@pytest.mark.parametrize("spacing, rot_deg, trans_mm", [(1.5, 0.05, 0.3), (0.1, 0.05, 0.3), (0.1, 0.5, 2.0)])
+def test_stop_and_go_log_gives_no_offset_and_says_why(spacing, rot_deg, trans_mm):
     # one robot row per frame at the frame's own time (the stop-and-go session format)
     rng = np.random.default_rng(9)
     Q, _ = robot_path(rng, 9.0)
     X, M = setup(rng)
     ft = 0.2 + spacing * np.arange(40)
-    P = np.stack([noisy_pose(rng, p, 0.05, 0.3) for p in np.linalg.inv(M) @ Q(ft) @ X])
+    P = np.stack([noisy_pose(rng, p, rot_deg, trans_mm) for p in np.linalg.inv(M) @ Q(ft) @ X])
     est = estimate_time_offset(ft, P, ft, Q(ft))
     assert est.time_offset_s is None and est.time_offset_std_s is None
     assert "stop-and-go" in est.reason and "not observable" in est.reason
 
 
-def test_robot_standing_still_at_the_frames_gives_no_offset():
+@pytest.mark.parametrize("rot_deg, trans_mm", [(0.05, 0.3), (0.5, 2.0)])
+def test_robot_standing_still_at_the_frames_gives_no_offset(rot_deg, trans_mm):
     # a continuous 125 Hz log, but the robot holds still for 0.6 s around every frame and moves between
     rng = np.random.default_rng(10)
     X, M = setup(rng)
@@ -154,10 +159,54 @@ def test_robot_standing_still_at_the_frames_gives_no_offset():
     order = np.argsort(rt, kind="stable")
     rt, Q = np.asarray(rt)[order], np.asarray(Q)[order]
     ft = np.asarray(ft)
-    P = np.stack([noisy_pose(rng, np.linalg.inv(M) @ stations[k // 3] @ X, 0.05, 0.3) for k in range(len(ft))])
+    P = np.stack([noisy_pose(rng, np.linalg.inv(M) @ stations[k // 3] @ X, rot_deg, trans_mm)
+                  for k in range(len(ft))])
     est = estimate_time_offset(ft, P, rt, Q)
     assert est.time_offset_s is None and "not observable" in est.reason
     assert "still" in est.reason or "do not vary" in est.reason or "do not match" in est.reason
+
+
+def ax_xb_at(ft, P, track, tau, lag=60, every=3):
+    """(the A X = X B translation residual, the marker2base scatter), mm, with frames paired at ft - tau.
+
+    X: the batch optimum (``calib.fused.batch_optimum``) on every ``every``-th station paired at ft - tau;
+    A_k X = X B_k over the motions between frames ``lag`` apart (A = inv(Q_j) Q_i, B = inv(P_j) P_i); the
+    scatter: RMS distance of M_i = Q_i X inv(P_i) from their mean.
+    """
+    Q, ok = track.poses_at(ft - tau)
+    Q, P = Q[ok], P[ok]
+    X = batch_optimum(P[::every], Q[::every]).cam2gripper
+    A = np.linalg.inv(Q[lag:]) @ Q[:-lag]
+    B = np.linalg.inv(P[lag:]) @ P[:-lag]
+    M = Q @ X @ np.linalg.inv(P)
+    scatter = np.sqrt(np.mean(np.sum((M[:, :3, 3] - M[:, :3, 3].mean(axis=0)) ** 2, axis=1)))
+    return 1e3 * rms_ax_xb(X, A, B)[1], 1e3 * scatter
+
+
+@pytest.mark.parametrize("seed, rot_deg, trans_mm", [(21, 0.3, 1.0), (22, 0.5, 2.0)])
+def test_noisy_tracked_rates_give_the_offset_that_minimises_the_ax_xb_residual(seed, rot_deg, trans_mm):
+    # A 30 Hz tracked pose against a 50 Hz robot log, offset 17 ms: a slow sweep (about 9 deg/s RMS, 0.3 deg
+    # per frame) under per-frame noise of 0.3-0.5 deg and 1-2 mm. The rotation angles between neighbouring
+    # frames are then mostly noise (their correlation with the gripper's stays below 0.5 at every offset).
+    tau = 0.017
+    ft, P, rt, Q, X, M, s = session(seed, tau, frames=900, fps=30.0, robot_rate=50.0, rot_deg=rot_deg,
+                                    trans_mm=trans_mm, speed=0.3)
+    est = estimate_time_offset(ft, P, rt, Q, curve=False)
+    assert est.reason == "" and est.coarse.correlation >= 0.5
+    assert abs(est.coarse.time_offset_s - tau) < 0.015
+    assert abs(est.time_offset_s - tau) < 0.003 and est.time_offset_std_s < 0.003
+    # the reference: the offset minimising the A X = X B residual of 2 s motions, X refitted at each offset
+    # (parabola through the best three of a 4 ms grid)
+    track = Trajectory(rt, Q)
+    grid = np.arange(0.001, 0.0331, 0.004)
+    cost = np.array([ax_xb_at(ft, P, track, g)[0] for g in grid])
+    c = int(np.clip(np.argmin(cost), 1, len(grid) - 2))
+    y0, y1, y2 = cost[c - 1:c + 2]
+    ref = grid[c] + 0.004 * 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
+    assert abs(ref - tau) < 0.004
+    assert abs(est.time_offset_s - ref) < 0.003
+    # marker2base scatters less paired at the estimate than at 0
+    assert ax_xb_at(ft, P, track, est.time_offset_s)[1] < ax_xb_at(ft, P, track, 0.0)[1]
 
 
 def test_offset_with_too_large_a_std_is_not_invented():
