@@ -27,7 +27,7 @@ from scipy.optimize import least_squares  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from irhandeye.calib.fused import FusedConfig, FusedEstimator  # noqa: E402
-from irhandeye.calib.model import station_residuals  # noqa: E402
+from irhandeye.calib.model import apply_step, station_residuals  # noqa: E402
 from irhandeye.calib.synthetic import simulate_stream  # noqa: E402
 from irhandeye.calib.transforms import rotation_error_deg, translation_error  # noqa: E402
 
@@ -72,12 +72,7 @@ def true_noise_optimum(P, Q, X0, M0):
     sr = np.radians(ROBOT_ROT_DEG)
 
     def unpack(p):
-        X, M = np.eye(4), np.eye(4)
-        X[:3, :3] = X0[:3, :3] @ Rotation.from_rotvec(p[0:3]).as_matrix()
-        X[:3, 3] = X0[:3, 3] + p[3:6]
-        M[:3, :3] = Rotation.from_rotvec(p[6:9]).as_matrix() @ M0[:3, :3]
-        M[:3, 3] = M0[:3, 3] + p[9:12]
-        return X, M
+        return apply_step(X0, M0, p)
 
     X, M = X0, M0
     for _ in range(2):  # whitening at the current estimate

@@ -77,9 +77,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.model import (CHI3_MEDIAN, UNIFORM_NOISE, camera_frame_covariance, camera_weights,
+from irhandeye.calib.model import (CHI3_MEDIAN, UNIFORM_NOISE, apply_step, camera_frame_covariance, camera_weights,
                                    closed_form_rotations, fit_noise_model, information, noise_levels,
                                    robust_covariance, rotation_spread, rotation_sums, station_errors,
                                    station_jacobian, station_residuals, translation_weights, variance_ratio,
@@ -227,10 +226,6 @@ class FusedEstimate:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _exp(rotvec: np.ndarray) -> np.ndarray:
-    return Rotation.from_rotvec(rotvec).as_matrix()
 
 
 def _check_pose(a, name: str) -> np.ndarray:
@@ -465,12 +460,7 @@ class _Sums:
                     step = -np.linalg.lstsq(H, g, rcond=None)[0]
                 accepted = False
                 for _half in range(6):
-                    X2, M2 = X.copy(), M.copy()
-                    dRX, dRM = _exp(np.stack([step[0:3], step[6:9]]))  # one SciPy call for both
-                    X2[:3, :3] = X[:3, :3] @ dRX
-                    X2[:3, 3] = X[:3, 3] + step[3:6]
-                    M2[:3, :3] = dRM @ M[:3, :3]
-                    M2[:3, 3] = M[:3, 3] + step[9:12]
+                    X2, M2 = apply_step(X, M, step)
                     cr2, ct2 = self.costs(X2, M2)
                     total2 = v * cr2 + w * ct2
                     if total2 <= total * (1 + 1e-12):
@@ -860,17 +850,8 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
     RQ, tQ = Qi[:, :3, :3], Qi[:, :3, 3]
     RP, tP = Pi[:, :3, :3], Pi[:, :3, 3]
 
-    def unpack(p):
-        X = np.eye(4)
-        M = np.eye(4)
-        X[:3, :3] = X0[:3, :3] @ _exp(p[0:3])
-        X[:3, 3] = X0[:3, 3] + p[3:6]
-        M[:3, :3] = _exp(p[6:9]) @ M0[:3, :3]
-        M[:3, 3] = M0[:3, 3] + p[9:12]
-        return X, M
-
     def raw(p):
-        X, M = unpack(p)
+        X, M = apply_step(X0, M0, p)
         rr, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
         return rr, (rt * sqrt_b if b.ndim == 1 else np.einsum("nji,nj->ni", L, rt))
 
@@ -890,7 +871,7 @@ def batch_optimum(cam2marker, gripper2base, config: FusedConfig | None = None) -
         rr, rt = raw(p)
     J = sol.jac  # residuals scaled by the scales of the last solve: cov = (J^T J)^-1
     cov = np.linalg.pinv(J.T @ J)
-    X, M = unpack(p)
+    X, M = apply_step(X0, M0, p)
     std_rot, std_t, std_mrot, std_mt = _x_stds(cov, _sandwich_ratios(Qi, Pi, b, X, M) if cfg.robust_uncertainty
                                                else _NO_RATIOS)
     return FusedEstimate(

@@ -53,6 +53,7 @@ __all__ = [
     "station_residuals",
     "station_errors",
     "station_jacobian",
+    "apply_step",
     "robust_sigma",
     "noise_levels",
     "fit_noise_model",
@@ -157,6 +158,26 @@ def station_jacobian(RQ, RX, RM, tP, *, tX=None, omega=None, v=None) -> np.ndarr
         J[:, 0:3, 12] = omega @ RX  # R_X^T omega
         J[:, 3:6, 12] = -np.einsum("nij,nj->ni", RQ, np.cross(omega, tX)) - v
     return J
+
+
+def apply_step(cam2gripper, marker2base, step) -> tuple[np.ndarray, np.ndarray]:
+    """X and M moved by a step of :func:`station_jacobian`'s unknowns.
+
+    ``R_X exp(dx)``, ``t_X + dt``, ``exp(dm) R_M``, ``t_M + dt_M`` for ``step = (dx, dt, dm, dt_M)``
+    (rad, metres). ``step`` (12,) gives two (4, 4) transforms, (k, 12) two (k, 4, 4) stacks.
+    """
+    X, M = np.asarray(cam2gripper, dtype=float), np.asarray(marker2base, dtype=float)
+    step = np.asarray(step, dtype=float)
+    d = step.reshape(-1, 12)
+    dR = Rotation.from_rotvec(np.concatenate([d[:, 0:3], d[:, 6:9]])).as_matrix()  # one SciPy call
+    k = len(d)
+    X2 = np.tile(np.eye(4), (k, 1, 1))
+    M2 = np.tile(np.eye(4), (k, 1, 1))
+    X2[:, :3, :3] = X[:3, :3] @ dR[:k]
+    X2[:, :3, 3] = X[:3, 3] + d[:, 3:6]
+    M2[:, :3, :3] = dR[k:] @ M[:3, :3]
+    M2[:, :3, 3] = M[:3, 3] + d[:, 9:12]
+    return (X2[0], M2[0]) if step.ndim == 1 else (X2, M2)
 
 
 def robust_sigma(norms) -> float:

@@ -75,7 +75,7 @@ from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.setups import SETUPS
-from irhandeye.calib.model import noise_levels, station_jacobian, station_residuals
+from irhandeye.calib.model import apply_step, noise_levels, station_jacobian, station_residuals
 
 __all__ = ["ValidationConfig", "HeldOutValidation", "validate_held_out", "fit_covariance", "std_at_point"]
 
@@ -540,12 +540,8 @@ def validate_held_out(gripper2base, cam2marker, cam2gripper, marker2base, *, t=N
     K = J @ Aout  # (n, 6, 12)
     fit_r = np.einsum("nij,jk,nlk->nil", K, B, K) - K @ Bf @ np.swapaxes(K, 1, 2)
     # the held-out predictions P_i' = inv(M') Q_i X' and their errors
-    dRX = Rotation.from_rotvec(steps[:, 0:3]).as_matrix()
-    dRM = Rotation.from_rotvec(steps[:, 6:9]).as_matrix()
-    RX = X[:3, :3] @ dRX
-    tX = X[:3, 3] + steps[:, 3:6]
-    RM = dRM @ M[:3, :3]
-    tM = M[:3, 3] + steps[:, 9:12]
+    Xs, Ms = apply_step(X, M, steps)   # the held-out fits: cam2gripper, marker2base (n, 4, 4)
+    RX, tX, RM, tM = Xs[:, :3, :3], Xs[:, :3, 3], Ms[:, :3, :3], Ms[:, :3, 3]
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
     Pp = np.tile(np.eye(4), (n, 1, 1))
     Pp[:, :3, :3] = np.swapaxes(RM, 1, 2) @ RQ @ RX

@@ -46,7 +46,8 @@ def held_out_error(X, M, Q, P):
 
 
 def brute_force_refit(Q, P, b, X0, M0, s_r, s_t):
-    """The weighted geodesic least squares of calib.validation on these stations, by scipy (independent)."""
+    """The weighted geodesic least squares of calib.validation on these stations, by scipy (independent:
+    its own parameterisation, not calib.model.apply_step)."""
     def unpack(p):
         X, M = np.eye(4), np.eye(4)
         X[:3, :3] = X0[:3, :3] @ Rotation.from_rotvec(p[0:3]).as_matrix()
