@@ -63,7 +63,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.errors import HandeyeError
-from irhandeye.calib.model import (fit_noise_model, information, noise_levels, robust_covariance, robust_sigma,
+from irhandeye.calib.model import (MAD_TO_STD, fit_noise_model, information, noise_levels, robust_covariance, robust_sigma,
                                    station_jacobian, station_residuals, translation_weights, variance_ratio)
 from irhandeye.calib.trajectory import Trajectory
 from irhandeye.calib.transforms import as_transform
@@ -405,7 +405,7 @@ def _coarse(ft, P, track: Trajectory, cfg: TimeOffsetConfig) -> CoarseOffset:
     A = np.column_stack([np.ones_like(a), G[b]])
     A_coef = np.linalg.lstsq(A, a, rcond=None)[0]
     res = a - A @ A_coef
-    mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+    mad = MAD_TO_STD * np.median(np.abs(res - np.median(res)))
     keep = np.abs(res) <= 4.0 * max(mad, 1e-12)
     if keep.sum() < cfg.min_frames:
         keep = np.ones(len(a), dtype=bool)
