@@ -80,10 +80,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.model import MAD_TO_STD, closed_form_rotations, robust_sigma, rotation_spread, rotation_sums
+from irhandeye.calib.model import (MAD_TO_STD, closed_form_rotations, inverse_pose_covariance, robust_sigma,
+                                   rotation_spread, rotation_sums)
 from irhandeye.calib.transforms import as_transform, invert, project_to_rotation
 
 __all__ = [
+    "estimator_covariances",
     "CAMERA_POSES",
     "ROBOT_POSES",
     "UNITS",
@@ -204,6 +206,32 @@ def estimator_inputs(camera_poses, robot_poses, reading: Reading) -> tuple[np.nd
     if reading.robot_inverted:
         Q = invert(Q)
     return P, Q
+
+
+def estimator_covariances(camera_poses, covariances, reading: Reading) -> np.ndarray:
+    """The covariances (n, 6, 6) of the estimator's camera poses from those of the files' poses.
+
+    As :func:`estimator_inputs` turns the poses: translations scaled to metres (a covariance
+    given with a pose is in the pose's units) and, where the pose is inverted,
+    ``calib.model.inverse_pose_covariance``. Both in ``vision.pose.pose_covariance``'s
+    convention (rotation then translation, ``R_true = exp(d_r) R``, ``t_true = t + d_t``).
+
+    Parameters
+    ----------
+    camera_poses : (n, 4, 4) float, as read
+    covariances : (n, 6, 6) float, of those poses
+    reading : Reading
+    """
+    P = _stack(camera_poses, "camera poses")
+    C = np.array(covariances, dtype=float).reshape(-1, 6, 6)
+    if len(C) != len(P):
+        raise HandeyeError(f"camera poses and covariances: expected one covariance per pose, got {len(P)} poses "
+                           f"and {len(C)} covariances")
+    s = _SCALE[reading.camera_units]
+    P[:, :3, 3] *= s
+    C[:, 3:6, :] *= s
+    C[:, :, 3:6] *= s
+    return inverse_pose_covariance(P, C) if reading.camera_inverted else C
 
 
 def camera_offset_m(cam2gripper, marker2base, setup: str) -> float:

@@ -35,6 +35,9 @@ stations, whatever their number (no re-linearisation over the stations).
   3x3 weight W_i (generalised least squares): the inverse of the residual's
   covariance in the camera frame, estimated from the residuals of a first fit
   and carried to the base frame; the sum is then ``sum_i A_i^T W_i A_i``.
+  ``translation_weighting="covariance"`` takes W_i from each camera pose's own
+  covariance (given to :meth:`FusedEstimator.add`: the vision pipeline's),
+  ``(a I + k R_M Sigma_i R_M^T)^-1`` with (a, k) fitted to the residuals.
 * Uncertainty: covariance = H^-1 with H the Gauss-Newton information at the
   optimum (the weights already hold 1/s^2, so this is s^2 (J^T J)^-1). The
   reported standard deviations are sqrt(trace) of the X blocks: the expected
@@ -79,13 +82,20 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from irhandeye.calib.model import (CHI3_MEDIAN, UNIFORM_NOISE, apply_step, camera_frame_covariance, camera_weights,
-                                   closed_form_rotations, fit_noise_model, information, noise_levels,
+                                   closed_form_rotations, covariance_weights, fit_covariance_model,
+                                   fit_noise_model, fit_residual_model, information, noise_levels,
+                                   residual_covariances, whitened_information,
                                    robust_covariance, rotation_spread, rotation_sums, station_errors,
                                    station_jacobian, station_residuals, translation_weights, variance_ratio,
                                    weighted_norms2)
 from irhandeye.calib.transforms import as_transform, rigid_violation_unchecked
 
-__all__ = ["FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
+__all__ = ["WEIGHTINGS", "FusedConfig", "FusedEstimate", "FusedEstimator", "batch_optimum"]
+
+#: The translation weightings of :class:`FusedConfig`.
+WEIGHTINGS = ("fitted", "uniform", "camera", "covariance")
+#: Those with a 3x3 weight per station.
+_MATRIX_WEIGHTINGS = ("camera", "covariance")
 
 # vec([d]x) = _L @ d, column-major vec of the skew-symmetric matrix of d.
 _L = np.zeros((9, 3))
@@ -151,6 +161,15 @@ class FusedConfig:
         (``calib.model.camera_frame_covariance``; a stereo camera's depth error
         along the viewing ray is several times its error across it) and each
         station weighted by its inverse carried to the base frame.
+        ``"covariance"``: a 3x3 weight per station from the covariance of its
+        own camera pose (``covariance`` of :meth:`FusedEstimator.add`; the
+        vision pipeline gives it, from the pose fit's Jacobian): the
+        translation residual's covariance is modelled as
+        ``a I + k R_M Sigma_i R_M^T`` (Sigma_i the pose's translation
+        covariance in the marker frame; ``a`` the robot's share, k the scale
+        of the pose covariances; both fitted to the residuals at each
+        re-screen, ``calib.model.fit_covariance_model``). A station given no
+        covariance takes the mean of the others'.
     robust_uncertainty : bool
         True (default): the reported standard deviations are never below the
         cluster-robust sandwich's (see the module docstring); False: the
@@ -177,9 +196,9 @@ class FusedConfig:
                 raise HandeyeError(f"FusedConfig.{name}: expected a positive number, got {value!r}")
         if int(self.rescreen_first) < 3:
             raise HandeyeError(f"FusedConfig.rescreen_first: expected an integer >= 3, got {self.rescreen_first!r}")
-        if self.translation_weighting not in ("fitted", "uniform", "camera"):
-            raise HandeyeError(f"FusedConfig.translation_weighting: expected 'fitted', 'uniform' or 'camera', "
-                             f"got {self.translation_weighting!r}")
+        if self.translation_weighting not in WEIGHTINGS:
+            raise HandeyeError(f"FusedConfig.translation_weighting: expected one of {', '.join(WEIGHTINGS)}, "
+                               f"got {self.translation_weighting!r}")
         if int(self.max_iterations) < 1:
             raise HandeyeError(f"FusedConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
 
@@ -507,11 +526,13 @@ class FusedEstimator:
         # every station is kept (for the re-screens): 256 bytes each, in buffers that double
         self._Qbuf = np.empty((64, 4, 4))
         self._Pbuf = np.empty((64, 4, 4))
+        self._Cbuf = np.full((64, 6, 6), np.nan)  # covariance of each camera pose ("covariance")
         self._n = 0
         self._inlier: list[bool] = []
         self._b: list[float] = []  # translation weight of each station
         self._noise_model = UNIFORM_NOISE  # translation variance a + c * (|t_Q|^2 + |t_P|^2), relative
         self._camera_model: tuple[np.ndarray, np.ndarray] | None = None  # (R_X, camera-frame covariance)
+        self._cov_model: tuple[np.ndarray, tuple[float, float]] | None = None  # (R_M, (a, k)), "covariance"
         self._flushed = 0  # stations gated and added to the sums so far
         self._sums = _Sums()
         self._next_rescreen = int(config.rescreen_first)
@@ -533,8 +554,12 @@ class FusedEstimator:
         """Stations rejected as outliers (at the last flush or re-screen)."""
         return self._flushed - self._sums.n
 
-    def add(self, cam2marker, gripper2base, *, check: bool = True) -> None:
+    def add(self, cam2marker, gripper2base, *, check: bool = True, covariance=None) -> None:
         """Add one station: P_i = ``cam2marker`` (4, 4) and Q_i = ``gripper2base`` (4, 4), metres.
+
+        ``covariance``: the (6, 6) covariance of P_i (``vision.pose.pose_covariance``'s
+        convention: rotation then translation, marker frame; any common scale), used by
+        ``translation_weighting="covariance"``; None where there is none.
 
         The station is validated at once (``check=False``: the caller has
         already checked both are rigid (4, 4) float arrays, as
@@ -551,8 +576,11 @@ class FusedEstimator:
         if n == len(self._Qbuf):
             self._Qbuf = np.concatenate([self._Qbuf, np.empty_like(self._Qbuf)])
             self._Pbuf = np.concatenate([self._Pbuf, np.empty_like(self._Pbuf)])
+            self._Cbuf = np.concatenate([self._Cbuf, np.full_like(self._Cbuf, np.nan)])
         self._Qbuf[n] = Q
         self._Pbuf[n] = P
+        if covariance is not None:
+            self._Cbuf[n] = np.asarray(covariance, dtype=float).reshape(6, 6)
         n += 1
         self._n = n
         if self._cache:
@@ -570,7 +598,7 @@ class FusedEstimator:
             return
         Q = self._Qbuf[k:self._n]
         P = self._Pbuf[k:self._n]
-        b = self._weights(Q, P)
+        b = self._weights(Q, P, slice(k, self._n))
         if self._gate is not None:
             s_rot, s_trans = self._gate_scales
             theta, rt2 = self._errors(Q, P, self._gate.X, self._gate.M, b)
@@ -582,13 +610,27 @@ class FusedEstimator:
         self._b.extend(b.tolist())
         self._flushed = self._n
 
-    def _weights(self, Q: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """Translation weights of stations under the current noise model: (n,) (1 = uniform) or (n, 3, 3)."""
+    def _weights(self, Q: np.ndarray, P: np.ndarray, at: slice) -> np.ndarray:
+        """Translation weights of stations ``at`` under the current noise model: (n,) (1 = uniform) or (n, 3, 3)."""
+        if self.config.translation_weighting == "covariance":
+            if self._cov_model is None:
+                return np.broadcast_to(np.eye(3), (len(Q), 3, 3)).copy()
+            return covariance_weights(self._cov_model[0], self._covariances(at), self._cov_model[1])
         if self.config.translation_weighting == "camera":
             if self._camera_model is None:
                 return np.broadcast_to(np.eye(3), (len(Q), 3, 3)).copy()
             return camera_weights(Q[:, :3, :3], *self._camera_model)
         return translation_weights(Q[:, :3, 3], P[:, :3, 3], self._noise_model)
+
+    def _covariances(self, at, full: bool = False) -> np.ndarray:
+        """The camera translation covariances (n, 3, 3) of stations ``at`` (``full``: the (n, 6, 6) pose
+        covariances); the mean of the given ones where a station has none."""
+        C = self._Cbuf[at].copy()
+        missing = np.isnan(C[:, 0, 0])
+        if missing.any():
+            given = ~np.isnan(self._Cbuf[:self._n, 0, 0])
+            C[missing] = self._Cbuf[:self._n][given].mean(axis=0) if given.any() else np.eye(6)
+        return C if full else C[:, 3:6, 3:6]
 
     @staticmethod
     def _errors(Q, P, X, M, b) -> tuple[np.ndarray, np.ndarray]:
@@ -606,7 +648,7 @@ class FusedEstimator:
         sums = _Sums()
         sol = None
         scales = None
-        b = self._weights(Q, P)
+        b = self._weights(Q, P, slice(0, self._n))
         used, b_used = inl, b
         for rnd in range(5):
             used, b_used = inl, b
@@ -627,14 +669,21 @@ class FusedEstimator:
             scales = (s_rot, s_trans)
             new = (theta / s_rot) ** 2 + rt2 / s_trans**2 <= self.config.outlier_chi2
             refit = rnd == 0 and self.config.translation_weighting != "uniform" and new.sum() >= 8
-            if refit and self.config.translation_weighting == "camera":
+            if refit and self.config.translation_weighting == "covariance":
+                rv = _translation_residuals(Q[new], P[new], sol.X, sol.M)
+                cov = self._covariances(slice(0, self._n))
+                a, k = fit_covariance_model(sol.M[:3, :3], cov[new], rv)
+                scale = a + k * float(np.mean(np.trace(cov, axis1=1, axis2=2))) / 3.0  # mean trace 3
+                self._cov_model = (sol.M[:3, :3], (a / scale, k / scale))
+                b = self._weights(Q, P, slice(0, self._n))
+            elif refit and self.config.translation_weighting == "camera":
                 RX = sol.X[:3, :3]
                 rv = _translation_residuals(Q[new], P[new], sol.X, sol.M)
                 self._camera_model = (RX, camera_frame_covariance(Q[new, :3, :3], RX, rv))
-                b = self._weights(Q, P)
+                b = self._weights(Q, P, slice(0, self._n))
             elif refit:
                 self._noise_model = fit_noise_model(Q[new, :3, 3], P[new, :3, 3], rt[new] ** 2)
-                b = self._weights(Q, P)
+                b = self._weights(Q, P, slice(0, self._n))
             if new.sum() < 3 or (np.array_equal(new, inl) and not refit):
                 break
             inl = new
@@ -719,11 +768,86 @@ class FusedEstimator:
             return self.estimate()
         self._noise_model = UNIFORM_NOISE
         self._camera_model = None
+        self._cov_model = None
         self._warm = None
         self._ratios = _NO_RATIOS
         self._rescreen()  # from the closed-form start; the last fit stays the reference of `converged`
         self._cache.clear()
-        return self.estimate()
+        est = self.estimate()
+        if est is not None and self.config.translation_weighting == "covariance" and self._cov_model is not None:
+            est = self._gls_estimate(est)
+            self._cache[True] = est
+        return est
+
+    def _gls_estimate(self, est: FusedEstimate) -> FusedEstimate:
+        """The batch estimate with each station whitened by its 6-dof residual covariance (O(n), once).
+
+        ``translation_weighting="covariance"``: the sums weight the translations by each pose's
+        covariance but the rotations alike (the chordal sums take one rotation weight); a stereo
+        pose's rotation error is several times larger about some axes than about the viewing ray,
+        grows with distance and is correlated with its translation error. From the sums'
+        optimum, Gauss-Newton over the inlier stations with the residual covariance
+        ``k G_i Sigma_i G_i^T + diag(a_r I, a_t I)`` (``calib.model.residual_covariances``,
+        ``fit_residual_model``: the pose covariances' scale and the robot's isotropic shares,
+        fitted to the residuals) reaches the generalised least-squares optimum; the std comes from
+        the same model, scaled by the residuals' chi-square per degree of freedom, and the
+        sandwich stays the check (never below it).
+        """
+        Q, P, _ = self._inliers()
+        if len(Q) < 8:
+            return est
+        C = self._covariances(self.inlier_indices(), full=True)
+        RQ, tQ, RP, tP = Q[:, :3, :3], Q[:, :3, 3], P[:, :3, :3], P[:, :3, 3]
+        X, M = est.cam2gripper, est.marker2base
+
+        def residuals(X, M):
+            er, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
+            return np.concatenate([er, rt], axis=1)
+
+        r = residuals(X, M)
+        B = residual_covariances(RP, M[:3, :3], C)
+        k, a_r, a_t = fit_residual_model(B, r[:, 0:3], r[:, 3:6])
+        V = k * B
+        V[:, 0:3, 0:3] += a_r * np.eye(3)
+        V[:, 3:6, 3:6] += a_t * np.eye(3)
+        try:
+            W = np.linalg.inv(V)
+        except np.linalg.LinAlgError:
+            return est
+        cost = float(np.einsum("ni,nij,nj->", r, W, r))
+        for _ in range(self.config.max_iterations):
+            J = station_jacobian(RQ, X[:3, :3], M[:3, :3], tP)
+            H, g = whitened_information(J, r, W)
+            try:
+                step = -np.linalg.solve(H, g.sum(axis=0))
+            except np.linalg.LinAlgError:
+                break
+            for _half in range(6):
+                X2, M2 = apply_step(X, M, step)
+                r2 = residuals(X2, M2)
+                cost2 = float(np.einsum("ni,nij,nj->", r2, W, r2))
+                if cost2 <= cost * (1 + 1e-12):
+                    break
+                step = step / 2.0
+            else:
+                break
+            X, M, r, done = X2, M2, r2, cost - cost2 < 1e-6 * max(cost, 1e-300)
+            cost = cost2
+            if done or np.max(np.abs(step)) < 1e-12:
+                break
+        n = len(Q)
+        J = station_jacobian(RQ, X[:3, :3], M[:3, :3], tP)
+        H, g = whitened_information(J, r, W)
+        chi2_dof = cost / max(6 * n - 12, 1)
+        Hi, sandwich = robust_covariance(H, g)
+        cov = Hi * chi2_dof
+        ratios = (tuple(variance_ratio(cov, sandwich, slice(3 * b, 3 * b + 3)) for b in range(4))
+                  if self.config.robust_uncertainty else _NO_RATIOS)
+        theta = np.linalg.norm(r[:, 0:3], axis=1)
+        sol = _Solution(X, M, cov, float(np.sqrt(np.mean(theta**2) / 3.0)), float(np.sqrt(np.mean(r[:, 3:6]**2))),
+                        float(np.sum(8.0 * np.sin(theta / 2.0) ** 2)), float(np.sum(r[:, 3:6] ** 2)), n, float(n))
+        self._warm = (X, M)
+        return self._to_estimate(sol, ratios)
 
     def dropped(self) -> list[tuple[int, float, float]]:
         """The stations the estimate leaves out: (index from 0, rotation residual deg, translation residual mm).
@@ -744,8 +868,8 @@ class FusedEstimator:
     def inlier_stations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Q, P, b) of the inlier stations: (m, 4, 4), (m, 4, 4), (m,) translation weights.
 
-        With ``translation_weighting="camera"`` each b_i is the scalar of the same mean variance as
-        the station's 3x3 weight W_i: ``3 / trace(W_i^-1)``.
+        With a 3x3 weight per station (``"camera"``, ``"covariance"``) each b_i is the scalar of the
+        same mean variance as the station's 3x3 weight W_i: ``3 / trace(W_i^-1)``.
         """
         Q, P, b = self._inliers()
         if b.ndim == 3:
@@ -757,7 +881,7 @@ class FusedEstimator:
         self._flush()
         inl = np.asarray(self._inlier, dtype=bool)
         b = np.asarray(self._b)
-        if b.ndim == 1 and self.config.translation_weighting == "camera":
+        if b.ndim == 1 and self.config.translation_weighting in _MATRIX_WEIGHTINGS:
             b = b.reshape(-1, 3, 3)
         return self._Qbuf[:self._flushed][inl], self._Pbuf[:self._flushed][inl], b[inl]
 

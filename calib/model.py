@@ -25,6 +25,12 @@ unknown; ``calib.conventions``: the fits of the reading check):
   (:func:`camera_frame_covariance`; stereo depth errors lie along the viewing
   ray) and turned into each station's base-frame weight
   (:func:`camera_weights`); :func:`weighted_norms2` the weighted squared norms.
+  Or, where each camera pose comes with its own covariance (the vision
+  pipeline's, ``vision.pose.pose_covariance``), the translation covariance
+  ``a I + k R_M Sigma_i R_M^T`` with (a, k) fitted to the residuals
+  (:func:`fit_covariance_model`, :func:`covariance_weights`; the constant
+  holds the robot's share), and a pose covariance carried through an
+  inversion (:func:`inverse_pose_covariance`).
 * The uncertainty: the Gauss-Newton information (:func:`information`) and the
   cluster-robust sandwich, one cluster per station
   (:func:`robust_covariance`, :func:`variance_ratio`).
@@ -60,6 +66,12 @@ __all__ = [
     "translation_weights",
     "camera_frame_covariance",
     "camera_weights",
+    "fit_covariance_model",
+    "covariance_weights",
+    "inverse_pose_covariance",
+    "residual_covariances",
+    "fit_residual_model",
+    "whitened_information",
     "weighted_norms2",
     "information",
     "robust_covariance",
@@ -271,6 +283,148 @@ def camera_weights(RQ, RX, cov_cam) -> np.ndarray:
     """
     RQX = RQ @ RX
     return RQX @ np.linalg.inv(cov_cam) @ np.swapaxes(RQX, 1, 2)
+
+
+def fit_covariance_model(RM, cov_tt, rt) -> tuple[float, float]:
+    """Fit ``r_i r_i^T ~ a I + k R_M Sigma_i R_M^T`` over stations (non-negative least squares).
+
+    The translation residual's covariance modelled as ``a I + k R_M Sigma_i R_M^T``: each
+    camera pose's own translation covariance Sigma_i (marker frame, carried to the base
+    frame by R_M) times k (the pose covariance's scale, 1 where it is right), plus an
+    isotropic ``a`` for what the camera's covariance does not hold (the robot's noise, a
+    rigid error of the LED layout). The fit compares the whole outer products (Frobenius),
+    not only their traces: a stereo pose's covariance keeps its trace from view to view and
+    differs in its direction, along the viewing ray. A floor keeps every weight finite:
+    ``a`` at least 1e-3 of the mean camera share, k at least 1e-3 of the constant over it.
+
+    Parameters
+    ----------
+    RM : (3, 3) float
+        The marker's orientation in the base frame (of a first fit).
+    cov_tt : (n, 3, 3) float, m^2
+        The stations' camera translation covariances, marker frame.
+    rt : (n, 3) float, m
+        Translation residuals (base frame) of a first fit (inliers).
+
+    Returns
+    -------
+    (a, k) : m^2 and dimensionless; ``(1, 0)`` where the data hold nothing to fit.
+    """
+    B = RM @ cov_tt @ RM.T
+    design = np.column_stack([np.tile(_I3.ravel(), len(B)), B.reshape(-1)])
+    coef, _ = nnls(design, np.einsum("ni,nj->nij", rt, rt).reshape(-1))
+    a, k = float(coef[0]), float(coef[1])
+    mean_b = float(np.mean(np.trace(B, axis1=1, axis2=2))) / 3.0 if len(B) else 0.0
+    if not (mean_b > 0 and (a > 0 or k > 0)):
+        return 1.0, 0.0
+    return max(a, 1e-3 * k * mean_b), max(k, 1e-3 * a / mean_b)
+
+
+def covariance_weights(RM, cov_tt, model: tuple[float, float]) -> np.ndarray:
+    """Each station's translation weight (n, 3, 3): ``(a I + k R_M Sigma_i R_M^T)^-1``.
+
+    ``model`` = (a, k) from :func:`fit_covariance_model` (the estimator scales both so that
+    the mean covariance has trace 3: its own scale sets the level). One station's weight
+    depends on that station alone (sums stay O(1) per station).
+    """
+    a, k = model
+    return np.linalg.inv(a * _I3 + k * (RM @ cov_tt @ RM.T))
+
+
+def inverse_pose_covariance(T, cov) -> np.ndarray:
+    """The covariance (n, 6, 6) of ``inv(T_i)`` from that of T_i, first order.
+
+    Both in ``vision.pose.pose_covariance``'s convention: ``d = (rotation, translation)`` with
+    ``R_true = exp(d_r) R`` and ``t_true = t + d_t``. For ``inv(T) = (R^T, -R^T t)``:
+    ``R'_true = R^T exp(-d_r)`` gives ``d'_r = -R^T d_r``, and
+    ``t'_true = -R^T exp(-d_r) (t + d_t)`` gives ``d'_t = -R^T [t]x d_r - R^T d_t``.
+
+    Parameters
+    ----------
+    T : (n, 4, 4) float
+    cov : (n, 6, 6) float
+    """
+    T = np.asarray(T, dtype=float)
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    Rt = np.swapaxes(R, 1, 2)
+    tx = np.zeros((len(T), 3, 3))
+    tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -t[:, 2], t[:, 1], -t[:, 0]
+    tx[:, 1, 0], tx[:, 2, 0], tx[:, 2, 1] = t[:, 2], -t[:, 1], t[:, 0]
+    G = np.zeros((len(T), 6, 6))
+    G[:, 0:3, 0:3] = -Rt
+    G[:, 3:6, 0:3] = -Rt @ tx
+    G[:, 3:6, 3:6] = -Rt
+    return G @ np.asarray(cov, dtype=float) @ np.swapaxes(G, 1, 2)
+
+
+def residual_covariances(RP, RM, cov) -> np.ndarray:
+    """The covariance (n, 6, 6) that each camera pose's own puts on its station's 6-dof residual.
+
+    A pose error ``d = (d_r, d_t)`` of P_i (``vision.pose.pose_covariance``'s convention, marker
+    frame) moves the rotation residual of :func:`station_residuals` by ``R_Pi^T d_r`` (camera
+    frame) and the translation residual by ``-R_M d_t`` (base frame), to first order:
+    ``G_i cov_i G_i^T`` with ``G_i = blockdiag(R_Pi^T, -R_M)``. Rotation and translation errors of
+    a stereo pose are correlated, and this keeps their correlation.
+
+    Parameters
+    ----------
+    RP : (n, 3, 3) float
+    RM : (3, 3) float
+    cov : (n, 6, 6) float
+    """
+    n = len(RP)
+    G = np.zeros((n, 6, 6))
+    G[:, 0:3, 0:3] = np.swapaxes(RP, 1, 2)
+    G[:, 3:6, 3:6] = -RM
+    return G @ np.asarray(cov, dtype=float) @ np.swapaxes(G, 1, 2)
+
+
+def fit_residual_model(B, er, rt) -> tuple[float, float, float]:
+    """Fit ``r_i r_i^T ~ k B_i + a_r diag(I, 0) + a_t diag(0, I)`` over stations (non-negative least squares).
+
+    ``B_i`` the residual covariances of :func:`residual_covariances`, ``r_i = (er_i, rt_i)`` the
+    6-dof residuals of a fit; k the scale of the pose covariances (1 where they are right),
+    ``a_r`` (rad^2) and ``a_t`` (m^2) isotropic shares of what they do not hold (the robot's
+    noise). The whole outer products are compared (Frobenius). A floor keeps every weight
+    finite: each ``a`` at least 1e-3 of the mean camera share of its block.
+
+    Returns
+    -------
+    (k, a_r, a_t), or ``(0, s_r^2, s_t^2)`` (the residuals' own per-axis variances) where the
+    pose covariances explain nothing.
+    """
+    n = len(B)
+    r = np.concatenate([er, rt], axis=1)
+    Er = np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]).ravel()
+    Et = np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0]).ravel()
+    design = np.column_stack([B.reshape(-1), np.tile(Er, n), np.tile(Et, n)])
+    target = np.einsum("ni,nj->nij", r, r).reshape(-1)
+    # the blocks differ by orders of magnitude (rad^2 against m^2): each row scaled by its block's scale
+    scale = np.ones((6, 6))
+    s_r2 = max(float(np.mean(er**2)), 1e-300)
+    s_t2 = max(float(np.mean(rt**2)), 1e-300)
+    scale[0:3, 0:3], scale[3:6, 3:6] = 1.0 / s_r2, 1.0 / s_t2
+    scale[0:3, 3:6] = scale[3:6, 0:3] = 1.0 / np.sqrt(s_r2 * s_t2)
+    w = np.tile(scale.ravel(), n)
+    coef, _ = nnls(design * w[:, None], target * w)
+    k, a_r, a_t = (float(c) for c in coef)
+    if not k > 0:
+        return 0.0, s_r2, s_t2
+    mean_r = k * float(np.mean(np.trace(B[:, 0:3, 0:3], axis1=1, axis2=2))) / 3.0
+    mean_t = k * float(np.mean(np.trace(B[:, 3:6, 3:6], axis1=1, axis2=2))) / 3.0
+    return k, max(a_r, 1e-3 * mean_r), max(a_t, 1e-3 * mean_t)
+
+
+def whitened_information(J, r, W) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton information ``H = sum_i J_i^T W_i J_i`` (k, k) and scores ``g_i = J_i^T W_i r_i`` (n, k).
+
+    J (n, 6, k) from :func:`station_jacobian`, r (n, 6) the residuals ``(er, rt)``, W (n, 6, 6) each
+    station's weight (the inverse of its residual covariance).
+    """
+    WJ = W @ J
+    H = np.einsum("nji,njk->ik", J, WJ)
+    g = np.einsum("nji,nj->ni", WJ, r)
+    return H, g
 
 
 def weighted_norms2(rt, b) -> np.ndarray:

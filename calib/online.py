@@ -175,6 +175,7 @@ class OnlineCalibrator:
             raise HandeyeError("rms='truth' needs cam2gripper_true")
         self._selector = make_selector(policy, config)
         self._fused_est = None
+        self.fused_config = fused_config  # as given (None: the estimator's defaults)
         if fuse:
             from irhandeye.calib.fused import FusedEstimator
             self._fused_est = FusedEstimator(fused_config)
@@ -328,7 +329,7 @@ class OnlineCalibrator:
         return diagnose_selection(self._selector, self.guard.min_rotation_rad)
 
     # -- the stream --------------------------------------------------------------------------
-    def add(self, t, cam2marker, gripper2base) -> Calibration | None:
+    def add(self, t, cam2marker, gripper2base, covariance=None) -> Calibration | None:
         """Take one station; return the new calibration it completed, or None.
 
         Parameters
@@ -339,6 +340,9 @@ class OnlineCalibrator:
             P_i, the camera pose in the marker frame, metres.
         gripper2base : (4, 4) array_like
             Q_i, the gripper pose in the robot base frame, metres.
+        covariance : (6, 6) array_like, optional
+            P_i's covariance (``vision.pose.pose_covariance``'s convention), for the fused
+            estimate's ``translation_weighting="covariance"``.
 
         Raises
         ------
@@ -400,7 +404,7 @@ class OnlineCalibrator:
         if self._n_accepted % self.guard.diagnose_every == 0:
             self._update_diagnosis(t)
         if self._fused_est is not None:
-            self._fused_est.add(P, Q, check=False)  # checked above (rigid_violation_unchecked)
+            self._fused_est.add(P, Q, check=False, covariance=covariance)  # checked above
             self._fused_t.append(t)
         cand = self._selector.push(label, Q, P)
         self._drain_events(t)

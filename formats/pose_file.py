@@ -112,7 +112,7 @@ def read_pose_file(path, *, what: str = "pose", warn: Callable[[str], None] | No
         log = read_poses_csv(path, warn=warn)
         return PoseFile(t=log.t, poses=log.cam2marker, layout="track", lines=log.lines,
                         rows_skipped=log.rows_skipped, rows_without_pose=log.rows_without_marker,
-                        rows_duplicate=log.rows_duplicate, warnings=log.warnings)
+                        rows_duplicate=log.rows_duplicate, warnings=log.warnings, covariance=log.covariance)
     if layout == "quaternion":
         return read_quaternion_csv(path, what=what, warn=warn)
     if layout == "tum":

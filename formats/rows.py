@@ -157,6 +157,9 @@ class PoseFile:
         ``warnings`` names them all). ``n + rows_skipped + rows_without_pose + rows_duplicate``
         is the number of data rows.
     warnings : tuple of str
+    covariance : (n, 6, 6) float ndarray or None
+        Each pose's covariance where the layout carries one (the track CSV's ``cov_*`` columns;
+        nan where its row has none), else None.
     """
 
     t: np.ndarray
@@ -167,6 +170,7 @@ class PoseFile:
     rows_without_pose: int
     rows_duplicate: int
     warnings: tuple[str, ...]
+    covariance: np.ndarray | None = None
 
 
 def absurd_translation(xyz) -> str:

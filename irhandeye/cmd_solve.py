@@ -44,10 +44,13 @@ def add_arguments(parser) -> None:
                         help="the same for the camera file alone (overrides --quaternion-order)")
     parser.add_argument("--robot-quaternion-order", default=None, metavar="ORDER",
                         help="the same for the robot file alone (overrides --quaternion-order)")
-    parser.add_argument("--weighting", choices=("fitted", "camera"), default="fitted",
-                        help="translation weights of the fused estimate: fitted (default: variance a + c (|t_Q|^2 + "
-                             "|t_P|^2)) or camera (a 3x3 covariance per station from the residuals seen in the camera "
-                             "frame: for stereo poses, whose depth error is several times their lateral one)")
+    parser.add_argument("--weighting", default="auto", metavar="NAME",
+                        help="translation weights of the fused estimate: auto (default: covariance where every "
+                             "camera pose used has its covariance, the cov_* columns handeye track writes, else "
+                             "fitted), covariance (each station by its camera pose's covariance), fitted (variance "
+                             "a + c (|t_Q|^2 + |t_P|^2)) or camera (a 3x3 covariance from the residuals seen in the "
+                             "camera frame: for stereo poses from other tools, whose depth error is several times "
+                             "their lateral one) or uniform")
 
 
 def _warn(line: str) -> None:
@@ -113,11 +116,8 @@ def run(args) -> int:
     truth = _load_truth(args.truth) if args.truth else None
     if args.rms == "truth" and truth is None:
         raise HandeyeError("--rms truth needs --truth TRUTH.yaml")
-    from irhandeye.calib.fused import FusedConfig
-
     solver = StreamSolver(args.policy, args.rms, cam2gripper_true=truth, use_fused=not args.no_fuse,
-                          setup=reading.setup, tool_point_mm=args.tool_point_mm,
-                          fused_config=FusedConfig(translation_weighting=args.weighting))
+                          setup=reading.setup, tool_point_mm=args.tool_point_mm, weighting=args.weighting)
 
     poses = read_pose_file(args.poses, what="pose", warn=_warn, quaternion_order=camera_order)
     track, robot_rows_skipped, robot_layout = _read_robot(args.robot, args.max_gap, robot_order)
@@ -126,8 +126,9 @@ def run(args) -> int:
                            f"{poses.rows_without_pose} without the marker"
                            f"{skipped_detail(poses.warnings, args.poses)})")
     # joined as written; the reading is applied to the joined stations
-    rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="")
-            for t, P in zip(poses.t, poses.poses)]
+    covs = poses.covariance if poses.covariance is not None else [None] * len(poses.t)
+    rows = [SimpleNamespace(t=float(t), ok=True, cam2marker=P, reason="", covariance=C)
+            for t, P, C in zip(poses.t, poses.poses, covs)]
     inputs = {"poses": str(args.poses), "robot": str(args.robot), "poses_layout": poses.layout,
               "robot_layout": robot_layout,
               **({"poses_quaternion_order": camera_order} if poses.layout == "tum" else {}),

@@ -81,6 +81,8 @@ class SolvedEstimate:
         ``calib.validation.result_keys``: the ``validation`` block (or None) and the point's std keys of ``fused``.
     guide : dict or None
         The next suggested motion and the predicted std after it (``irhandeye.guidance.guide_entry``).
+    weighting : str
+        The fused estimate's translation weighting (``calib.fused.WEIGHTINGS``): ``fused.weighting``.
     """
 
     cam2gripper: np.ndarray
@@ -98,6 +100,7 @@ class SolvedEstimate:
     history: list
     time_offset: tuple | None = None
     cam2gripper_true: np.ndarray | None = None
+    weighting: str = "fitted"
     setup: str = "eye-in-hand"
     validation: tuple | None = None
     guide: dict | None = None
@@ -121,7 +124,8 @@ def result_dict(estimate: SolvedEstimate) -> dict:
                        "std_marker_rotation_deg": _finite(fused.std_marker_rotation_deg),
                        "std_marker_translation_mm": _finite(fused.std_marker_translation_mm),
                        "residual_rotation_deg": _finite(fused.residual_rotation_deg),
-                       "residual_translation_mm": _finite(fused.residual_translation_mm)}
+                       "residual_translation_mm": _finite(fused.residual_translation_mm),
+                       "weighting": estimate.weighting}
     else:
         fused_block["why_not"] = estimate.fused_why_not
     offset_keys = {}

@@ -39,7 +39,7 @@ from irhandeye.result_json import (DAMAGED_KEYS, FRAMES_ROW_KEY, IMAGE_KEY, OUTS
 
 __all__ = ["STOPGO_KEY", "OUTSIDE_KEY", "FRAMES_ROW_KEY", "IMAGE_KEY", "POSE_ROW_KEY", "WITHOUT_MARKER_KEY",
            "DAMAGED_KEYS", "check_names", "reason_key", "join_robot", "apply_reading", "time_offset_for",
-           "solve_stations", "LivePairing", "StreamSolver", "format_summary", "format_time", "EPOCH_LIKE_S"]
+           "solve_stations", "station_covariances", "LivePairing", "StreamSolver", "format_summary", "format_time", "EPOCH_LIKE_S"]
 
 #: Time stamps at least this large (seconds; 1973-03-03 as Unix time) are read as Unix time and printed
 #: as UTC date and time; smaller ones are a clock of the session's own (seconds since its start).
@@ -310,9 +310,27 @@ def solve_stations(solver, rows, robot_track, reading, *, time_offset="auto", un
         raise HandeyeError(f"{exc}{other_order}") from None
     if note and warn is not None:
         warn(note)
-    for t, cam2marker, gripper2base in stations:
-        solver.add(t, cam2marker, gripper2base)
+    covariances = station_covariances(rows, pairs, reading) if stations else None
+    solver.use_covariances(covariances is not None)
+    for k, (t, cam2marker, gripper2base) in enumerate(stations):
+        solver.add(t, cam2marker, gripper2base, None if covariances is None else covariances[k])
     return solver.result({**(extra or {}), **checked})
+
+
+def station_covariances(rows, pairs, reading):
+    """The estimator's camera-pose covariances (n, 6, 6) of the joined stations, or None.
+
+    From the rows' ``covariance`` (the vision pipeline's, or a track CSV's ``cov_*`` columns),
+    turned as the poses are (``calib.conventions.estimator_covariances``); None unless every
+    station has a finite one.
+    """
+    from irhandeye.calib.conventions import estimator_covariances
+
+    by_t = {r.t: getattr(r, "covariance", None) for r in rows if r.ok}
+    C = [by_t.get(p[0]) for p in pairs]
+    if not C or any(c is None or not np.all(np.isfinite(c)) for c in C):
+        return None
+    return estimator_covariances(np.array([p[1] for p in pairs], dtype=float), np.array(C, dtype=float), reading)
 
 
 class LivePairing:
@@ -441,13 +459,18 @@ class StreamSolver:
         (``calib.conventions.estimator_inputs``: inv(P_i) as the camera pose), its X is
         ``marker2gripper`` and its M ``cam2base``, and the result carries those (``cam2base``
         the main one: ``translation_m`` and ``quaternion_xyzw`` are its).
+    weighting : str
+        The fused estimate's translation weighting (``calib.fused.WEIGHTINGS``), or ``"auto"``
+        (default): ``"covariance"`` where every station comes with its camera pose's
+        covariance (:meth:`use_covariances`), else ``"fitted"``. It overrides
+        ``fused_config.translation_weighting``.
     """
 
     def __init__(self, policy: str = "adaptive", rms: str = "residual", *, cam2gripper_true=None,
                  use_fused: bool = True, setup: str = "eye-in-hand", fused_config=None,
-                 tool_point_mm=None) -> None:
+                 tool_point_mm=None, weighting: str = "auto") -> None:
+        from irhandeye.calib.fused import WEIGHTINGS, FusedConfig
         from irhandeye.calib.setups import SETUPS
-        from irhandeye.calib.online import OnlineCalibrator
 
         if setup not in SETUPS:
             raise HandeyeError(f"--setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
@@ -462,8 +485,11 @@ class StreamSolver:
         self.rms = rms
         self.use_fused = bool(use_fused)
         self.cam2gripper_true = None if cam2gripper_true is None else np.asarray(cam2gripper_true, dtype=float)
-        self.calibrator = OnlineCalibrator(policy=policy, rms=rms, cam2gripper_true=cam2gripper_true,
-                                           fused_config=fused_config)
+        if weighting != "auto" and weighting not in WEIGHTINGS:
+            raise HandeyeError(f"--weighting: expected auto or one of {', '.join(WEIGHTINGS)}, got {weighting!r}")
+        self.weighting = weighting
+        self._fused_config = fused_config if fused_config is not None else FusedConfig()
+        self.calibrator = self._new_calibrator("fitted" if weighting == "auto" else weighting)
         self.stations = 0
         self.unused: dict[str, int] = {}
         self.fused_history: list[dict] = []
@@ -472,6 +498,37 @@ class StreamSolver:
         # the guide's candidates are checked against both images with the rig and marker (irhandeye.guidance.View)
         self.view = None
         self.reach = None  # irhandeye.guidance.Reach; None: its defaults
+
+    def _new_calibrator(self, weighting: str):
+        import dataclasses
+
+        from irhandeye.calib.online import OnlineCalibrator
+
+        config = dataclasses.replace(self._fused_config, translation_weighting=weighting)
+        return OnlineCalibrator(policy=self.policy, rms=self.rms, cam2gripper_true=self.cam2gripper_true,
+                                fused_config=config)
+
+    @property
+    def weighting_used(self) -> str:
+        """The fused estimate's translation weighting (``calib.fused.WEIGHTINGS``)."""
+        config = self.calibrator.fused_config
+        return "fitted" if config is None else config.translation_weighting
+
+    def use_covariances(self, given: bool) -> None:
+        """Say, before the first station, whether every station will come with its pose covariance.
+
+        With ``weighting="auto"`` it picks ``"covariance"`` (given) or ``"fitted"``; a fixed
+        weighting stays. An explicit ``"covariance"`` with no covariances is an error.
+        """
+        if self.stations:
+            raise HandeyeError("use_covariances: expected before the first station")
+        if self.weighting == "auto":
+            want = "covariance" if given else "fitted"
+            if want != self.weighting_used:
+                self.calibrator = self._new_calibrator(want)
+        elif self.weighting == "covariance" and not given:
+            raise HandeyeError("--weighting covariance: the camera poses carry no covariance (a track CSV's cov_* "
+                               "columns, as handeye track writes them, on every row used)")
 
     def set_time_offset(self, spec, used: float, estimate=None, *, reason: str | None = None) -> None:
         """Record the time offset the stations were paired with (:func:`time_offset_for`).
@@ -483,9 +540,9 @@ class StreamSolver:
         self._time_offset = (spec, float(used), estimate, reason)
 
     # -- input ---------------------------------------------------------------------------------
-    def add(self, t: float, cam2marker, gripper2base):
-        """Add one station; return ``(new_calibration_or_None, fused_changed: bool)``."""
-        cal = self.calibrator.add(t, cam2marker, gripper2base)
+    def add(self, t: float, cam2marker, gripper2base, covariance=None):
+        """Add one station (``covariance``: of cam2marker, optional); return ``(new_calibration_or_None, fused_changed: bool)``."""
+        cal = self.calibrator.add(t, cam2marker, gripper2base, covariance)
         self.stations += 1
         fused = self.calibrator.fused
         changed = fused is not None and fused is not self._last_fused
@@ -549,7 +606,7 @@ class StreamSolver:
             unused=dict(self.unused), stations_rejected=cal.n_rejected,
             stations_dropped=cal.stations_dropped() if fused is not None else [],
             fused_history=self.fused_history, history=cal.history, time_offset=self._time_offset,
-            cam2gripper_true=self.cam2gripper_true, setup=self.setup,
+            cam2gripper_true=self.cam2gripper_true, setup=self.setup, weighting=self.weighting_used,
             validation=_validation(cal, fused, self.setup, self.tool_point_mm, self._time_offset),
             guide=(guide_entry(cal.fused_stations(), fused, self.view, self.reach) if self.setup == "eye-in-hand"
                    else {"next": None, "why": "guidance is for the eye-in-hand setup"}))
@@ -634,7 +691,7 @@ def format_summary(res: dict) -> str:
         label = "std" if source == "fused" else "fused std"
         lines.append(f"  {label:<11} {num(fused.get('std_rotation_deg'), '.4f')} deg, "
                      f"{num(fused.get('std_translation_mm'), '.3f')} mm "
-                     f"({fused.get('stations_used', '?')} stations)")
+                     f"({fused.get('stations_used', '?')} stations{_weighting_words(fused.get('weighting'))})")
         if fused.get("std_at_point_mm") is not None:
             p = fused["point_mm"]
             lines.append(f"  at point    {fused['std_at_point_mm']:.3f} mm at [{p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}] mm "
@@ -664,6 +721,12 @@ def format_summary(res: dict) -> str:
     if err:
         lines.append(f"error vs truth {err['rotation_deg']:.4f} deg, {err['translation_mm']:.3f} mm")
     return "\n".join(lines)
+
+
+def _weighting_words(weighting) -> str:
+    """The summary's words for a fused weighting other than the default ``fitted``."""
+    return {"covariance": ", weighted by each pose's covariance", "camera": ", camera-frame weights",
+            "uniform": ", equal weights"}.get(weighting, "")
 
 
 def _validation_lines(v) -> list[str]:
