@@ -557,7 +557,11 @@ def _free_ratio_fit(RQ, tQ, RP, tP, RX, RM) -> tuple[float, float]:
 
 
 def _fused_estimate(P: np.ndarray, Q: np.ndarray, reading: Reading):
-    """The fused estimator's estimate under a reading (calib.fused.FusedEstimator), or None."""
+    """The fused estimator's batch estimate under a reading (calib.fused.FusedEstimator), or None.
+
+    The batch one (``batch_estimate``), as the run's result is: the running estimate can find
+    the data undetermined where the batch finds an X, whose offset the bound must see.
+    """
     from irhandeye.calib.fused import FusedEstimator
 
     Pe, Qe = estimator_inputs(P, Q, reading)
@@ -567,7 +571,7 @@ def _fused_estimate(P: np.ndarray, Q: np.ndarray, reading: Reading):
             est.add(p, q)
     except HandeyeError:
         return None
-    return est.estimate()
+    return est.batch_estimate()
 
 
 def _changes(a: Reading, b: Reading) -> int:
@@ -850,8 +854,19 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
         if stated_fit.consistent:
             fix = [f for f in others if f.consistent and f.plausible
                    and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
-            refusal = Refusal(kind="offset", proposal=fix[0].reading if fix else None, offset_m=float(offset),
-                              limit_m=float(limit))
+            # else another direction in the same units whose translations fit many times better (each
+            # ratio is against its own class's noise, which a wrong direction inflates)
+            across = [f for f in others if f.consistent and f.plausible
+                      and (f.reading.camera_units, f.reading.robot_units) == (stated.camera_units, stated.robot_units)
+                      and stated_fit.translation_mm / max(f.translation_mm, 1e-300) >= cfg.min_factor]
+            if fix:
+                refusal = Refusal(kind="offset", proposal=fix[0].reading, offset_m=float(offset),
+                                  limit_m=float(limit))
+            elif across:
+                refusal = Refusal(kind="offset-no-fit", proposal=across[0].reading, offset_m=float(offset),
+                                  limit_m=float(limit))
+            else:
+                refusal = Refusal(kind="offset", proposal=None, offset_m=float(offset), limit_m=float(limit))
         else:
             fix = [f for f in others if f.consistent and f.plausible]
             refusal = Refusal(kind="offset-no-fit", proposal=fix[0].reading if fix else None,
