@@ -45,7 +45,9 @@ stations, whatever their number (no re-linearisation over the stations).
   model is wrong (rendered and real stereo poses have anisotropic,
   view-dependent errors) H^-1 is too small; the cluster-robust sandwich
   (one cluster per station) is not, so each block is scaled up by the ratio
-  of the sandwich's trace to H^-1's when that ratio exceeds 1 (never down).
+  of the sandwich's trace to H^-1's when that ratio exceeds 1, and from
+  ``calib.model.SANDWICH_ALONE`` (64) stations on by that ratio whichever way
+  (a noise model fitted to real residuals can overstate too).
   On the bundled rendered sessions the ratio is 1.4-2 in variance; on the
   simulation, whose noise the model matches, it stays near 1.
   Errors common to every station (a bias of the rig's calibration, a time
@@ -172,8 +174,10 @@ class FusedConfig:
         covariance takes the mean of the others'.
     robust_uncertainty : bool
         True (default): the reported standard deviations are never below the
-        cluster-robust sandwich's (see the module docstring); False: the
-        noise model's information matrix alone.
+        cluster-robust sandwich's (see the module docstring), and from 64
+        stations on they are the sandwich's (``calib.model.variance_ratio``;
+        under 64 never below the model's either); False: the noise model's
+        information matrix alone.
     """
 
     min_rotation_spread_deg: float = 1.0
@@ -305,7 +309,7 @@ def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float, float, float]:
     station, ``g_i`` its 6-dof score, small-sample factor
     ``G/(G-1) (N-1)/(N-K)`` with G stations, N = 6G residuals, K = 12) stays
     right when the model is wrong (``calib.model.robust_covariance``). Returns the
-    ratios (never below 1) of its rotation and translation traces of X, then of M,
+    ratios (``calib.model.variance_ratio``: never below 1 under 64 stations) of its rotation and translation traces of X, then of M,
     to those of ``H^-1`` (about 1 when the model holds). O(n), vectorised.
     """
     RQ, tQ = Q[:, :3, :3], Q[:, :3, 3]
@@ -314,7 +318,7 @@ def _sandwich_ratios(Q, P, b, X, M) -> tuple[float, float, float, float]:
     s_r2, s_t2 = noise_levels(er, rt, b, 12)
     H, g = information(station_jacobian(RQ, X[:3, :3], M[:3, :3], tP), er, rt, 1.0 / s_r2, b / s_t2)
     Hi, C = robust_covariance(H, g)
-    return tuple(variance_ratio(Hi, C, slice(3 * k, 3 * k + 3)) for k in range(4))
+    return tuple(variance_ratio(Hi, C, slice(3 * k, 3 * k + 3), len(Q)) for k in range(4))
 
 
 _NO_RATIOS = (1.0, 1.0, 1.0, 1.0)
@@ -324,13 +328,13 @@ def _x_stds(cov: np.ndarray, ratios) -> tuple[float, float, float, float]:
     """Reported standard deviations from the model covariance (12, 12) and the sandwich ratios.
 
     Returns (X rotation deg, X translation mm, M rotation deg, M translation
-    mm): never less than the noise model says, more when the residuals' own
+    mm): under 64 stations never less than the noise model says, more when the residuals' own
     scatter says so.
     """
     out = []
     for k in range(4):
         blk = slice(3 * k, 3 * k + 3)
-        var = max(np.trace(cov[blk, blk]), 0.0) * max(ratios[k], 1.0)
+        var = max(np.trace(cov[blk, blk]), 0.0) * ratios[k]
         out.append(float(np.degrees(np.sqrt(var))) if k % 2 == 0 else float(1e3 * np.sqrt(var)))
     return tuple(out)
 
@@ -791,7 +795,7 @@ class FusedEstimator:
         ``fit_residual_model``: the pose covariances' scale and the robot's isotropic shares,
         fitted to the residuals) reaches the generalised least-squares optimum; the std comes from
         the same model, scaled by the residuals' chi-square per degree of freedom, and the
-        sandwich stays the check (never below it).
+        sandwich stays the check (``calib.model.variance_ratio``).
         """
         Q, P, _ = self._inliers()
         if len(Q) < 8:
@@ -841,7 +845,7 @@ class FusedEstimator:
         chi2_dof = cost / max(6 * n - 12, 1)
         Hi, sandwich = robust_covariance(H, g)
         cov = Hi * chi2_dof
-        ratios = (tuple(variance_ratio(cov, sandwich, slice(3 * b, 3 * b + 3)) for b in range(4))
+        ratios = (tuple(variance_ratio(cov, sandwich, slice(3 * b, 3 * b + 3), n) for b in range(4))
                   if self.config.robust_uncertainty else _NO_RATIOS)
         theta = np.linalg.norm(r[:, 0:3], axis=1)
         sol = _Solution(X, M, cov, float(np.sqrt(np.mean(theta**2) / 3.0)), float(np.sqrt(np.mean(r[:, 3:6]**2))),

@@ -55,6 +55,7 @@ __all__ = [
     "CHI3_MEDIAN",
     "MAD_TO_STD",
     "MIN_CLUSTERS",
+    "SANDWICH_ALONE",
     "UNIFORM_NOISE",
     "station_residuals",
     "station_errors",
@@ -88,6 +89,9 @@ CHI3_MEDIAN = 1.5381722544550522
 MAD_TO_STD = 1.482602218505602
 #: Fewest stations (clusters) for the sandwich covariance; below, the noise model's alone.
 MIN_CLUSTERS = 16
+#: Stations from which the reported variance is the sandwich's alone, below the model's too
+#: (``variance_ratio``); under it the model's is a floor.
+SANDWICH_ALONE = 64
 #: The translation noise model ``(a, c)`` of equal weights (variance ``a + c u`` with c = 0).
 UNIFORM_NOISE = (1.0, 0.0)
 
@@ -486,10 +490,20 @@ def robust_covariance(H, g) -> tuple[np.ndarray, np.ndarray]:
     return Hi, Hi @ (g.T @ g) @ Hi * (n / (n - 1.0)) * ((N - 1.0) / (N - k))
 
 
-def variance_ratio(Hi, C, block: slice) -> float:
-    """How much the sandwich C exceeds the model ``H^-1`` in the trace of a block (never below 1)."""
+def variance_ratio(Hi, C, block: slice, stations: int = 0) -> float:
+    """The sandwich C over the model ``H^-1`` in the trace of a block: the factor on the model's variance.
+
+    Never below 1 with fewer than :data:`SANDWICH_ALONE` stations (the sandwich of a few
+    stations scatters too much to lower the model's std); from that many on, the sandwich's
+    own (floored at 0.1): a noise model fitted to real residuals can overstate as well as
+    understate (a real 88-station set: the model's translation variance 3.7 times the
+    sandwich's, its std 1.9 times a station bootstrap's).
+    """
     model = np.trace(Hi[block, block])
-    return max(float(np.trace(C[block, block]) / model), 1.0) if model > 0 else 1.0
+    if not model > 0:
+        return 1.0
+    ratio = float(np.trace(C[block, block]) / model)
+    return max(ratio, 0.1) if stations >= SANDWICH_ALONE else max(ratio, 1.0)
 
 
 def rotation_sums(RQ, RP) -> np.ndarray:

@@ -697,6 +697,7 @@ def format_summary(res: dict) -> str:
             lines.append(f"  at point    {fused['std_at_point_mm']:.3f} mm at [{p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}] mm "
                          f"in the camera frame ({fused.get('point_source')})")
         lines.append(f"  converged   {'yes' if fused.get('converged') else 'no'}")
+        lines.extend(_few_stations_lines(fused.get("stations_used")))
     last = res.get("last_calibration")
     if last:
         lines.append(f"  A X = X B   rms rotation {num(last.get('rms_rotation'), '.3g')}, "
@@ -727,6 +728,16 @@ def _weighting_words(weighting) -> str:
     """The summary's words for a fused weighting other than the default ``fitted``."""
     return {"covariance": ", weighted by each pose's covariance", "camera": ", camera-frame weights",
             "uniform": ", equal weights"}.get(weighting, "")
+
+
+def _few_stations_lines(n) -> list[str]:
+    """The summary's caveat where too few stations leave the std unchecked (``calib.model.MIN_CLUSTERS``)."""
+    from irhandeye.calib.model import MIN_CLUSTERS
+
+    if n is None or n >= MIN_CLUSTERS:
+        return []
+    return [f"  caveat      {n} stations: the std is the noise model's alone; under {MIN_CLUSTERS} stations "
+            f"their own scatter cannot check it (a station bootstrap neither): take {MIN_CLUSTERS} or more"]
 
 
 def _validation_lines(v) -> list[str]:
