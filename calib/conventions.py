@@ -856,17 +856,13 @@ def check_reading(camera_poses, robot_poses, stated: Reading | None = None, *, m
                    and (f.reading.camera_poses, f.reading.robot_poses) == (stated.camera_poses, stated.robot_poses)]
             # else another direction in the same units whose translations fit many times better (each
             # ratio is against its own class's noise, which a wrong direction inflates)
-            across = [f for f in others if f.consistent and f.plausible
-                      and (f.reading.camera_units, f.reading.robot_units) == (stated.camera_units, stated.robot_units)
-                      and stated_fit.translation_mm / max(f.translation_mm, 1e-300) >= cfg.min_factor]
-            if fix:
-                refusal = Refusal(kind="offset", proposal=fix[0].reading, offset_m=float(offset),
-                                  limit_m=float(limit))
-            elif across:
-                refusal = Refusal(kind="offset-no-fit", proposal=across[0].reading, offset_m=float(offset),
-                                  limit_m=float(limit))
-            else:
-                refusal = Refusal(kind="offset", proposal=None, offset_m=float(offset), limit_m=float(limit))
+            across = [] if fix else [
+                f for f in others if f.consistent and f.plausible
+                and (f.reading.camera_units, f.reading.robot_units) == (stated.camera_units, stated.robot_units)
+                and stated_fit.translation_mm / max(f.translation_mm, 1e-300) >= cfg.min_factor]
+            refusal = Refusal(kind="offset-no-fit" if across else "offset",
+                              proposal=(fix or across)[0].reading if (fix or across) else None,
+                              offset_m=float(offset), limit_m=float(limit))
         else:
             fix = [f for f in others if f.consistent and f.plausible]
             refusal = Refusal(kind="offset-no-fit", proposal=fix[0].reading if fix else None,

@@ -531,6 +531,7 @@ class FusedEstimator:
         self._Qbuf = np.empty((64, 4, 4))
         self._Pbuf = np.empty((64, 4, 4))
         self._Cbuf = np.full((64, 6, 6), np.nan)  # covariance of each camera pose ("covariance")
+        self._Csum, self._Cgiven = np.zeros((6, 6)), 0  # of the covariances given: the fill of the others
         self._n = 0
         self._inlier: list[bool] = []
         self._b: list[float] = []  # translation weight of each station
@@ -585,6 +586,8 @@ class FusedEstimator:
         self._Pbuf[n] = P
         if covariance is not None:
             self._Cbuf[n] = np.asarray(covariance, dtype=float).reshape(6, 6)
+            self._Csum += self._Cbuf[n]
+            self._Cgiven += 1
         n += 1
         self._n = n
         if self._cache:
@@ -632,8 +635,7 @@ class FusedEstimator:
         C = self._Cbuf[at].copy()
         missing = np.isnan(C[:, 0, 0])
         if missing.any():
-            given = ~np.isnan(self._Cbuf[:self._n, 0, 0])
-            C[missing] = self._Cbuf[:self._n][given].mean(axis=0) if given.any() else np.eye(6)
+            C[missing] = self._Csum / self._Cgiven if self._Cgiven else np.eye(6)
         return C if full else C[:, 3:6, 3:6]
 
     @staticmethod
@@ -679,7 +681,7 @@ class FusedEstimator:
                 a, k = fit_covariance_model(sol.M[:3, :3], cov[new], rv)
                 scale = a + k * float(np.mean(np.trace(cov, axis1=1, axis2=2))) / 3.0  # mean trace 3
                 self._cov_model = (sol.M[:3, :3], (a / scale, k / scale))
-                b = self._weights(Q, P, slice(0, self._n))
+                b = covariance_weights(sol.M[:3, :3], cov, self._cov_model[1])
             elif refit and self.config.translation_weighting == "camera":
                 RX = sol.X[:3, :3]
                 rv = _translation_residuals(Q[new], P[new], sol.X, sol.M)

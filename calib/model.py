@@ -49,7 +49,7 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.spatial.transform import Rotation
 
-from irhandeye.calib.transforms import project_to_rotation
+from irhandeye.calib.transforms import project_to_rotation, skew_stack
 
 __all__ = [
     "CHI3_MEDIAN",
@@ -351,12 +351,9 @@ def inverse_pose_covariance(T, cov) -> np.ndarray:
     T = np.asarray(T, dtype=float)
     R, t = T[:, :3, :3], T[:, :3, 3]
     Rt = np.swapaxes(R, 1, 2)
-    tx = np.zeros((len(T), 3, 3))
-    tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -t[:, 2], t[:, 1], -t[:, 0]
-    tx[:, 1, 0], tx[:, 2, 0], tx[:, 2, 1] = t[:, 2], -t[:, 1], t[:, 0]
     G = np.zeros((len(T), 6, 6))
     G[:, 0:3, 0:3] = -Rt
-    G[:, 3:6, 0:3] = -Rt @ tx
+    G[:, 3:6, 0:3] = -Rt @ skew_stack(t)
     G[:, 3:6, 3:6] = -Rt
     return G @ np.asarray(cov, dtype=float) @ np.swapaxes(G, 1, 2)
 

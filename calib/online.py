@@ -175,7 +175,6 @@ class OnlineCalibrator:
             raise HandeyeError("rms='truth' needs cam2gripper_true")
         self._selector = make_selector(policy, config)
         self._fused_est = None
-        self.fused_config = fused_config  # as given (None: the estimator's defaults)
         if fuse:
             from irhandeye.calib.fused import FusedEstimator
             self._fused_est = FusedEstimator(fused_config)

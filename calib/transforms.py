@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation
 
 __all__ = [
     "RIGID_TOL",
+    "skew_stack",
     "as_transform",
     "make_transform",
     "invert",
@@ -303,3 +304,12 @@ def relative_angle_unchecked(r1, r2) -> float:
     """
     m = [[r1[0][i] * r2[0][j] + r1[1][i] * r2[1][j] + r1[2][i] * r2[2][j] for j in range(3)] for i in range(3)]
     return angle_axis_unchecked(m)[0]
+
+
+def skew_stack(v) -> np.ndarray:
+    """The cross-product matrices ``[v_i]x`` (n, 3, 3) of vectors v (n, 3): ``[v]x w = v x w``."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return S

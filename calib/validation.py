@@ -76,6 +76,7 @@ from scipy.spatial.transform import Rotation
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.setups import SETUPS
 from irhandeye.calib.model import apply_step, noise_levels, station_jacobian, station_residuals
+from irhandeye.calib.transforms import skew_stack
 
 __all__ = ["ValidationConfig", "HeldOutValidation", "validate_held_out", "fit_covariance", "std_at_point"]
 
@@ -387,19 +388,8 @@ def std_at_point(cov6, cam2dst, point_cam) -> float:
     if C.shape != (6, 6) or T.shape != (4, 4) or p.shape != (3,) or not np.all(np.isfinite(p)):
         raise HandeyeError(f"std_at_point: expected a (6, 6) covariance, a (4, 4) transform and a finite point (3,), "
                            f"got {C.shape}, {T.shape}, {p.shape}")
-    G = np.hstack([-T[:3, :3] @ _skew(p), _I3])  # d(R p + t) = -R [p]x dr + dt
+    G = np.hstack([-T[:3, :3] @ skew_stack([p])[0], _I3])  # d(R p + t) = -R [p]x dr + dt
     return float(1e3 * math.sqrt(max(np.trace(G @ C @ G.T), 0.0)))
-
-
-def _skew(v) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _skew_stack(v) -> np.ndarray:
-    S = np.zeros((len(v), 3, 3))
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return S
 
 
 def _error_map(Q, P, X, M, setup: str) -> tuple[np.ndarray, np.ndarray]:
@@ -417,7 +407,7 @@ def _error_map(Q, P, X, M, setup: str) -> tuple[np.ndarray, np.ndarray]:
     T[:, 3:6, 0:3] = _I3
     if setup == "eye-in-hand":
         p = -np.einsum("nji,nj->ni", P[:, :3, :3], P[:, :3, 3])
-        T[:, 0:3, 0:3] = _skew_stack(p)
+        T[:, 0:3, 0:3] = skew_stack(p)
         T[:, 0:3, 3:6] = np.swapaxes(Q[:, :3, :3] @ X[:3, :3], 1, 2)
     else:
         p = P[:, :3, 3].copy()

@@ -504,15 +504,10 @@ class StreamSolver:
 
         from irhandeye.calib.online import OnlineCalibrator
 
+        self.weighting_used = weighting  # the fused estimate's translation weighting (calib.fused.WEIGHTINGS)
         config = dataclasses.replace(self._fused_config, translation_weighting=weighting)
         return OnlineCalibrator(policy=self.policy, rms=self.rms, cam2gripper_true=self.cam2gripper_true,
                                 fused_config=config)
-
-    @property
-    def weighting_used(self) -> str:
-        """The fused estimate's translation weighting (``calib.fused.WEIGHTINGS``)."""
-        config = self.calibrator.fused_config
-        return "fitted" if config is None else config.translation_weighting
 
     def use_covariances(self, given: bool) -> None:
         """Say, before the first station, whether every station will come with its pose covariance.

@@ -126,7 +126,7 @@ def test_covariance_weighting_sums_reach_the_batch_optimum():
     est = FusedEstimator(FusedConfig(translation_weighting="covariance"))
     for i, (p, q) in enumerate(zip(P, Q)):
         est.add(p, q, covariance=cov[i])
-    e = est.batch_estimate()
+    e = est.estimate()  # the running sums' optimum (batch_estimate goes on to the 6-dof whitening)
     # scipy least_squares over the stations with the weights the estimator holds
     Qi, Pi, W = est._inliers()
     assert W.shape == (len(Qi), 3, 3)
@@ -147,6 +147,45 @@ def test_covariance_weighting_sums_reach_the_batch_optimum():
     p = least_squares(fun, np.zeros(12), method="lm", xtol=1e-14, ftol=1e-14).x
     X, _ = apply_step(X0, M0, p)
     assert 1e3 * translation_error(X, e.cam2gripper) < 0.1 * e.std_translation_mm
+
+
+def _true_noise_optimum(P, Q, cov, X0, M0):
+    """Independent reference: every residual whitened by its true covariance (scipy least_squares).
+
+    The camera's (cov) carried through the residual plus the robot's (0.01 deg, 0.1 mm per axis,
+    to first order).
+    """
+    from scipy.optimize import least_squares
+
+    from irhandeye.calib.model import apply_step, residual_covariances, station_residuals
+
+    RQ, tQ, RP, tP = Q[:, :3, :3], Q[:, :3, 3], P[:, :3, :3], P[:, :3, 3]
+    V = residual_covariances(RP, M0[:3, :3], cov)
+    V[:, 0:3, 0:3] += np.radians(0.01) ** 2 * np.eye(3)
+    V[:, 3:6, 3:6] += (0.1e-3) ** 2 * np.eye(3)
+    L = np.linalg.cholesky(np.linalg.inv(V))
+
+    def fun(p):
+        X, M = apply_step(X0, M0, p)
+        rr, rt = station_residuals(RQ, tQ, RP, tP, X[:3, :3], X[:3, 3], M[:3, :3], M[:3, 3])
+        return np.einsum("nji,nj->ni", L, np.concatenate([rr, rt], axis=1)).ravel()
+
+    return apply_step(X0, M0, least_squares(fun, np.zeros(12), method="lm", xtol=1e-14, ftol=1e-14).x)[0]
+
+
+def test_batch_estimate_reaches_the_optimum_whitened_by_the_true_residual_covariance():
+    off = {"covariance": [], "fitted": []}
+    for seed in range(12, 18):
+        P, Q, cov, _ = _session(seed, 60)
+        e = _fit(P, Q, "covariance", cov)
+        X = _true_noise_optimum(P, Q, cov, e.cam2gripper, e.marker2base)
+        for w in off:
+            Xw = e.cam2gripper if w == "covariance" else _fit(P, Q, w).cam2gripper
+            off[w].append((rotation_error_deg(X, Xw) / e.std_rotation_deg,
+                           1e3 * translation_error(X, Xw) / e.std_translation_mm))
+    med = {w: np.median(v, axis=0) for w, v in off.items()}  # in units of the estimate's std
+    assert np.all(med["covariance"] < 0.25), med
+    assert np.all(med["fitted"] > 2 * med["covariance"]), med
 
 
 def test_covariance_weighting_std_matches_the_scatter_over_noise_draws():
