@@ -46,7 +46,7 @@ numpy and scipy only.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import nnls
+from scipy.optimize import minimize, nnls
 from scipy.spatial.transform import Rotation
 
 from irhandeye.calib.transforms import project_to_rotation, skew_stack
@@ -381,13 +381,18 @@ def residual_covariances(RP, RM, cov) -> np.ndarray:
 
 
 def fit_residual_model(B, er, rt) -> tuple[float, float, float]:
-    """Fit ``r_i r_i^T ~ k B_i + a_r diag(I, 0) + a_t diag(0, I)`` over stations (non-negative least squares).
+    """Fit ``Cov(r_i) = k B_i + a_r diag(I, 0) + a_t diag(0, I)`` over stations (maximum likelihood).
 
     ``B_i`` the residual covariances of :func:`residual_covariances`, ``r_i = (er_i, rt_i)`` the
     6-dof residuals of a fit; k the scale of the pose covariances (1 where they are right),
     ``a_r`` (rad^2) and ``a_t`` (m^2) isotropic shares of what they do not hold (the robot's
-    noise). The whole outer products are compared (Frobenius). A floor keeps every weight
-    finite: each ``a`` at least 1e-3 of the mean camera share of its block.
+    noise). A start by non-negative least squares on the whole outer products (Frobenius, each
+    block scaled by its own level), then the Gaussian likelihood ``sum_i log det V_i + r_i^T
+    V_i^-1 r_i`` maximised over the logs of the three (``scipy.optimize.minimize``, Nelder-Mead):
+    the least-squares start lets the isotropic shares absorb the spread of the B_i, up to 20
+    times the robot's noise, which moved X by up to 0.9 of its std from the optimum of the true
+    covariances. A floor keeps every weight finite: each ``a`` at least 1e-3 of the mean
+    camera share of its block.
 
     Returns
     -------
@@ -396,9 +401,9 @@ def fit_residual_model(B, er, rt) -> tuple[float, float, float]:
     """
     n = len(B)
     r = np.concatenate([er, rt], axis=1)
-    Er = np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]).ravel()
-    Et = np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0]).ravel()
-    design = np.column_stack([B.reshape(-1), np.tile(Er, n), np.tile(Et, n)])
+    Er = np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    Et = np.diag([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+    design = np.column_stack([B.reshape(-1), np.tile(Er.ravel(), n), np.tile(Et.ravel(), n)])
     target = np.einsum("ni,nj->nij", r, r).reshape(-1)
     # the blocks differ by orders of magnitude (rad^2 against m^2): each row scaled by its block's scale
     scale = np.ones((6, 6))
@@ -413,6 +418,19 @@ def fit_residual_model(B, er, rt) -> tuple[float, float, float]:
         return 0.0, s_r2, s_t2
     mean_r = k * float(np.mean(np.trace(B[:, 0:3, 0:3], axis1=1, axis2=2))) / 3.0
     mean_t = k * float(np.mean(np.trace(B[:, 3:6, 3:6], axis1=1, axis2=2))) / 3.0
+    start = np.log([k, max(a_r, 1e-3 * mean_r), max(a_t, 1e-3 * mean_t)])
+
+    def nll(theta):
+        kk, ar, at = np.exp(theta)
+        V = kk * B + ar * Er + at * Et
+        _, logdet = np.linalg.slogdet(V)
+        return float(np.sum(logdet) + np.einsum("ni,ni->", r, np.linalg.solve(V, r[..., None])[..., 0]))
+
+    res = minimize(nll, start, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400})
+    theta = res.x if np.all(np.isfinite(res.x)) and res.fun <= nll(start) else start
+    k, a_r, a_t = (float(v) for v in np.exp(theta))
+    mean_r *= k / float(np.exp(start[0]))
+    mean_t *= k / float(np.exp(start[0]))
     return k, max(a_r, 1e-3 * mean_r), max(a_t, 1e-3 * mean_t)
 
 

@@ -184,7 +184,7 @@ def test_batch_estimate_reaches_the_optimum_whitened_by_the_true_residual_covari
             off[w].append((rotation_error_deg(X, Xw) / e.std_rotation_deg,
                            1e3 * translation_error(X, Xw) / e.std_translation_mm))
     med = {w: np.median(v, axis=0) for w, v in off.items()}  # in units of the estimate's std
-    assert np.all(med["covariance"] < 0.25), med
+    assert np.all(med["covariance"] < 0.1), med
     assert np.all(med["fitted"] > 2 * med["covariance"]), med
 
 
