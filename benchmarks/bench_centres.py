@@ -138,6 +138,7 @@ def main(argv=None) -> int:
     cands = {k: CANDIDATES[k] for k in args.candidates.split(",")}
     tmp = tempfile.TemporaryDirectory() if not args.keep else None
     root = Path(args.keep or tmp.name)
+    root.mkdir(parents=True, exist_ok=True)
     rows = []
     for spot in args.spots.split(","):
         for j in range(args.seeds):

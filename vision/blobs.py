@@ -590,6 +590,9 @@ def _exact_regions(img, thr, tc, x0, y0, x1, y1, cfg, W, H, bg):
             keep = wts > 0
             yy, xx, wts = yy[keep], xx[keep], wts[keep]
         s = wts.sum()
+        if not s > 0:  # no pixel above its local background's level: a bump on a neighbour's halo
+            rejected += 1
+            continue
         found.append((x0 + (wts @ xx) / s, y0 + (wts @ yy) / s, a, float(roi[ys, xs].max())))
     return found, rejected
 

@@ -298,3 +298,28 @@ def test_centres_beat_the_plain_iso_level_centroid_on_every_spot_model(spot):
     ours, ref = np.concatenate(ours), np.concatenate(ref)
     assert len(ours) >= 0.9 * len(ref) and len(ref) >= 30
     assert np.median(ours) <= 1.05 * np.median(ref), (np.median(ours), np.median(ref))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
+def test_a_bump_on_a_halo_below_its_local_level_is_no_blob(backend):
+    """A 3-pixel bump above the detection threshold on the wide halo of a saturated LED, but not
+    above the halo around it by the centre's contrast: rejected, not a centre of NaN; the LED stays."""
+    rng = np.random.default_rng(3)
+    led = np.array([[300.4, 250.7]])
+    img = np.maximum(render_spots(SHAPE, led, 60.0, 29.0, background=2.0),  # the halo: under the threshold
+                     render_spots(SHAPE, led, 2.0, 3000.0, background=2.0))
+    yy, xx = np.mgrid[:SHAPE[0], :SHAPE[1]]
+    far = np.hypot(xx - led[0, 0], yy - led[0, 1]) > 180  # the frame's noise, measured away from the halo
+    img[far] = np.clip(np.round(2.0 + rng.normal(0.0, 1.5, far.sum())), 0, 255).astype(np.uint8)
+    clean = detect_blobs(img, backend=backend)
+    assert len(clean) == 1
+    thr = clean.threshold
+    r = np.arange(80.0)
+    halo = 2.0 + 29.0 * np.exp(-r ** 2 / (2 * 60.0 ** 2))
+    d = int(r[np.argmax(halo < thr - 3)])  # the halo 3 units (2 noise sigmas) under the threshold
+    x, y = int(led[0, 0]) + d, int(led[0, 1])
+    img[y, x:x + 2] = img[y + 1, x] = np.uint8(np.ceil(thr + 1))
+    b = detect_blobs(img, backend=backend)
+    assert np.isfinite(b.centers).all(), b.centers
+    assert len(b) == 1 and _match(led, b.centers)[0] < 0.1
+    assert b.rejected > clean.rejected
