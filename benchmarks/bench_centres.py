@@ -22,9 +22,11 @@ then runs on the same frames:
 
 and prints per estimator and session: the median and p95 centre error (px,
 against ``truth_blobs.csv``), the cam2marker p95 (deg, mm; over the frames
-where every estimator and the reference give a pose), and the error of X
-(``calib.fused.FusedEstimator`` over the frames' poses and the true robot
-poses), with the ratios to the reference.
+where every estimator and the reference give a pose), its ratios to the
+reference's with their 90 % interval (a paired bootstrap over the frames: the
+p95 of a few dozen frames moves by 10 % or more between draws, so a ratio near
+1 says little without it), and the error of X (``calib.fused.FusedEstimator``
+over the frames' poses and the true robot poses).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_centres.py [--frames 30] [--seeds 2]
 """
@@ -120,8 +122,23 @@ def run_session(path: Path, candidates):
         p95 = np.percentile(e, 95, axis=0) if len(e) else (np.nan, np.nan)
         c = np.array(cerr[k])
         out[k] = {"centre_p50": np.median(c), "centre_p95": np.percentile(c, 95), "rot_p95": p95[0],
-                  "pos_p95": p95[1], "x": x_error(poses[k], Q, X_true), "frames": len(common)}
+                  "pos_p95": p95[1], "x": x_error(poses[k], Q, X_true), "frames": len(common), "errors": e}
+    for k in names:
+        out[k]["ratio_ci"] = ratio_interval(out[k]["errors"], out["reference"]["errors"])
     return out
+
+
+def ratio_interval(e, ref, draws=2000, seed=0):
+    """90 % interval of the ratio of p95s (rotation, position) to the reference's, by a paired
+    bootstrap over the frames (both estimators see the same images: the frames are resampled
+    together). Returns ((lo, hi) rotation, (lo, hi) position)."""
+    if len(e) < 10:
+        return (np.nan, np.nan), (np.nan, np.nan)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(e), (draws, len(e)))
+    r = np.percentile(e[idx], 95, axis=1) / np.percentile(ref[idx], 95, axis=1)  # (draws, 2)
+    lo, hi = np.percentile(r, [5, 95], axis=0)
+    return (lo[0], hi[0]), (lo[1], hi[1])
 
 
 def main(argv=None) -> int:
@@ -153,11 +170,12 @@ def main(argv=None) -> int:
             ref = res["reference"]
             print(f"\n{spot} seed {seed}: {ref['frames']} frames with a pose from every estimator", flush=True)
             print(f"  {'estimator':12s} {'centre p50':>10s} {'p95 px':>7s} {'rot p95':>9s} {'pos p95':>8s} "
-                  f"{'vs ref':>11s} {'X deg':>7s} {'X mm':>6s}", flush=True)
+                  f"{'vs ref':>11s} {'90 % interval':>23s} {'X deg':>7s} {'X mm':>6s}", flush=True)
             for k, v in res.items():
+                (rl, rh), (pl, ph) = v["ratio_ci"]
                 print(f"  {k:12s} {v['centre_p50']:10.4f} {v['centre_p95']:7.4f} {v['rot_p95']:9.4f} "
                       f"{v['pos_p95']:8.3f} {v['rot_p95'] / ref['rot_p95']:5.2f}/{v['pos_p95'] / ref['pos_p95']:4.2f} "
-                      f"{v['x'][0]:7.4f} {v['x'][1]:6.3f}", flush=True)
+                      f"  {rl:4.2f}-{rh:4.2f}/{pl:4.2f}-{ph:4.2f} {v['x'][0]:7.4f} {v['x'][1]:6.3f}", flush=True)
     print("\nworst ratio to the reference's pose p95 (rotation, position) over the sessions, and X errors "
           "(median over sessions, deg / mm)")
     for k in [*cands, "reference"]:
@@ -166,6 +184,17 @@ def main(argv=None) -> int:
         xr = np.median([r[k]["x"][0] for _, _, r in rows])
         xt = np.median([r[k]["x"][1] for _, _, r in rows])
         print(f"  {k:12s} {rr:5.2f} {rp:5.2f}   X {xr:.4f} deg {xt:.3f} mm")
+    print("\npooled over the sessions of each spot model: ratio of the pose p95 to the reference's, with its "
+          "90 % interval (the pooled frames resampled)")
+    for spot in dict.fromkeys(r[0] for r in rows):
+        mine = [r for r in rows if r[0] == spot]
+        ref = np.concatenate([r[2]["reference"]["errors"] for r in mine])
+        for k in cands:
+            e = np.concatenate([r[2][k]["errors"] for r in mine])
+            (rl, rh), (pl, ph) = ratio_interval(e, ref)
+            r95 = np.percentile(e, 95, axis=0) / np.percentile(ref, 95, axis=0)
+            print(f"  {spot:10s} {k:12s} {len(e):5d} frames  rotation {r95[0]:.2f} ({rl:.2f}-{rh:.2f})  "
+                  f"position {r95[1]:.2f} ({pl:.2f}-{ph:.2f})")
     if tmp is not None:
         tmp.cleanup()
     return 0

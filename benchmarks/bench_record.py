@@ -10,6 +10,13 @@ alternative (``cv2.imwrite`` both images, append the CSV rows, no temporary
 names, no fsync: not crash-safe). Prints stereo frames per second of each and
 the ratios. A stop-and-go recording needs about 1 frame/s; continuous
 recording needs the camera rate.
+
+Then the capture loop's side: frames handed to the recorder at ``--rate`` per
+second (as ``handeye record --mode continuous`` does), with ``fsync``, written
+in the loop (``background=False``) and by the writer thread (``background=True``,
+what ``record`` and ``calibrate --session`` use). Prints how long each
+``add_frame`` call held the loop (median, p99, max) and the ratio of the maxima:
+a stall of the disk held the loop up for as long before the writer thread.
 """
 
 from __future__ import annotations
@@ -65,11 +72,32 @@ def _recorder(path: Path, frames, pose, durable: bool) -> None:
             rec.add_frame(k * 0.1, img, img, robot=[(k * 0.1, pose)])
 
 
+def _loop_waits(path: Path, frames, pose, rate: float, background: bool) -> np.ndarray:
+    """Seconds each add_frame held a loop handing out frames at ``rate`` per second."""
+    fixture = ROOT / "fixtures" / "stopgo-raw"
+    waits = []
+    rec = SessionRecorder(path, rig_path=fixture / "rig.yaml", marker_path=fixture / "marker.yaml",
+                          background=background)
+    next_t = time.perf_counter()
+    for k, img in enumerate(frames):
+        delay = next_t - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        next_t = max(next_t + 1.0 / rate, time.perf_counter())
+        t0 = time.perf_counter()
+        rec.add_frame(k / rate, img, img, robot=[(k / rate, pose)])
+        waits.append(time.perf_counter() - t0)
+    rec.close()
+    assert rec.n_frames == len(frames)
+    return np.array(waits)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--size", default="752x582")
     ap.add_argument("--dir", default=None, help="where to write (default: a temporary directory)")
+    ap.add_argument("--rate", type=float, default=30.0, help="frames per second handed out in the loop part")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
     frames = _frames(args.frames, (w, h))
@@ -91,11 +119,21 @@ def main(argv=None) -> int:
                 shutil.rmtree(out)
             rates[name] = best
             print(f"{name:<45} {best:8.1f} stereo frames/s ({w}x{h}, {args.frames} frames, best of 2)")
+        naive = rates["naive (imwrite + append, not crash-safe)"]
+        for name, r in rates.items():
+            print(f"ratio {name:<39} {r / naive:6.2f} x naive")
+        print(f"\nthe loop's wait per frame at {args.rate:g} frames/s, fsync ({args.frames} frames)")
+        worst = {}
+        for name, bg in (("written in the loop", False), ("writer thread (record's)", True)):
+            out = base / f"loop_{int(bg)}"
+            wt = _loop_waits(out, frames, pose, args.rate, bg)
+            shutil.rmtree(out)
+            worst[bg] = wt.max()
+            print(f"  {name:<26} median {1e3 * np.median(wt):7.2f} ms  p99 {1e3 * np.percentile(wt, 99):7.2f} ms  "
+                  f"max {1e3 * wt.max():7.2f} ms")
+        print(f"  ratio of the maxima (writer thread / in the loop) {worst[True] / worst[False]:.3f}")
     finally:
         shutil.rmtree(base, ignore_errors=True)
-    naive = rates["naive (imwrite + append, not crash-safe)"]
-    for name, r in rates.items():
-        print(f"ratio {name:<39} {r / naive:6.2f} x naive")
     return 0
 
 

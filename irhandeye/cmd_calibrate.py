@@ -149,7 +149,7 @@ def run(args) -> int:
             rec = SessionRecorder(args.session, rig_path=args.rig, marker_path=args.marker,
                                   description=args.description, rectified=args.rectified,
                                   metadata={"mode": cfg.mode, "robot": args.robot},
-                                  durable=not args.no_fsync)
+                                  durable=not args.no_fsync, background=True)
         for frame in capture_frames(feed, cameras, cfg, stop, progress=_say):
             n_frames += 1
             check_image_size(frame, rig, frame.index)

@@ -145,10 +145,12 @@ def open_inputs(args, prepare=None):
 def close_inputs(old_handlers, rec, feed, cameras) -> None:
     """End a live loop: signal handlers back, the session (if any), robot feed and cameras closed."""
     restore_handlers(old_handlers)
-    if rec is not None:
-        rec.close()
-    feed.close()
-    cameras.close()
+    try:
+        if rec is not None:
+            rec.close()  # writes the frames still queued; raises a write error of one of them
+    finally:
+        feed.close()
+        cameras.close()
 
 
 def stop_reason(stop, cfg, n_frames: int, cameras=None) -> str:
@@ -185,7 +187,7 @@ def run(args) -> int:
         rec = SessionRecorder(args.session, rig_path=args.rig, marker_path=args.marker,
                               description=args.description, rectified=args.rectified,
                               metadata={"mode": cfg.mode, "robot": args.robot},
-                              durable=not args.no_fsync)
+                              durable=not args.no_fsync, background=True)
 
     try:
         rig, marker, feed, cameras = open_inputs(args, prepare)

@@ -19,6 +19,16 @@ it is and has lost at most the frame that was being written:
 A frame row therefore never names an image that is not complete on disk, and
 never precedes the robot rows that give its pose. A robot row without its
 frame, or an image without its row, is harmless: readers ignore both.
+
+With ``background=True`` (``handeye record`` and ``calibrate --session``) step 2
+runs in one writer thread, frame after frame in their order, so the capture
+loop does not wait on the disk (an ``fsync`` can take 0.1-0.3 s on a busy
+disk). :meth:`SessionRecorder.add_frame` checks the frame and queues it; it
+waits only while the frames queued hold more than ``queue_bytes`` (then the
+disk is slower than the cameras). A write error is raised by the next
+``add_frame`` or by ``close``, which writes every queued frame first. A
+killed process loses the frames still queued (at most ``queue_bytes`` of
+them; a stop-and-go recording has rarely more than the one in flight).
 """
 
 from __future__ import annotations
@@ -27,6 +37,8 @@ from irhandeye.calib.errors import HandeyeError
 
 import datetime as _dt
 import os
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -55,14 +67,22 @@ def _write_atomic(path: Path, data: bytes, *, durable: bool) -> None:
     """Write ``data`` to ``path`` through an exclusive temporary file in the same directory."""
     from irhandeye.formats.files import write_bytes_atomic
 
-    write_bytes_atomic(path, data, str(path), fsync=durable)
+    try:
+        write_bytes_atomic(path, data, "session", fsync=durable)
+    except HandeyeError:
+        raise
+    except OSError as exc:  # a full disk: the file named (an fdopen'd write's error names none)
+        raise HandeyeError(f"session: {path}: cannot write: {exc.strerror or exc}") from None
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def _write_all(fd: int, data: bytes, path: Path) -> None:
     view = memoryview(data)
-    while view:
-        n = os.write(fd, view)
-        view = view[n:]
+    try:
+        while view:
+            n = os.write(fd, view)
+            view = view[n:]
+    except OSError as exc:
+        raise HandeyeError(f"session: {path}: cannot append: {exc.strerror or exc}") from None
 
 
 def _check_image(img, name: str) -> np.ndarray:
@@ -116,6 +136,11 @@ class SessionRecorder:
     durable : bool
         ``fsync`` every file before the next step (survives a power loss, not
         only a killed process). Default True.
+    background : bool
+        Write the frames in a writer thread (see the module's text). Default False.
+    queue_bytes : int
+        In the background: the image bytes queued before ``add_frame`` waits
+        (at least two frames are queued). Default 256 MiB.
 
     Raises
     ------
@@ -135,6 +160,8 @@ class SessionRecorder:
         rectified: bool = False,
         metadata: dict | None = None,
         durable: bool = True,
+        background: bool = False,
+        queue_bytes: int = 256 << 20,
     ) -> None:
         self.path = check_session_path(path)
         self._made_dir = not self.path.exists()
@@ -165,6 +192,12 @@ class SessionRecorder:
         self.n_frames = 0
         self.n_robot_rows = 0
         self._closed = False
+        self.background = bool(background)
+        self._queue_bytes = int(queue_bytes)
+        self._queued = 0  # frames accepted (written or queued)
+        self._jobs: queue.Queue | None = None  # the writer thread's, made at the first frame
+        self._writer: threading.Thread | None = None
+        self._failed: BaseException | None = None
 
     # -- robot rows -----------------------------------------------------
     def add_robot(self, t: float, gripper2base) -> None:
@@ -191,12 +224,12 @@ class SessionRecorder:
         self._pending_robot.append(robot_csv_line(t, pose))
         self._last_robot_t = t
 
-    def flush_robot(self) -> None:
+    def _flush_robot(self) -> None:
         """Write the queued robot rows now (one system call), fsync if durable."""
         self._check_open()
         if not self._pending_robot:
             return
-        _write_all(self._robot_fd, "".join(self._pending_robot).encode())
+        _write_all(self._robot_fd, "".join(self._pending_robot).encode(), self.path / "robot.csv")
         if self.durable:
             os.fsync(self._robot_fd)
         self.n_robot_rows += len(self._pending_robot)
@@ -221,9 +254,8 @@ class SessionRecorder:
         int
             The index of the frame written (0, 1, ...).
         """
-        import cv2
-
         self._check_open()
+        self._raise_failed()
         t = float(t)
         if not np.isfinite(t):
             raise HandeyeError(f"frame: t must be finite, got {t}")
@@ -233,8 +265,44 @@ class SessionRecorder:
         right = _check_image(right, "right")
         for t_r, pose in robot:
             self.add_robot(t_r, pose)
+        index = self._queued
+        self._queued += 1
+        self._last_frame_t = t
+        if not self.background:
+            self._write_frame(index, t, left, right, self._take_robot_lines())
+            return index
+        if self._jobs is None:
+            per_frame = max(left.nbytes + right.nbytes, 1)
+            self._jobs = queue.Queue(maxsize=max(2, self._queue_bytes // per_frame))
+            self._writer = threading.Thread(target=self._write_queued, name="session-writer")
+            self._writer.start()
+        # copies: a camera may hand out its buffers again
+        self._jobs.put((index, t, left.copy(), right.copy(), self._take_robot_lines()))
+        return index
 
-        index = self.n_frames
+    def _take_robot_lines(self) -> list[str]:
+        lines = list(self._pending_robot)
+        self._pending_robot.clear()
+        return lines
+
+    def _write_queued(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            if self._failed is None:
+                try:
+                    self._write_frame(*job)
+                except BaseException as exc:  # raised in the caller's thread by the next call
+                    self._failed = exc
+
+    def _raise_failed(self) -> None:
+        if self._failed is not None:
+            raise self._failed
+
+    def _write_frame(self, index: int, t: float, left, right, robot_lines) -> None:
+        import cv2
+
         names = []
         for side, img in (("left", left), ("right", right)):
             ok, buf = cv2.imencode(".png", img)
@@ -245,13 +313,15 @@ class SessionRecorder:
             names.append(f"frames/{name}")
         if self.durable:
             _fsync_dir(self.frames_dir)
-        self.flush_robot()
-        _write_all(self._frames_fd, frames_csv_line(t, names[0], names[1]).encode())
+        if robot_lines:
+            _write_all(self._robot_fd, "".join(robot_lines).encode(), self.path / "robot.csv")
+            if self.durable:
+                os.fsync(self._robot_fd)
+            self.n_robot_rows += len(robot_lines)
+        _write_all(self._frames_fd, frames_csv_line(t, names[0], names[1]).encode(), self.path / "frames.csv")
         if self.durable:
             os.fsync(self._frames_fd)
-        self._last_frame_t = t
         self.n_frames += 1
-        return index
 
     # -- life cycle -------------------------------------------------------
     def _check_open(self) -> None:
@@ -259,15 +329,23 @@ class SessionRecorder:
             raise HandeyeError(f"{self.path}: recorder is closed")
 
     def close(self) -> None:
-        """Write the queued robot rows and close the files (idempotent)."""
+        """Write the queued frames and robot rows and close the files (idempotent).
+
+        Raises the error of a frame the writer thread could not write (the frames
+        before it are on disk)."""
         if self._closed:
             return
+        if self._writer is not None:
+            self._jobs.put(None)
+            self._writer.join()  # interrupted (a second Ctrl-C): the thread goes on, the files stay open
         try:
-            self.flush_robot()
+            if self._failed is None:
+                self._flush_robot()
         finally:
             self._closed = True
             os.close(self._frames_fd)
             os.close(self._robot_fd)
+        self._raise_failed()
 
     def discard(self) -> None:
         """Close and remove what the constructor wrote, before any frame (the run could not start).
@@ -275,7 +353,7 @@ class SessionRecorder:
         The directory itself goes too if the recorder made it. Raises ``HandeyeError`` once a frame
         or a robot row has been recorded: those are never removed.
         """
-        if self.n_frames or self.n_robot_rows or self._pending_robot:
+        if self._queued or self.n_robot_rows or self._pending_robot:
             raise HandeyeError(f"{self.path}: holds recorded data, not discarded")
         self.close()
         for name in ("session.yaml", "rig.yaml", "marker.yaml", "frames.csv", "robot.csv"):

@@ -71,11 +71,13 @@ def _check_session(path: Path, *, complete_frames: int | None = None):
     return len(rows) - 1
 
 
-def test_layout_and_round_trip(tmp_path):
+@pytest.mark.parametrize("background", [False, True])
+def test_layout_and_round_trip(tmp_path, background):
     rig, marker = _inputs(tmp_path)
     out = tmp_path / "s"
     with SessionRecorder(out, rig_path=rig, marker_path=marker, description="a: b",
-                         metadata={"mode": "stopgo", "still_time": 0.5}) as rec:
+                         metadata={"mode": "stopgo", "still_time": 0.5}, background=background,
+                         queue_bytes=1) as rec:
         for i in range(5):
             left, right, pose = _frame(i)
             assert rec.add_frame(0.1 * i, left, right, robot=[(0.1 * i, pose)]) == i
@@ -122,7 +124,8 @@ CHILD = textwrap.dedent(
     sys.path.insert(0, {tests!r})
     from test_recorder import _frame
     from irhandeye.recorder import SessionRecorder
-    rec = SessionRecorder({out!r}, rig_path={rig!r}, marker_path={marker!r}, durable={durable})
+    rec = SessionRecorder({out!r}, rig_path={rig!r}, marker_path={marker!r}, durable={durable},
+                          background={background}, queue_bytes=1)
     i = 0
     while True:
         left, right, pose = _frame(i)
@@ -133,15 +136,15 @@ CHILD = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize("durable", [True, False])
-def test_sigkill_at_random_instants_leaves_a_valid_session(tmp_path, durable):
+@pytest.mark.parametrize("durable, background", [(True, False), (False, False), (True, True)])
+def test_sigkill_at_random_instants_leaves_a_valid_session(tmp_path, durable, background):
     rig, marker = _inputs(tmp_path)
     rng = np.random.default_rng(7)
     kills = 0
     for trial in range(3):
         out = tmp_path / f"killed{trial}"
         code = CHILD.format(tests=str(Path(__file__).parent), out=str(out), rig=str(rig),
-                            marker=str(marker), durable=durable)
+                            marker=str(marker), durable=durable, background=background)
         proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
         n_done = 0
         target = 3 + trial
@@ -155,8 +158,9 @@ def test_sigkill_at_random_instants_leaves_a_valid_session(tmp_path, durable):
         assert proc.returncode == -signal.SIGKILL
         kills += 1
         n = _check_session(out)
-        # everything reported done survived; at most the frame in flight was lost
-        assert n >= n_done
+        # everything reported done survived; at most the frame in flight was lost (in the
+        # background: also the frames queued, two at most with queue_bytes=1)
+        assert n >= n_done - (3 if background else 0)
     assert kills == 3
 
 
@@ -178,3 +182,54 @@ def test_discard_removes_what_the_recorder_wrote_and_only_before_any_frame(tmp_p
         rec.discard()
     rec.close()
     assert len((tmp_path / "t" / "frames.csv").read_text().splitlines()) == 2  # the frame is kept
+
+
+def test_background_writer_returns_before_the_disk_and_close_writes_every_frame(tmp_path, monkeypatch):
+    """add_frame queues while the writer thread is held in a directory sync; close waits for it."""
+    import threading
+
+    import irhandeye.recorder as recorder
+
+    rig, marker = _inputs(tmp_path)
+    out = tmp_path / "s"
+    rec = SessionRecorder(out, rig_path=rig, marker_path=marker, background=True)
+    gate = threading.Event()
+    sync = recorder._fsync_dir
+    monkeypatch.setattr(recorder, "_fsync_dir", lambda path: (gate.wait(30), sync(path)))
+    for i in range(3):
+        left, right, pose = _frame(i)
+        assert rec.add_frame(0.1 * i, left, right, robot=[(0.1 * i, pose)]) == i
+    assert rec.n_frames == 0  # nothing written yet: the writer waits on the disk, the caller did not
+    assert (out / "frames.csv").read_text().splitlines() == ["t,left,right"]
+    gate.set()
+    rec.close()
+    assert rec.n_frames == 3 and rec.n_robot_rows == 3
+    assert _check_session(out, complete_frames=3) == 3
+
+
+def test_background_write_error_is_raised_by_the_next_call_and_keeps_the_frames_before(tmp_path):
+    import shutil
+
+    rig, marker = _inputs(tmp_path)
+    out = tmp_path / "s"
+    rec = SessionRecorder(out, rig_path=rig, marker_path=marker, background=True)
+    left, right, pose = _frame(0)
+    rec.add_frame(0.0, left, right, robot=[(0.0, pose)])
+    deadline = time.monotonic() + 30
+    while rec.n_frames < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    shutil.rmtree(out / "frames")  # the disk goes away under the writer
+    left, right, pose = _frame(1)
+    rec.add_frame(0.1, left, right, robot=[(0.1, pose)])
+    with pytest.raises(ValueError, match="session: .*frames does not exist"):
+        t = 0.1
+        while time.monotonic() < deadline:  # raised by the first call after the writer failed
+            t += 0.1
+            rec.add_frame(t, left, right)
+            time.sleep(0.01)
+    with pytest.raises(ValueError, match="frames does not exist"):  # and by close, which closes the files still
+        rec.close()
+    with pytest.raises(ValueError, match="closed"):
+        rec.add_frame(99.0, left, right)
+    rows = (out / "frames.csv").read_text().splitlines()
+    assert rows == ["t,left,right", "0.0,frames/000000_left.png,frames/000000_right.png"]
