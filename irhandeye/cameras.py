@@ -16,6 +16,17 @@ Image sequences
     says which image and why (:class:`DamagedFrame`), and the sequence goes on
     with the next image. ``CAP_IMAGES`` would instead end the sequence there.
 
+Device settings
+    A device or a stream is asked for the rig's image size
+    (``CAP_PROP_FRAME_WIDTH``/``HEIGHT``, from ``rig.yaml``) and for the
+    settings given as ``NAME=VALUE`` (:data:`CAMERA_SETTINGS`; ``record``'s and
+    ``calibrate``'s ``--camera-set``): an IR rig wants a fixed short exposure,
+    no auto exposure and no gain. ``fourcc`` is set first, then the size, then
+    the rest in their order. Each value is read back; one the backend refuses or
+    reads back otherwise is a line in :attr:`StereoCameras.notes` (the values are
+    the backend's: V4L2 passes the driver's own, ``auto_exposure=1`` is manual there). An
+    image sequence or a video file takes no settings (an error names it).
+
 Devices and videos
     Both cameras are ``grab()``-ed before either is ``retrieve()``-d, which
     keeps the two exposures as close as the drivers allow; hardware-triggered
@@ -36,8 +47,88 @@ import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
 
-__all__ = ["DamagedFrame", "ImageSequence", "MAX_DAMAGED_IN_A_ROW", "StereoCameras",
-           "open_camera"]
+__all__ = ["CAMERA_SETTINGS", "DamagedFrame", "ImageSequence", "MAX_DAMAGED_IN_A_ROW", "StereoCameras",
+           "apply_settings", "open_camera", "parse_camera_settings"]
+
+#: ``--camera-set NAME=VALUE`` names: OpenCV's ``CAP_PROP_*`` of each.
+CAMERA_SETTINGS = {
+    "fourcc": cv2.CAP_PROP_FOURCC,
+    "width": cv2.CAP_PROP_FRAME_WIDTH,
+    "height": cv2.CAP_PROP_FRAME_HEIGHT,
+    "fps": cv2.CAP_PROP_FPS,
+    "exposure": cv2.CAP_PROP_EXPOSURE,
+    "auto_exposure": cv2.CAP_PROP_AUTO_EXPOSURE,
+    "gain": cv2.CAP_PROP_GAIN,
+    "brightness": cv2.CAP_PROP_BRIGHTNESS,
+    "contrast": cv2.CAP_PROP_CONTRAST,
+    "gamma": cv2.CAP_PROP_GAMMA,
+    "sharpness": cv2.CAP_PROP_SHARPNESS,
+    "backlight": cv2.CAP_PROP_BACKLIGHT,
+    "focus": cv2.CAP_PROP_FOCUS,
+    "autofocus": cv2.CAP_PROP_AUTOFOCUS,
+    "buffersize": cv2.CAP_PROP_BUFFERSIZE,
+    "convert_rgb": cv2.CAP_PROP_CONVERT_RGB,
+}
+_ORDER = {"fourcc": 0, "width": 1, "height": 1}  # the mode first: a size may exist only in some fourcc
+
+
+def parse_camera_settings(items, option: str = "--camera-set") -> list[tuple[str, float]]:
+    """``NAME=VALUE`` strings as ``[(name, value)]`` in the order they are applied.
+
+    ``fourcc`` takes a four-character code (``MJPG``, ``GREY``, ``Y16 ``), every
+    other name a number. A name given twice keeps its last value.
+
+    Raises
+    ------
+    HandeyeError
+        An item that is not ``NAME=VALUE``, an unknown name, or a value of the wrong kind.
+    """
+    out: dict[str, float] = {}
+    for item in items or ():
+        name, sep, value = str(item).partition("=")
+        name = name.strip().lower()
+        if not sep or not name:
+            raise HandeyeError(f"{option} {item!r}: expected NAME=VALUE, e.g. exposure=-6")
+        if name not in CAMERA_SETTINGS:
+            raise HandeyeError(f"{option} {item!r}: unknown setting {name!r}; expected one of "
+                               f"{', '.join(CAMERA_SETTINGS)}")
+        if name == "fourcc":
+            if len(value) != 4 or not value.isascii():
+                raise HandeyeError(f"{option} {item!r}: expected a four-character code such as MJPG")
+            out[name] = float(cv2.VideoWriter_fourcc(*value))
+            continue
+        try:
+            v = float(value)
+        except ValueError:
+            v = float("nan")
+        if not np.isfinite(v):
+            raise HandeyeError(f"{option} {item!r}: expected a number, got {value!r}")
+        out[name] = v
+    return sorted(out.items(), key=lambda kv: _ORDER.get(kv[0], 2))
+
+
+def _shown(name: str, v: float) -> str:
+    if name == "fourcc":
+        code = int(v)
+        return "".join(chr((code >> (8 * k)) & 0xFF) for k in range(4)) if code > 0 else str(code)
+    return f"{v:g}"
+
+
+def apply_settings(cap, settings, where: str) -> list[str]:
+    """Set ``[(name, value)]`` on a ``cv2.VideoCapture``; return a line for each one not taken.
+
+    A setting is taken when ``set`` succeeds and ``get`` reads the value back
+    (within 1e-6 of it; ``fps`` within 1 %: drivers round it)."""
+    notes = []
+    for name, v in settings:
+        prop = CAMERA_SETTINGS[name]
+        ok = bool(cap.set(prop, v))
+        got = float(cap.get(prop))
+        tol = 0.01 * abs(v) if name == "fps" else 1e-6 * max(1.0, abs(v))
+        if not ok or not abs(got - v) <= tol:
+            notes.append(f"{where}: {name}={_shown(name, v)} not taken by the backend "
+                         f"({'refused' if not ok else 'reads back ' + _shown(name, got)})")
+    return notes
 
 #: Largest image file of a sequence read, bytes (a 1280x1024 16-bit PNG is under 3 MB).
 #: Damaged frames in a row after which the cameras are taken as ended.
@@ -203,6 +294,11 @@ class StereoCameras:
         Frames to grab and drop before each stop-and-go capture, so that a
         device's buffer does not hand out a frame taken while moving. Use 0
         for image sequences (every image is a frame to keep).
+    size : (int, int), optional
+        ``(width, height)`` to ask of a device or a stream (the rig's), unless
+        ``settings`` give ``width``/``height``.
+    settings : list of (name, value)
+        From :func:`parse_camera_settings`; for devices and streams only.
 
     Attributes
     ----------
@@ -212,20 +308,27 @@ class StereoCameras:
         One line per damaged pair (:class:`DamagedFrame`'s message).
     end_reason : str
         Why the cameras ended (empty while they go on).
+    notes : list of str
+        The settings a device did not take (:func:`apply_settings`).
     live : bool
         A camera is a device or a stream (its frames come at their own pace,
         and the driver keeps those not read yet), not an image sequence or a
         video file.
     """
 
-    def __init__(self, left: str, right: str, *, discard: int = 0) -> None:
+    def __init__(self, left: str, right: str, *, discard: int = 0, size=None, settings=()) -> None:
         self.left_src, self.right_src = str(left), str(right)
         self.discard = int(discard)
+        self.notes: list[str] = []
         self._left = open_camera(left, "left camera")
         try:
             self._right = open_camera(right, "right camera")
-        except OSError:
+            for name, cam in (("left", self._left), ("right", self._right)):
+                self._configure(cam, f"{name} camera", size, list(settings))
+        except BaseException:
             self._left.release()
+            if hasattr(self, "_right"):
+                self._right.release()
             raise
         self.live = bool(getattr(self._left, "live", True) or getattr(self._right, "live", True))
         self.frames_read = 0
@@ -233,6 +336,22 @@ class StereoCameras:
         self.damaged: list[str] = []
         self.end_reason = ""
         self._damaged_in_a_row = 0
+
+    def _configure(self, cam, name: str, size, settings) -> None:
+        if not isinstance(cam, _Capture) or not cam.live:
+            if settings:
+                kind = "an image sequence" if isinstance(cam, ImageSequence) else "a video file"
+                raise HandeyeError(f"--camera-set: {name} {cam.where!r} is {kind}: settings are for "
+                                   "devices and streams")
+            return
+        if size is not None and not {"width", "height"} & {n for n, _ in settings}:
+            w, h = (int(v) for v in size)
+            if (cam._cap.get(cv2.CAP_PROP_FRAME_WIDTH), cam._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (w, h):
+                w = h = None  # already so (a stream, most often, that takes no size)
+            k = next((i for i, (n, _) in enumerate(settings) if n != "fourcc"), len(settings))
+            if w is not None:
+                settings[k:k] = [("width", float(w)), ("height", float(h))]  # after a fourcc
+        self.notes += apply_settings(cam._cap, settings, f"{name} {cam.where}")
 
     def read(self, *, flush: bool = False):
         """Return ``(left, right, received)``, or None when a source has no more frames.

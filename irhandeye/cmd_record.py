@@ -48,6 +48,10 @@ def add_capture_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--discard", type=int, default=None, metavar="N",
                    help="stopgo: frames to drop before each capture (default 2 for devices, "
                         "0 for image sequences and files)")
+    c.add_argument("--camera-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a device setting for both cameras, repeatable: exposure, auto_exposure, gain, fps, "
+                        "fourcc (MJPG, GREY), convert_rgb, ... (OpenCV's CAP_PROP_*; the size is the rig's); "
+                        "a value the driver does not take is said")
     c.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N frames")
     c.add_argument("--timeout", type=float, default=2.0, metavar="S",
                    help="robot: seconds without a sample before giving up (default 2)")
@@ -120,7 +124,7 @@ def open_inputs(args, prepare=None):
     ``prepare(rig, marker)``, if given, runs before cameras and robot are opened
     (work that must not hold up the first frames).
     """
-    from irhandeye.cameras import StereoCameras
+    from irhandeye.cameras import StereoCameras, parse_camera_settings
     from irhandeye.robot_feed import RobotFeed
     from irhandeye.robot.sources import open_source
     from irhandeye.vision.marker import load_marker
@@ -128,11 +132,14 @@ def open_inputs(args, prepare=None):
 
     timeout = check_timeout(args)
     discard = default_discard(args)
+    settings = parse_camera_settings(args.camera_set)
     rig = load_rig(args.rig, rectified=args.rectified)
     marker = load_marker(args.marker)
     if prepare is not None:
         prepare(rig, marker)
-    cameras = StereoCameras(args.left, args.right, discard=discard)
+    cameras = StereoCameras(args.left, args.right, discard=discard, size=rig.image_size, settings=settings)
+    for line in cameras.notes:
+        print(f"warning: {line}", file=sys.stderr, flush=True)
     try:
         source = open_source(args.robot, timeout=timeout)
     except BaseException:

@@ -1083,6 +1083,7 @@ def _gen_record_calibrate():
             "--max-frames": ["0", "-1"],
             "--discard": ["-1", "1000000000"],
             "--mode": ["sometimes"],
+            "--camera-set": ["exposure", "shutter=1", "gain=nan", "fourcc=MJPEG", "exposure=-6"],  # the last: a sequence
         }
         for opt, values in bad_opts.items():
             for v in values if cmd == "record" else values[:1]:

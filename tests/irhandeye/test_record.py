@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from irhandeye.calib.errors import HandeyeError
 from irhandeye.cameras import DamagedFrame, StereoCameras, open_camera
 from irhandeye.capture import LoopConfig, StopFlag, capture_frames
 from irhandeye.robot_feed import RobotFeed
@@ -623,3 +624,47 @@ def test_record_checks_the_session_directory_before_opening_anything(tmp_path, c
         assert len(err) == 1 and str(session) in err[0] and match in err[0], err
         assert time.monotonic() - t0 < 10
     assert (tmp_path / "full" / "keep.txt").read_text() == "mine" and (tmp_path / "afile").read_text() == "mine"
+
+
+def test_camera_settings_are_parsed_in_the_order_they_are_applied():
+    from irhandeye.cameras import parse_camera_settings
+
+    got = parse_camera_settings(["exposure=-6", "fourcc=MJPG", "gain=0", "AUTO_EXPOSURE=1", "gain=2"])
+    assert [n for n, _ in got] == ["fourcc", "exposure", "gain", "auto_exposure"]  # the mode first
+    assert dict(got)["fourcc"] == cv2.VideoWriter_fourcc(*"MJPG") and dict(got)["gain"] == 2.0
+    for bad, why in (("exposure", "NAME=VALUE"), ("=3", "NAME=VALUE"), ("shutter=3", "unknown setting 'shutter'"),
+                     ("gain=high", "expected a number"), ("gain=nan", "expected a number"),
+                     ("fourcc=MJPEG", "four-character")):
+        with pytest.raises(HandeyeError, match=why):
+            parse_camera_settings([bad])
+
+
+def test_a_setting_the_backend_does_not_take_is_said(tmp_path):
+    """A video file's backend takes no exposure and no size: each setting is a line, read back from OpenCV."""
+    from irhandeye.cameras import apply_settings
+
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (32, 24))
+    for k in range(3):
+        w.write(np.full((24, 32, 3), 40 * k, np.uint8))
+    w.release()
+    cap = cv2.VideoCapture(str(video))
+    try:
+        notes = apply_settings(cap, [("width", 64.0), ("exposure", -6.0)], "left camera 0")
+    finally:
+        cap.release()
+    assert len(notes) == 2, notes
+    assert notes[0].startswith("left camera 0: width=64 not taken by the backend")
+    assert "exposure=-6" in notes[1]
+
+
+def test_camera_settings_on_an_image_sequence_are_refused(tmp_path):
+    _write_sequence(tmp_path, 2, np.uint8)
+    pattern = str(tmp_path / "%06d_left.png")
+    with pytest.raises(HandeyeError, match=r"--camera-set: left camera .* is an image sequence"):
+        StereoCameras(pattern, pattern, settings=[("exposure", -6.0)])
+    cams = StereoCameras(pattern, pattern, size=(10, 10))  # the rig's size is not asked of a sequence
+    try:
+        assert cams.notes == [] and cams.read()[0].shape == (24, 32)
+    finally:
+        cams.close()
