@@ -19,6 +19,9 @@ from irhandeye.vision.marker import load_marker, make_marker, write_marker_yaml
 from irhandeye.vision.pose import kabsch
 
 
+#: one worker: the module's rendered fixture is built once, not once per worker
+pytestmark = pytest.mark.xdist_group("cli-marker")
+
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     root = tmp_path_factory.mktemp("marker")

@@ -15,6 +15,9 @@ from irhandeye.vision.rig import load_rig
 BOARD = "chessboard:9x6:25"
 
 
+#: one worker: the module's rendered fixture is built once, not once per worker
+pytestmark = pytest.mark.xdist_group("cli-rig")
+
 @pytest.fixture(scope="module")
 def board_dir(tmp_path_factory):
     """8 pairs of a 9x6 chessboard, 480x360, rendered by the command itself."""

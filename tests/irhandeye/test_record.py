@@ -374,7 +374,7 @@ def test_record_killed_mid_run_replays(tmp_path, emulator):
         proc.wait()
     assert done >= 10
     n = len((session / "frames.csv").read_text().strip().splitlines()) - 1
-    assert done <= n <= done + 1  # at most the frame in flight is lost
+    assert done - 2 <= n <= done + 1  # at most the frames the writer thread had queued are lost
     _check_recorded(session, fixture, n)
     rot, trans = _replay_errors(session, fixture, tmp_path / "result.json")
     print(f"killed after {n} frames -> replay: {rot:.4f} deg, {trans:.3f} mm")

@@ -14,6 +14,9 @@ from irhandeye.vision.stereo_calibration import calibrate_stereo, coverage, dete
 BOARD = "chessboard:9x6:25"
 
 
+#: one worker: the module's rendered fixture is built once, not once per worker
+pytestmark = pytest.mark.xdist_group("stereo-calibration")
+
 @pytest.fixture(scope="module")
 def pairs(tmp_path_factory):
     """16 rendered pairs of a 9x6 chessboard, 640x480, through the distorted default rig."""
