@@ -35,11 +35,24 @@ Devices and videos
     damaged frame. After :data:`MAX_DAMAGED_IN_A_ROW` damaged frames in a row
     the cameras end (a source that only gives damaged frames would otherwise
     loop for ever).
+
+Live cameras: grabber threads
+    When both sources are devices or streams, a thread per camera grabs its
+    frames as they come, from the opening on, and stamps each when it is
+    grabbed (each thread keeps its own backend's buffer empty); ``read`` hands
+    out the newest frame of each, both newer than the last pair, stamped with
+    the later of the two times. A consumer that holds the loop up (a slow
+    disk, tracking each frame) then misses the frames of that time instead of
+    receiving them later from a driver's buffer, stamped on arrival, so late.
+    ``read(flush=True)`` (a stop-and-go capture) takes a pair grabbed after
+    the call, after ``discard`` more. A source that gives no frame for
+    :data:`LIVE_SILENCE_S` seconds ends the cameras.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import cv2
@@ -133,6 +146,8 @@ def apply_settings(cap, settings, where: str) -> list[str]:
 #: Largest image file of a sequence read, bytes (a 1280x1024 16-bit PNG is under 3 MB).
 #: Damaged frames in a row after which the cameras are taken as ended.
 MAX_DAMAGED_IN_A_ROW = 10
+#: Live cameras: seconds without a new pair after which they are taken as ended.
+LIVE_SILENCE_S = 10.0
 
 
 class DamagedFrame(Exception):
@@ -283,6 +298,69 @@ def _to_grey(img) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+class _Grabber:
+    """A grabber thread per live source: the newest frame of each, stamped when it was grabbed.
+
+    One thread per camera: each drains its own backend's buffer as frames come
+    (two sources opened one after the other buffer different numbers of frames,
+    and one thread grabbing both in turn would keep that lag for ever)."""
+
+    def __init__(self, left, right) -> None:
+        self._cams = (left, right)
+        self._cond = threading.Condition()
+        self._newest = [None, None]  # per camera: (seq, image or None, received, why damaged)
+        self._ended = ""
+        self._stop = False
+        self._threads = [threading.Thread(target=self._run, args=(k,), name=f"camera-grabber-{k}", daemon=True)
+                         for k in (0, 1)]
+        for t in self._threads:
+            t.start()
+
+    def _run(self, k: int) -> None:
+        cam, name, seq = self._cams[k], ("left", "right")[k], 0
+        while not self._stop:
+            ok = cam.grab()
+            received = time.monotonic()
+            if not ok:
+                with self._cond:
+                    self._ended = self._ended or (f"{name} camera {cam.where}: no frame (end of the stream or "
+                                                  "the device stopped)")
+                    self._cond.notify_all()
+                return
+            img, why = None, ""
+            try:
+                img = _to_grey(cam.retrieve())
+            except _Unusable as exc:
+                where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
+                why = f"{name} camera: {where}{exc}"
+            seq += 1
+            with self._cond:
+                self._newest[k] = (seq, img, received, why)
+                self._cond.notify_all()
+
+    def take(self, after, timeout: float):
+        """The newest frame of each camera, both newer than ``after`` (their seqs):
+        ``((seq_l, seq_r), left, right, received, why damaged)`` with ``received`` the later
+        stamp, or ``(None, why ended)`` once a source ended or was silent for ``timeout`` s."""
+        def ready():
+            return all(n is not None and n[0] > a for n, a in zip(self._newest, after))
+
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._ended or ready(), timeout):
+                return None, f"no frame for {timeout:g} s"
+            if not ready():
+                return None, self._ended
+            (sl, il, rl, wl), (sr, ir, rr, wr) = self._newest
+            return (sl, sr), il, ir, max(rl, rr), "; ".join(w for w in (wl, wr) if w)
+
+    def stop(self) -> bool:
+        """Stop grabbing; True once the threads have ended (a grab may block a frame period)."""
+        self._stop = True
+        for t in self._threads:
+            t.join(2.0)
+        return not any(t.is_alive() for t in self._threads)
+
+
 class StereoCameras:
     """Two camera sources read as one stereo pair; see the module docstring.
 
@@ -331,6 +409,11 @@ class StereoCameras:
                 self._right.release()
             raise
         self.live = bool(getattr(self._left, "live", True) or getattr(self._right, "live", True))
+        #: both are devices or streams: a grabber thread stamps each pair when it is grabbed
+        self.grabbing = all(isinstance(c, _Capture) and c.live for c in (self._left, self._right))
+        # started now: it drains what a stream's backend buffered while it opened
+        self._grabber = _Grabber(self._left, self._right) if self.grabbing else None
+        self._taken = (0, 0)
         self.frames_read = 0
         self.frames_damaged = 0
         self.damaged: list[str] = []
@@ -366,28 +449,34 @@ class StereoCameras:
         """
         if self.end_reason:
             return None
-        if flush:
-            for _ in range(self.discard):
-                self._left.grab()
-                self._right.grab()
-        ok_l = self._left.grab()
-        ok_r = self._right.grab()
-        received = time.monotonic()
-        if not (ok_l and ok_r):
-            ended = [(name, cam) for name, cam, ok in (("left", self._left, ok_l), ("right", self._right, ok_r))
-                     if not ok]
-            what = "; ".join(f"{name} camera: no image {cam.where}" if isinstance(cam, ImageSequence)
-                             else f"{name} camera {cam.where}: no frame (end of the video or the device stopped)"
-                             for name, cam in ended)
-            self.end_reason = f"{what} after {self.frames_read} frames"
-            return None
-        images, why = [], []
-        for name, cam in (("left", self._left), ("right", self._right)):
-            try:
-                images.append(_to_grey(cam.retrieve()))
-            except _Unusable as exc:
-                where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
-                why.append(f"{name} camera: {where}{exc}")
+        if self.grabbing:
+            got = self._take_grabbed(flush)
+            if got is None:
+                return None
+            images, received, why = got
+        else:
+            if flush:
+                for _ in range(self.discard):
+                    self._left.grab()
+                    self._right.grab()
+            ok_l = self._left.grab()
+            ok_r = self._right.grab()
+            received = time.monotonic()
+            if not (ok_l and ok_r):
+                ended = [(name, cam) for name, cam, ok in (("left", self._left, ok_l), ("right", self._right, ok_r))
+                         if not ok]
+                what = "; ".join(f"{name} camera: no image {cam.where}" if isinstance(cam, ImageSequence)
+                                 else f"{name} camera {cam.where}: no frame (end of the video or the device stopped)"
+                                 for name, cam in ended)
+                self.end_reason = f"{what} after {self.frames_read} frames"
+                return None
+            images, why = [], []
+            for name, cam in (("left", self._left), ("right", self._right)):
+                try:
+                    images.append(_to_grey(cam.retrieve()))
+                except _Unusable as exc:
+                    where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
+                    why.append(f"{name} camera: {where}{exc}")
         if why:
             index = self.frames_read + self.frames_damaged
             self.frames_damaged += 1
@@ -402,7 +491,27 @@ class StereoCameras:
         self.frames_read += 1
         return images[0], images[1], received
 
+    def _take_grabbed(self, flush: bool):
+        """``(images, received, why damaged)`` from the grabber thread, or None (``end_reason`` set)."""
+        asked = time.monotonic()
+        skip = self.discard if flush else 0
+        while True:
+            got = self._grabber.take(self._taken, LIVE_SILENCE_S)
+            if got[0] is None:
+                self.end_reason = f"{got[1]} after {self.frames_read} frames"
+                return None
+            seq, left, right, received, why = got
+            self._taken = seq
+            if flush and received <= asked:
+                continue  # grabbed before the capture was asked for (the robot may have been moving)
+            if skip > 0:
+                skip -= 1
+                continue
+            return [left, right], received, [why] if why else []
+
     def close(self) -> None:
+        if self._grabber is not None and not self._grabber.stop():
+            return  # a grab still blocks: the process's exit releases the devices
         self._left.release()
         self._right.release()
 

@@ -55,7 +55,8 @@ class StopFlag:
 
 
 #: Continuous mode, live cameras: a consumer holding a frame longer than this many frame periods
-#: (``1 / --rate``) is said: the driver's kept frames then arrive late, each stamped on arrival.
+#: (``1 / --rate``) is said: the camera frames of that time are lost (the grabber thread's; without
+#: it a driver's kept frames would arrive late, each stamped on arrival).
 HELD_UP_PERIODS = 3.0
 
 #: Ranges of the capture settings, (low, high, unit, what the bound stands for). Beyond them a value
@@ -306,9 +307,11 @@ def _continuous(feed, cameras, cfg, stop, say):
         if held > HELD_UP_PERIODS * period and getattr(cameras, "live", False):
             held_up += 1
             if time.monotonic() - held_up_said > 10.0:
+                lost = ("the camera frames of that time are not used" if getattr(cameras, "grabbing", False)
+                        else "the frames a device kept meanwhile arrive stamped late")
                 say(f"the loop was held up {held:.2f} s after frame {index + 1} ({held_up} time"
-                    f"{'s' if held_up > 1 else ''} so far; a slow write or frame processing): the frames "
-                    "a device kept meanwhile arrive stamped late; use --no-fsync, a faster disk or a lower --rate")
+                    f"{'s' if held_up > 1 else ''} so far; a slow write or frame processing): {lost}; "
+                    "use --no-fsync, a faster disk or a lower --rate")
                 held_up_said = time.monotonic()
         if rows:
             logged_t = rows[-1].t

@@ -668,3 +668,77 @@ def test_camera_settings_on_an_image_sequence_are_refused(tmp_path):
         assert cams.notes == [] and cams.read()[0].shape == (24, 32)
     finally:
         cams.close()
+
+
+# ---------------------------------------------------------------------------
+# live cameras: a real MJPEG stream over HTTP, read by OpenCV's FFmpeg backend
+# ---------------------------------------------------------------------------
+from mjpeg_stream import MJPEGStream, frame_number  # noqa: E402
+
+
+def _stream_cameras(stream, **kw):
+    cams = StereoCameras(stream.url, stream.url, **kw)
+    assert cams.live and cams.grabbing
+    return cams
+
+
+def test_live_pairs_are_stamped_when_grabbed_not_when_a_held_up_loop_reads_them():
+    """A consumer that holds the loop 0.6 s at 20 frames/s: the next pair is the newest, stamped
+    when it came (not a frame of the backend's buffer stamped 0.6 s late)."""
+    stream = MJPEGStream(fps=20.0)
+    try:
+        cams = _stream_cameras(stream)
+        try:
+            time.sleep(0.5)  # what the backend buffered while opening is drained
+            got, k = [], int((time.monotonic() - stream.start) * 20.0)
+            for i in range(8):
+                left, right, received = cams.read()
+                k = frame_number(left, k)
+                assert frame_number(right, k) == k  # a pair: the same slot of both connections
+                got.append((k, received))
+                if i == 3:
+                    time.sleep(0.6)
+        finally:
+            cams.close()
+    finally:
+        stream.close()
+    late = [received - stream.sent[k] for k, received in got]
+    assert max(late) < 0.1, late  # a frame period or two: grab and decode
+    ks = [k for k, _ in got]
+    assert ks == sorted(set(ks)) and ks[4] - ks[3] >= 10, ks  # the frames of the hold-up are not used
+
+
+def test_a_live_stop_and_go_capture_takes_a_pair_grabbed_after_it_was_asked():
+    stream = MJPEGStream(fps=20.0)
+    try:
+        cams = _stream_cameras(stream, discard=1)
+        try:
+            time.sleep(0.3)
+            cams.read()
+            time.sleep(0.3)  # pairs pile up meanwhile: none of them is taken
+            asked = time.monotonic()
+            left, _, received = cams.read(flush=True)
+        finally:
+            cams.close()
+    finally:
+        stream.close()
+    k = frame_number(left, int((received - stream.start) * 20.0))
+    assert received > asked and stream.sent[k] > asked  # sent after the call, and one more discarded
+    assert 0.04 < received - asked < 0.3
+
+
+def test_a_live_stream_that_ends_ends_the_cameras():
+    stream = MJPEGStream(fps=40.0, frames=int(40 * 0.8))
+    try:
+        cams = _stream_cameras(stream)
+        try:
+            n = 0
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and cams.read() is not None:
+                n += 1
+            assert cams.read() is None
+        finally:
+            cams.close()
+    finally:
+        stream.close()
+    assert n >= 1 and "no frame" in cams.end_reason and stream.url in cams.end_reason, cams.end_reason
