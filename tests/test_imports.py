@@ -8,6 +8,7 @@ until the function runs), not from what one run happens to import.
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -85,6 +86,12 @@ def import_graph(root: Path = ROOT, packages=PACKAGES) -> dict[str, set[str]]:
     return graph
 
 
+@functools.lru_cache(maxsize=None)
+def project_graph() -> dict[str, set[str]]:
+    """:func:`import_graph` of this project, parsed once per process (1.5 s: every source file)."""
+    return import_graph()
+
+
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     """One import cycle as ``[a, b, ..., a]``, or None (iterative depth-first search)."""
     state: dict[str, int] = {}  # 1: on the current path, 2: done
@@ -127,11 +134,11 @@ def test_function_level_and_relative_imports_are_edges(tmp_path):
     graph = import_graph(tmp_path, ("pkg",))
     assert graph["pkg.sources"] == {"pkg", "pkg.ur"} and graph["pkg.ur"] == {"pkg", "pkg.sources"}
     assert find_cycle(graph) == ["pkg.sources", "pkg.ur", "pkg.sources"]
-    assert "irhandeye.robot.ur" in import_graph()["irhandeye.robot.sources"]  # the factory imports every source
+    assert "irhandeye.robot.ur" in project_graph()["irhandeye.robot.sources"]  # the factory imports every source
 
 
 def test_no_import_cycle():
-    cycle = find_cycle(import_graph())
+    cycle = find_cycle(project_graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
@@ -139,7 +146,7 @@ def test_the_stages_import_one_way():
     """calib imports neither vision, robot nor the file formats; the formats import of calib only its
     error and transforms, and no other stage; no stage imports the command line; a source never
     imports the URL factory that opens it."""
-    graph = import_graph()
+    graph = project_graph()
     for mod, targets in graph.items():
         top = {stage(t) for t in targets if t != "irhandeye"}
         if stage(mod) == "calib":
@@ -194,7 +201,7 @@ def test_each_module_imports_on_its_own_in_a_fresh_interpreter():
 
 @pytest.mark.parametrize("mod", ["irhandeye.robot.ur", "irhandeye.robot.serial_source", "irhandeye.robot.sim_source"])
 def test_each_source_imports_only_the_base_of_robot(mod):
-    graph = import_graph()
+    graph = project_graph()
     assert {t for t in graph[mod] if t.startswith("irhandeye.robot.")} <= {"irhandeye.robot.base", "irhandeye.robot.replay", "irhandeye.robot.track"}
 
 
