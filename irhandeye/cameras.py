@@ -298,6 +298,15 @@ def _to_grey(img) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+def _retrieve_grey(cam, name: str):
+    """``(image, "")`` of a grabbed frame, or ``(None, why)`` when it cannot be used."""
+    try:
+        return _to_grey(cam.retrieve()), ""
+    except _Unusable as exc:
+        where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
+        return None, f"{name} camera: {where}{exc}"
+
+
 class _Grabber:
     """A grabber thread per live source: the newest frame of each, stamped when it was grabbed.
 
@@ -327,12 +336,7 @@ class _Grabber:
                                                   "the device stopped)")
                     self._cond.notify_all()
                 return
-            img, why = None, ""
-            try:
-                img = _to_grey(cam.retrieve())
-            except _Unusable as exc:
-                where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
-                why = f"{name} camera: {where}{exc}"
+            img, why = _retrieve_grey(cam, name)
             seq += 1
             with self._cond:
                 self._newest[k] = (seq, img, received, why)
@@ -340,8 +344,8 @@ class _Grabber:
 
     def take(self, after, timeout: float):
         """The newest frame of each camera, both newer than ``after`` (their seqs):
-        ``((seq_l, seq_r), left, right, received, why damaged)`` with ``received`` the later
-        stamp, or ``(None, why ended)`` once a source ended or was silent for ``timeout`` s."""
+        ``((seq_l, seq_r), left, right, earlier stamp, later stamp, why damaged)``, or
+        ``(None, why ended)`` once a source ended or was silent for ``timeout`` s."""
         def ready():
             return all(n is not None and n[0] > a for n, a in zip(self._newest, after))
 
@@ -351,7 +355,7 @@ class _Grabber:
             if not ready():
                 return None, self._ended
             (sl, il, rl, wl), (sr, ir, rr, wr) = self._newest
-            return (sl, sr), il, ir, max(rl, rr), "; ".join(w for w in (wl, wr) if w)
+            return (sl, sr), il, ir, min(rl, rr), max(rl, rr), "; ".join(w for w in (wl, wr) if w)
 
     def stop(self) -> bool:
         """Stop grabbing; True once the threads have ended (a grab may block a frame period)."""
@@ -470,13 +474,8 @@ class StereoCameras:
                                  for name, cam in ended)
                 self.end_reason = f"{what} after {self.frames_read} frames"
                 return None
-            images, why = [], []
-            for name, cam in (("left", self._left), ("right", self._right)):
-                try:
-                    images.append(_to_grey(cam.retrieve()))
-                except _Unusable as exc:
-                    where = "" if str(exc).startswith(cam.where) else f"{cam.where}: "
-                    why.append(f"{name} camera: {where}{exc}")
+            got = [_retrieve_grey(cam, name) for name, cam in (("left", self._left), ("right", self._right))]
+            images, why = [g[0] for g in got], [g[1] for g in got if g[1]]
         if why:
             index = self.frames_read + self.frames_damaged
             self.frames_damaged += 1
@@ -500,10 +499,10 @@ class StereoCameras:
             if got[0] is None:
                 self.end_reason = f"{got[1]} after {self.frames_read} frames"
                 return None
-            seq, left, right, received, why = got
+            seq, left, right, first, received, why = got
             self._taken = seq
-            if flush and received <= asked:
-                continue  # grabbed before the capture was asked for (the robot may have been moving)
+            if flush and first <= asked:
+                continue  # a camera's frame grabbed before the capture was asked for (the robot may have moved)
             if skip > 0:
                 skip -= 1
                 continue

@@ -138,6 +138,7 @@ class SessionRecorder:
         only a killed process). Default True.
     background : bool
         Write the frames in a writer thread (see the module's text). Default False.
+        Call :meth:`close` (or use the recorder as a context manager): it ends the thread.
     queue_bytes : int
         In the background: the image bytes queued before ``add_frame`` waits
         (at least two frames are queued). Default 256 MiB.
@@ -237,7 +238,7 @@ class SessionRecorder:
 
     # -- frames -----------------------------------------------------------
     def add_frame(self, t: float, left, right, *, robot=()) -> int:
-        """Write one stereo frame: images first, then its robot rows, then its row.
+        """Write one stereo frame (in the background: queue it): images first, then its robot rows, then its row.
 
         Parameters
         ----------
@@ -252,7 +253,7 @@ class SessionRecorder:
         Returns
         -------
         int
-            The index of the frame written (0, 1, ...).
+            The index of the frame written or queued (0, 1, ...).
         """
         self._check_open()
         self._raise_failed()
