@@ -45,8 +45,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the ``handeye`` parser with every available subcommand."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Build the ``handeye`` parser with every available subcommand.
+
+    With ``command``, only that subcommand gets its options (the others are
+    listed with their help line): the parser a run needs, in a tenth of the
+    time of every subcommand's ~200 options."""
     from irhandeye import __version__
 
     parser = _Parser(
@@ -66,7 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.add_arguments(p)
+        if command is None or command == name:
+            module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
 
@@ -75,7 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``handeye`` with ``argv`` (default ``sys.argv[1:]``); return the exit status."""
     from irhandeye.calib.errors import HandeyeError
 
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the subcommand: the first word that is not an option (handeye's own options take no value)
+    parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args, extra = parser.parse_known_args(argv)
     if extra:  # name the subcommand whose options they are not (argparse names only "handeye")
         print(f"handeye {args.command}: error: unrecognized arguments: {' '.join(extra)} "
