@@ -22,6 +22,11 @@ import time
 
 HELP = "calibrate live: record, track and calibrate each frame until the uncertainty target is met"
 
+#: calibrate: after this many frames in a row without the marker, each is also tracked with the two
+#: images exchanged; after SWAP_FRAMES such frames found so, the run stops and names the fix.
+SWAP_CHECK_AFTER = 3
+SWAP_FRAMES = 3
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from irhandeye.cmd_record import add_capture_arguments
@@ -115,6 +120,7 @@ def run(args) -> int:
     old = install_stop_handlers(stop, "calibrate")
     rec = None
     used, n_frames = 0, 0
+    lost_in_a_row = swapped = 0  # frames without the marker since the last with it; of them, found swapped
     written = False
     damaged_counted = 0
 
@@ -159,7 +165,18 @@ def run(args) -> int:
             if not fr.ok:
                 solver.count_unused(reason_key(fr.reason))
                 _say(f"frame {frame.index + 1}: no marker ({fr.reason})")
+                lost_in_a_row += 1
+                # cameras renumbered (USB): the marker is there with the two images exchanged
+                if lost_in_a_row >= SWAP_CHECK_AFTER and tracker.process(frame.right, frame.left).ok:
+                    swapped += 1
+                    if swapped >= SWAP_FRAMES:
+                        stop.set("the cameras look exchanged")
+                        raise HandeyeError(
+                            f"the left and right images look exchanged: in {swapped} of the last "
+                            f"{lost_in_a_row} frames, all without the marker, it is found with the two swapped; "
+                            f"exchange --left and --right")
                 continue
+            lost_in_a_row = swapped = 0
             used += 1
             raw_P.append(fr.cam2marker)
             raw_Q.append(frame.gripper2base)

@@ -144,6 +144,8 @@ def replay_session(args, session_path, out, poses=None) -> dict:
     files = {"rig_file": rig_file, "marker_file": marker_file}
     if log.layout_mismatch:
         files["layout_mismatch"] = log.layout_mismatch
+    if log.cameras_swapped:
+        files["cameras_swapped"] = log.cameras_swapped
     try:
         res = solve_stations(solver, log.rows, robot.track, reading, time_offset=args.time_offset,
                              unused={FRAMES_ROW_KEY: session.frame_rows_skipped,
@@ -152,11 +154,11 @@ def replay_session(args, session_path, out, poses=None) -> dict:
                              extra={"session": str(session.path), "robot_rows_skipped": robot.rows_skipped,
                                     **files})
     except HandeyeError:
-        if log.layout_mismatch:  # the reason there are no stations
-            raise HandeyeError(log.layout_mismatch) from None
+        if log.mismatch:  # the reason there are no stations
+            raise HandeyeError(log.mismatch) from None
         raise
-    if log.layout_mismatch:  # some frames found the marker all the same
-        _stderr(f"warning: {log.layout_mismatch}")
+    if log.mismatch:  # some frames found the marker all the same
+        _stderr(f"warning: {log.mismatch}")
     write_result(out, res, "--out")
     return res
 

@@ -93,8 +93,8 @@ def run(args) -> int:
         f"{dt:.1f} s -> {args.out} (rig {rig_file}, marker {marker_file})",
         file=sys.stderr,
     )
-    if log.layout_mismatch:
-        print(f"track: warning: {log.layout_mismatch}", file=sys.stderr)
+    if log.mismatch:
+        print(f"track: warning: {log.mismatch}", file=sys.stderr)
     truth = session.path / "truth_frames.csv"
     if truth.is_file() and not args.quiet:  # a rendered session: how far the poses are from the true ones
         print(_vs_truth(log.rows, truth), file=sys.stderr)

@@ -38,8 +38,8 @@ from irhandeye.vision.rig import StereoRig
 from irhandeye.vision.stereo import StereoConfig, disparity_range, plausible_pairs
 from irhandeye.vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
 
-__all__ = ["PipelineConfig", "FrameResult", "Candidates", "MarkerTracker", "prepare_pipeline", "kernels_cached",
-           "compile_kernels", "start_kernel_compilation"]
+__all__ = ["PipelineConfig", "FrameResult", "Candidates", "MarkerTracker", "prepare_pipeline", "swapped_views",
+           "kernels_cached", "compile_kernels", "start_kernel_compilation"]
 
 
 @dataclass(frozen=True)
@@ -295,6 +295,21 @@ class MarkerTracker:
             return self._fail(f"3-D residual {f.residual_m * 1e3:.1f} mm", nl, nr)
         cov = pose_covariance(f.cam2marker, self._model[f.model_index], self._R1, self._P1, self._P2)
         return FrameResult(True, f.cam2marker, float(f.residual_m), "", nl, nr, int(f.n_leds), float(f.rms_px), cov)
+
+
+def swapped_views(pairs, tracker: MarkerTracker) -> tuple[int, int]:
+    """How many decoded pairs the tracker reads with the left and right images exchanged.
+
+    ``pairs`` as ``vision.track.read_frame_pairs`` yields them, ``(frame, left,
+    right, error)``; pairs with an error or of two bit depths are left out.
+    Returns ``(found, examined)``: the cameras (or a session's columns) are
+    exchanged where most frames that lost the marker find it so."""
+    found = examined = 0
+    for _, left, right, error in pairs:
+        if error is None and left.dtype == right.dtype and left.shape == right.shape:
+            examined += 1
+            found += bool(tracker.process(right, left).ok)
+    return found, examined
 
 
 #: ``backend="auto"`` runs numpy on a replay of at most this many frame pairs even with the kernels

@@ -56,12 +56,22 @@ class TrackLog:
     layout_mismatch : str
         Where many frames lost the marker because its layout does not fit the
         images: the one line that says so (``vision.marker_learning.diagnose_layout``).
+    cameras_swapped : str
+        Where many frames lost the marker and find it with the left and right
+        images exchanged (``vision.pipeline.swapped_views``): the one line that
+        says so and names the fix. The layout is then not diagnosed.
     """
 
     rows: tuple
     frames_skipped: int
     warnings: tuple
     layout_mismatch: str = ""
+    cameras_swapped: str = ""
+
+    @property
+    def mismatch(self) -> str:
+        """What the images contradict (the cameras' order, else the layout), or ""."""
+        return self.cameras_swapped or self.layout_mismatch
 
     @property
     def frames_ok(self) -> int:
@@ -381,28 +391,51 @@ def track_session(session, *, progress=None, warn=None, config=None, tracker=Non
         for i, cov, _, _ in unit:
             if cov is not None:
                 rows[i] = dataclasses.replace(rows[i], covariance=var * cov)
-    mismatch = ""
+    mismatch = swapped = ""
     lost = [f for f, r in zip(read, rows) if not r.ok]
     found = [(f, r.residual_m) for f, r in zip(read, rows) if r.ok]
     args = (tracker, session.path, marker_file, jobs, quiet_native, initial, rig_file)
     if len(lost) >= MISMATCH_MIN_FRAMES and len(lost) >= MISMATCH_FRACTION * len(rows):
-        mismatch = _layout_mismatch(lost, "without the marker", *args)
-    if not mismatch and len(found) >= MISMATCH_MIN_FRAMES and \
+        swapped = _cameras_swapped(lost, tracker, session.path, jobs, quiet_native)
+        if not swapped:
+            mismatch = _layout_mismatch(lost, "without the marker", *args)
+    if not (mismatch or swapped) and len(found) >= MISMATCH_MIN_FRAMES and \
             float(np.median([res for _, res in found])) > MISMATCH_RESIDUAL_M:
         mismatch = _layout_mismatch([f for f, _ in found], "with the marker", *args)
-    return TrackLog(tuple(rows), skipped, tuple(warnings), mismatch)
+    return TrackLog(tuple(rows), skipped, tuple(warnings), mismatch, swapped)
+
+
+def _diagnosed_pairs(frames, tracker, jobs):
+    """The decoded pairs of at most ``DIAGNOSE_FRAMES`` of ``frames``, evenly spread."""
+    from irhandeye.vision.marker_learning import DIAGNOSE_FRAMES
+
+    if len(frames) > DIAGNOSE_FRAMES:
+        frames = [frames[int(k)] for k in np.linspace(0, len(frames) - 1, DIAGNOSE_FRAMES)]
+    return read_frame_pairs(frames, jobs=jobs, expected_size=tuple(tracker.rig.image_size))
+
+
+def _cameras_swapped(frames, tracker, session_path, jobs, quiet_native) -> str:
+    """One line where most ``frames`` (without the marker) find it with the two images exchanged, or ""."""
+    from irhandeye.vision.pipeline import swapped_views
+
+    quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
+    with quiet:
+        found, examined = swapped_views(_diagnosed_pairs(frames, tracker, jobs), tracker)
+    if found < MISMATCH_MIN_FRAMES or found < 0.5 * examined:
+        return ""
+    return (f"the left and right images look exchanged: in {found} of {examined} frames without the marker "
+            f"it is found with the two swapped; exchange the left and right columns of "
+            f"{Path(session_path) / 'frames.csv'} (recording: exchange --left and --right)")
 
 
 def _layout_mismatch(frames, which, tracker, session_path, marker_file, jobs, quiet_native, initial,
                      rig_file) -> str:
     """``vision.marker_learning.diagnose_layout`` on at most ``DIAGNOSE_FRAMES`` of ``frames``, evenly spread."""
-    from irhandeye.vision.marker_learning import DIAGNOSE_FRAMES, diagnose_layout
+    from irhandeye.vision.marker_learning import diagnose_layout
 
-    if len(frames) > DIAGNOSE_FRAMES:
-        frames = [frames[int(k)] for k in np.linspace(0, len(frames) - 1, DIAGNOSE_FRAMES)]
     quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
     with quiet:
-        pairs = read_frame_pairs(frames, jobs=jobs, expected_size=tuple(tracker.rig.image_size))
+        pairs = _diagnosed_pairs(frames, tracker, jobs)
         return diagnose_layout(pairs, tracker.rig, tracker.marker, session_path=session_path,
                                marker_file=marker_file, which=which, initial=initial, rig_file=rig_file)
 

@@ -130,3 +130,18 @@ def test_a_robot_reading_the_stations_contradict_stops_the_run_and_names_the_fix
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith("handeye calibrate: error:") and "--robot-poses gripper2base" in last, last
     assert not (tmp_path / "cal.json").exists()
+
+
+def test_exchanged_cameras_stop_the_run_naming_the_fix(tmp_path):
+    """--left and --right exchanged (USB cameras renumbered): three frames without the marker that find it
+    swapped stop the run with one line naming the fix, nothing written."""
+    argv = _argv(tmp_path)
+    i, j = argv.index("--left") + 1, argv.index("--right") + 1
+    argv[i], argv[j] = argv[j], argv[i]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("handeye calibrate: error: the left and right images look exchanged"), p.stderr
+    assert "exchange --left and --right" in last
+    assert sum("no marker" in line for line in p.stderr.splitlines()) == 5  # found on the 3rd-5th
+    assert not (tmp_path / "cal.json").exists()

@@ -87,3 +87,27 @@ def test_track_on_a_rendered_session_reports_the_pose_error_against_its_truth(tm
     assert int(n) == len(r_err)
     assert float(rot) == pytest.approx(np.percentile(r_err, 95), abs=1e-4)
     assert float(trans) == pytest.approx(np.percentile(t_err, 95), abs=2e-3)
+
+
+@pytest.mark.parametrize("rectified", [True, False])
+def test_exchanged_cameras_are_named_with_the_fix(tmp_path, capsys, rectified):
+    """frames.csv with its left and right columns exchanged (USB cameras renumbered): replay's error
+    says so and names the fix; exchanged back, the same frames give the marker."""
+    session = tmp_path / "s"
+    assert main(["render", str(session), "--frames", "8", "--seed", "3002", "--mode", "stopgo",
+                 *(["--rectified"] if rectified else ["--distortion"])]) == 0
+    rows = list(csv.reader(open(session / "frames.csv", newline="")))
+    with open(session / "frames.csv", "w", newline="") as f:
+        csv.writer(f).writerows([rows[0]] + [[t, right, left] for t, left, right in rows[1:]])
+    capsys.readouterr()
+    assert main(["replay", str(session), "--out", str(tmp_path / "r.json"), "--quiet"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "left and right images look exchanged" in err[0], err
+    assert str(session / "frames.csv") in err[0] and "--left and --right" in err[0]
+    assert main(["track", str(session), "--out", str(tmp_path / "p.csv"), "--quiet"]) == 0
+    assert "look exchanged" in capsys.readouterr().err
+    with open(session / "frames.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    assert main(["track", str(session), "--out", str(tmp_path / "p.csv"), "--quiet"]) == 0
+    assert "look exchanged" not in capsys.readouterr().err
+    assert sum(r["ok"] == "1" for r in csv.DictReader(open(tmp_path / "p.csv"))) >= 6
