@@ -123,7 +123,7 @@ def _close(a, b, rel=1e-9):
     return a == b
 
 
-@pytest.mark.xdist_group("realtime-b")  # a Ray instance of all CPUs: one at a time
+@pytest.mark.xdist_group("ray")  # a Ray instance of all CPUs: one at a time, and not beside the clock-bound tests
 def test_ray_executor_equals_the_local_one_trial_by_trial(tmp_path):
     pytest.importorskip("ray")
     a, b = tmp_path / "local.json", tmp_path / "ray.json"

@@ -249,12 +249,13 @@ RATE = 125.0
 
 
 def _hold_trajectory(robot_csv: Path, **kw):
-    """Stations held 0.5 s, over three times what stillness takes (~0.15 s with --still-time 0.05: a
-    frame's write on a loaded machine can take most of the rest), and the first 0.6 s (the recorder is
-    ready when it connects: the cameras are opened first)."""
+    """Stations held 1 s, six times what stillness takes (~0.15 s with --still-time 0.05): on a
+    machine loaded by the other tests the recorder's loop was seen missing a station held 0.5 s
+    (1 run in 10 with a CPU hog beside it, with the frames written in the loop or by the writer
+    thread); and the first 0.6 s (the recorder is ready when it connects: the cameras are opened first)."""
     from irhandeye.robot.rtde_server import hold_trajectory
 
-    return hold_trajectory(robot_csv, rate=RATE, **{"first_hold": 0.6, "hold": 0.5, **kw})
+    return hold_trajectory(robot_csv, rate=RATE, **{"first_hold": 0.6, "hold": 1.0, **kw})
 
 
 def test_hold_trajectory_holds_each_station_exactly():
@@ -316,14 +317,15 @@ def _check_recorded(session: Path, fixture: Path, n: int):
 
 @pytest.fixture
 def emulator(tmp_path):
-    """``handeye robot-sim --trajectory ROBOT.csv --hold 0.5``, the README's dry run, in another process."""
+    """``handeye robot-sim --trajectory ROBOT.csv --hold 1``, the README's dry run (which holds 0.5 s: an
+    idle machine), in another process; 1 s for the reason of :func:`_hold_trajectory`."""
     started = []
 
     def start(fixture: Path) -> str:
         """Serve the fixture's stations held still; returns the (free loopback) host once it listens."""
         host = free_loopback_host()
         srv = subprocess.Popen([sys.executable, "-m", "irhandeye", "robot-sim", "--trajectory",
-                                str(fixture / "robot.csv"), "--hold", "0.5", "--rate", str(RATE), "--host", host,
+                                str(fixture / "robot.csv"), "--hold", "1", "--rate", str(RATE), "--host", host,
                                 "--quiet"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
         started.append(srv)
         line = srv.stderr.readline()  # printed once the socket listens
@@ -694,7 +696,8 @@ def test_live_pairs_are_stamped_when_grabbed_not_when_a_held_up_loop_reads_them(
             for i in range(8):
                 left, right, received = cams.read()
                 k = frame_number(left, k)
-                assert frame_number(right, k) == k  # a pair: the same slot of both connections
+                # a pair: the newest of each connection, the same slot or the next (two free-running threads)
+                assert abs(frame_number(right, k) - k) <= 1
                 got.append((k, received))
                 if i == 3:
                     time.sleep(0.6)

@@ -53,7 +53,7 @@ def test_a_failing_session_is_one_line_and_the_others_go_on(tmp_path, capsys):
     assert rows[0]["status"] == "ok" and rows[1]["status"].startswith("error:")
 
 
-@pytest.mark.xdist_group("realtime-b")  # a Ray instance of all CPUs: one at a time
+@pytest.mark.xdist_group("ray")  # a Ray instance of all CPUs: one at a time, and not beside the clock-bound tests
 def test_ray_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     loc, ray_ = tmp_path / "l", tmp_path / "r"
