@@ -69,7 +69,7 @@ def run(args) -> int:
     from irhandeye.solving import IMAGE_KEY, LivePairing, StreamSolver, format_summary, reason_key
     from irhandeye.capture import StopFlag, capture_frames
     from irhandeye.recorder import SessionRecorder, check_session_path
-    from irhandeye.vision.pipeline import prepare_pipeline
+    from irhandeye.vision.pipeline import prepare_pipeline, swapped_views_line
 
     import math
 
@@ -171,10 +171,8 @@ def run(args) -> int:
                     swapped += 1
                     if swapped >= SWAP_FRAMES:
                         stop.set("the cameras look exchanged")
-                        raise HandeyeError(
-                            f"the left and right images look exchanged: in {swapped} of the last "
-                            f"{lost_in_a_row} frames, all without the marker, it is found with the two swapped; "
-                            f"exchange --left and --right")
+                        raise HandeyeError(swapped_views_line(swapped, lost_in_a_row - SWAP_CHECK_AFTER + 1,
+                                                              "exchange --left and --right"))
                 continue
             lost_in_a_row = swapped = 0
             used += 1

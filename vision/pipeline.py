@@ -39,7 +39,7 @@ from irhandeye.vision.stereo import StereoConfig, disparity_range, plausible_pai
 from irhandeye.vision.triangulation import rectified_triangulation_matrix, triangulate_pairs
 
 __all__ = ["PipelineConfig", "FrameResult", "Candidates", "MarkerTracker", "prepare_pipeline", "swapped_views",
-           "kernels_cached", "compile_kernels", "start_kernel_compilation"]
+           "swapped_views_line", "kernels_cached", "compile_kernels", "start_kernel_compilation"]
 
 
 @dataclass(frozen=True)
@@ -310,6 +310,12 @@ def swapped_views(pairs, tracker: MarkerTracker) -> tuple[int, int]:
             examined += 1
             found += bool(tracker.process(right, left).ok)
     return found, examined
+
+
+def swapped_views_line(found: int, examined: int, fix: str) -> str:
+    """The one line that says the left and right images look exchanged, and ``fix``."""
+    return (f"the left and right images look exchanged: in {found} of {examined} frames without the marker "
+            f"it is found with the two swapped; {fix}")
 
 
 #: ``backend="auto"`` runs numpy on a replay of at most this many frame pairs even with the kernels

@@ -416,16 +416,15 @@ def _diagnosed_pairs(frames, tracker, jobs):
 
 def _cameras_swapped(frames, tracker, session_path, jobs, quiet_native) -> str:
     """One line where most ``frames`` (without the marker) find it with the two images exchanged, or ""."""
-    from irhandeye.vision.pipeline import swapped_views
+    from irhandeye.vision.pipeline import swapped_views, swapped_views_line
 
     quiet = native_stderr_silenced() if quiet_native else contextlib.nullcontext()
     with quiet:
         found, examined = swapped_views(_diagnosed_pairs(frames, tracker, jobs), tracker)
     if found < MISMATCH_MIN_FRAMES or found < 0.5 * examined:
         return ""
-    return (f"the left and right images look exchanged: in {found} of {examined} frames without the marker "
-            f"it is found with the two swapped; exchange the left and right columns of "
-            f"{Path(session_path) / 'frames.csv'} (recording: exchange --left and --right)")
+    return swapped_views_line(found, examined, f"exchange the left and right columns of "
+                              f"{Path(session_path) / 'frames.csv'} (recording: exchange --left and --right)")
 
 
 def _layout_mismatch(frames, which, tracker, session_path, marker_file, jobs, quiet_native, initial,
