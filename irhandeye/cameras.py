@@ -143,7 +143,7 @@ def apply_settings(cap, settings, where: str) -> list[str]:
                          f"({'refused' if not ok else 'reads back ' + _shown(name, got)})")
     return notes
 
-#: Largest image file of a sequence read, bytes (a 1280x1024 16-bit PNG is under 3 MB).
+
 #: Damaged frames in a row after which the cameras are taken as ended.
 MAX_DAMAGED_IN_A_ROW = 10
 #: Live cameras: seconds without a new pair after which they are taken as ended.
@@ -433,18 +433,18 @@ class StereoCameras:
             return
         if size is not None and not {"width", "height"} & {n for n, _ in settings}:
             w, h = (int(v) for v in size)
-            if (cam._cap.get(cv2.CAP_PROP_FRAME_WIDTH), cam._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) == (w, h):
-                w = h = None  # already so (a stream, most often, that takes no size)
-            k = next((i for i, (n, _) in enumerate(settings) if n != "fourcc"), len(settings))
-            if w is not None:
-                settings[k:k] = [("width", float(w)), ("height", float(h))]  # after a fourcc
+            # asked only where it differs (a stream, most often, takes no size), after a fourcc
+            if (cam._cap.get(cv2.CAP_PROP_FRAME_WIDTH), cam._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) != (w, h):
+                k = next((i for i, (n, _) in enumerate(settings) if n != "fourcc"), len(settings))
+                settings[k:k] = [("width", float(w)), ("height", float(h))]
         self.notes += apply_settings(cam._cap, settings, f"{name} {cam.where}")
 
     def read(self, *, flush: bool = False):
         """Return ``(left, right, received)``, or None when a source has no more frames.
 
-        ``received`` is ``time.monotonic()`` right after both grabs. When
-        None is returned, :attr:`end_reason` says which camera ended where.
+        ``received`` is ``time.monotonic()`` right after both grabs (live cameras: the later of
+        the two grabs' stamps). When None is returned, :attr:`end_reason` says which camera
+        ended where.
 
         Raises
         ------

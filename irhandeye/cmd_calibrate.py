@@ -60,7 +60,7 @@ def run(args) -> int:
 
     from irhandeye.calib.transforms import matrix_to_pose_vector
     from irhandeye.cmd_record import (check_image_size, close_inputs, install_stop_handlers, loop_config,
-                                    open_inputs, stop_reason)
+                                    open_inputs, session_recorder, stop_reason)
     from irhandeye.formats.files import check_output_path
     from irhandeye.result_json import write_result
     from irhandeye.calib.conventions import check_reading
@@ -68,7 +68,7 @@ def run(args) -> int:
     from irhandeye.calib.time_offset import x_std_with_offset
     from irhandeye.solving import IMAGE_KEY, LivePairing, StreamSolver, format_summary, reason_key
     from irhandeye.capture import StopFlag, capture_frames
-    from irhandeye.recorder import SessionRecorder, check_session_path
+    from irhandeye.recorder import check_session_path
     from irhandeye.vision.pipeline import prepare_pipeline, swapped_views_line
 
     import math
@@ -152,10 +152,7 @@ def run(args) -> int:
 
     try:
         if args.session:
-            rec = SessionRecorder(args.session, rig_path=args.rig, marker_path=args.marker,
-                                  description=args.description, rectified=args.rectified,
-                                  metadata={"mode": cfg.mode, "robot": args.robot},
-                                  durable=not args.no_fsync, background=True)
+            rec = session_recorder(args, cfg)
         for frame in capture_frames(feed, cameras, cfg, stop, progress=_say):
             n_frames += 1
             check_image_size(frame, rig, frame.index)

@@ -179,9 +179,20 @@ def check_image_size(frame, rig, index: int) -> None:
                              f"rig.yaml expects {w}x{h}")
 
 
+def session_recorder(args, cfg):
+    """The session writer of a live command (``record SESSION``, ``calibrate --session``): the frames
+    written by its writer thread, synced unless ``--no-fsync``."""
+    from irhandeye.recorder import SessionRecorder
+
+    return SessionRecorder(args.session, rig_path=args.rig, marker_path=args.marker,
+                           description=args.description, rectified=args.rectified,
+                           metadata={"mode": cfg.mode, "robot": args.robot},
+                           durable=not args.no_fsync, background=True)
+
+
 def run(args) -> int:
     from irhandeye.capture import StopFlag, capture_frames
-    from irhandeye.recorder import SessionRecorder, check_session_path
+    from irhandeye.recorder import check_session_path
 
     cfg = loop_config(args)
     check_session_path(args.session)  # before the robot and the cameras are opened
@@ -191,10 +202,7 @@ def run(args) -> int:
         # the session's files (synced: up to a second on a busy disk) before the robot is connected,
         # whose clock (an emulator's, a sim:// log's) may start then
         nonlocal rec
-        rec = SessionRecorder(args.session, rig_path=args.rig, marker_path=args.marker,
-                              description=args.description, rectified=args.rectified,
-                              metadata={"mode": cfg.mode, "robot": args.robot},
-                              durable=not args.no_fsync, background=True)
+        rec = session_recorder(args, cfg)
 
     try:
         rig, marker, feed, cameras = open_inputs(args, prepare)
