@@ -22,9 +22,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from irhandeye.calib.transforms import rotation_angle
+from irhandeye.calib.transforms import relative_angle_unchecked
 
-__all__ = ["EndOfStream", "MotionDetector", "RobotSample", "RobotSource"]
+__all__ = ["MAX_DRAIN", "EndOfStream", "MotionDetector", "RobotSample", "RobotSource"]
+
+#: Seconds a source's ``read`` spends at most taking in the samples queued since the last read, once
+#: it holds one: a host too busy to keep up with its controller (samples arrive faster than it reads
+#: them) still hands out the newest it took, instead of reading on without end.
+MAX_DRAIN = 0.05
 
 
 class EndOfStream(TimeoutError):
@@ -64,10 +69,10 @@ class MotionDetector:
     """Says whether the TCP is moving, from the samples of the last ``window`` seconds.
 
     Moving means a linear speed above ``speed`` (m/s) or an angular speed
-    above ``angular_speed`` (rad/s) between the newest sample and any sample
-    at least half a ``window`` older (the newest sample before the window
-    counts too, if it is at most ``max_age`` old: samples may come late on a
-    busy host). Defaults: 2 mm/s and 0.2 deg/s over 0.1 s, above the pose
+    above ``angular_speed`` (rad/s) between the newest sample and the oldest
+    or the newest of the samples at least half a ``window`` older (the newest
+    sample before the window counts too, if it is at most ``max_age`` old:
+    samples may come late on a busy host). Defaults: 2 mm/s and 0.2 deg/s over 0.1 s, above the pose
     noise of a standing UR arm (about 0.01 mm). None: no sample old enough.
     """
 
@@ -77,24 +82,28 @@ class MotionDetector:
         self.speed = float(speed)
         self.angular_speed = float(angular_speed)
         self.max_age = float(max_age)
-        self._hist: deque[tuple[float, np.ndarray]] = deque()
+        # (t, position, rotation rows): plain lists, so that one update costs tens of microseconds (a
+        # source runs it on every sample it takes, 125-500 a second; with SciPy's Rotation it took 2.3 ms,
+        # more than a 500 Hz controller's period, and a loaded host's feed fell behind its robot for good)
+        self._hist: deque[tuple[float, list, list]] = deque()
 
     def update(self, t: float, gripper2base: np.ndarray) -> bool | None:
         h = self._hist
         if h and t < h[-1][0]:
             h.clear()  # time went back: start again
-        h.append((t, gripper2base))
+        a = np.asarray(gripper2base, dtype=float)
+        p, r = a[:3, 3].tolist(), a[:3, :3].tolist()
+        h.append((t, p, r))
         # Keep the window and the newest sample before it.
         while len(h) >= 2 and t - h[1][0] >= self.window:
             h.popleft()
-        olds = [(t0, p0) for t0, p0 in h if 0.5 * self.window <= t - t0 <= max(self.max_age, self.window)]
+        lo, hi = 0.5 * self.window, max(self.max_age, self.window)
+        olds = [s for s in h if lo <= t - s[0] <= hi]
         if not olds:
             return None
-        for t0, p0 in olds:
+        for t0, p0, r0 in (olds[0], olds[-1]) if len(olds) > 1 else olds:  # the oldest and the newest
             dt = t - t0
-            lin = float(np.linalg.norm(gripper2base[:3, 3] - p0[:3, 3])) / dt
-            ang = float(rotation_angle(p0[:3, :3].T @ gripper2base[:3, :3])) / dt
-            if lin > self.speed or ang > self.angular_speed:
+            if math.dist(p, p0) / dt > self.speed or relative_angle_unchecked(r0, r) / dt > self.angular_speed:
                 return True
         return False
 

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
-from irhandeye.robot.base import MotionDetector, RobotSample, RobotSource
+from irhandeye.robot.base import MAX_DRAIN, MotionDetector, RobotSample, RobotSource
 
 __all__ = ["LineFormat", "SerialSource", "nmea_checksum", "parse_pose_line"]
 
@@ -355,10 +355,12 @@ class SerialSource(RobotSource):
                 self._ser.write(self.poll + self.eol)
                 self._ser.flush()
             newest = None
+            start = time.monotonic()
             while True:
                 n = self._ser.in_waiting
-                remaining = deadline - time.monotonic()
-                if n == 0 and newest is not None:
+                now = time.monotonic()
+                remaining = deadline - now
+                if newest is not None and (n == 0 or now - start > MAX_DRAIN):
                     return newest
                 if n == 0 and remaining <= 0:
                     what = f"after the request {self.poll!r}" if self.poll is not None else "(streamed)"

@@ -32,7 +32,7 @@ import numpy as np
 
 from irhandeye.calib.errors import HandeyeError
 from irhandeye.calib.transforms import pose_vector_to_matrix
-from irhandeye.robot.base import MotionDetector, RobotSample, RobotSource
+from irhandeye.robot.base import MAX_DRAIN, MotionDetector, RobotSample, RobotSource
 
 __all__ = ["RTDE_PORT", "UR_VARIABLES", "URSource", "SAFETY_MODES"]
 
@@ -166,6 +166,7 @@ class URSource(RobotSource):
                         pass
 
     def _sample(self, msg) -> RobotSample:
+        """The newest message drained, as a sample (the motion test sees the samples handed out)."""
         _, t, received, pose6, robot_mode, safety_mode = msg
         pose = pose_vector_to_matrix(np.asarray(pose6, dtype=float))
         ok, reason = True, ""
@@ -175,12 +176,16 @@ class URSource(RobotSource):
         elif robot_mode in _NO_POSE_ROBOT_MODES:
             ok = False
             reason = f"robot mode {_NO_POSE_ROBOT_MODES[robot_mode]} ({robot_mode})"
-        self.samples_received += 1
-        self.samples_refused += not ok
-        self._last_sample_time = received
-        self._last_t = float(t)
         return RobotSample(t=float(t), gripper2base=pose, moving=self._motion.update(float(t), pose),
                            ok=ok, reason=reason, received=float(received))
+
+    def _count(self, msg) -> None:
+        """Account for one sample message (each one, handed out or not)."""
+        _, t, received, _, robot_mode, safety_mode = msg
+        self.samples_received += 1
+        self.samples_refused += not (safety_mode in _SAFE_MODES and robot_mode not in _NO_POSE_ROBOT_MODES)
+        self._last_sample_time = received
+        self._last_t = float(t)
 
     def _why_timeout(self, waited: float, first: bool) -> str:
         addr = f"{self.host}:{RTDE_PORT}"
@@ -202,15 +207,22 @@ class URSource(RobotSource):
         return f"{self.url}: no robot sample within {waited:g} s{last}{extra}"
 
     def _wait(self, deadline: float, first: bool, waited: float | None = None) -> RobotSample:
-        """Newest new sample, waiting until ``deadline``."""
+        """Newest new sample, waiting until ``deadline``.
+
+        The messages queued meanwhile are drained and counted, and only the
+        newest becomes a sample. Draining stops after ``MAX_DRAIN`` s: a host
+        too busy to keep up with its controller still hands out samples.
+        """
         start = time.monotonic()
         waited = round(deadline - start, 3) if waited is None else waited
-        newest: RobotSample | None = None
+        newest = None  # the newest sample message
         while True:
             now = time.monotonic()
+            if newest is not None and now - start > MAX_DRAIN:
+                return self._sample(newest)
             if self._conn is None:
                 if newest is not None:
-                    return newest
+                    return self._sample(newest)
                 if now >= deadline:
                     raise TimeoutError(self._why_timeout(waited, first))
                 if not (self.reconnect or first) and self._lost:
@@ -230,7 +242,7 @@ class URSource(RobotSource):
                 ready, msg = True, ("lost", "the client process ended")
             if not ready:
                 if newest is not None:
-                    return newest
+                    return self._sample(newest)
                 if time.monotonic() >= deadline:
                     why = self._why_timeout(waited, first)
                     self._on_timeout()
@@ -241,7 +253,8 @@ class URSource(RobotSource):
                 continue
             kind = msg[0]
             if kind == "sample":
-                newest = self._sample(msg)
+                self._count(msg)
+                newest = msg
             elif kind == "alive":
                 self._child_state = "alive"
             elif kind == "probe":
@@ -259,7 +272,7 @@ class URSource(RobotSource):
                 self._kill_child()
                 if not self.reconnect:
                     if newest is not None:
-                        return newest
+                        return self._sample(newest)
                     raise ConnectionError(f"{self.url}: connection lost: {msg[1]}")
 
     def _on_timeout(self) -> None:

@@ -242,20 +242,46 @@ from pathlib import Path  # noqa: E402
 
 import yaml  # noqa: E402
 
-from rtde_harness import RTDEServerProcess, free_loopback_host  # noqa: E402
+from irhandeye.robot.rtde_server import ServerConfig  # noqa: E402
+from rtde_harness import GatedRTDEServer, RTDEServerProcess, StationGate, free_loopback_host  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 RATE = 125.0
 
 
-def _hold_trajectory(robot_csv: Path, **kw):
-    """Stations held 1 s, six times what stillness takes (~0.15 s with --still-time 0.05): on a
-    machine loaded by the other tests the recorder's loop was seen missing a station held 0.5 s
-    (1 run in 10 with a CPU hog beside it, with the frames written in the loop or by the writer
-    thread); and the first 0.6 s (the recorder is ready when it connects: the cameras are opened first)."""
+def _gated_trajectory(fixture: Path):
+    """The fixture's stations as a hold trajectory, and a :class:`StationGate` that holds each station
+    until the recorder took it (the short holds are the least a station lasts)."""
     from irhandeye.robot.rtde_server import hold_trajectory
 
-    return hold_trajectory(robot_csv, rate=RATE, **{"first_hold": 0.6, "hold": 1.0, **kw})
+    t, rows = hold_trajectory(fixture / "robot.csv", rate=RATE, first_hold=0.3, hold=0.3)
+    vec = np.loadtxt(fixture / "robot.csv", delimiter=",", skiprows=1, ndmin=2)[:, 1:7]
+    return t, rows, StationGate(rows, vec)
+
+
+def _run_record(argv, gate: StationGate, cwd: Path, timeout: float = 120.0):
+    """Run ``handeye record`` with its progress lines handed to ``gate``; (exit code, stdout, stderr)."""
+    out = cwd / "record.stdout"
+    with out.open("w") as fout:
+        proc = subprocess.Popen(argv, stdout=fout, stderr=subprocess.PIPE, text=True, cwd=cwd)
+        err: list[str] = []
+
+        def pump():
+            for line in proc.stderr:
+                err.append(line)
+                gate.said(line)
+
+        th = threading.Thread(target=pump, daemon=True)
+        th.start()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            err.append(f"(the test: killed after {timeout:g} s)\n")
+        finally:
+            proc.kill()
+            proc.wait()
+            th.join(5.0)
+    return proc.returncode, out.read_text(), "".join(err)
 
 
 def test_hold_trajectory_holds_each_station_exactly():
@@ -316,38 +342,31 @@ def _check_recorded(session: Path, fixture: Path, n: int):
 
 
 @pytest.fixture
-def emulator(tmp_path):
-    """``handeye robot-sim --trajectory ROBOT.csv --hold 1``, the README's dry run (which holds 0.5 s: an
-    idle machine), in another process; 1 s for the reason of :func:`_hold_trajectory`."""
+def emulator():
+    """The RTDE emulator serving a fixture's stations, each held until the recorder took it
+    (:class:`rtde_harness.GatedRTDEServer`); ``handeye robot-sim`` itself is tested in test_cli_robot_sim."""
     started = []
 
-    def start(fixture: Path) -> str:
-        """Serve the fixture's stations held still; returns the (free loopback) host once it listens."""
+    def start(fixture: Path) -> tuple[str, StationGate]:
+        """Serve the fixture's stations; returns the (free loopback) host once it listens, and the gate."""
+        t, rows, gate = _gated_trajectory(fixture)
         host = free_loopback_host()
-        srv = subprocess.Popen([sys.executable, "-m", "irhandeye", "robot-sim", "--trajectory",
-                                str(fixture / "robot.csv"), "--hold", "1", "--rate", str(RATE), "--host", host,
-                                "--quiet"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
-        started.append(srv)
-        line = srv.stderr.readline()  # printed once the socket listens
-        assert line.startswith("robot-sim: serving") and "holding each station" in line, line
-        return host
+        started.append(GatedRTDEServer(t, rows, gate, ServerConfig(host=host, rate=RATE)).__enter__())
+        return host, gate
 
     yield start
     for srv in started:
-        srv.terminate()
-        srv.wait(10)
-        srv.stderr.close()
+        srv.__exit__(None, None, None)
 
 
 def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emulator):
     fixture = ROOT / "fixtures" / "approach-35"
     n = 12  # of its 35 stations: X to a few hundredths of a degree already
-    host = emulator(fixture)
+    host, gate = emulator(fixture)
     session = tmp_path / "rec"
-    p = subprocess.run(_record_argv(session, fixture, host, n), capture_output=True, text=True,
-                       timeout=120, cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
-    assert f"recorded {n} frames" in p.stdout
+    rc, out, err = _run_record(_record_argv(session, fixture, host, n), gate, tmp_path)
+    assert rc == 0, err
+    assert f"recorded {n} frames" in out
     _check_recorded(session, fixture, n)
     rot, trans = _replay_errors(session, fixture, tmp_path / "result.json")
     print(f"record -> replay: {rot:.4f} deg, {trans:.3f} mm")
@@ -356,7 +375,7 @@ def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emu
 
 def test_record_killed_mid_run_replays(tmp_path, emulator):
     fixture = ROOT / "fixtures" / "stopgo-raw"
-    host = emulator(fixture)
+    host, gate = emulator(fixture)
     session = tmp_path / "rec"
     proc = subprocess.Popen(_record_argv(session, fixture, host, 50), stderr=subprocess.PIPE,
                             stdout=subprocess.DEVNULL, text=True, cwd=tmp_path)
@@ -367,6 +386,7 @@ def test_record_killed_mid_run_replays(tmp_path, emulator):
             line = proc.stderr.readline()
             if not line:
                 break
+            gate.said(line)
             if line.startswith("record: frame "):
                 done = int(line.split()[2])
         time.sleep(0.15)  # somewhere inside the next station
@@ -415,39 +435,29 @@ def test_record_bad_rig_is_one_line_exit_2(tmp_path):
 
 def test_record_over_a_serial_controller_then_replay(tmp_path):
     """A controller streaming stamped poses on a pseudo-terminal, read through pyserial by handeye record."""
-    import fcntl
-    import struct
-    import termios
     import tty
 
     fixture = ROOT / "fixtures" / "stopgo-raw"
     n = 10
-    t, vec = _hold_trajectory(fixture / "robot.csv")
+    t, rows, gate = _gated_trajectory(fixture)
     master, slave = os.openpty()
     tty.setraw(slave)
     port = os.ttyname(slave)
     stop = threading.Event()
 
-    def queued() -> int:  # bytes written to the port that no one has read yet
-        return struct.unpack("i", fcntl.ioctl(slave, termios.FIONREAD, b"\0\0\0\0"))[0]
-
     def controller():
-        # The arm waits at the first station until the recorder reads the port (the backlog written
-        # meanwhile drains): then its clock starts, however long the recorder took to start.
-        start, backlog = None, False
+        # one line per tick on the controller's clock; the arm holds each station until the recorder
+        # took it (a blocked write, while the recorder starts, holds it too)
+        tick = 0
         while not stop.is_set():
-            if start is None:
-                waiting = queued()
-                backlog = backlog or waiting > 2000
-                if backlog and waiting < 200:
-                    start = time.monotonic()
-            k = 0 if start is None else min(int((time.monotonic() - start) * RATE), len(t) - 1)
-            x, y, z, a, b, c = (float(v) for v in vec[k])
-            line = f"P {float(t[k])!r} {x * 1000!r} {y * 1000!r} {z * 1000!r} {a!r} {b!r} {c!r}\n"
+            x, y, z, a, b, c = (float(v) for v in rows[gate.advance(1 if tick else 0)])
+            stamp = float(t[0]) + tick / RATE
+            line = f"P {stamp!r} {x * 1000!r} {y * 1000!r} {z * 1000!r} {a!r} {b!r} {c!r}\n"
             try:
                 os.write(master, line.encode())
             except OSError:
                 return
+            tick += 1
             time.sleep(1.0 / RATE)
 
     th = threading.Thread(target=controller, daemon=True)
@@ -456,13 +466,13 @@ def test_record_over_a_serial_controller_then_replay(tmp_path):
         argv = _record_argv(tmp_path / "rec", fixture, "unused", n)
         argv[argv.index("--robot") + 1] = (f"serial://{port}?baud=115200&units=mm&angles=rad"
                                            "&rotation=rotvec&stamp=1")
-        p = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        rc, _, err = _run_record(argv, gate, tmp_path)
     finally:
         stop.set()
         th.join(2)
         os.close(master)
         os.close(slave)
-    assert p.returncode == 0, p.stderr
+    assert rc == 0, err
     # millimetres through text: the recorded poses are the fixture's to 1e-12 m
     _check_recorded(tmp_path / "rec", fixture, n)
     rot, trans = _replay_errors(tmp_path / "rec", fixture, tmp_path / "result.json")
