@@ -450,16 +450,22 @@ def _rotation_fit(RQ: np.ndarray, RP: np.ndarray, iterations: int = 30):
 
     Start: the closed form of ``calib.model`` (the top singular pair of the 9x9 matrix of the
     objective's bilinear form, projected onto SO(3)); then alternating
-    Procrustes steps (each one lowers the cost). Stations whose angle exceeds 5 robust
+    Procrustes steps (each one lowers the cost; each a contraction of the one
+    81-number sum of the stations, until a step changes nothing). Stations whose angle exceeds 5 robust
     scales are left out of a second round (one bad station must not make a reading look wrong).
     """
     n = len(RQ)
     use = np.ones(n, dtype=bool)
     for _ in range(2):
         RX, RM = closed_form_rotations(rotation_sums(RQ[use], RP[use]))
+        T = np.einsum("nij,nlk->ijlk", RQ[use], RP[use])  # sum_n R_Qn[i, j] R_Pn[l, k]: the steps' one sum
         for _ in range(iterations):
-            RM = project_to_rotation(np.einsum("nij,jk,nlk->il", RQ[use], RX, RP[use]))   # sum R_Q R_X R_P^T
-            RX = project_to_rotation(np.einsum("nji,jk,nkl->il", RQ[use], RM, RP[use]))   # sum R_Q^T R_M R_P
+            RM_next = project_to_rotation(np.einsum("ijlk,jk->il", T, RX))   # sum R_Q R_X R_P^T
+            RX_next = project_to_rotation(np.einsum("jikl,jk->il", T, RM_next))   # sum R_Q^T R_M R_P
+            step = max(np.abs(RM_next - RM).max(), np.abs(RX_next - RX).max())
+            RX, RM = RX_next, RM_next
+            if step < 1e-14:  # a fixed point, to rounding
+                break
         E = RX.T @ np.swapaxes(RQ, 1, 2) @ RM @ RP  # R_X^T R_Q^T R_M R_P
         theta = np.linalg.norm(Rotation.from_matrix(E).as_rotvec(), axis=1)
         scale = max(robust_sigma(theta[use]), 1e-15)
