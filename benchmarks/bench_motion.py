@@ -10,6 +10,12 @@ arm, at 125 and 500 Hz, and in the same process the alternative it replaced:
 the same window, every sample of it compared with the newest through
 ``calib.transforms.rotation_angle`` (SciPy's ``Rotation``). Prints
 microseconds per sample, the ratio, and the share of one controller period.
+
+Then the stop-and-go loop's stillness streak (``capture._still_for``), which
+the loop asks at every new sample while it waits for a station: the samples of
+the last ``still_time`` (0.5 s) compared with the newest at once, against the
+same walk one sample at a time with ``capture._pose_delta`` (what it did
+before). Prints milliseconds per call and the share of a period.
 """
 
 from __future__ import annotations
@@ -28,7 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from irhandeye.calib.transforms import rotation_angle  # noqa: E402
+from irhandeye.capture import LoopConfig, _pose_delta, _still_for  # noqa: E402
 from irhandeye.robot.base import MotionDetector  # noqa: E402
+from irhandeye.robot_feed import _Stamped  # noqa: E402
 
 
 class ScipyWindowTest:
@@ -52,6 +60,24 @@ class ScipyWindowTest:
                     or float(rotation_angle(p0[:3, :3].T @ T[:3, :3])) / dt > self.angular_speed):
                 return True
         return False
+
+
+def still_for_one_by_one(samples, cfg, now):
+    """The alternative: the streak walked back one sample at a time."""
+    newest = samples[-1]
+    if not newest.ok or newest.moving:
+        return 0.0
+    first = newest
+    for s in reversed(samples):
+        if not s.ok or s.moving:
+            break
+        dt, dr = _pose_delta(s.gripper2base, newest.gripper2base)
+        if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg:
+            break
+        first = s
+        if newest.t - first.t >= cfg.still_time:
+            break
+    return max(newest.t - first.t, now - first.received)
 
 
 def _path(n: int, moving: bool) -> list[np.ndarray]:
@@ -86,6 +112,21 @@ def main(argv=None) -> int:
             case = f"{rate:g} Hz {'moving' if moving else 'at rest'}"
             print(f"{case:<16} {ours:>12.1f} us {theirs:>10.1f} us {theirs / ours:>6.1f}x "
                   f"{ours * rate / 1e4:>6.2f} % / {theirs * rate / 1e4:.0f} %")
+    print()
+    cfg = LoopConfig(still_time=0.5)
+    print(f"stillness streak over {cfg.still_time:g} s at rest: {'at once':>10} {'one by one':>11} {'ratio':>7} {'of a period':>12}")
+    for rate in (125.0, 500.0):
+        samples = [_Stamped(k / rate, k / rate, T, False, True) for k, T in enumerate(_path(int(40 * rate), False))]
+        times = []
+        for fn in (_still_for, still_for_one_by_one):
+            reps = 200
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                got = fn(samples, cfg, samples[-1].received)
+            times.append(1e3 * (time.perf_counter() - t0) / reps)
+            assert got >= cfg.still_time
+        print(f"{rate:g} Hz{'':<31} {times[0]:>7.2f} ms {times[1]:>8.2f} ms {times[1] / times[0]:>6.1f}x "
+              f"{times[0] * rate / 10:>6.1f} % / {times[1] * rate / 10:.0f} %")
     return 0
 
 

@@ -124,7 +124,7 @@ class CapturedFrame:
 
 
 def _pose_delta(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Translation (mm) and rotation (deg) between two poses (the stillness test runs it per sample:
+    """Translation (mm) and rotation (deg) between two poses (the loop runs it at every new sample:
     the pure-Python angle of calib.transforms, accurate near 0 where arccos is not)."""
     dt = float(np.linalg.norm(a[:3, 3] - b[:3, 3])) * 1000.0
     return dt, math.degrees(relative_angle_unchecked(a[:3, :3].tolist(), b[:3, :3].tolist()))
@@ -136,21 +136,27 @@ def _still_for(samples, cfg: LoopConfig, now: float) -> float:
     The streak is measured both in the robot clock and by receipt times up to
     ``now``, the last time the source answered (so a starved thread never
     counts as stillness); the larger is used (a replayed log may not advance
-    its clock while holding a pose).
+    its clock while holding a pose). The streak runs back from the newest
+    sample while the samples are ok, not moving and within ``still_tol_mm`` /
+    ``still_tol_deg`` of it, and no further back than the first sample
+    ``still_time`` older than it (enough to decide). The loop asks at every new
+    sample: the samples of that span are compared at once (a 500 Hz controller
+    sends 250 in 0.5 s, one every 2 ms; one by one they took 10 ms).
     """
     newest = samples[-1]
     if not newest.ok or newest.moving:
         return 0.0
-    first = newest
-    for s in reversed(samples):
-        if not s.ok or s.moving:
-            break
-        dt, dr = _pose_delta(s.gripper2base, newest.gripper2base)
-        if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg:
-            break
-        first = s
-        if newest.t - first.t >= cfg.still_time:  # long enough: no need to look further back
-            break
+    start = max(bisect.bisect_right(samples, newest.t - cfg.still_time, key=lambda s: s.t) - 1, 0)
+    tail = samples[start:]
+    T = np.stack([s.gripper2base for s in tail])
+    dt = 1000.0 * np.linalg.norm(T[:, :3, 3] - newest.gripper2base[:3, 3], axis=1)
+    M = np.swapaxes(T[:, :3, :3], 1, 2) @ newest.gripper2base[:3, :3]  # R_s^T R_newest
+    v = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
+    dr = np.degrees(np.arctan2(0.5 * np.linalg.norm(v, axis=1), 0.5 * (np.trace(M, axis1=1, axis2=2) - 1.0)))
+    bad = (dt > cfg.still_tol_mm) | (dr > cfg.still_tol_deg)
+    bad |= np.array([not s.ok or bool(s.moving) for s in tail])
+    j = np.flatnonzero(bad)
+    first = tail[int(j[-1]) + 1 if j.size else 0]
     return max(newest.t - first.t, now - first.received)
 
 
