@@ -15,7 +15,7 @@ Then the stop-and-go loop's stillness streak (``capture._still_for``), which
 the loop asks at every new sample while it waits for a station: the samples of
 the last ``still_time`` (0.5 s) compared with the newest at once, against the
 same walk one sample at a time with ``capture._pose_delta`` (what it did
-before). Prints milliseconds per call and the share of a period.
+before; ``tests/stillness_oracle.py``). Prints milliseconds per call and the share of a period.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from irhandeye.calib.transforms import rotation_angle  # noqa: E402
 from irhandeye.capture import LoopConfig, _pose_delta, _still_for  # noqa: E402
 from irhandeye.robot.base import MotionDetector  # noqa: E402
 from irhandeye.robot_feed import _Stamped  # noqa: E402
+from tests.stillness_oracle import still_for_one_by_one  # noqa: E402
 
 
 class ScipyWindowTest:
@@ -60,24 +61,6 @@ class ScipyWindowTest:
                     or float(rotation_angle(p0[:3, :3].T @ T[:3, :3])) / dt > self.angular_speed):
                 return True
         return False
-
-
-def still_for_one_by_one(samples, cfg, now):
-    """The alternative: the streak walked back one sample at a time."""
-    newest = samples[-1]
-    if not newest.ok or newest.moving:
-        return 0.0
-    first = newest
-    for s in reversed(samples):
-        if not s.ok or s.moving:
-            break
-        dt, dr = _pose_delta(s.gripper2base, newest.gripper2base)
-        if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg:
-            break
-        first = s
-        if newest.t - first.t >= cfg.still_time:
-            break
-    return max(newest.t - first.t, now - first.received)
 
 
 def _path(n: int, moving: bool) -> list[np.ndarray]:
@@ -118,7 +101,7 @@ def main(argv=None) -> int:
     for rate in (125.0, 500.0):
         samples = [_Stamped(k / rate, k / rate, T, False, True) for k, T in enumerate(_path(int(40 * rate), False))]
         times = []
-        for fn in (_still_for, still_for_one_by_one):
+        for fn in (_still_for, lambda *a: still_for_one_by_one(*a, delta=_pose_delta)):
             reps = 200
             t0 = time.perf_counter()
             for _ in range(reps):

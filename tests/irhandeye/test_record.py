@@ -123,28 +123,10 @@ def test_stopgo_takes_one_frame_per_station_with_its_pose(tmp_path):
     assert all(b.t > a.t for a, b in zip(frames, frames[1:]))
 
 
-def _still_for_one_by_one(samples, cfg, now):
-    """The stillness streak walked back one sample at a time (the reference)."""
-    newest = samples[-1]
-    if not newest.ok or newest.moving:
-        return 0.0
-    first = newest
-    for s in reversed(samples):
-        if not s.ok or s.moving:
-            break
-        dt = 1000.0 * np.linalg.norm(s.gripper2base[:3, 3] - newest.gripper2base[:3, 3])
-        dr = np.degrees((Rotation.from_matrix(s.gripper2base[:3, :3]).inv()
-                         * Rotation.from_matrix(newest.gripper2base[:3, :3])).magnitude())
-        if dt > cfg.still_tol_mm or dr > cfg.still_tol_deg:
-            break
-        first = s
-        if newest.t - first.t >= cfg.still_time:
-            break
-    return max(newest.t - first.t, now - first.received)
-
-
 @pytest.mark.parametrize("seed", range(2))  # 125 and 500 Hz
 def test_the_stillness_streak_is_the_one_walked_back_sample_by_sample(seed):
+    from stillness_oracle import still_for_one_by_one
+
     from irhandeye.capture import _still_for
     from irhandeye.robot_feed import _Stamped
 
@@ -176,7 +158,7 @@ def test_the_stillness_streak_is_the_one_walked_back_sample_by_sample(seed):
         part = samples[:end]
         now = part[-1].received + 0.02
         got.append(_still_for(part, cfg, now))
-        assert got[-1] == pytest.approx(_still_for_one_by_one(part, cfg, now), abs=1e-12)
+        assert got[-1] == pytest.approx(still_for_one_by_one(part, cfg, now), abs=1e-12)
     got = np.array(got)
     assert np.any(got < 0.1) and np.any(got >= 0.5)  # broken streaks and whole ones
 

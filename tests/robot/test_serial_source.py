@@ -259,7 +259,7 @@ def test_controller_that_falls_silent_mid_stream(pty):
     assert src.lines_read == 3 and src.lines_skipped == 0
 
 
-def test_a_reader_away_from_a_fast_still_controller_gets_the_newest_line_back(pty):
+def test_a_reader_away_from_a_fast_still_controller_gets_the_newest_line_back(pty, read_while_away):
     """An arm at rest streaming stamped lines at up to 1 kHz while the reader is away 0.5 s at a time:
     each read ends, with a newer line each time. Before, every waiting line went through
     the motion test, which for an arm at rest compared it with every line of the last 0.1 s (about
@@ -268,20 +268,9 @@ def test_a_reader_away_from_a_fast_still_controller_gets_the_newest_line_back(pt
     rest = (0.5, -0.1, 0.25, 0.1, 2.9, -0.3)  # metres, rotation vector in radians
     chunks = [line((10.0 + 0.001 * k, *rest)) for k in range(60_000)]
     ctl = Controller(master, chunks, period=0.001)
-    got: list = []
-
-    def reader(src):
-        got.append(src.read())
-        for _ in range(5):
-            time.sleep(0.5)
-            got.append(src.read())
-
     with open_source(f"serial://{name}?units=m&angles=rad&rotation=rotvec&stamp=1", timeout=2.0) as src:
         ctl.start()
-        th = threading.Thread(target=reader, args=(src,), daemon=True)
-        th.start()
-        th.join(30.0)
-        assert not th.is_alive(), f"read() did not return ({len(got)} of 6 reads done)"
+        got = read_while_away(src)
         ctl.stop.set()
     # the controller blocks on a full port while the reader is away: its stamps advance less than 0.5 s
     assert np.all(np.diff([s.t for s in got]) > 0)

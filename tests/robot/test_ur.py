@@ -1,6 +1,5 @@
 """The UR adapter through the real ur_rtde client against the RTDE emulator in another process."""
 
-import threading
 import time
 
 import numpy as np
@@ -62,32 +61,21 @@ def test_poses_and_timestamps_at_controller_rate(rate, capfd):
     assert capfd.readouterr().out == ""
 
 
-def test_a_reader_away_from_a_500_hz_controller_gets_the_newest_sample_back():
+def test_a_reader_away_from_a_500_hz_controller_gets_the_newest_sample_back(read_while_away):
     """An arm standing still at a station, served at 500 Hz: the samples queued while the reader was
     away (~250 in 0.5 s) are drained and counted, and only the newest becomes a sample, so each read
     ends and hands out a sample of the last moments. Before, each queued message went through the
-    motion test, which for an arm at rest compared it with every sample of the last 0.1 s (12 ms at
-    500 Hz, 3 ms at 125 Hz; a controller sends one each 2 ms): a reader that fell behind never caught
+    motion test, which for an arm at rest compared it with every sample of the last 0.1 s (about 9 ms
+    at 500 Hz, 2-3 ms at 125 Hz; a controller sends one each 2 ms): a reader that fell behind never caught
     up, and read() did not return (a stop-and-go recording waited at a station for a minute)."""
     rate = 500.0
     host = free_loopback_host()
     n = int(60 * rate)
     pose = np.tile([0.4, -0.1, 0.3, 0.1, 2.9, -0.2], (n, 1))
     traj = ServedTrajectory.from_arrays(1000.0 + np.arange(n) / rate, pose)
-    got: list = []
-
-    def reader(src):
-        got.append(src.read())
-        for _ in range(5):
-            time.sleep(0.5)
-            got.append(src.read())
-
     with RTDEServerProcess(traj, ServerConfig(host=host, rate=rate)):
         with URSource(host, frequency=rate, timeout=5.0) as src:
-            th = threading.Thread(target=reader, args=(src,), daemon=True)
-            th.start()
-            th.join(30.0)
-            assert not th.is_alive(), f"read() did not return ({len(got)} of 6 reads done)"
+            got = read_while_away(src)
             assert src.samples_received >= 0.5 * 2.5 * rate  # all were taken in, a loaded machine loses few
     ts = np.array([s.t for s in got])
     assert np.all(np.diff(ts) >= 0.3)  # each one newer by about the time away: no backlog handed out
