@@ -72,8 +72,9 @@ class MotionDetector:
     above ``angular_speed`` (rad/s) between the newest sample and the oldest
     or the newest of the samples at least half a ``window`` older (the newest
     sample before the window counts too, if it is at most ``max_age`` old:
-    samples may come late on a busy host). Defaults: 2 mm/s and 0.2 deg/s over 0.1 s, above the pose
-    noise of a standing UR arm (about 0.01 mm). None: no sample old enough.
+    samples may come late on a busy host). Defaults: 2 mm/s and 0.2 deg/s
+    over 0.1 s, above the pose noise of a standing UR arm (about 0.01 mm).
+    None: no sample old enough.
     """
 
     def __init__(self, window: float = 0.1, speed: float = 0.002, angular_speed: float = math.radians(0.2),
@@ -83,8 +84,9 @@ class MotionDetector:
         self.angular_speed = float(angular_speed)
         self.max_age = float(max_age)
         # (t, position, rotation rows): plain lists, so that one update costs tens of microseconds (a
-        # source runs it on every sample it takes, 125-500 a second; with SciPy's Rotation it took 2.3 ms,
-        # more than a 500 Hz controller's period, and a loaded host's feed fell behind its robot for good)
+        # source runs it on each sample it hands out, up to 500 a second; for an arm at rest, against
+        # each sample of the window with SciPy's Rotation, it took 2 ms at 125 Hz and 9 ms at 500 Hz,
+        # and a host that fell behind its controller stayed behind: benchmarks/bench_motion.py)
         self._hist: deque[tuple[float, list, list]] = deque()
 
     def update(self, t: float, gripper2base: np.ndarray) -> bool | None:

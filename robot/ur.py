@@ -165,25 +165,28 @@ class URSource(RobotSource):
                     except Exception:  # noqa: BLE001
                         pass
 
+    @staticmethod
+    def _refusal(robot_mode: int, safety_mode: int) -> str:
+        """Why a sample in these modes must not be used, or "" when it may."""
+        if safety_mode not in _SAFE_MODES:
+            return f"safety mode {SAFETY_MODES.get(safety_mode, 'unknown')} ({safety_mode})"
+        if robot_mode in _NO_POSE_ROBOT_MODES:
+            return f"robot mode {_NO_POSE_ROBOT_MODES[robot_mode]} ({robot_mode})"
+        return ""
+
     def _sample(self, msg) -> RobotSample:
         """The newest message drained, as a sample (the motion test sees the samples handed out)."""
         _, t, received, pose6, robot_mode, safety_mode = msg
         pose = pose_vector_to_matrix(np.asarray(pose6, dtype=float))
-        ok, reason = True, ""
-        if safety_mode not in _SAFE_MODES:
-            ok = False
-            reason = f"safety mode {SAFETY_MODES.get(safety_mode, 'unknown')} ({safety_mode})"
-        elif robot_mode in _NO_POSE_ROBOT_MODES:
-            ok = False
-            reason = f"robot mode {_NO_POSE_ROBOT_MODES[robot_mode]} ({robot_mode})"
+        reason = self._refusal(robot_mode, safety_mode)
         return RobotSample(t=float(t), gripper2base=pose, moving=self._motion.update(float(t), pose),
-                           ok=ok, reason=reason, received=float(received))
+                           ok=not reason, reason=reason, received=float(received))
 
     def _count(self, msg) -> None:
         """Account for one sample message (each one, handed out or not)."""
         _, t, received, _, robot_mode, safety_mode = msg
         self.samples_received += 1
-        self.samples_refused += not (safety_mode in _SAFE_MODES and robot_mode not in _NO_POSE_ROBOT_MODES)
+        self.samples_refused += bool(self._refusal(robot_mode, safety_mode))
         self._last_sample_time = received
         self._last_t = float(t)
 

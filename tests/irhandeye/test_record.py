@@ -273,6 +273,7 @@ def test_stop_flag_ends_the_loop(tmp_path):
 # ---------------------------------------------------------------------------
 # end to end: the RTDE emulator + VideoCapture over a fixture -> record -> replay
 # ---------------------------------------------------------------------------
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import signal  # noqa: E402
@@ -385,18 +386,16 @@ def _check_recorded(session: Path, fixture: Path, n: int):
 def emulator():
     """The RTDE emulator serving a fixture's stations, each held until the recorder took it
     (:class:`rtde_harness.GatedRTDEServer`); ``handeye robot-sim`` itself is tested in test_cli_robot_sim."""
-    started = []
+    with contextlib.ExitStack() as servers:
 
-    def start(fixture: Path) -> tuple[str, StationGate]:
-        """Serve the fixture's stations; returns the (free loopback) host once it listens, and the gate."""
-        t, rows, gate = _gated_trajectory(fixture)
-        host = free_loopback_host()
-        started.append(GatedRTDEServer(t, rows, gate, ServerConfig(host=host, rate=RATE)).__enter__())
-        return host, gate
+        def start(fixture: Path) -> tuple[str, StationGate]:
+            """Serve the fixture's stations; returns the (free loopback) host once it listens, and the gate."""
+            t, rows, gate = _gated_trajectory(fixture)
+            host = free_loopback_host()
+            servers.enter_context(GatedRTDEServer(t, rows, gate, ServerConfig(host=host, rate=RATE)))
+            return host, gate
 
-    yield start
-    for srv in started:
-        srv.__exit__(None, None, None)
+        yield start
 
 
 def test_record_over_rtde_emulator_then_replay_gives_the_fixture_X(tmp_path, emulator):
