@@ -16,11 +16,17 @@ the loop asks at every new sample while it waits for a station: the samples of
 the last ``still_time`` (0.5 s) compared with the newest at once, against the
 same walk one sample at a time with ``capture._pose_delta`` (what it did
 before; ``tests/stillness_oracle.py``). Prints milliseconds per call and the share of a period.
+
+Last, the continuous loop's lookups per frame in a full feed (20,000 samples):
+the samples around the frame's arrival, the robot rows since the last frame and
+the poses within 1 s, by bisection as ``capture._continuous`` does, against a
+pass over all the samples for each (what it did before).
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import math
 import sys
 import time
@@ -110,6 +116,35 @@ def main(argv=None) -> int:
             assert got >= cfg.still_time
         print(f"{rate:g} Hz{'':<31} {times[0]:>7.2f} ms {times[1]:>8.2f} ms {times[1] / times[0]:>6.1f}x "
               f"{times[0] * rate / 10:>6.1f} % / {times[1] * rate / 10:.0f} %")
+    print()
+    rate = 500.0
+    samples = [_Stamped(k / rate, k / rate, T, False, True) for k, T in enumerate(_path(20_000, True))]
+    received, logged_t = samples[-5].received, samples[-20].t
+
+    def by_bisection():
+        k = bisect.bisect_right(samples, received, key=lambda s: s.received)
+        s0, s1 = samples[k - 1], samples[k]
+        rows = [s for s in samples[bisect.bisect_right(samples, logged_t, key=lambda s: s.t):] if s.ok]
+        near = samples[bisect.bisect_left(samples, s0.t - 1.0, key=lambda s: s.t):
+                       bisect.bisect_right(samples, s1.t + 1.0, key=lambda s: s.t)]
+        return rows, [s for s in near if s.ok]
+
+    def by_passes():
+        k = bisect.bisect_right([s.received for s in samples], received)
+        s0, s1 = samples[k - 1], samples[k]
+        rows = [s for s in samples if s.t > logged_t and s.ok]
+        return rows, [s for s in samples if s.ok and s0.t - 1.0 <= s.t <= s1.t + 1.0]
+
+    assert by_bisection() == by_passes()
+    times = []
+    for fn in (by_bisection, by_passes):
+        t0 = time.perf_counter()
+        for _ in range(100):
+            fn()
+        times.append(1e3 * (time.perf_counter() - t0) / 100)
+    print(f"continuous loop, lookups per frame in 20,000 samples: {times[0]:.2f} ms by bisection, "
+          f"{times[1]:.2f} ms by passes ({times[1] / times[0]:.1f}x; at 30 frames/s "
+          f"{3 * times[0]:.1f} / {3 * times[1]:.1f} % of a core)")
     return 0
 
 

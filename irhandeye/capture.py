@@ -286,19 +286,22 @@ def _continuous(feed, cameras, cfg, stop, say):
             feed.check()
             say("robot: no sample after the frame: frame dropped")
             continue
+        # the feed keeps up to 20,000 samples, in the order of both clocks: each frame looks up
+        # its own span (a pass over all of them, three times a frame, took ~5 ms at 30 frames/s)
         samples = feed.snapshot()
-        rec = [s.received for s in samples]
-        k = bisect.bisect_right(rec, received)
+        k = bisect.bisect_right(samples, received, key=lambda s: s.received)
         if k == 0:
             say("frame older than the robot feed: dropped")
             continue
         s0, s1 = samples[k - 1], samples[k]
         w = (received - s0.received) / max(s1.received - s0.received, 1e-12)
         t = s0.t + w * (s1.t - s0.t)
-        rows = [s for s in samples if s.t > logged_t and s.ok]
+        rows = [s for s in samples[bisect.bisect_right(samples, logged_t, key=lambda s: s.t):] if s.ok]
         if t <= last_t or not (s0.ok and s1.ok):
             continue
-        usable = [s for s in samples if s.ok and s0.t - 1.0 <= s.t <= s1.t + 1.0]
+        near = samples[bisect.bisect_left(samples, s0.t - 1.0, key=lambda s: s.t):
+                       bisect.bisect_right(samples, s1.t + 1.0, key=lambda s: s.t)]
+        usable = [s for s in near if s.ok]
         try:
             track = PoseTrack(np.array([s.t for s in usable]),
                               np.array([s.gripper2base for s in usable]))
