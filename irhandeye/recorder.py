@@ -228,13 +228,15 @@ class SessionRecorder:
     def _flush_robot(self) -> None:
         """Write the queued robot rows now (one system call), fsync if durable."""
         self._check_open()
-        if not self._pending_robot:
+        self._write_robot_lines(self._take_robot_lines())
+
+    def _write_robot_lines(self, lines: list[str]) -> None:
+        if not lines:
             return
-        _write_all(self._robot_fd, "".join(self._pending_robot).encode(), self.path / "robot.csv")
+        _write_all(self._robot_fd, "".join(lines).encode(), self.path / "robot.csv")
         if self.durable:
             os.fsync(self._robot_fd)
-        self.n_robot_rows += len(self._pending_robot)
-        self._pending_robot.clear()
+        self.n_robot_rows += len(lines)
 
     # -- frames -----------------------------------------------------------
     def add_frame(self, t: float, left, right, *, robot=()) -> int:
@@ -314,11 +316,7 @@ class SessionRecorder:
             names.append(f"frames/{name}")
         if self.durable:
             _fsync_dir(self.frames_dir)
-        if robot_lines:
-            _write_all(self._robot_fd, "".join(robot_lines).encode(), self.path / "robot.csv")
-            if self.durable:
-                os.fsync(self._robot_fd)
-            self.n_robot_rows += len(robot_lines)
+        self._write_robot_lines(robot_lines)
         _write_all(self._frames_fd, frames_csv_line(t, names[0], names[1]).encode(), self.path / "frames.csv")
         if self.durable:
             os.fsync(self._frames_fd)
